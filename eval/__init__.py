@@ -1,0 +1,1 @@
+"""Evaluation: FVD, LPIPS, PSNR, SSIM and physics metrics (`smoke_video.eval`)."""

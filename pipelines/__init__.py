@@ -1,0 +1,1 @@
+"""diffusers pipelines: sketch->stream function, masked sketch->first frame, video, SmokeVideoPipeline."""

@@ -1,0 +1,1 @@
+"""2D incompressible smoke simulator, derived fields and dataset builder (`smoke_video.sim`)."""

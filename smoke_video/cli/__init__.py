@@ -1,0 +1,1 @@
+"""The `smoke-video` command line: one module per subcommand."""

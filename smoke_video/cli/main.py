@@ -1,0 +1,62 @@
+"""Entry point of the `smoke-video` command.
+
+Each subcommand lives in its own module under `smoke_video.cli` and exposes
+`add_parser(subparsers) -> argparse.ArgumentParser` (which sets `func` via `set_defaults`).
+Heavy imports (torch, diffusers) happen inside the subcommand's `run`, so `--help` is fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from smoke_video import __version__
+from smoke_video.cli.errors import CLIError
+
+
+# Module names under smoke_video.cli, in the order `--help` lists them.
+SUBCOMMAND_MODULES: tuple[str, ...] = ("simulate", "build_dataset", "eval")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse parser whose errors are one line naming the argument (exit code 2)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="smoke-video", description="Sketch-guided smoke video generation.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name in SUBCOMMAND_MODULES:
+        try:
+            module = importlib.import_module(f"smoke_video.cli.{name}")
+        except ModuleNotFoundError as err:
+            if err.name == f"smoke_video.cli.{name}":
+                continue  # subcommand not built yet
+            raise
+        module.add_parser(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except CLIError as err:
+        print(f"smoke-video {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"smoke-video {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

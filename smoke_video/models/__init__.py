@@ -1,0 +1,1 @@
+"""diffusers model components (ModelMixin + ConfigMixin) shared by the pipelines."""

@@ -1,0 +1,1 @@
+"""accelerate training scripts, one per model (`smoke_video.train`)."""
