@@ -9,10 +9,8 @@ any CLIP tokenizer.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable
 
-from tokenizers import Tokenizer, models, pre_tokenizers, trainers
 from transformers import CLIPTokenizer
 
 
@@ -28,28 +26,57 @@ DEFAULT_WORDS: tuple[str, ...] = (
 )  # fmt: skip
 
 
+def _bytes_to_unicode() -> list[str]:
+    """The 256 printable characters GPT-2/CLIP byte-level BPE uses for bytes (Radford et al. 2019)."""
+    bs = (
+        list(range(ord("!"), ord("~") + 1)) + list(range(ord("¡"), ord("¬") + 1)) + list(range(ord("®"), ord("ÿ") + 1))
+    )
+    cs = bs[:]
+    n = 0
+    for b in range(256):
+        if b not in bs:
+            bs.append(b)
+            cs.append(256 + n)
+            n += 1
+    return [chr(c) for _, c in sorted(zip(bs, cs))]
+
+
+def _train_bpe(words: list[str]) -> list[tuple[str, str]]:
+    """Byte-pair-encoding merges (Sennrich et al. 2016) until every word is one symbol; ties -> smallest pair."""
+    corpus = [[*word[:-1], word[-1] + "</w>"] for word in words]
+    merges: list[tuple[str, str]] = []
+    while True:
+        counts: dict[tuple[str, str], int] = {}
+        for symbols in corpus:
+            for pair in zip(symbols, symbols[1:]):
+                counts[pair] = counts.get(pair, 0) + 1
+        if not counts:
+            return merges
+        best = min(counts, key=lambda pair: (-counts[pair], pair))
+        merges.append(best)
+        for i, symbols in enumerate(corpus):
+            out, j = [], 0
+            while j < len(symbols):
+                if j + 1 < len(symbols) and (symbols[j], symbols[j + 1]) == best:
+                    out.append(symbols[j] + symbols[j + 1])
+                    j += 2
+                else:
+                    out.append(symbols[j])
+                    j += 1
+            corpus[i] = out
+
+
 def build_offline_clip_tokenizer(words: Iterable[str] = DEFAULT_WORDS, model_max_length: int = 77) -> CLIPTokenizer:
-    """Train a byte-level BPE (Sennrich et al. 2016) on `words` so each becomes one token; wrap it as CLIP's tokenizer."""
-    words = list(words)
+    """A CLIP tokenizer with byte-level fallback and one token per word of `words` (lowercase ASCII); deterministic."""
+    words = sorted(set(words))
     for word in words:
         if not word.isascii() or not word.isalpha() or word != word.lower():
             raise ValueError(f"build_offline_clip_tokenizer: expected lowercase ASCII words, got {word!r}")
-    specials = ["<|startoftext|>", "<|endoftext|>"]
-    bpe = Tokenizer(models.BPE(end_of_word_suffix="</w>"))
-    bpe.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False)
-    alphabet = pre_tokenizers.ByteLevel.alphabet()
-    trainer = trainers.BpeTrainer(
-        vocab_size=len(specials) + 2 * len(alphabet) + sum(len(w) for w in words),  # room for every merge
-        min_frequency=1,
-        special_tokens=specials,
-        initial_alphabet=alphabet,
-        end_of_word_suffix="</w>",
-        show_progress=False,
-    )
-    bpe.train_from_iterator(words, trainer=trainer)
-    model = json.loads(bpe.to_str())["model"]
-    vocab: dict[str, int] = dict(model["vocab"])
-    for char in alphabet:  # word-final bytes, so any unseen word still tokenizes
-        vocab.setdefault(char + "</w>", len(vocab))
-    merges = [tuple(m.split(" ")) if isinstance(m, str) else tuple(m) for m in model["merges"]]
+    byte_chars = _bytes_to_unicode()
+    vocab: dict[str, int] = {}
+    for token in ["<|startoftext|>", "<|endoftext|>", *byte_chars, *(c + "</w>" for c in byte_chars)]:
+        vocab.setdefault(token, len(vocab))
+    merges = _train_bpe(words)
+    for left, right in merges:
+        vocab.setdefault(left + right, len(vocab))
     return CLIPTokenizer(vocab=vocab, merges=merges, model_max_length=model_max_length)

@@ -29,3 +29,11 @@ def test_tokenizer_rejects_bad_words():
 def test_tokenizer_build_is_deterministic():
     a, b = build_offline_clip_tokenizer(), build_offline_clip_tokenizer()
     assert a.get_vocab() == b.get_vocab()
+
+
+def test_every_vocabulary_word_is_one_token():
+    from smoke_video.text import DEFAULT_WORDS
+
+    tok = build_offline_clip_tokenizer()
+    for word in DEFAULT_WORDS:
+        assert len(tok(word).input_ids) == 3, word
