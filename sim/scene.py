@@ -1,0 +1,64 @@
+"""Randomised scene parameters for the dataset's two forcing families (Dissertation Sec. 7.1.1)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from smoke_video.sim.params import FAMILIES, SimParams
+
+
+def random_scene_params(
+    rng: np.random.Generator, height: int, width: int, family: str | None = None, **overrides
+) -> SimParams:
+    """Draw one scene's SimParams; `family` None picks "wind" or "noise" at random.
+
+    "wind": an oblique jet (15-75 degrees from horizontal, either side) plus density-weighted
+    wind. "noise": a global Perlin force field plus an upward jet. Forces scale with the grid
+    so that a scene looks alike at 64^2 and 384^2 (speeds ~ 0.5 % of the box per unit time).
+    Sources are left for `simulate` to place where |u| is high after the warm-up. `overrides`
+    replace any drawn field.
+    """
+    if family is None:
+        family = FAMILIES[int(rng.integers(len(FAMILIES)))]
+    if family not in FAMILIES:
+        raise ValueError(f"random_scene_params: expected family in {FAMILIES} or None, got {family!r}")
+    s = min(height, width) / 128.0  # force scale: accelerations in cells/time^2 grow with the grid
+    damping = float(rng.uniform(0.015, 0.03))
+    common = {
+        "height": height,
+        "width": width,
+        "buoyancy": float(rng.uniform(0.01, 0.03)) * s,
+        "vorticity_eps": float(rng.uniform(0.05, 0.3)),
+        "velocity_damping": damping,
+        "n_sources": int(rng.integers(1, 3)),
+        "source_radius": float(rng.uniform(0.03, 0.06)),
+        "source_rate": float(rng.uniform(0.05, 0.15)),
+        "wind_width": float(rng.uniform(0.15, 0.35)),
+        "wind_offset": float(rng.uniform(-0.25, 0.25)),
+    }
+    if family == "wind":
+        tilt = math.radians(float(rng.uniform(15.0, 75.0)))
+        angle = tilt if rng.random() < 0.5 else math.pi - tilt
+        params = SimParams(
+            family="wind",
+            wind_angle=angle,
+            wind_strength=float(rng.uniform(0.006, 0.015)) * s,
+            wind_density_weight=float(rng.uniform(0.5, 2.0)),
+            noise_strength=0.0,
+            **common,
+        )
+    else:
+        params = SimParams(
+            family="noise",
+            wind_angle=math.pi / 2,
+            wind_strength=float(rng.uniform(0.003, 0.008)) * s,
+            wind_density_weight=float(rng.uniform(0.5, 2.0)),
+            noise_strength=float(rng.uniform(0.004, 0.012)) * s,
+            noise_scale=float(rng.uniform(0.2, 0.5)),
+            noise_octaves=int(rng.integers(1, 4)),
+            noise_seed=int(rng.integers(2**31 - 1)),
+            **common,
+        )
+    return params.replace(**overrides) if overrides else params
