@@ -1,0 +1,326 @@
+"""The video U-Net: AnimateDiff's `UNetMotionModel` + MotionCtrl's OMCM fusion + PIA-style first-frame conditioning.
+
+Method: dissertation §7.1.3 (eq. 7.1): ε_θ(z_t, t, E_text(y), E(s), τ_omcm(ψ)).
+
+* Motion control (MotionCtrl, Wang et al. 2024): feature map `i` of `MotionControlAdapter` is added to the
+  hidden states of down block `i` after its last (resnet, attention, motion-module) layer and before its
+  downsampler, so the skip connection of that layer carries it too. This is done by a forward hook on the last
+  motion module of each down block (per instance, registered in `__init__`), which adds the residual that this
+  model's `forward` stages for the duration of one call; no diffusers code is copied or patched. The residual
+  is `motion_scale * feature`, applied only to samples whose timestep is `>= motion_control_timestep_threshold`
+  (MotionCtrl: 700 of 1000); below it the model is exactly the base `UNetMotionModel`.
+* First-frame conditioning, PIA-style (Zhang et al. 2024): the U-Net input is the noisy latent `(B, C, F, h, w)`
+  concatenated along channels with a mask channel (1 on frame 0, 0 elsewhere) and the clean first-frame latent
+  repeated on every frame: `in_channels = 2 * out_channels + 1`, the layout of PIA's 9-channel `conv_in`, so a
+  PIA motion adapter plugs in as is. `from_unet2d` widens an image U-Net's `conv_in` with zero-initialised new
+  input channels, so the converted model starts as the plain AnimateDiff model.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import torch
+from diffusers.configuration_utils import register_to_config
+from diffusers.models import MotionAdapter, UNet2DConditionModel
+from diffusers.models.unets.unet_motion_model import UNetMotionModel, UNetMotionOutput
+
+
+def tiny_unet2d_config() -> dict:
+    """A tiny SD-layout image U-Net (2 down blocks, 16/32 channels) for tests and CPU smoke runs."""
+    return {
+        "sample_size": 8,
+        "in_channels": 4,
+        "out_channels": 4,
+        "down_block_types": ["CrossAttnDownBlock2D", "DownBlock2D"],
+        "up_block_types": ["UpBlock2D", "CrossAttnUpBlock2D"],
+        "block_out_channels": [16, 32],
+        "layers_per_block": 2,
+        "cross_attention_dim": 32,
+        "attention_head_dim": 2,
+        "norm_num_groups": 2,
+    }
+
+
+def tiny_motion_adapter_config() -> dict:
+    """A tiny AnimateDiff `MotionAdapter` matching `tiny_unet2d_config()`."""
+    return {
+        "block_out_channels": [16, 32],
+        "motion_layers_per_block": 2,
+        "motion_norm_num_groups": 2,
+        "motion_num_attention_heads": 2,
+        "motion_max_seq_length": 32,
+        "use_motion_mid_block": True,
+    }
+
+
+def sd15_unet2d_config() -> dict:
+    """Stable Diffusion 1.5's `UNet2DConditionModel` config (architecture only)."""
+    return {
+        "sample_size": 64,
+        "in_channels": 4,
+        "out_channels": 4,
+        "down_block_types": ["CrossAttnDownBlock2D", "CrossAttnDownBlock2D", "CrossAttnDownBlock2D", "DownBlock2D"],
+        "up_block_types": ["UpBlock2D", "CrossAttnUpBlock2D", "CrossAttnUpBlock2D", "CrossAttnUpBlock2D"],
+        "block_out_channels": [320, 640, 1280, 1280],
+        "layers_per_block": 2,
+        "cross_attention_dim": 768,
+        "attention_head_dim": 8,
+        "norm_num_groups": 32,
+    }
+
+
+def sd15_motion_adapter_config() -> dict:
+    """AnimateDiff v1.5-v2 `MotionAdapter` config (architecture only)."""
+    return {
+        "block_out_channels": [320, 640, 1280, 1280],
+        "motion_layers_per_block": 2,
+        "motion_norm_num_groups": 32,
+        "motion_num_attention_heads": 8,
+        "motion_max_seq_length": 32,
+        "use_motion_mid_block": True,
+    }
+
+
+class UNetMotionControlModel(UNetMotionModel):
+    r"""`UNetMotionModel` with OMCM feature injection before each downsampler and first-frame input channels.
+
+    Every `UNetMotionModel` argument keeps its meaning; see the module docstring for the method. Extra args:
+
+    Args:
+        first_frame_conditioning (`bool`, defaults to `True`): concatenate [mask, first-frame latent] to the noisy
+            latent; then `in_channels` must be `2 * out_channels + 1`.
+        motion_control_timestep_threshold (`int`, defaults to 700): OMCM features are added only for timesteps
+            `t >= threshold`; `forward` can override it per call.
+    """
+
+    # Signature copied from diffusers.models.unets.unet_motion_model.UNetMotionModel.__init__, plus the two
+    # motion-control arguments at the end (ConfigMixin needs every key explicit to save and reload it).
+    @register_to_config
+    def __init__(
+        self,
+        sample_size: int | None = None,
+        in_channels: int = 9,
+        out_channels: int = 4,
+        down_block_types: tuple[str, ...] = (
+            "CrossAttnDownBlockMotion",
+            "CrossAttnDownBlockMotion",
+            "CrossAttnDownBlockMotion",
+            "DownBlockMotion",
+        ),
+        up_block_types: tuple[str, ...] = (
+            "UpBlockMotion",
+            "CrossAttnUpBlockMotion",
+            "CrossAttnUpBlockMotion",
+            "CrossAttnUpBlockMotion",
+        ),
+        block_out_channels: tuple[int, ...] = (320, 640, 1280, 1280),
+        layers_per_block: int | tuple[int] = 2,
+        downsample_padding: int = 1,
+        mid_block_scale_factor: float = 1,
+        act_fn: str = "silu",
+        norm_num_groups: int = 32,
+        norm_eps: float = 1e-5,
+        cross_attention_dim: int = 1280,
+        transformer_layers_per_block: int | tuple[int] | tuple[tuple] = 1,
+        reverse_transformer_layers_per_block: int | tuple[int] | tuple[tuple] | None = None,
+        temporal_transformer_layers_per_block: int | tuple[int] | tuple[tuple] = 1,
+        reverse_temporal_transformer_layers_per_block: int | tuple[int] | tuple[tuple] | None = None,
+        transformer_layers_per_mid_block: int | tuple[int] | None = None,
+        temporal_transformer_layers_per_mid_block: int | tuple[int] | None = 1,
+        use_linear_projection: bool = False,
+        num_attention_heads: int | tuple[int, ...] = 8,
+        motion_max_seq_length: int = 32,
+        motion_num_attention_heads: int | tuple[int, ...] = 8,
+        reverse_motion_num_attention_heads: int | tuple[int, ...] | tuple[tuple[int, ...], ...] | None = None,
+        use_motion_mid_block: bool = True,
+        mid_block_layers: int = 1,
+        encoder_hid_dim: int | None = None,
+        encoder_hid_dim_type: str | None = None,
+        addition_embed_type: str | None = None,
+        addition_time_embed_dim: int | None = None,
+        projection_class_embeddings_input_dim: int | None = None,
+        time_cond_proj_dim: int | None = None,
+        first_frame_conditioning: bool = True,
+        motion_control_timestep_threshold: int = 700,
+    ):
+        expected_in = 2 * out_channels + 1 if first_frame_conditioning else out_channels
+        if in_channels != expected_in:
+            raise ValueError(
+                f"UNetMotionControlModel: expected in_channels={expected_in} for out_channels={out_channels} and "
+                f"first_frame_conditioning={first_frame_conditioning}, got {in_channels}"
+            )
+        super().__init__(
+            sample_size=sample_size,
+            in_channels=in_channels,
+            out_channels=out_channels,
+            down_block_types=down_block_types,
+            up_block_types=up_block_types,
+            block_out_channels=block_out_channels,
+            layers_per_block=layers_per_block,
+            downsample_padding=downsample_padding,
+            mid_block_scale_factor=mid_block_scale_factor,
+            act_fn=act_fn,
+            norm_num_groups=norm_num_groups,
+            norm_eps=norm_eps,
+            cross_attention_dim=cross_attention_dim,
+            transformer_layers_per_block=transformer_layers_per_block,
+            reverse_transformer_layers_per_block=reverse_transformer_layers_per_block,
+            temporal_transformer_layers_per_block=temporal_transformer_layers_per_block,
+            reverse_temporal_transformer_layers_per_block=reverse_temporal_transformer_layers_per_block,
+            transformer_layers_per_mid_block=transformer_layers_per_mid_block,
+            temporal_transformer_layers_per_mid_block=temporal_transformer_layers_per_mid_block,
+            use_linear_projection=use_linear_projection,
+            num_attention_heads=num_attention_heads,
+            motion_max_seq_length=motion_max_seq_length,
+            motion_num_attention_heads=motion_num_attention_heads,
+            reverse_motion_num_attention_heads=reverse_motion_num_attention_heads,
+            use_motion_mid_block=use_motion_mid_block,
+            mid_block_layers=mid_block_layers,
+            encoder_hid_dim=encoder_hid_dim,
+            encoder_hid_dim_type=encoder_hid_dim_type,
+            addition_embed_type=addition_embed_type,
+            addition_time_embed_dim=addition_time_embed_dim,
+            projection_class_embeddings_input_dim=projection_class_embeddings_input_dim,
+            time_cond_proj_dim=time_cond_proj_dim,
+        )
+        # Residuals staged by `forward` for its own duration; one entry per down block (None = nothing to add).
+        self._motion_control_residuals: list[torch.Tensor | None] | None = None
+        for index, down_block in enumerate(self.down_blocks):
+            down_block.motion_modules[-1].register_forward_hook(functools.partial(self._add_residual_hook, index))
+
+    def _add_residual_hook(self, index: int, module: torch.nn.Module, args: tuple, output: torch.Tensor):
+        """MotionCtrl fusion: h <- h + r_i on the last motion module's output, i.e. before down block i's downsampler."""
+        if self._motion_control_residuals is None or self._motion_control_residuals[index] is None:
+            return None
+        return output + self._motion_control_residuals[index]
+
+    @classmethod
+    def from_unet2d(
+        cls,
+        unet: UNet2DConditionModel,
+        motion_adapter: MotionAdapter | None = None,
+        load_weights: bool = True,
+        first_frame_conditioning: bool = True,
+        motion_control_timestep_threshold: int = 700,
+    ) -> "UNetMotionControlModel":
+        """Compose image U-Net + AnimateDiff motion modules (upstream `from_unet2d`), then widen `conv_in` with zeros."""
+        base = UNetMotionModel.from_unet2d(unet, motion_adapter, load_weights=load_weights)
+        latent_channels = base.config.out_channels
+        target_in = 2 * latent_channels + 1 if first_frame_conditioning else latent_channels
+        config = {k: v for k, v in base.config.items() if not k.startswith("_")}
+        config.update(
+            in_channels=target_in,
+            first_frame_conditioning=first_frame_conditioning,
+            motion_control_timestep_threshold=motion_control_timestep_threshold,
+        )
+        model = cls.from_config(config)
+        if not load_weights:
+            return model
+        state = base.state_dict()
+        weight = state["conv_in.weight"]  # (C_out, C_in_base, 3, 3)
+        if weight.shape[1] < target_in:  # plain SD/AnimateDiff conv_in: new condition channels start at zero
+            extra = weight.new_zeros(weight.shape[0], target_in - weight.shape[1], *weight.shape[2:])
+            state["conv_in.weight"] = torch.cat([weight, extra], dim=1)  # (C_out, target_in, 3, 3)
+        elif weight.shape[1] > target_in:  # e.g. a PIA adapter without first-frame conditioning: keep latents only
+            state["conv_in.weight"] = weight[:, :target_in]
+        model.load_state_dict(state)
+        return model if model.dtype == unet.dtype else model.to(unet.dtype)
+
+    def freeze_for_motion_control_training(
+        self, train_motion_modules: bool = False, train_conv_in: bool = True
+    ) -> list[torch.nn.Parameter]:
+        """MotionCtrl's recipe: freeze the base; return the U-Net parameters left trainable.
+
+        The OMCM (`MotionControlAdapter`) is a separate model and trains entirely; add its parameters to the optimiser.
+        `conv_in` trains by default because it holds the first-frame condition channels (zero at conversion);
+        AnimateDiff's motion modules stay frozen unless `train_motion_modules`.
+        """
+        self.requires_grad_(False)
+        if train_motion_modules:
+            self.freeze_unet2d_params()  # upstream: freezes all, unfreezes motion modules
+        if train_conv_in:
+            self.conv_in.requires_grad_(True)
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def _stage_residuals(
+        self,
+        features: list[torch.Tensor] | None,
+        timesteps: torch.Tensor,
+        batch: int,
+        num_frames: int,
+        latent_hw: tuple[int, int],
+        motion_scale: float,
+        threshold: int,
+    ) -> list[torch.Tensor | None] | None:
+        """Check OMCM features against the down blocks and gate them by timestep: r_i = s * 1[t >= τ] * f_i."""
+        if features is None or motion_scale == 0:
+            return None
+        channels = self.config.block_out_channels
+        if len(features) != len(channels):
+            raise ValueError(f"motion_control_features: expected {len(channels)} maps, got {len(features)}")
+        height, width = latent_hw
+        for i, feat in enumerate(features):
+            expected = (batch * num_frames, channels[i], height, width)
+            if tuple(feat.shape) != expected:
+                raise ValueError(f"motion_control_features[{i}]: expected shape {expected}, got {tuple(feat.shape)}")
+            height, width = (height + 1) // 2, (width + 1) // 2  # Downsample2D: stride 2, padding 1
+        gate = timesteps.reshape(-1).expand(batch) >= threshold  # (B,)
+        if not bool(gate.any()):
+            return None
+        weight = motion_scale * gate.to(features[0].dtype).repeat_interleave(num_frames)  # (B * F,)
+        return [feat * weight.view(-1, 1, 1, 1) for feat in features]
+
+    def forward(
+        self,
+        sample: torch.Tensor,
+        timestep: torch.Tensor | float | int,
+        encoder_hidden_states: torch.Tensor,
+        first_frame_latents: torch.Tensor | None = None,
+        motion_control_features: list[torch.Tensor] | None = None,
+        motion_scale: float = 1.0,
+        motion_control_timestep_threshold: int | None = None,
+        return_dict: bool = True,
+        **kwargs,
+    ) -> UNetMotionOutput | tuple[torch.Tensor]:
+        r"""Predict noise for `sample` `(B, C, F, h, w)` (C = `out_channels`), conditioned on text, first frame and ψ.
+
+        Args:
+            first_frame_latents (`torch.Tensor`, *optional*): `(B, C, h, w)` scaled VAE latent of frame 0; `None`
+                means "no first frame" (zeros and a zero mask — the unconditional case used for condition dropout).
+            motion_control_features (`list[torch.Tensor]`, *optional*): `MotionControlAdapter` output, one
+                `(B * F, C_i, h_i, w_i)` map per down block; `None` runs without motion control.
+            motion_scale (`float`): multiplier of the features.
+            motion_control_timestep_threshold (`int`, *optional*): overrides the config's threshold for this call.
+            **kwargs: the other `UNetMotionModel.forward` arguments (`timestep_cond`, `cross_attention_kwargs`, ...).
+        """
+        if sample.ndim != 5 or sample.shape[1] != self.config.out_channels:
+            raise ValueError(
+                f"sample: expected (B, {self.config.out_channels}, F, h, w) noisy latents, got {tuple(sample.shape)}"
+            )
+        batch, latent_channels, num_frames, height, width = sample.shape
+        if self.config.first_frame_conditioning:
+            mask = torch.zeros(batch, 1, num_frames, height, width, device=sample.device, dtype=sample.dtype)
+            if first_frame_latents is None:
+                condition = sample.new_zeros(batch, latent_channels, num_frames, height, width)
+            else:
+                if tuple(first_frame_latents.shape) != (batch, latent_channels, height, width):
+                    raise ValueError(
+                        f"first_frame_latents: expected {(batch, latent_channels, height, width)}, "
+                        f"got {tuple(first_frame_latents.shape)}"
+                    )
+                mask[:, :, 0] = 1.0
+                condition = first_frame_latents.to(sample.dtype).unsqueeze(2).expand(-1, -1, num_frames, -1, -1)
+            sample = torch.cat([sample, mask, condition], dim=1)  # (B, 2C + 1, F, h, w), PIA's channel order
+
+        threshold = self.config.motion_control_timestep_threshold
+        threshold = threshold if motion_control_timestep_threshold is None else motion_control_timestep_threshold
+        timesteps = torch.as_tensor(timestep, device=sample.device)
+        residuals = self._stage_residuals(
+            motion_control_features, timesteps, batch, num_frames, (height, width), motion_scale, threshold
+        )
+        self._motion_control_residuals = residuals
+        try:
+            return super().forward(sample, timestep, encoder_hidden_states, return_dict=return_dict, **kwargs)
+        finally:
+            self._motion_control_residuals = None
