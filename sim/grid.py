@@ -20,6 +20,12 @@ def divergence(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return (u[:, 1:] - u[:, :-1]) + (v[1:, :] - v[:-1, :])
 
 
+def relative_divergence(u: np.ndarray, v: np.ndarray) -> float:
+    """max |div u| dx / max |u|: the projection's acceptance measure (0 for a zero field)."""
+    scale = max(float(np.abs(u).max()), float(np.abs(v).max()))
+    return float(np.abs(divergence(u, v)).max()) / scale if scale > 0 else 0.0
+
+
 def curl_nodes(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Vorticity dv/dx - du/dy (eq. 3.12) at the interior nodes, shape (H-1, W-1)."""
     return (v[1:-1, 1:] - v[1:-1, :-1]) - (u[1:, 1:-1] - u[:-1, 1:-1])
@@ -63,13 +69,15 @@ def bilinear(f: np.ndarray, x: np.ndarray, y: np.ndarray, offset: tuple[float, f
     h, w = f.shape
     gx = np.clip(x - offset[0], 0.0, w - 1)
     gy = np.clip(y - offset[1], 0.0, h - 1)
-    i0 = np.minimum(gx.astype(np.intp), w - 2)
-    j0 = np.minimum(gy.astype(np.intp), h - 2)
+    i0 = gx.astype(np.intp)
+    j0 = gy.astype(np.intp)
     fx = (gx - i0).astype(f.dtype, copy=False)
     fy = (gy - j0).astype(f.dtype, copy=False)
+    di = (i0 < w - 1).astype(np.intp)  # 0 on the last column: the stencil repeats its edge (fx = 0 there)
+    dj = (j0 < h - 1) * w
     idx = j0 * w + i0
     flat = f.ravel()
-    f00, f01, f10, f11 = flat[idx], flat[idx + 1], flat[idx + w], flat[idx + w + 1]
+    f00, f01, f10, f11 = flat[idx], flat[idx + di], flat[idx + dj], flat[idx + dj + di]
     a = f00 + fx * (f01 - f00)
     b = f10 + fx * (f11 - f10)
     return a + fy * (b - a)
@@ -82,13 +90,15 @@ def bilinear_with_bounds(
     h, w = f.shape
     gx = np.clip(x - offset[0], 0.0, w - 1)
     gy = np.clip(y - offset[1], 0.0, h - 1)
-    i0 = np.minimum(gx.astype(np.intp), w - 2)
-    j0 = np.minimum(gy.astype(np.intp), h - 2)
+    i0 = gx.astype(np.intp)
+    j0 = gy.astype(np.intp)
     fx = (gx - i0).astype(f.dtype, copy=False)
     fy = (gy - j0).astype(f.dtype, copy=False)
+    di = (i0 < w - 1).astype(np.intp)  # 0 on the last column: the stencil repeats its edge (fx = 0 there)
+    dj = (j0 < h - 1) * w
     idx = j0 * w + i0
     flat = f.ravel()
-    f00, f01, f10, f11 = flat[idx], flat[idx + 1], flat[idx + w], flat[idx + w + 1]
+    f00, f01, f10, f11 = flat[idx], flat[idx + di], flat[idx + dj], flat[idx + dj + di]
     a = f00 + fx * (f01 - f00)
     b = f10 + fx * (f11 - f10)
     lo = np.minimum(np.minimum(f00, f01), np.minimum(f10, f11))

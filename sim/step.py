@@ -34,15 +34,15 @@ def substeps(state: SmokeState, params: SimParams, dt: float) -> int:
     """CFL substep count: ceil(max|u| dt / cfl), at least 1, at most params.max_substeps."""
     vmax = max(float(np.abs(state.u).max()), float(np.abs(state.v).max()))
     if not math.isfinite(vmax):
-        return 1
+        return 1  # NaN/Inf: `step` reports it
     return int(min(max(math.ceil(vmax * dt / params.cfl), 1), params.max_substeps))
 
 
-def _check_finite(state: SmokeState, params: SimParams) -> None:
+def _check_finite(state: SmokeState, params: SimParams, step_number: int) -> None:
     for name in ("u", "v", "density"):
         if not math.isfinite(float(getattr(state, name).sum(dtype=np.float64))):
             raise SimulationDiverged(
-                f"simulation diverged at step {state.step_index} (t={state.time:.4g}): non-finite values in "
+                f"simulation diverged at step {step_number} (t={state.time:.4g}): non-finite values in "
                 f"{name}; parameters: {params}"
             )
 
@@ -107,9 +107,9 @@ def step(
     fields = SceneFields() if fields is None else fields
     if fields.solid is not None and params.projection == "direct":
         raise ValueError("step: an obstacle needs SimParams(projection='cg'), got projection='direct'")
+    _check_finite(state, params, state.step_index + 1)
     n = substeps(state, params, dt)
     for _ in range(n):
         state = substep(state, params, dt / n, fields, guide)
-    state = state.replace(step_index=state.step_index + 1)
-    _check_finite(state, params)
-    return state
+        _check_finite(state, params, state.step_index + 1)
+    return state.replace(step_index=state.step_index + 1)

@@ -1,0 +1,72 @@
+"""Streamline sketch: tangent to the velocity, seeded at the fastest cells, stopped at walls, rasterised."""
+
+import numpy as np
+import pytest
+
+from smoke_video.sim.streamlines import seed_points, streamline_sketch, trace_streamlines
+
+
+def _image_vortex(h=48, w=64):
+    """Image-layout (u right, v up) rotating flow u = -(y - yc), v = (x - xc) (y up), strongest at the rim."""
+    cols = np.arange(w)[None, :] - (w - 1) / 2
+    up = -(np.arange(h)[:, None] - (h - 1) / 2)
+    return (-up * np.ones_like(cols)).astype(np.float32), (cols * np.ones_like(up)).astype(np.float32)
+
+
+def test_streamlines_are_tangent_to_the_velocity():
+    u, v = _image_vortex()
+    lines = trace_streamlines(u, v, k=50, step=0.5, max_length=40)
+    assert len(lines) > 20
+    for ln in lines:
+        seg = np.diff(ln, axis=0)
+        mid = 0.5 * (ln[1:] + ln[:-1])
+        # exact velocity of this linear field at the midpoints, in pixel coords (dx, drow) = (u, -v)
+        cols = mid[:, 0] - (u.shape[1] - 1) / 2
+        up = -(mid[:, 1] - (u.shape[0] - 1) / 2)
+        vel = np.stack([-up, -cols], axis=1)
+        cos = (seg * vel).sum(1) / (np.linalg.norm(seg, axis=1) * np.linalg.norm(vel, axis=1))
+        assert cos.min() > 0.99
+
+
+def test_streamlines_stay_inside_and_stop_at_the_walls():
+    h, w = 32, 40
+    u = np.ones((h, w), np.float32)  # uniform rightward flow
+    v = np.zeros((h, w), np.float32)
+    lines = trace_streamlines(u, v, k=30, step=1.0, max_length=1000)
+    for ln in lines:
+        assert ln[:, 0].min() >= 0 and ln[:, 0].max() <= w - 1
+        assert ln[:, 0].max() > w - 2.5 and ln[:, 0].min() < 1.5  # ran to both walls
+        assert np.allclose(ln[:, 1], ln[0, 1])
+
+
+def test_seeds_are_the_k_fastest_cells():
+    rng = np.random.default_rng(0)
+    u = rng.random((20, 30)).astype(np.float32)
+    v = np.zeros_like(u)
+    seeds = seed_points(u, v, 25)
+    speeds = u[seeds[:, 1].astype(int), seeds[:, 0].astype(int)]
+    assert len(seeds) == 25
+    assert speeds.min() >= np.sort(u.ravel())[-25]
+
+
+def test_sketch_is_uint8_strokes_and_empty_without_motion():
+    u, v = _image_vortex()
+    sk = streamline_sketch(u, v, out_size=(96, 128), k=100)
+    assert sk.dtype == np.uint8 and sk.shape == (96, 128)
+    assert sk.max() == 255 and 0.01 < (sk > 0).mean() < 0.9
+    assert len(np.unique(sk)) > 2  # anti-aliased edges
+    assert not streamline_sketch(np.zeros_like(u), np.zeros_like(v)).any()
+
+
+def test_stroke_width_scales_with_image_size():
+    u, v = _image_vortex()
+    small = (streamline_sketch(u, v, out_size=(96, 128), k=20) > 127).mean()
+    large = (streamline_sketch(u, v, out_size=(384, 512), k=20) > 127).mean()
+    assert large == pytest.approx(small, rel=0.5)
+
+
+def test_bad_input_is_rejected():
+    with pytest.raises(ValueError, match="finite"):
+        trace_streamlines(np.full((4, 4), np.nan), np.zeros((4, 4)))
+    with pytest.raises(ValueError, match="one shape"):
+        trace_streamlines(np.zeros((4, 4)), np.zeros((4, 5)))
