@@ -1,0 +1,289 @@
+"""Dataset builder: simulate each scene, derive its stored fields, write it atomically (Dissertation Sec. 7.1.1-7.1.2).
+
+Per scene: smoke frames (render), psi per frame, streamline sketch and masked sketch per
+frame, prompt, parameters and seed (file layout in `smoke_video.sim.scene_files`). Scenes
+are independent, so they run in `workers` processes and in shards (`index % n == i`); a
+scene is done once its `scene.json` exists, which makes a rerun of the same command resume.
+Derived fields are computed only for the stored clip frames; frames after the clip are
+never simulated because nothing of them is stored.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import json
+import multiprocessing
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from smoke_video.atomic import atomic_write_text
+from smoke_video.psi_image import psi_scale
+from smoke_video.sim import scene_files as sf
+from smoke_video.sim.dataset_config import DatasetConfig
+from smoke_video.sim.masked_sketch import dilation_radius, masked_sketch
+from smoke_video.sim.params import SimParams
+from smoke_video.sim.prompt import DriftMeter, make_prompt
+from smoke_video.sim.render import RenderParams, background_image, composite, random_render_params, smoke_alpha
+
+
+MANIFEST = "manifest.jsonl"
+CONFIG_JSON = "config.json"
+SPLITS = ("train", "val", "test")
+
+
+class OutputError(ValueError):
+    """The output directory cannot take this build (unwritable, or built with another config)."""
+
+
+class SceneSetup(NamedTuple):
+    """Everything one seed determines before simulation; the generators are independent streams."""
+
+    params: SimParams
+    render: RenderParams
+    sim_rng: np.random.Generator
+    pair_rng: np.random.Generator
+
+
+@dataclass(frozen=True)
+class BuildResult:
+    """What one `build_dataset` call did."""
+
+    built: int  # scenes simulated and written by this call
+    skipped: int  # scenes of this shard that were already complete
+    complete: int  # complete scenes in the directory afterwards (all shards)
+    total: int  # scenes in the config
+    stage_seconds: dict[str, float] = dataclasses.field(default_factory=dict)  # summed over built scenes (all workers)
+
+
+def scene_seed(root_seed: int, index: int) -> int:
+    """Seed of scene `index`: 63 bits from SeedSequence([root_seed, index]) (independent per scene)."""
+    state = np.random.SeedSequence([root_seed, index]).generate_state(2, np.uint32)
+    return int((int(state[0]) << 31) ^ int(state[1]))
+
+
+def scene_setup(seed: int, height: int, width: int, family: str | None = None, dt: float | None = None) -> SceneSetup:
+    """Scene parameters, render look and random streams of one seed (`smoke-video simulate --seed` uses the same)."""
+    from smoke_video.sim.scene import random_scene_params
+
+    params_ss, render_ss, sim_ss, pair_ss = np.random.SeedSequence(seed).spawn(4)
+    params = random_scene_params(np.random.default_rng(params_ss), height, width, family=family)
+    if dt:
+        params = params.replace(dt=float(dt))
+    render = random_render_params(np.random.default_rng(render_ss))
+    return SceneSetup(params, render, np.random.default_rng(sim_ss), np.random.default_rng(pair_ss))
+
+
+def scene_split(cfg: DatasetConfig, index: int) -> str:
+    """'train' / 'val' / 'test' of scene `index`: a seeded permutation cut by the split fractions."""
+    order = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5911])).permutation(cfg.n_scenes)
+    n_test = int(round(cfg.test_fraction * cfg.n_scenes))
+    n_val = int(round(cfg.val_fraction * cfg.n_scenes))
+    rank = int(np.nonzero(order == index)[0][0])
+    return "test" if rank < n_test else "val" if rank < n_test + n_val else "train"
+
+
+class Stopwatch:
+    """Wall-clock seconds per stage, accumulated by `lap(stage)` (time since the previous lap)."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.seconds[stage] = self.seconds.get(stage, 0.0) + now - self._last
+        self._last = now
+
+
+def _jsonable(obj: Any) -> Any:
+    """Plain Python types for json (numpy scalars, tuples)."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def build_scene(cfg: DatasetConfig, root: Path, index: int) -> tuple[dict[str, Any], dict[str, float]]:
+    """Simulate scene `index`, write its files and (last) its scene.json; returns (metadata, seconds per stage)."""
+    from smoke_video.sim.frame import frame_fields
+    from smoke_video.sim.simulate import simulate
+    from smoke_video.sim.streamlines import streamline_sketch
+
+    watch = Stopwatch()
+    seed = scene_seed(cfg.seed, index)
+    setup = scene_setup(seed, cfg.height, cfg.width, None if cfg.family == "random" else cfg.family, cfg.dt or None)
+    scene_dir = root / "scenes" / sf.scene_name(index)
+    scene_dir.mkdir(parents=True, exist_ok=True)
+    sf.remove_stale_temporaries(scene_dir, sf.SCENE_FILES)
+
+    n, h, w = cfg.clip_length, cfg.height, cfg.width
+    psi = np.empty((n, h, w), dtype=cfg.psi_dtype)  # (F, H, W), psi / scale
+    scales = np.empty(n, dtype=np.float32)  # (F,)
+    rgb_png: list[bytes] = []
+    sketch_png: list[bytes] = []
+    masked_png: list[bytes] = []
+    background = background_image(setup.render, h, w)
+    radius = dilation_radius(h, w, cfg.mask_dilation)
+    step = cfg.sketch_step * min(h, w)
+    drift = DriftMeter()
+    watch.lap("setup")
+    # Frames after the clip are not simulated: nothing of them is stored.
+    states = simulate(setup.params, setup.sim_rng, cfg.clip_end, steps_per_frame=cfg.steps_per_frame)
+    try:
+        for frame, state in enumerate(states):
+            watch.lap("simulate")
+            if frame < cfg.clip_start:
+                continue
+            f = frame - cfg.clip_start
+            fields = frame_fields(state)  # image layout; solves for psi
+            scales[f] = psi_scale(fields.psi)
+            psi[f] = fields.psi / scales[f]
+            drift.add(fields.density, fields.u, fields.v)
+            watch.lap("psi")
+            sketch = streamline_sketch(fields.u, fields.v, out_size=(h, w), k=cfg.sketch_k, step=step)
+            watch.lap("sketch")
+            alpha = smoke_alpha(fields.density, setup.render.gain)  # (H, W) opacity: the render and the mask
+            rgb = composite(alpha, setup.render, background)
+            masked = masked_sketch(sketch, alpha, threshold=cfg.mask_threshold, radius=radius)
+            watch.lap("render+mask")
+            rgb_png.append(sf.encode_png(rgb, cfg.png_level))
+            sketch_png.append(sf.encode_png(sketch, cfg.png_level))
+            masked_png.append(sf.encode_png(masked, cfg.png_level))
+            watch.lap("png")
+    except (FloatingPointError, ArithmeticError, RuntimeError, ValueError) as err:
+        raise RuntimeError(f"scene {index} (seed {seed}): {err}") from err
+    if len(rgb_png) != n:
+        raise RuntimeError(
+            f"scene {index} (seed {seed}): expected {n} stored frames, the simulator gave {len(rgb_png)}"
+        )
+
+    for name, pngs in zip(sf.IMAGE_ARCHIVES, (rgb_png, sketch_png, masked_png)):
+        sf.write_png_zip(scene_dir / name, pngs)
+    sf.write_npy(scene_dir / "psi.npy", psi)
+    sf.write_npy(scene_dir / "psi_scale.npy", scales)
+
+    motion = drift.summary(setup.params.family)
+    pairs = np.sort(setup.pair_rng.choice(n, size=cfg.pairs_per_scene, replace=False))
+    meta = {
+        "format_version": sf.FORMAT_VERSION,
+        "scene": sf.scene_name(index),
+        "index": index,
+        "seed": seed,
+        "split": scene_split(cfg, index),
+        "prompt": make_prompt(setup.render, motion),
+        "height": h,
+        "width": w,
+        "n_frames": n,
+        "first_sim_frame": cfg.clip_start,
+        "video_fps": cfg.video_fps,
+        "pair_frames": pairs.tolist(),
+        "sim_params": setup.params.to_dict(),
+        "render_params": dataclasses.asdict(setup.render),
+        "motion": dataclasses.asdict(motion),
+        "files": {name: sf.file_record(scene_dir / name) for name in (*sf.IMAGE_ARCHIVES, *sf.ARRAY_FILES)},
+    }
+    meta = _jsonable(meta)
+    sf.write_scene_json(scene_dir, meta)
+    watch.lap("write")
+    return meta, watch.seconds
+
+
+def prepare_output(cfg: DatasetConfig, root: Path) -> None:
+    """Create `root` and save config.json; a directory built with another config is refused."""
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        probe = root / ".write-probe"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise OutputError(f"expected a writable directory, got {str(root)!r} ({err.strerror or err})") from None
+    path = root / CONFIG_JSON
+    wanted = sf.dumps(cfg.to_dict())
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError):
+            old = None
+        if old != cfg.to_dict():
+            diff = sorted(k for k in cfg.to_dict() if old is None or old.get(k) != cfg.to_dict()[k])
+            raise OutputError(
+                f"expected a new directory or one built with the same config, got {str(root)!r} whose "
+                f"config.json differs in {diff}"
+            )
+    else:
+        atomic_write_text(path, wanted)
+
+
+def write_manifest(cfg: DatasetConfig, root: Path) -> int:
+    """Rewrite manifest.jsonl from the complete scenes on disk (sorted by index); returns their number."""
+    lines = []
+    for index in range(cfg.n_scenes):
+        scene_dir = root / "scenes" / sf.scene_name(index)
+        meta = sf.read_scene_json(scene_dir)
+        if meta is None:
+            continue
+        keys = ("scene", "index", "split", "seed", "prompt", "n_frames", "height", "width", "pair_frames", "files")
+        entry = {k: meta[k] for k in keys}
+        entry["files"] = {**meta["files"], sf.SCENE_JSON: sf.file_record(scene_dir / sf.SCENE_JSON)}
+        lines.append(json.dumps(entry, sort_keys=True, separators=(",", ":")) + "\n")
+    atomic_write_text(root / MANIFEST, "".join(lines))
+    return len(lines)
+
+
+def _init_worker() -> None:
+    """One OpenCV thread per worker process: the parallelism is across scenes."""
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def build_dataset(
+    cfg: DatasetConfig, root: str | Path, workers: int = 1, shard: tuple[int, int] = (0, 1), progress: bool = True
+) -> BuildResult:
+    """Build (or finish) the scenes of shard `shard` = (i, n) of `cfg` under `root`, then rewrite the manifest."""
+    from tqdm.auto import tqdm
+
+    i, n = shard
+    if not (isinstance(n, int) and n >= 1 and isinstance(i, int) and 0 <= i < n):
+        raise ValueError(f"shard: expected (i, n) with 0 <= i < n, got {shard}")
+    if not (isinstance(workers, int) and workers >= 1):
+        raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
+    root = Path(root)
+    prepare_output(cfg, root)
+    mine = [k for k in range(cfg.n_scenes) if k % n == i]
+    todo = [k for k in mine if sf.read_scene_json(root / "scenes" / sf.scene_name(k)) is None]
+    bar = tqdm(total=len(todo), desc=f"scenes (shard {i}/{n})", unit="scene", disable=not progress)
+    stages: dict[str, float] = {}
+
+    def done(seconds: dict[str, float]) -> None:
+        for stage, t in seconds.items():
+            stages[stage] = stages.get(stage, 0.0) + t
+        bar.update()
+
+    if workers == 1 or len(todo) <= 1:
+        for k in todo:
+            done(build_scene(cfg, root, k)[1])
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with cf.ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx, initializer=_init_worker) as pool:
+            futures = [pool.submit(build_scene, cfg, root, k) for k in todo]
+            try:
+                for fut in cf.as_completed(futures):
+                    done(fut.result()[1])
+            except BaseException:
+                for fut in futures:
+                    fut.cancel()
+                raise
+    bar.close()
+    if n == 1:
+        sf.remove_stale_temporaries(root, (MANIFEST, CONFIG_JSON))
+    complete = write_manifest(cfg, root)
+    return BuildResult(len(todo), len(mine) - len(todo), complete, cfg.n_scenes, stages)

@@ -1,0 +1,111 @@
+"""Density -> RGB smoke frame over a background, with per-scene randomised look (Dissertation Sec. 7.1.1).
+
+The smoke is composited with Beer-Lambert opacity, alpha = 1 - exp(-gain * density): thin
+smoke is translucent, thick smoke saturates to the smoke colour. Colours carry names so that
+the text prompt (`smoke_video.sim.prompt`) can describe exactly what the render shows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+# Smoke colours: name -> RGB in [0, 1]. Names are the words the prompt uses (all in smoke_video.text's vocabulary).
+SMOKE_COLOURS: dict[str, tuple[float, float, float]] = {
+    "white": (0.96, 0.96, 0.96),
+    "grey": (0.60, 0.60, 0.62),
+    "red": (0.90, 0.16, 0.12),
+    "orange": (0.98, 0.55, 0.10),
+    "yellow": (0.97, 0.88, 0.20),
+    "green": (0.22, 0.80, 0.30),
+    "blue": (0.20, 0.45, 0.95),
+    "purple": (0.62, 0.28, 0.86),
+    "pink": (0.98, 0.52, 0.75),
+    "black": (0.05, 0.05, 0.06),
+}
+
+# Backgrounds: name -> (top RGB, bottom RGB); equal colours give a solid background.
+BACKGROUNDS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
+    "black": ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+    "white": ((1.0, 1.0, 1.0), (1.0, 1.0, 1.0)),
+    "dark blue": ((0.03, 0.05, 0.22), (0.03, 0.05, 0.22)),
+    "dark grey": ((0.16, 0.16, 0.17), (0.16, 0.16, 0.17)),
+    "light blue": ((0.62, 0.80, 0.98), (0.62, 0.80, 0.98)),
+    "dark blue to black": ((0.08, 0.12, 0.36), (0.0, 0.0, 0.0)),
+}
+
+# Minimum Euclidean RGB distance between smoke and (either end of) the background, so smoke stays visible.
+MIN_CONTRAST = 0.45
+
+
+@dataclass(frozen=True)
+class RenderParams:
+    """How one scene looks; drawn once per scene by `random_render_params`."""
+
+    smoke_colour: str  # key of SMOKE_COLOURS
+    background: str  # key of BACKGROUNDS
+    gain: float  # opacity gain: alpha = 1 - exp(-gain * density); larger = thicker-looking smoke
+
+    def __post_init__(self) -> None:
+        if self.smoke_colour not in SMOKE_COLOURS:
+            raise ValueError(f"smoke_colour: expected one of {sorted(SMOKE_COLOURS)}, got {self.smoke_colour!r}")
+        if self.background not in BACKGROUNDS:
+            raise ValueError(f"background: expected one of {sorted(BACKGROUNDS)}, got {self.background!r}")
+        if not (np.isfinite(self.gain) and self.gain > 0.0):
+            raise ValueError(f"gain: expected a finite value > 0, got {self.gain}")
+
+
+def contrast(smoke_colour: str, background: str) -> float:
+    """Smallest RGB distance between a smoke colour and the background's two ends."""
+    s = np.asarray(SMOKE_COLOURS[smoke_colour])
+    top, bottom = (np.asarray(c) for c in BACKGROUNDS[background])
+    return float(min(np.linalg.norm(s - top), np.linalg.norm(s - bottom)))
+
+
+def random_render_params(rng: np.random.Generator, gain_range: tuple[float, float] = (1.5, 8.0)) -> RenderParams:
+    """Draw a background, a smoke colour that contrasts with it, and a log-uniform opacity gain."""
+    background = str(rng.choice(sorted(BACKGROUNDS)))
+    colours = [c for c in sorted(SMOKE_COLOURS) if contrast(c, background) >= MIN_CONTRAST]
+    smoke = str(rng.choice(colours))
+    lo, hi = gain_range
+    gain = float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+    return RenderParams(smoke_colour=smoke, background=background, gain=round(gain, 4))
+
+
+def background_image(params: RenderParams, height: int, width: int) -> np.ndarray:
+    """Background as float32 RGB (H, W, 3) in [0, 1]: a vertical gradient from top to bottom colour."""
+    top, bottom = (np.asarray(c, dtype=np.float32) for c in BACKGROUNDS[params.background])
+    t = np.linspace(0.0, 1.0, height, dtype=np.float32)[:, None, None]  # (H, 1, 1), row 0 = top
+    column = (1.0 - t) * top + t * bottom  # (H, 1, 3)
+    return np.broadcast_to(column, (height, width, 3))
+
+
+def smoke_alpha(density: np.ndarray, gain: float) -> np.ndarray:
+    """Beer-Lambert opacity 1 - exp(-gain * density) of an image-layout density (..., H, W), float32 in [0, 1)."""
+    rho = np.maximum(np.asarray(density, dtype=np.float32), 0.0)
+    return -np.expm1(-np.float32(gain) * rho)
+
+
+def composite(alpha: np.ndarray, params: RenderParams, background: np.ndarray) -> np.ndarray:
+    """Blend the smoke colour over a float32 background (H, W, 3) with opacity alpha (H, W): uint8 RGB (H, W, 3)."""
+    if background.shape != (*alpha.shape, 3):
+        raise ValueError(f"composite: expected background of shape {(*alpha.shape, 3)}, got {background.shape}")
+    smoke = np.asarray(SMOKE_COLOURS[params.smoke_colour], dtype=np.float32)
+    rgb = background + alpha[..., None] * (smoke - background)  # (H, W, 3)
+    return (rgb * 255.0 + 0.5).astype(np.uint8)
+
+
+def render_smoke(density: np.ndarray, params: RenderParams, background: np.ndarray | None = None) -> np.ndarray:
+    """Composite the smoke of an image-layout density (H, W) over the background: uint8 RGB (H, W, 3).
+
+    `background` (float32 (H, W, 3), from `background_image`) may be passed to reuse it across frames.
+    """
+    density = np.asarray(density)
+    if density.ndim != 2:
+        raise ValueError(f"render_smoke: expected density of shape (H, W), got {density.shape}")
+    if not np.all(np.isfinite(density)):
+        raise ValueError("render_smoke: expected a finite density, got NaN or Inf values")
+    bg = background_image(params, *density.shape) if background is None else background
+    return composite(smoke_alpha(density, params.gain), params, bg)

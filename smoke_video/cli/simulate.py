@@ -1,0 +1,156 @@
+"""`smoke-video simulate`: one scene -> preview.mp4 (smoke | psi colormap | sketch) and fields.npz."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from smoke_video.cli.errors import CLIError
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "simulate",
+        help="simulate one scene and write a preview video and its fields",
+        description=(
+            "Simulate one scene (the same seed -> scene recipe as build-dataset: `--seed` set to a scene's "
+            "seed from its scene.json, with the same size and family, gives that scene's flow). Writes "
+            "OUT/preview.mp4 (smoke | psi colormap | sketch side by side), OUT/fields.npz and OUT/scene.json."
+        ),
+    )
+    parser.add_argument("--size", type=int, default=64, help="grid size in cells, square (default: 64)")
+    parser.add_argument("--height", type=int, default=None, help="grid height (overrides --size)")
+    parser.add_argument("--width", type=int, default=None, help="grid width (overrides --size)")
+    parser.add_argument("--frames", type=int, default=120, help="output frames (default: 120)")
+    parser.add_argument("--steps-per-frame", type=int, default=1, help="solver steps per frame (default: 1)")
+    parser.add_argument("--dt", type=float, default=None, help="time step (default: the scene generator's)")
+    parser.add_argument("--family", default="random", help="forcing family: random, wind or noise (default: random)")
+    parser.add_argument("--seed", type=int, default=0, help="scene seed (default: 0)")
+    parser.add_argument("--fps", type=int, default=24, help="preview frame rate (default: 24)")
+    parser.add_argument("--sketch-k", type=int, default=200, help="streamline seeds (default: 200)")
+    parser.add_argument("--out", default="outputs/preview", help="output directory (default: outputs/preview)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def _check_args(args: argparse.Namespace) -> tuple[int, int]:
+    from smoke_video.sim.params import FAMILIES
+
+    height = args.height if args.height is not None else args.size
+    width = args.width if args.width is not None else args.size
+    for flag, value in (
+        ("--height" if args.height is not None else "--size", height),
+        ("--width" if args.width is not None else "--size", width),
+    ):
+        if value < 8:
+            raise CLIError(f"{flag}: expected a grid size >= 8, got {value}")
+    for flag, value in (("--frames", args.frames), ("--steps-per-frame", args.steps_per_frame), ("--fps", args.fps)):
+        if value < 1:
+            raise CLIError(f"{flag}: expected an integer >= 1, got {value}")
+    if args.sketch_k < 1:
+        raise CLIError(f"--sketch-k: expected an integer >= 1, got {args.sketch_k}")
+    if args.dt is not None and not args.dt > 0:
+        raise CLIError(f"--dt: expected a time step > 0, got {args.dt}")
+    if args.family != "random" and args.family not in FAMILIES:
+        raise CLIError(f"--family: expected 'random' or one of {FAMILIES}, got {args.family!r}")
+    if args.seed < 0:
+        raise CLIError(f"--seed: expected an integer >= 0, got {args.seed}")
+    return height, width
+
+
+def _prepare_out(path: Path) -> None:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".write-probe"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise CLIError(f"--out: expected a writable directory, got {str(path)!r} ({err.strerror or err})") from None
+
+
+def write_preview(path: Path, rgb, psi_rgb, sketch, fps: int) -> None:
+    """Atomically write the side-by-side preview (F, H, 3W, 3) as H.264 mp4 (sides padded to even for yuv420p)."""
+    import imageio.v2 as imageio
+    import numpy as np
+
+    from smoke_video.atomic import atomic_path
+
+    panel = np.concatenate([rgb, psi_rgb, np.repeat(sketch[..., None], 3, axis=-1)], axis=2)  # (F, H, 3W, 3)
+    f, h, w, _ = panel.shape
+    panel = np.pad(panel, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+    with atomic_path(path) as tmp:
+        writer = imageio.get_writer(
+            tmp, fps=fps, codec="libx264", pixelformat="yuv420p", macro_block_size=1, ffmpeg_log_level="error"
+        )
+        try:
+            for frame in panel:
+                writer.append_data(frame)
+        finally:
+            writer.close()
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    import numpy as np
+    from tqdm.auto import tqdm
+
+    from smoke_video.psi_image import psi_scale, psi_to_rgb
+    from smoke_video.sim import scene_files as sf
+    from smoke_video.sim.dataset_build import scene_setup
+    from smoke_video.sim.dataset_config import DatasetConfig
+    from smoke_video.sim.frame import frame_fields
+    from smoke_video.sim.masked_sketch import dilation_radius, masked_sketch
+    from smoke_video.sim.prompt import DriftMeter, make_prompt
+    from smoke_video.sim.render import background_image, composite, smoke_alpha
+    from smoke_video.sim.simulate import simulate
+    from smoke_video.sim.streamlines import streamline_sketch
+
+    height, width = _check_args(args)
+    out = Path(args.out)
+    _prepare_out(out)
+    setup = scene_setup(args.seed, height, width, None if args.family == "random" else args.family, args.dt)
+    n = args.frames
+    keys = ("density", "u", "v", "psi")
+    fields = {k: np.empty((n, height, width), np.float32) for k in keys}  # (F, H, W) each, image layout
+    rgb = np.empty((n, height, width, 3), np.uint8)
+    sketch = np.empty((n, height, width), np.uint8)
+    masked = np.empty((n, height, width), np.uint8)
+    background = background_image(setup.render, height, width)
+    look = DatasetConfig()  # the dataset's sketch and mask settings, so the preview matches the data
+    radius = dilation_radius(height, width, look.mask_dilation)
+    step = look.sketch_step * min(height, width)
+    states = simulate(setup.params, setup.sim_rng, n, steps_per_frame=args.steps_per_frame)
+    try:
+        for f, state in enumerate(tqdm(states, total=n, desc="frames", unit="frame", disable=args.quiet)):
+            ff = frame_fields(state)
+            for k in keys:
+                fields[k][f] = getattr(ff, k)
+            alpha = smoke_alpha(ff.density, setup.render.gain)
+            rgb[f] = composite(alpha, setup.render, background)
+            sketch[f] = streamline_sketch(ff.u, ff.v, out_size=(height, width), k=args.sketch_k, step=step)
+            masked[f] = masked_sketch(sketch[f], alpha, threshold=look.mask_threshold, radius=radius)
+    except (RuntimeError, ArithmeticError, ValueError) as err:
+        raise CLIError(f"simulation failed (seed {args.seed}): {err}") from None
+
+    drift = DriftMeter()
+    drift.add(fields["density"], fields["u"], fields["v"])
+    motion = drift.summary(setup.params.family)
+    vmax = psi_scale(fields["psi"])  # one scale for the clip: a colour means one value in every frame
+    write_preview(out / "preview.mp4", rgb, psi_to_rgb(fields["psi"], vmax=vmax), sketch, args.fps)
+    sf.write_npz(out / "fields.npz", {**fields, "rgb": rgb, "sketch": sketch, "masked_sketch": masked})
+    meta = {
+        "seed": args.seed,
+        "prompt": make_prompt(setup.render, motion),
+        "sim_params": setup.params.to_dict(),
+        "render_params": dataclasses.asdict(setup.render),
+        "frames": n,
+        "steps_per_frame": args.steps_per_frame,
+        "psi_vmax": vmax,
+    }
+    from smoke_video.atomic import atomic_write_text
+
+    atomic_write_text(out / "scene.json", sf.dumps(meta))
+    print(f"{out / 'preview.mp4'}, {out / 'fields.npz'}: {n} frames at {height}x{width}; prompt: {meta['prompt']}")
+    return 0
