@@ -1,0 +1,223 @@
+"""`smoke-video eval`: FVD, LPIPS, PSNR, SSIM (Tables 7.1/7.2) and physics metrics of generated videos vs references."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from smoke_video.cli.errors import CLIError
+
+
+EPILOG = """\
+Videos are mp4, gif, .npz/.npy arrays (F, H, W[, 3], uint8 or float in [0, 1]) or folders of
+frames, matched by file stem. Missing weights are an error that names the files looked for;
+--allow-random-backbones substitutes random-init networks whose outputs are labelled, e.g.
+FVD[random-I3D], for testing only. Environment: SMOKE_VIDEO_I3D_WEIGHTS,
+SMOKE_VIDEO_LPIPS_WEIGHTS, SMOKE_VIDEO_ALEXNET_WEIGHTS, TORCH_HOME (hub cache).
+"""
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "eval",
+        help="evaluate generated videos against references (FVD, LPIPS, PSNR, SSIM, physics)",
+        description=__doc__,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--pred", action="append", required=True, metavar="NAME=DIR", help="a method's videos (repeatable)"
+    )
+    parser.add_argument("--ref", required=True, metavar="DIR", help="reference (ground-truth) videos")
+    parser.add_argument(
+        "--psi", metavar="DIR", help="stream functions (F, H, W) .npy/.npz by name, for motion adherence"
+    )
+    parser.add_argument(
+        "--out", required=True, metavar="DIR", help="output folder: per_video.csv, summary.json, tables.md"
+    )
+    parser.add_argument(
+        "--metrics",
+        default="fvd,lpips,psnr,ssim,physics",
+        help="comma-separated subset of fvd,lpips,psnr,ssim,physics",
+    )
+    parser.add_argument(
+        "--i3d-weights",
+        metavar="PATH",
+        help="Kinetics-400 I3D: pytorch-i3d state dict (.pt/.pth/.safetensors) or TorchScript",
+    )
+    parser.add_argument(
+        "--lpips-weights", metavar="PATH", help="LPIPS v0.1 linear layers (lpips' weights/v0.1/alex.pth)"
+    )
+    parser.add_argument(
+        "--alexnet-weights", metavar="PATH", help="torchvision ImageNet AlexNet (alexnet-owt-7be5be79.pth)"
+    )
+    parser.add_argument(
+        "--allow-random-backbones",
+        action="store_true",
+        help="use labelled random-init networks where weights are missing (testing only)",
+    )
+    parser.add_argument(
+        "--resize",
+        choices=("none", "ref"),
+        default="none",
+        help="'ref': resize predictions to the reference size (default: sizes must match)",
+    )
+    parser.add_argument(
+        "--frames",
+        choices=("strict", "truncate"),
+        default="strict",
+        help="'truncate': cut both to the shorter length (default: lengths must match)",
+    )
+    parser.add_argument(
+        "--fvd-bootstrap",
+        type=int,
+        default=100,
+        metavar="N",
+        help="bootstrap resamples for the FVD 95%% interval (0 = none)",
+    )
+    parser.add_argument(
+        "--fvd-features",
+        choices=("logits", "pool"),
+        default="logits",
+        help="I3D features: 400 logits (FVD standard) or 1024 pool",
+    )
+    parser.add_argument(
+        "--fvd-resolution",
+        type=int,
+        default=224,
+        metavar="PX",
+        help="I3D input size (224 = standard; anything else is labelled)",
+    )
+    parser.add_argument(
+        "--flow", choices=("dis", "farneback"), default="dis", help="optical flow for the physics metrics"
+    )
+    parser.add_argument(
+        "--mask-threshold", type=float, default=0.1, help="smoke = |luminance - background| above this"
+    )
+    parser.add_argument("--cache-dir", metavar="DIR", help="feature cache (default: OUT/feature_cache)")
+    parser.add_argument("--no-cache", action="store_true", help="do not read or write the feature cache")
+    parser.add_argument("--device", default="cpu", help="torch device for I3D (default cpu)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap and of random-init backbones")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def parse_preds(values: list[str]) -> dict[str, Path]:
+    preds: dict[str, Path] = {}
+    for value in values:
+        name, sep, directory = value.partition("=")
+        if not sep or not name or not directory:
+            raise CLIError(f"--pred: expected NAME=DIR, got {value!r}")
+        if name in preds:
+            raise CLIError(f"--pred: expected distinct method names, got {name!r} twice")
+        if name == "reference":
+            raise CLIError("--pred: 'reference' is reserved for the reference set's own physics row")
+        if not Path(directory).is_dir():
+            raise CLIError(f"--pred {name}: expected a directory, got {directory} (not a directory)")
+        preds[name] = Path(directory)
+    return preds
+
+
+def load_backbones(args, metrics: tuple[str, ...]):
+    """Resolve and load I3D / LPIPS once; one CLIError naming every missing file unless random backbones are allowed."""
+    import torch
+
+    from smoke_video.eval.evaluate import Backbones
+    from smoke_video.eval.i3d import I3DFeatureExtractor
+    from smoke_video.eval.lpips import LPIPSAlex
+    from smoke_video.eval.weights import (
+        CheckpointKeyError,
+        MissingWeightsError,
+        WeightsSource,
+        resolve_alexnet_weights,
+        resolve_i3d_weights,
+        resolve_lpips_weights,
+    )
+
+    missing: list[str] = []
+
+    def resolve(fn, explicit, backbone):
+        try:
+            return fn(explicit)
+        except MissingWeightsError as err:
+            missing.append(str(err))
+            return WeightsSource(backbone, None, "random-init")
+
+    i3d_src = resolve(resolve_i3d_weights, args.i3d_weights, "I3D (Kinetics-400)") if "fvd" in metrics else None
+    if "lpips" in metrics:
+        alex_src = resolve(resolve_alexnet_weights, args.alexnet_weights, "AlexNet (ImageNet)")
+        lin_src = resolve(resolve_lpips_weights, args.lpips_weights, "LPIPS v0.1 linear layers (alex)")
+    if missing and not args.allow_random_backbones:
+        raise CLIError(
+            "missing backbone weights: "
+            + " | ".join(missing)
+            + " | (or leave those metrics out with --metrics, or pass --allow-random-backbones for labelled test-only numbers)"
+        )
+    backbones = Backbones()
+    kwargs = {"feature": args.fvd_features, "resolution": args.fvd_resolution, "device": args.device}
+    try:
+        if i3d_src is not None:
+            backbones.i3d = (
+                I3DFeatureExtractor.random(seed=args.seed, **kwargs)
+                if i3d_src.is_random
+                else I3DFeatureExtractor.load(i3d_src, **kwargs)
+            )
+        if "lpips" in metrics:
+            lpips = LPIPSAlex.random(torch.Generator().manual_seed(args.seed))
+            if not alex_src.is_random:
+                lpips.load_alexnet(alex_src.path)
+            if not lin_src.is_random:
+                lpips.load_lin(lin_src.path)
+            lpips.sources = (alex_src, lin_src)
+            backbones.lpips = lpips
+    except (CheckpointKeyError, ValueError) as err:
+        raise CLIError(str(err)) from err
+    return backbones
+
+
+def run(args: argparse.Namespace) -> int:
+    from smoke_video.eval.evaluate import ALL_METRICS, EvalConfig, MatchError, evaluate
+    from smoke_video.eval.feature_cache import FeatureCache
+    from smoke_video.eval.physics import PhysicsConfig
+    from smoke_video.eval.report import write_reports
+
+    metrics = tuple(m.strip() for m in args.metrics.split(",") if m.strip())
+    bad = [m for m in metrics if m not in ALL_METRICS]
+    if bad or not metrics:
+        raise CLIError(
+            f"--metrics: expected a comma-separated subset of {','.join(ALL_METRICS)}, got {args.metrics!r}"
+        )
+    preds = parse_preds(args.pred)
+    if not Path(args.ref).is_dir():
+        raise CLIError(f"--ref: expected a directory, got {args.ref} (not a directory)")
+    if args.psi is not None and not Path(args.psi).is_dir():
+        raise CLIError(f"--psi: expected a directory, got {args.psi} (not a directory)")
+    if args.fvd_bootstrap < 0:
+        raise CLIError(f"--fvd-bootstrap: expected N >= 0, got {args.fvd_bootstrap}")
+    if args.fvd_resolution < 32:
+        raise CLIError(f"--fvd-resolution: expected >= 32 px, got {args.fvd_resolution}")
+    if not 0.0 <= args.mask_threshold < 1.0:
+        raise CLIError(f"--mask-threshold: expected a value in [0, 1), got {args.mask_threshold}")
+    backbones = load_backbones(args, metrics)
+    config = EvalConfig(
+        metrics=metrics,
+        resize=args.resize,
+        frames=args.frames,
+        fvd_bootstrap=args.fvd_bootstrap,
+        seed=args.seed,
+        physics=PhysicsConfig(flow_method=args.flow, mask_threshold=args.mask_threshold),
+    )
+    cache = FeatureCache(None if args.no_cache else Path(args.cache_dir or Path(args.out) / "feature_cache"))
+    try:
+        result = evaluate(args.ref, preds, args.psi, config, backbones, cache, progress=not args.no_progress)
+    except (MatchError, FileNotFoundError) as err:
+        raise CLIError(str(err)) from err
+    except ValueError as err:  # a file that is not a readable video / psi
+        raise CLIError(f"bad input: {err}") from err
+    paths = write_reports(args.out, result.rows, result.summary)
+    for metric, sources in result.summary["weights"].items():
+        print(f"{metric}: {'; '.join(sources)}", file=sys.stderr)
+    print(f"wrote {paths['csv']}, {paths['json']}, {paths['markdown']}")
+    return 0
