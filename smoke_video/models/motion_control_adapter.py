@@ -21,6 +21,7 @@ Canonical configs for the presets live here (`tiny_config()`, `sd15_config()`) s
 from __future__ import annotations
 
 import torch
+from diffusers import ModelMixin  # noqa: F401 (diffusers' pipeline loader looks ModelMixin up in this module)
 from diffusers.configuration_utils import register_to_config
 from diffusers.models.adapter import T2IAdapter
 

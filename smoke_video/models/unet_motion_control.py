@@ -21,6 +21,7 @@ from __future__ import annotations
 import functools
 
 import torch
+from diffusers import ModelMixin  # noqa: F401 (diffusers' pipeline loader looks ModelMixin up in this module)
 from diffusers.configuration_utils import register_to_config
 from diffusers.models import MotionAdapter, UNet2DConditionModel
 from diffusers.models.unets.unet_motion_model import UNetMotionModel, UNetMotionOutput

@@ -1,0 +1,427 @@
+"""Prompt + first frame + ψ colour maps -> smoke video: AnimateDiff with MotionCtrl's OMCM (dissertation §7.1.3).
+
+Modelled on diffusers' `AnimateDiffPipeline`. `SmokeVideoPipeline` composes this pipeline; its public names
+(`MotionControlVideoPipeline`, `__call__` arguments, `from_sd15`) are stable.
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+from collections.abc import Callable
+from typing import Any
+
+import torch
+from diffusers import AutoencoderKL, DiffusionPipeline, MotionAdapter, UNet2DConditionModel
+from diffusers.pipelines.animatediff.pipeline_output import AnimateDiffPipelineOutput
+from diffusers.schedulers import DDIMScheduler, KarrasDiffusionSchedulers
+from diffusers.utils.torch_utils import randn_tensor
+from diffusers.video_processor import VideoProcessor
+from transformers import CLIPTextModel, CLIPTokenizer
+
+from smoke_video.models.motion_control_adapter import MotionControlAdapter
+from smoke_video.models.unet_motion_control import UNetMotionControlModel
+from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
+from smoke_video.pipelines.video_input import resize_images, rgb_to_tensor
+
+
+class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
+    r"""Text + first frame + ψ image(s) -> video, with `UNetMotionControlModel` and the OMCM `MotionControlAdapter`.
+
+    Components: `vae` (`AutoencoderKL`, smoke frames), `text_encoder` (`CLIPTextModel`), `tokenizer`
+    (`CLIPTokenizer`), `unet` (`UNetMotionControlModel`), `motion_control_adapter` (`MotionControlAdapter`; its
+    `downscale_factor` must equal the VAE's scale factor), `scheduler` (any diffusers scheduler; DDIM by default
+    in `from_sd15`). Returns `AnimateDiffPipelineOutput(frames=...)`: "np" `(B, F, H, W, 3)`, "pt"
+    `(B, F, 3, H, W)` in [0, 1], "pil" lists of frames, "latent" `(B, C, F, h, w)`.
+    """
+
+    model_cpu_offload_seq = "text_encoder->motion_control_adapter->unet->vae"
+    _callback_tensor_inputs = ["latents", "prompt_embeds"]
+
+    def __init__(
+        self,
+        vae: AutoencoderKL,
+        text_encoder: CLIPTextModel,
+        tokenizer: CLIPTokenizer,
+        unet: UNetMotionControlModel,
+        motion_control_adapter: MotionControlAdapter,
+        scheduler: KarrasDiffusionSchedulers,
+    ):
+        super().__init__()
+        self.register_modules(
+            vae=vae,
+            text_encoder=text_encoder,
+            tokenizer=tokenizer,
+            unet=unet,
+            motion_control_adapter=motion_control_adapter,
+            scheduler=scheduler,
+        )
+        self.vae_scale_factor = 2 ** (len(self.vae.config.block_out_channels) - 1) if self.vae is not None else 8
+        self.video_processor = VideoProcessor(do_resize=False, vae_scale_factor=self.vae_scale_factor)
+
+    @classmethod
+    def from_sd15(
+        cls,
+        sd_path: str | os.PathLike,
+        motion_adapter_path: str | os.PathLike,
+        motion_control_adapter_path: str | os.PathLike | None = None,
+        omcm_config: dict | None = None,
+        first_frame_conditioning: bool = True,
+        motion_control_timestep_threshold: int = 700,
+        torch_dtype: torch.dtype | None = None,
+    ) -> "MotionControlVideoPipeline":
+        """Build on a local SD1.5-layout folder (unet/vae/text_encoder/tokenizer/scheduler) + AnimateDiff adapter folder.
+
+        The OMCM loads from `motion_control_adapter_path` when given, else is built (random weights) with the
+        U-Net's channels, the VAE's scale factor and `omcm_config` overrides (e.g. `{"num_res_blocks": 1}`).
+        """
+        unet2d = UNet2DConditionModel.from_pretrained(sd_path, subfolder="unet", torch_dtype=torch_dtype)
+        motion_adapter = MotionAdapter.from_pretrained(motion_adapter_path, torch_dtype=torch_dtype)
+        unet = UNetMotionControlModel.from_unet2d(
+            unet2d,
+            motion_adapter,
+            first_frame_conditioning=first_frame_conditioning,
+            motion_control_timestep_threshold=motion_control_timestep_threshold,
+        )
+        del unet2d, motion_adapter
+        vae = AutoencoderKL.from_pretrained(sd_path, subfolder="vae", torch_dtype=torch_dtype)
+        text_encoder = CLIPTextModel.from_pretrained(sd_path, subfolder="text_encoder", torch_dtype=torch_dtype)
+        tokenizer = CLIPTokenizer.from_pretrained(sd_path, subfolder="tokenizer")
+        # AnimateDiff's recommended sampler settings on SD1.5's training schedule.
+        scheduler = DDIMScheduler.from_pretrained(
+            sd_path,
+            subfolder="scheduler",
+            beta_schedule="linear",
+            clip_sample=False,
+            timestep_spacing="linspace",
+            steps_offset=1,
+        )
+        if motion_control_adapter_path is not None:
+            adapter = MotionControlAdapter.from_pretrained(motion_control_adapter_path, torch_dtype=torch_dtype)
+        else:
+            config = {
+                "channels": list(unet.config.block_out_channels),
+                "downscale_factor": 2 ** (len(vae.config.block_out_channels) - 1),
+                **(omcm_config or {}),
+            }
+            adapter = MotionControlAdapter(**config)
+            if torch_dtype is not None:
+                adapter = adapter.to(torch_dtype)
+        return cls(vae, text_encoder, tokenizer, unet, adapter, scheduler)
+
+    @property
+    def guidance_scale(self) -> float:
+        return self._guidance_scale
+
+    @property
+    def do_classifier_free_guidance(self) -> bool:
+        return self._guidance_scale > 1.0
+
+    @property
+    def num_timesteps(self) -> int:
+        return self._num_timesteps
+
+    def check_inputs(
+        self,
+        prompt: str | list[str],
+        negative_prompt: str | list[str] | None,
+        num_frames: int,
+        height: int,
+        width: int,
+        num_inference_steps: int,
+        output_type: str,
+        latents: torch.Tensor | None,
+        callback_on_step_end_tensor_inputs: list[str],
+    ) -> int:
+        """Validate the call's arguments at the boundary; return the batch size."""
+        if isinstance(prompt, str):
+            batch_size = 1
+        elif isinstance(prompt, (list, tuple)) and prompt and all(isinstance(p, str) for p in prompt):
+            batch_size = len(prompt)
+        else:
+            raise ValueError(f"prompt: expected a string or a non-empty list of strings, got {prompt!r}")
+        if negative_prompt is not None and not isinstance(negative_prompt, str):
+            if not isinstance(negative_prompt, (list, tuple)) or len(negative_prompt) != batch_size:
+                raise ValueError(
+                    f"negative_prompt: expected a string or a list of {batch_size} strings (one per prompt), "
+                    f"got {negative_prompt!r}"
+                )
+        max_frames = self.unet.config.motion_max_seq_length
+        if not isinstance(num_frames, int) or not 1 <= num_frames <= max_frames:
+            raise ValueError(f"num_frames: expected an integer in [1, {max_frames}], got {num_frames!r}")
+        if not isinstance(num_inference_steps, int) or num_inference_steps < 1:
+            raise ValueError(f"num_inference_steps: expected an integer >= 1, got {num_inference_steps!r}")
+        s = self.vae_scale_factor
+        if height < s or width < s or height % s or width % s:
+            raise ValueError(
+                f"height/width: expected positive multiples of {s} (the VAE's scale), got {height}x{width}"
+            )
+        if output_type not in ("pil", "np", "pt", "latent"):
+            raise ValueError(f"output_type: expected 'pil', 'np', 'pt' or 'latent', got {output_type!r}")
+        if self.motion_control_adapter.config.downscale_factor != s:
+            raise ValueError(
+                f"motion_control_adapter: expected downscale_factor {s} (the VAE's scale), "
+                f"got {self.motion_control_adapter.config.downscale_factor}"
+            )
+        if latents is not None:
+            expected = (batch_size, self.unet.config.out_channels, num_frames, height // s, width // s)
+            if tuple(latents.shape) != expected:
+                raise ValueError(f"latents: expected shape {expected}, got {tuple(latents.shape)}")
+            if not bool(torch.isfinite(latents).all()):
+                raise ValueError("latents: expected finite values, got NaN or inf")
+        unknown = [k for k in callback_on_step_end_tensor_inputs if k not in self._callback_tensor_inputs]
+        if unknown:
+            raise ValueError(
+                f"callback_on_step_end_tensor_inputs: expected a subset of {self._callback_tensor_inputs}, got {unknown}"
+            )
+        return batch_size
+
+    # Adapted from diffusers.pipelines.stable_diffusion.StableDiffusionPipeline.encode_prompt (no LoRA/TI/clip_skip).
+    def encode_prompt(
+        self,
+        prompt: str | list[str],
+        device: torch.device,
+        do_classifier_free_guidance: bool,
+        negative_prompt: str | list[str] | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """CLIP text embeddings `(B, L, D)` of the prompts and, for guidance, of the negative prompts ("" if none)."""
+        prompts = [prompt] if isinstance(prompt, str) else list(prompt)
+
+        def embed(texts: list[str]) -> torch.Tensor:
+            tokens = self.tokenizer(
+                texts,
+                padding="max_length",
+                max_length=self.tokenizer.model_max_length,
+                truncation=True,
+                return_tensors="pt",
+            )
+            use_mask = getattr(self.text_encoder.config, "use_attention_mask", False)
+            mask = tokens.attention_mask.to(device) if use_mask else None
+            hidden = self.text_encoder(tokens.input_ids.to(device), attention_mask=mask)[0]
+            return hidden.to(dtype=self.text_encoder.dtype, device=device)
+
+        prompt_embeds = embed(prompts)
+        negative_embeds = None
+        if do_classifier_free_guidance:
+            if negative_prompt is None:
+                negatives = [""] * len(prompts)
+            elif isinstance(negative_prompt, str):
+                negatives = [negative_prompt] * len(prompts)
+            else:
+                negatives = list(negative_prompt)
+            negative_embeds = embed(negatives)
+        return prompt_embeds, negative_embeds
+
+    def encode_first_frame(
+        self, first_frame: Any, batch_size: int, height: int, width: int, device: torch.device, dtype: torch.dtype
+    ) -> torch.Tensor:
+        """First frame (PIL / array / tensor, see `video_input`) -> scaled VAE latent mean `(B, C, h, w)`."""
+        image = rgb_to_tensor(first_frame, "first_frame", sequence_axis="batch")
+        image = image.unsqueeze(0) if image.ndim == 3 else image  # (N, 3, H, W)
+        if image.ndim != 4 or image.shape[0] not in (1, batch_size):
+            raise ValueError(
+                f"first_frame: expected one image or {batch_size} (one per prompt), got shape {tuple(image.shape)}"
+            )
+        image = resize_images(image, height, width).expand(batch_size, -1, -1, -1)  # (B, 3, H, W)
+        image = (2.0 * image - 1.0).to(device=device, dtype=self.vae.dtype)
+        latents = self.vae.encode(image).latent_dist.mode()  # the mean: a deterministic condition
+        shift = getattr(self.vae.config, "shift_factor", None) or 0.0
+        return ((latents - shift) * self.vae.config.scaling_factor).to(dtype)
+
+    def prepare_psi_images(
+        self, psi_images: Any, batch_size: int, num_frames: int, height: int, width: int, device: torch.device
+    ) -> torch.Tensor:
+        """ψ colour map(s) -> `(B, 3, F, H, W)` in [0, 1]: one per frame, or one image broadcast over all frames."""
+        images = rgb_to_tensor(psi_images, "psi_images", sequence_axis="frames")
+        if images.ndim == 3:  # (3, H, W): one image for every frame
+            images = images[None, :, None]
+        elif images.ndim == 4 and isinstance(psi_images, torch.Tensor):  # (B, 3, H, W)
+            images = images[:, :, None]
+        elif images.ndim == 4:  # (3, F, H, W) from an array or a list of PIL frames
+            images = images[None]
+        batch, _, frames = images.shape[:3]  # (B, 3, F, H, W)
+        if frames not in (1, num_frames) or batch not in (1, batch_size):
+            raise ValueError(
+                f"psi_images: expected (B, 3, F, H, W) with B in {{1, {batch_size}}} and F in {{1, {num_frames}}}, "
+                f"got {tuple(images.shape)}"
+            )
+        images = resize_images(images, height, width)
+        return images.expand(batch_size, -1, num_frames, -1, -1).to(
+            device=device, dtype=self.motion_control_adapter.dtype
+        )
+
+    def prepare_latents(
+        self,
+        batch_size: int,
+        num_frames: int,
+        height: int,
+        width: int,
+        dtype: torch.dtype,
+        device: torch.device,
+        generator: torch.Generator | list[torch.Generator] | None,
+        latents: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Initial noise `(B, C, F, h, w)` from `generator`, scaled by the scheduler's `init_noise_sigma`."""
+        if isinstance(generator, list) and len(generator) != batch_size:
+            raise ValueError(f"generator: expected {batch_size} generators (one per prompt), got {len(generator)}")
+        s = self.vae_scale_factor
+        shape = (batch_size, self.unet.config.out_channels, num_frames, height // s, width // s)
+        if latents is None:
+            latents = randn_tensor(shape, generator=generator, device=device, dtype=dtype)
+        else:
+            latents = latents.to(device=device, dtype=dtype)
+        return latents * self.scheduler.init_noise_sigma
+
+    # Copied from diffusers.pipelines.stable_diffusion.StableDiffusionPipeline.prepare_extra_step_kwargs
+    def prepare_extra_step_kwargs(self, generator, eta):
+        extra_step_kwargs = {}
+        if "eta" in set(inspect.signature(self.scheduler.step).parameters.keys()):
+            extra_step_kwargs["eta"] = eta
+        if "generator" in set(inspect.signature(self.scheduler.step).parameters.keys()):
+            extra_step_kwargs["generator"] = generator
+        return extra_step_kwargs
+
+    # Adapted from diffusers.pipelines.animatediff.AnimateDiffPipeline.decode_latents
+    def decode_latents(self, latents: torch.Tensor, decode_chunk_size: int = 16) -> torch.Tensor:
+        """Latents `(B, C, F, h, w)` -> video `(B, 3, F, H, W)` in [-1, 1], decoded `decode_chunk_size` frames at once."""
+        shift = getattr(self.vae.config, "shift_factor", None) or 0.0
+        latents = latents / self.vae.config.scaling_factor + shift
+        batch, channels, frames, height, width = latents.shape
+        latents = latents.permute(0, 2, 1, 3, 4).reshape(batch * frames, channels, height, width)  # (B * F, C, h, w)
+        chunks = [
+            self.vae.decode(latents[i : i + decode_chunk_size].to(self.vae.dtype)).sample
+            for i in range(0, latents.shape[0], decode_chunk_size)
+        ]
+        video = torch.cat(chunks)  # (B * F, 3, H, W)
+        return video.reshape(batch, frames, *video.shape[1:]).permute(0, 2, 1, 3, 4).float()  # (B, 3, F, H, W)
+
+    @torch.no_grad()
+    def __call__(
+        self,
+        prompt: str | list[str],
+        first_frame: Any,
+        psi_images: Any,
+        num_frames: int = 16,
+        height: int | None = None,
+        width: int | None = None,
+        num_inference_steps: int = 25,
+        guidance_scale: float = 7.5,
+        negative_prompt: str | list[str] | None = None,
+        motion_scale: float = 1.0,
+        motion_control_timestep_threshold: int | None = None,
+        eta: float = 0.0,
+        generator: torch.Generator | list[torch.Generator] | None = None,
+        latents: torch.Tensor | None = None,
+        output_type: str = "pil",
+        return_dict: bool = True,
+        decode_chunk_size: int = 16,
+        callback_on_step_end: Callable[[DiffusionPipeline, int, int, dict], dict] | None = None,
+        callback_on_step_end_tensor_inputs: list[str] = ["latents"],
+    ) -> AnimateDiffPipelineOutput | tuple:
+        r"""Generate `num_frames` frames that start from `first_frame` and move as the ψ colour maps say.
+
+        Args:
+            prompt: one prompt or a list (the batch size).
+            first_frame: PIL image, `(H, W, 3)` / `(B, H, W, 3)` array or `(3, H, W)` / `(B, 3, H, W)` tensor.
+            psi_images: ψ colour maps (`psi_to_rgb` output): `(B, 3, F, H, W)` / `(B, 3, H, W)` tensors,
+                `(H, W, 3)` / `(F, H, W, 3)` / `(B, F, H, W, 3)` arrays, a PIL image or a list of PIL frames;
+                F = 1 is broadcast over all frames. Resized to (height, width).
+            height, width: output size; default the first frame's size. Multiples of the VAE's scale factor.
+            motion_scale: OMCM feature multiplier (0 disables motion control).
+            motion_control_timestep_threshold: features apply for t >= this (default: the U-Net's config, 700).
+            The other arguments follow `AnimateDiffPipeline`.
+        """
+        # 0. Default size: the first frame's.
+        if height is None or width is None:
+            frame = rgb_to_tensor(first_frame, "first_frame", sequence_axis="batch")
+            height = frame.shape[-2] if height is None else height
+            width = frame.shape[-1] if width is None else width
+
+        # 1. Check inputs.
+        batch_size = self.check_inputs(
+            prompt,
+            negative_prompt,
+            num_frames,
+            height,
+            width,
+            num_inference_steps,
+            output_type,
+            latents,
+            callback_on_step_end_tensor_inputs,
+        )
+        self._guidance_scale = guidance_scale
+        device = self._execution_device
+        copies = 2 if self.do_classifier_free_guidance else 1
+
+        # 2. Encode the prompt (negative first, as in diffusers), one copy per frame.
+        prompt_embeds, negative_prompt_embeds = self.encode_prompt(
+            prompt, device, self.do_classifier_free_guidance, negative_prompt
+        )
+        if self.do_classifier_free_guidance:
+            prompt_embeds = torch.cat([negative_prompt_embeds, prompt_embeds])  # (2B, L, D)
+        prompt_embeds = prompt_embeds.repeat_interleave(num_frames, dim=0)  # (copies * B * F, L, D)
+
+        # 3. Encode the first frame (the same condition in both guidance branches, as in PIA).
+        first_frame_latents = self.encode_first_frame(
+            first_frame, batch_size, height, width, device, prompt_embeds.dtype
+        )  # (B, C, h, w)
+        first_frame_latents = torch.cat([first_frame_latents] * copies)
+
+        # 4. ψ colour maps -> OMCM features, once per video (they do not depend on t).
+        psi = self.prepare_psi_images(psi_images, batch_size, num_frames, height, width, device)
+        features = self.motion_control_adapter(psi)  # each (B * F, C_i, h_i, w_i)
+        features = [torch.cat([f] * copies).to(prompt_embeds.dtype) for f in features]
+
+        # 5. Timesteps.
+        self.scheduler.set_timesteps(num_inference_steps, device=device)
+        timesteps = self.scheduler.timesteps
+        self._num_timesteps = len(timesteps)
+
+        # 6. Initial noise.
+        latents = self.prepare_latents(
+            batch_size, num_frames, height, width, prompt_embeds.dtype, device, generator, latents
+        )
+        extra_step_kwargs = self.prepare_extra_step_kwargs(generator, eta)
+
+        # 7. Denoising loop.
+        num_warmup_steps = len(timesteps) - num_inference_steps * self.scheduler.order
+        with self.progress_bar(total=num_inference_steps) as progress_bar:
+            for i, t in enumerate(timesteps):
+                latent_model_input = torch.cat([latents] * copies)
+                latent_model_input = self.scheduler.scale_model_input(latent_model_input, t)
+                noise_pred = self.unet(
+                    latent_model_input,
+                    t,
+                    encoder_hidden_states=prompt_embeds,
+                    first_frame_latents=first_frame_latents,
+                    motion_control_features=features,
+                    motion_scale=motion_scale,
+                    motion_control_timestep_threshold=motion_control_timestep_threshold,
+                ).sample
+                if self.do_classifier_free_guidance:
+                    noise_uncond, noise_text = noise_pred.chunk(2)
+                    noise_pred = noise_uncond + guidance_scale * (noise_text - noise_uncond)
+                latents = self.scheduler.step(noise_pred, t, latents, **extra_step_kwargs).prev_sample
+
+                if callback_on_step_end is not None:
+                    callback_kwargs = {k: locals()[k] for k in callback_on_step_end_tensor_inputs}
+                    callback_outputs = callback_on_step_end(self, i, t, callback_kwargs)
+                    latents = callback_outputs.pop("latents", latents)
+                    prompt_embeds = callback_outputs.pop("prompt_embeds", prompt_embeds)
+
+                if i == len(timesteps) - 1 or ((i + 1) > num_warmup_steps and (i + 1) % self.scheduler.order == 0):
+                    progress_bar.update()
+
+        # 8. Decode.
+        if output_type == "latent":
+            video = latents
+        else:
+            video = self.video_processor.postprocess_video(
+                self.decode_latents(latents, decode_chunk_size), output_type
+            )
+
+        # 9. Offload all models.
+        self.maybe_free_model_hooks()
+        if not return_dict:
+            return (video,)
+        return AnimateDiffPipelineOutput(frames=video)
