@@ -1,0 +1,96 @@
+"""The optional style step: restyle the first frame with a style LoRA on an image-to-image pipeline.
+
+Dissertation Sec. 6.2 (Fig. 6.5-6.7) and Fig. 7.1 (the optional "style transferred block"): a LoRA (Hu et al.
+2022) trained on a few stylised smoke images steers an image-to-image diffusion model (SDEdit, Meng et al. 2022)
+that keeps the smoke's shape; its prompt starts with the LoRA's trigger token. Here the LoRA loads with diffusers'
+`load_lora_weights` (peft) from a local folder or file into any pipeline that has it and takes
+`image=` + `strength=` - `StableDiffusionImg2ImgPipeline`, or `StableDiffusionXLImg2ImgPipeline` where a user
+has SDXL. Two knobs: `strength` (how much of the frame is re-noised, 0..1) and `lora_scale` (the LoRA's weight).
+"""
+
+from __future__ import annotations
+
+import os
+
+import torch
+from diffusers import DiffusionPipeline
+
+
+class LoRAStyleStep:
+    """Img2img (SDEdit, Meng et al. 2022) with a style LoRA (Hu et al. 2022) applied to first frames in [0, 1]."""
+
+    def __init__(
+        self,
+        pipeline: DiffusionPipeline,
+        prompt: str | None = None,
+        strength: float = 0.5,
+        lora_scale: float = 1.0,
+        adapter_name: str | None = None,
+        num_inference_steps: int = 20,
+        guidance_scale: float = 7.5,
+        negative_prompt: str | None = None,
+    ):
+        for attr in ("load_lora_weights", "set_adapters"):
+            if not hasattr(pipeline, attr):
+                raise ValueError(
+                    f"LoRAStyleStep: expected an image-to-image pipeline with LoRA support (e.g. "
+                    f"StableDiffusionImg2ImgPipeline), got {type(pipeline).__name__} without `{attr}`"
+                )
+        if not 0.0 < strength <= 1.0:
+            raise ValueError(f"LoRAStyleStep: expected 0 < strength <= 1, got {strength}")
+        if not isinstance(num_inference_steps, int) or num_inference_steps < 1:
+            raise ValueError(f"LoRAStyleStep: expected num_inference_steps >= 1, got {num_inference_steps!r}")
+        self.pipeline = pipeline
+        self.prompt = prompt  # None: use the video prompt; a LoRA's trigger token belongs at its start
+        self.strength = strength
+        self.lora_scale = lora_scale
+        self.adapter_name = adapter_name  # None: run the pipeline as is (no LoRA loaded)
+        self.num_inference_steps = num_inference_steps
+        self.guidance_scale = guidance_scale
+        self.negative_prompt = negative_prompt
+
+    @classmethod
+    def from_lora(
+        cls,
+        pipeline: DiffusionPipeline,
+        lora: str | os.PathLike,
+        weight_name: str | None = None,
+        adapter_name: str = "style",
+        **kwargs,
+    ) -> "LoRAStyleStep":
+        """Load a diffusers-format LoRA (a local folder, with `weight_name` if it holds several files, or one file)."""
+        lora = os.fspath(lora)
+        if os.path.isfile(lora):
+            lora, weight_name = os.path.dirname(lora) or ".", os.path.basename(lora)
+        elif not os.path.isdir(lora):
+            raise ValueError(f"LoRAStyleStep.from_lora: expected a local LoRA folder or file, got {lora!r}")
+        pipeline.load_lora_weights(lora, weight_name=weight_name, adapter_name=adapter_name, local_files_only=True)
+        return cls(pipeline, adapter_name=adapter_name, **kwargs)
+
+    def __call__(
+        self,
+        image: torch.Tensor,
+        prompt: str | list[str],
+        generator: torch.Generator | list[torch.Generator] | None = None,
+    ) -> torch.Tensor:
+        """Restyle first frames (B, 3, H, W) in [0, 1] -> (B, 3, H, W) in [0, 1]; `self.prompt` overrides `prompt`."""
+        if image.ndim != 4 or image.shape[1] != 3:
+            raise ValueError(f"LoRAStyleStep: expected first frames (B, 3, H, W), got {tuple(image.shape)}")
+        batch = image.shape[0]
+        prompt = self.prompt if self.prompt is not None else prompt
+        prompts = [prompt] * batch if isinstance(prompt, str) else list(prompt)
+        if len(prompts) != batch:
+            raise ValueError(f"LoRAStyleStep: expected {batch} prompts (one per frame), got {len(prompts)}")
+        if self.adapter_name is not None:
+            self.pipeline.set_adapters([self.adapter_name], adapter_weights=[self.lora_scale])
+        styled = self.pipeline(
+            prompt=prompts,
+            image=image,
+            strength=self.strength,
+            num_inference_steps=self.num_inference_steps,
+            guidance_scale=self.guidance_scale,
+            negative_prompt=self.negative_prompt,
+            generator=generator,
+            output_type="pt",
+        ).images  # (B, 3, H, W) in [0, 1]
+        return styled.to(image.device, image.dtype)

@@ -1,0 +1,134 @@
+"""The LoRA style step: a tiny random SD img2img pipeline and a tiny peft LoRA saved in diffusers' format."""
+
+import pytest
+import torch
+from diffusers import AutoencoderKL, DDIMScheduler, StableDiffusionImg2ImgPipeline, UNet2DConditionModel
+from peft import LoraConfig
+from peft.utils import get_peft_model_state_dict
+from transformers import CLIPTextConfig, CLIPTextModel
+
+from smoke_video.pipelines.style import LoRAStyleStep
+from smoke_video.text import build_offline_clip_tokenizer
+
+
+def tiny_unet() -> UNet2DConditionModel:
+    torch.manual_seed(0)
+    return UNet2DConditionModel(
+        block_out_channels=(8, 16),
+        layers_per_block=1,
+        sample_size=8,
+        in_channels=4,
+        out_channels=4,
+        down_block_types=("DownBlock2D", "CrossAttnDownBlock2D"),
+        up_block_types=("CrossAttnUpBlock2D", "UpBlock2D"),
+        cross_attention_dim=16,
+        attention_head_dim=2,
+        norm_num_groups=2,
+    )
+
+
+def tiny_img2img() -> StableDiffusionImg2ImgPipeline:
+    """Built like diffusers' `get_dummy_components` for StableDiffusionImg2ImgPipeline, smaller."""
+    tokenizer = build_offline_clip_tokenizer()
+    torch.manual_seed(0)
+    vae = AutoencoderKL(
+        block_out_channels=(8, 8),
+        in_channels=3,
+        out_channels=3,
+        down_block_types=("DownEncoderBlock2D",) * 2,
+        up_block_types=("UpDecoderBlock2D",) * 2,
+        latent_channels=4,
+        norm_num_groups=2,
+    )
+    torch.manual_seed(0)
+    text_encoder = CLIPTextModel(
+        CLIPTextConfig(
+            vocab_size=len(tokenizer),
+            hidden_size=16,
+            intermediate_size=32,
+            num_hidden_layers=1,
+            num_attention_heads=2,
+            bos_token_id=tokenizer.bos_token_id,
+            eos_token_id=tokenizer.eos_token_id,
+            pad_token_id=tokenizer.pad_token_id,
+        )
+    )
+    pipe = StableDiffusionImg2ImgPipeline(
+        vae=vae,
+        text_encoder=text_encoder,
+        tokenizer=tokenizer,
+        unet=tiny_unet(),
+        scheduler=DDIMScheduler(
+            beta_schedule="scaled_linear", beta_start=0.00085, beta_end=0.012, clip_sample=False, steps_offset=1
+        ),
+        safety_checker=None,
+        feature_extractor=None,
+        requires_safety_checker=False,
+    )
+    pipe.set_progress_bar_config(disable=True)
+    return pipe
+
+
+@pytest.fixture(scope="module")
+def lora_dir(tmp_path_factory):
+    """A random (non-zero) LoRA on the U-Net's attention projections, saved with `save_lora_weights`."""
+    unet = tiny_unet()
+    torch.manual_seed(1)
+    unet.add_adapter(
+        LoraConfig(r=4, lora_alpha=4, target_modules=["to_q", "to_k", "to_v", "to_out.0"], init_lora_weights=False)
+    )
+    path = tmp_path_factory.mktemp("lora")
+    StableDiffusionImg2ImgPipeline.save_lora_weights(path, unet_lora_layers=get_peft_model_state_dict(unet))
+    return path
+
+
+def frame() -> torch.Tensor:
+    torch.manual_seed(3)
+    return torch.rand(1, 3, 16, 16)  # (B, 3, H, W) in [0, 1]
+
+
+def run(step: LoRAStyleStep) -> torch.Tensor:
+    return step(frame(), "white smoke", generator=torch.Generator().manual_seed(0))
+
+
+def test_style_step_output_and_determinism():
+    step = LoRAStyleStep(tiny_img2img(), strength=0.6, num_inference_steps=2)
+    out = run(step)
+    assert out.shape == (1, 3, 16, 16)
+    assert float(out.min()) >= 0.0 and float(out.max()) <= 1.0
+    assert torch.equal(out, run(step))
+
+
+def test_loading_the_lora_changes_the_output(lora_dir):
+    base = run(LoRAStyleStep(tiny_img2img(), strength=0.6, num_inference_steps=2))
+    styled_step = LoRAStyleStep.from_lora(tiny_img2img(), lora_dir, strength=0.6, num_inference_steps=2)
+    assert styled_step.adapter_name == "style"
+    styled = run(styled_step)
+    assert (styled - base).abs().max() > 1e-3
+    # lora_scale = 0 switches the LoRA off again: the base output comes back.
+    styled_step.lora_scale = 0.0
+    assert torch.allclose(run(styled_step), base, atol=1e-5)
+
+
+def test_strength_matters(lora_dir):
+    step = LoRAStyleStep.from_lora(
+        tiny_img2img(), lora_dir / "pytorch_lora_weights.safetensors", num_inference_steps=4
+    )
+    step.strength = 0.25
+    weak = run(step)
+    step.strength = 1.0
+    strong = run(step)
+    assert (weak - strong).abs().max() > 1e-3
+    # Less re-noising keeps the frame closer to the input.
+    assert (weak - frame()).abs().mean() < (strong - frame()).abs().mean()
+
+
+def test_style_step_rejects_bad_inputs(tmp_path):
+    with pytest.raises(ValueError, match="strength"):
+        LoRAStyleStep(tiny_img2img(), strength=0.0)
+    with pytest.raises(ValueError, match="LoRA support"):
+        LoRAStyleStep(object())
+    with pytest.raises(ValueError, match="local LoRA folder or file"):
+        LoRAStyleStep.from_lora(tiny_img2img(), tmp_path / "missing")
+    with pytest.raises(ValueError, match=r"\(B, 3, H, W\)"):
+        LoRAStyleStep(tiny_img2img())(torch.rand(3, 16, 16), "smoke")
