@@ -20,6 +20,7 @@ import numpy as np
 import scipy.fft
 
 from smoke_video.sim.grid import divergence
+from smoke_video.sim.kernels import divergence_fast, subtract_gradient_inplace
 
 
 @functools.lru_cache(maxsize=16)
@@ -53,10 +54,15 @@ def subtract_gradient(u: np.ndarray, v: np.ndarray, p: np.ndarray) -> tuple[np.n
 
 
 def project_direct(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Exact projection in the closed box (no obstacles) by a DCT Poisson solve; returns new (u, v)."""
-    div = divergence(u, v).astype(np.float64)
-    p = solve_poisson_neumann(div)
-    return subtract_gradient(u, v, p)
+    """Exact projection in the closed box (no obstacles) by a DCT Poisson solve; returns new (u, v).
+
+    The solve runs in the fields' dtype: in float32 max |div| / max |u| stays ~1e-6.
+    """
+    u = np.array(u, order="C")
+    v = np.array(v, order="C")
+    p = solve_poisson_neumann(divergence_fast(u, v))
+    subtract_gradient_inplace(u, v, p)
+    return u, v
 
 
 def open_faces(solid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -10,6 +10,7 @@ import numpy as np
 from smoke_video.sim.advect import advect_maccormack, advect_velocity
 from smoke_video.sim.forces import buoyancy_force, density_wind_force, vorticity_confinement
 from smoke_video.sim.guide import GuideField, guide_force
+from smoke_video.sim.kernels import add_forces_fast, advect_maccormack_fast, advect_velocity_fast
 from smoke_video.sim.params import SimParams
 from smoke_video.sim.project import close_solid_faces, project_cg, project_direct
 from smoke_video.sim.sources import emit
@@ -50,7 +51,39 @@ def _check_finite(state: SmokeState, params: SimParams, step_number: int) -> Non
 def substep(
     state: SmokeState, params: SimParams, dt: float, fields: SceneFields, guide: GuideField | None
 ) -> SmokeState:
-    """Emit, advect velocity, add forces, project, advect density (Alg. 4.1 lines 4-23), one CFL-safe dt."""
+    """Emit, advect velocity, add forces, project, advect density (Alg. 4.1 lines 4-23), one CFL-safe dt.
+
+    Runs the compiled kernels (`kernels.py`); `reference_substep` is the same step in NumPy.
+    """
+    density = state.density
+    if fields.emission is not None and params.source_rate != 0.0:
+        density = emit(density, fields.emission, params.source_rate, dt)
+    u, v = advect_velocity_fast(state.u, state.v, dt)
+    extra = guide_force(guide, u, v, density, dt) if guide is not None else None
+    wind = 0.0, 0.0
+    if params.wind_density_weight != 0.0 and params.wind_strength != 0.0:
+        a = params.wind_density_weight * params.wind_strength
+        wind = a * math.cos(params.wind_angle), a * math.sin(params.wind_angle)
+    keep = 1.0 - params.velocity_damping * dt
+    add_forces_fast(
+        u, v, density, fields.force_u, fields.force_v, params.buoyancy, wind, params.vorticity_eps, dt, keep, extra
+    )
+    if fields.solid is not None:
+        u, v = close_solid_faces(u, v, fields.solid)
+    if params.projection == "direct" and fields.solid is None:
+        u, v = project_direct(u, v)
+    else:
+        u, v, _ = project_cg(u, v, fields.solid, params.cg_tol, params.cg_max_iter)
+    density = advect_maccormack_fast(density, u, v, dt)
+    if fields.solid is not None:
+        density = np.where(fields.solid, 0.0, density).astype(density.dtype)
+    return SmokeState(u=u, v=v, density=density, time=state.time + dt, step_index=state.step_index)
+
+
+def reference_substep(
+    state: SmokeState, params: SimParams, dt: float, fields: SceneFields, guide: GuideField | None
+) -> SmokeState:
+    """`substep` written with the NumPy reference operators (readable; ~10x slower, used to test the kernels)."""
     density = state.density
     if fields.emission is not None and params.source_rate != 0.0:
         density = emit(density, fields.emission, params.source_rate, dt)
@@ -72,18 +105,14 @@ def substep(
         gu, gv = guide_force(guide, u, v, density, dt)
         fu += gu
         fv += gv
-    u[:, 1:-1] += dt * fu
-    v[1:-1, :] += dt * fv
-    if params.velocity_damping != 0.0:
-        keep = 1.0 - params.velocity_damping * dt
-        u *= keep
-        v *= keep
+    keep = 1.0 - params.velocity_damping * dt
+    u[:, 1:-1] = (u[:, 1:-1] + dt * fu) * keep
+    v[1:-1, :] = (v[1:-1, :] + dt * fv) * keep
     if fields.solid is not None:
         u, v = close_solid_faces(u, v, fields.solid)
-    if params.projection == "direct" and fields.solid is None:
-        u, v = project_direct(u, v)
-    else:
         u, v, _ = project_cg(u, v, fields.solid, params.cg_tol, params.cg_max_iter)
+    else:
+        u, v = project_cg(u, v, None, params.cg_tol, params.cg_max_iter)[:2]
     density = advect_maccormack(density, u, v, dt)
     if fields.solid is not None:
         density = np.where(fields.solid, 0.0, density).astype(density.dtype)
