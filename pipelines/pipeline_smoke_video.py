@@ -1,0 +1,357 @@
+"""Sketch + prompt -> smoke video: the whole system of Dissertation Ch. 7 (Fig. 7.1) in one diffusers pipeline.
+
+sketch -> [sketch->ψ LDM] -> ψ -> rainbow image ─────────────────────────────┐
+sketch -> erase part -> masked sketch -> [masked sketch->first frame LDM] ─> first frame
+                              optional: first frame -> [LoRA style step] ─> stylised first frame
+prompt + first frame + ψ image -> [AnimateDiff video U-Net + OMCM] -> frames
+
+The components of the three stages are registered flat (prefixes `psi_`, `frame_`, and the video model's SD
+names), like diffusers' combined Kandinsky pipelines; the stage pipelines are views built from them on use, so
+a replaced component is always the one that runs. The masked sketch (Sec. 7.1.2) is the sketch with a region
+erased - in training, the part the smoke has not reached yet in the chosen first frame.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import PIL.Image
+import torch
+from diffusers import AutoencoderKL, DiffusionPipeline, UNet2DModel
+from diffusers.schedulers.scheduling_utils import SchedulerMixin
+from diffusers.utils import BaseOutput
+from transformers import CLIPTextModel, CLIPTokenizer
+
+from smoke_video.models.motion_control_adapter import MotionControlAdapter
+from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
+from smoke_video.models.unet_motion_control import UNetMotionControlModel
+from smoke_video.pipelines import presets
+from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
+from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
+from smoke_video.pipelines.pipeline_sketch_ldm import OUTPUT_TYPES, SketchToFirstFramePipeline, SketchToStreamPipeline
+from smoke_video.pipelines.sketch_input import MIN_STROKE_CONTRAST, SketchInput, load_mask, load_sketch
+from smoke_video.pipelines.style import LoRAStyleStep
+
+
+@dataclass
+class SmokeVideoPipelineOutput(BaseOutput):
+    """The video and every intermediate, in the call's `output_type`.
+
+    frames: "pil" lists of PIL frames, "np" (B, F, H, W, 3), "pt" (B, F, 3, H, W) in [0, 1], "latent" (B, C, F, h, w).
+    psi: physical ψ, (B, H, W) array ("pil"/"np") or (B, 1, H, W) tensor ("pt"/"latent").
+    psi_image: ψ's rainbow colormap (the OMCM input): PIL images, (B, H, W, 3) array or (B, 3, H, W) tensor in [0, 1].
+    masked_sketch: the first-frame generator's condition, (B, H, W) array or (B, 1, H, W) tensor, strokes 1.
+    first_frame: the generated first frame; styled_first_frame: after the style step (None without `style`).
+    """
+
+    frames: Any
+    psi: np.ndarray | torch.Tensor
+    psi_image: Any
+    masked_sketch: np.ndarray | torch.Tensor
+    first_frame: Any
+    styled_first_frame: Any | None
+
+
+def _images_out(images: torch.Tensor, output_type: str) -> Any:
+    """(B, C, H, W) in [0, 1] -> PIL list ("pil"), (B, H, W, C) array ("np"), or the tensor ("pt"/"latent")."""
+    if output_type in ("pt", "latent"):
+        return images
+    array = images.permute(0, 2, 3, 1).float().cpu().numpy()  # (B, H, W, C)
+    if output_type == "np":
+        return array
+    uint8 = np.round(array * 255.0).astype(np.uint8)
+    return [PIL.Image.fromarray(im[..., 0] if im.shape[-1] == 1 else im) for im in uint8]
+
+
+class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
+    r"""Sketch + prompt -> smoke video (sketch->ψ LDM, masked sketch->first frame LDM, optional style, OMCM video model).
+
+    Components: `psi_cond_vae`, `psi_vae` ([`StreamFunctionAutoencoderKL`]), `psi_unet`, `psi_scheduler` (the ψ
+    generator); `frame_cond_vae`, `frame_vae`, `frame_unet`, `frame_scheduler` (the first-frame generator);
+    `vae`, `text_encoder`, `tokenizer`, `unet` ([`UNetMotionControlModel`]), `motion_control_adapter`,
+    `scheduler` (the video model, as in [`MotionControlVideoPipeline`]).
+    """
+
+    model_cpu_offload_seq = (
+        "psi_cond_vae->psi_unet->psi_vae->frame_cond_vae->frame_unet->frame_vae->"
+        "text_encoder->motion_control_adapter->unet->vae"
+    )
+
+    def __init__(
+        self,
+        psi_cond_vae: AutoencoderKL,
+        psi_vae: StreamFunctionAutoencoderKL,
+        psi_unet: UNet2DModel,
+        psi_scheduler: SchedulerMixin,
+        frame_cond_vae: AutoencoderKL,
+        frame_vae: AutoencoderKL,
+        frame_unet: UNet2DModel,
+        frame_scheduler: SchedulerMixin,
+        vae: AutoencoderKL,
+        text_encoder: CLIPTextModel,
+        tokenizer: CLIPTokenizer,
+        unet: UNetMotionControlModel,
+        motion_control_adapter: MotionControlAdapter,
+        scheduler: SchedulerMixin,
+    ):
+        super().__init__()
+        self.register_modules(
+            psi_cond_vae=psi_cond_vae,
+            psi_vae=psi_vae,
+            psi_unet=psi_unet,
+            psi_scheduler=psi_scheduler,
+            frame_cond_vae=frame_cond_vae,
+            frame_vae=frame_vae,
+            frame_unet=frame_unet,
+            frame_scheduler=frame_scheduler,
+            vae=vae,
+            text_encoder=text_encoder,
+            tokenizer=tokenizer,
+            unet=unet,
+            motion_control_adapter=motion_control_adapter,
+            scheduler=scheduler,
+        )
+
+    # ---- construction ----------------------------------------------------------------------------------------
+
+    @classmethod
+    def from_config(cls, config: str | os.PathLike | dict = "tiny", seed: int = 0, **kwargs) -> "SmokeVideoPipeline":
+        """Random-weight pipeline from a preset name ("tiny", "sd15"), a dict or a JSON/YAML path (see `presets`).
+
+        A dict's `"pretrained"` entry loads whole stages from local folders instead: `{"stream": folder of a saved
+        SketchToStreamPipeline, "first_frame": ... SketchToFirstFramePipeline, "video": ... MotionControlVideoPipeline}`.
+        `seed` fixes the random weights; `kwargs` are ignored diffusers `from_config` options.
+        """
+        resolved = presets.resolve_config(config)
+        pretrained = resolved.pop("pretrained", {})
+        components = presets.build_components(resolved, seed=seed)
+        loaders = {
+            "stream": (SketchToStreamPipeline, "psi_"),
+            "first_frame": (SketchToFirstFramePipeline, "frame_"),
+            "video": (MotionControlVideoPipeline, ""),
+        }
+        for stage, folder in pretrained.items():
+            stage_cls, prefix = loaders[stage]
+            if not os.path.isdir(folder):
+                raise ValueError(f"config['pretrained'][{stage!r}]: expected a local pipeline folder, got {folder!r}")
+            stage_pipe = stage_cls.from_pretrained(folder, local_files_only=True)
+            components.update({prefix + name: module for name, module in stage_pipe.components.items()})
+        return cls(**components)
+
+    @classmethod
+    def from_pipelines(
+        cls,
+        stream: SketchToStreamPipeline,
+        first_frame: SketchToFirstFramePipeline,
+        video: MotionControlVideoPipeline,
+    ) -> "SmokeVideoPipeline":
+        """Compose three stage pipelines (e.g. each loaded from its own local folder, or `MotionControlVideoPipeline.from_sd15`)."""
+        components = {"psi_" + k: v for k, v in stream.components.items()}
+        components.update({"frame_" + k: v for k, v in first_frame.components.items()})
+        components.update(video.components)
+        return cls(**components)
+
+    @property
+    def stream_pipeline(self) -> SketchToStreamPipeline:
+        """The sketch -> ψ stage, built from this pipeline's `psi_*` components."""
+        return self._stage(SketchToStreamPipeline(self.psi_cond_vae, self.psi_vae, self.psi_unet, self.psi_scheduler))
+
+    @property
+    def first_frame_pipeline(self) -> SketchToFirstFramePipeline:
+        """The masked sketch -> first frame stage, built from the `frame_*` components."""
+        return self._stage(
+            SketchToFirstFramePipeline(self.frame_cond_vae, self.frame_vae, self.frame_unet, self.frame_scheduler)
+        )
+
+    @property
+    def video_pipeline(self) -> MotionControlVideoPipeline:
+        """The prompt + first frame + ψ -> video stage, built from the video components."""
+        return self._stage(
+            MotionControlVideoPipeline(
+                self.vae, self.text_encoder, self.tokenizer, self.unet, self.motion_control_adapter, self.scheduler
+            )
+        )
+
+    def _stage(self, pipe: DiffusionPipeline) -> DiffusionPipeline:
+        pipe.set_progress_bar_config(**getattr(self, "_progress_bar_config", {}))
+        return pipe
+
+    @property
+    def default_size(self) -> tuple[int, int]:
+        """(height, width) of the video U-Net's configured sample size, in pixels."""
+        size = self.unet.config.sample_size or 64
+        h, w = (size, size) if isinstance(size, int) else tuple(size)
+        factor = 2 ** (len(self.vae.config.block_out_channels) - 1)
+        return h * factor, w * factor
+
+    # ---- the call ----------------------------------------------------------------------------------------------
+
+    def check_inputs(
+        self,
+        prompt: str | list[str],
+        batch_size: int,
+        num_frames: int,
+        height: int,
+        width: int,
+        output_type: str,
+        first_frame_sketch: Any,
+        erase_mask: Any,
+        style: LoRAStyleStep | None,
+    ) -> None:
+        """Raise a ValueError saying what was expected and what came in (the stages check the rest)."""
+        if isinstance(prompt, (list, tuple)):
+            if len(prompt) != batch_size:
+                raise ValueError(f"prompt: expected {batch_size} prompts (one per sketch), got {len(prompt)}")
+        elif not isinstance(prompt, str):
+            raise ValueError(f"prompt: expected a string or a list of strings, got {type(prompt).__name__}")
+        if not isinstance(num_frames, int) or num_frames < 1:
+            raise ValueError(f"num_frames: expected an integer >= 1, got {num_frames!r}")
+        if output_type not in OUTPUT_TYPES:
+            raise ValueError(f"output_type: expected one of {OUTPUT_TYPES}, got {output_type!r}")
+        multiple = max(self.stream_pipeline.size_multiple, self.first_frame_pipeline.size_multiple)
+        multiple = max(multiple, 2 ** (len(self.vae.config.block_out_channels) - 1))
+        if height % multiple or width % multiple:
+            raise ValueError(
+                f"height/width: expected multiples of {multiple} (VAE x U-Net downsampling), got {height}x{width}"
+            )
+        if first_frame_sketch is not None and erase_mask is not None:
+            raise ValueError("first_frame_sketch / erase_mask: expected at most one of them, got both")
+        if style is not None and not callable(style):
+            raise ValueError(f"style: expected a LoRAStyleStep (or a callable) or None, got {type(style).__name__}")
+
+    def prepare_masked_sketch(
+        self, sketch: torch.Tensor, first_frame_sketch: Any, erase_mask: Any, height: int, width: int
+    ) -> torch.Tensor:
+        """The first-frame condition (B, 1, H, W): `first_frame_sketch`, or the sketch minus `erase_mask`, or the sketch."""
+        batch = sketch.shape[0]
+        if first_frame_sketch is not None:
+            masked = load_sketch(first_frame_sketch, height, width, name="first_frame_sketch")
+            name = "first_frame_sketch"
+        elif erase_mask is not None:
+            mask = load_mask(erase_mask, height, width)  # (B or 1, 1, H, W), 1 = erase
+            if mask.shape[0] not in (1, batch):
+                raise ValueError(f"erase_mask: expected 1 or {batch} masks (one per sketch), got {mask.shape[0]}")
+            masked = sketch * (1.0 - mask)
+            if bool((masked.flatten(1).amax(1) < MIN_STROKE_CONTRAST).any()):
+                raise ValueError("erase_mask: expected some strokes to remain for the first frame, got all erased")
+            name = "erase_mask"
+        else:
+            return sketch
+        if masked.shape[0] not in (1, batch):
+            raise ValueError(f"{name}: expected 1 or {batch} images (one per sketch), got {masked.shape[0]}")
+        return masked.expand(batch, -1, -1, -1)
+
+    @torch.no_grad()
+    def __call__(
+        self,
+        sketch: SketchInput | list[SketchInput],
+        prompt: str | list[str],
+        *,
+        first_frame_sketch: SketchInput | list[SketchInput] | None = None,
+        erase_mask: SketchInput | list[SketchInput] | None = None,
+        style: LoRAStyleStep | None = None,
+        num_frames: int = 16,
+        height: int | None = None,
+        width: int | None = None,
+        num_inference_steps: int = 25,
+        sketch_num_inference_steps: int | None = None,
+        guidance_scale: float = 7.5,
+        negative_prompt: str | list[str] | None = None,
+        motion_scale: float = 1.0,
+        motion_control_timestep_threshold: int | None = None,
+        generator: torch.Generator | list[torch.Generator] | None = None,
+        latents: torch.Tensor | None = None,
+        output_type: str = "pil",
+        return_dict: bool = True,
+        callback_on_step_end: Callable[[DiffusionPipeline, int, int, dict], dict] | None = None,
+        callback_on_step_end_tensor_inputs: list[str] = ["latents"],  # noqa: B006 (diffusers' signature)
+    ) -> SmokeVideoPipelineOutput | tuple:
+        r"""Generate a smoke video whose motion follows the sketch's stream function.
+
+        Args:
+            sketch: streamline sketch(es): path, PIL, array or tensor, any size/polarity (`sketch_input` rules).
+            prompt: text prompt, or one per sketch.
+            first_frame_sketch: the masked sketch for the first frame; `erase_mask` instead erases a region of
+                `sketch` (white / 1 = erase); neither: the whole sketch conditions the first frame.
+            style: a `LoRAStyleStep` applied to the first frame before the video model.
+            num_frames, guidance_scale, negative_prompt, motion_scale, motion_control_timestep_threshold,
+            latents, callback_on_step_end(_tensor_inputs): the video model's (`MotionControlVideoPipeline`).
+            num_inference_steps: video denoising steps; `sketch_num_inference_steps` those of the two LDMs
+                (default the same). generator: shared by all stages, in order.
+            height, width: one size for every stage; default the video U-Net's sample size.
+            output_type: "pil", "np", "pt" or "latent" (video latents; intermediates as tensors).
+        """
+        # 1. Check inputs and normalise the sketch
+        default_h, default_w = self.default_size
+        height, width = height or default_h, width or default_w
+        if not (isinstance(height, int) and isinstance(width, int) and height > 0 and width > 0):
+            raise ValueError(f"height/width: expected positive integers, got {height!r} x {width!r}")
+        sketch_tensor = load_sketch(sketch, height, width)  # (B, 1, H, W), strokes 1
+        batch_size = sketch_tensor.shape[0]
+        self.check_inputs(
+            prompt, batch_size, num_frames, height, width, output_type, first_frame_sketch, erase_mask, style
+        )
+        ldm_steps = sketch_num_inference_steps or num_inference_steps
+        masked_sketch = self.prepare_masked_sketch(sketch_tensor, first_frame_sketch, erase_mask, height, width)
+
+        # 2. Sketch -> ψ and its rainbow image
+        stream = self.stream_pipeline(
+            sketch_tensor,
+            height=height,
+            width=width,
+            num_inference_steps=ldm_steps,
+            generator=generator,
+            output_type="pt",
+        )
+        psi, psi_image = stream.psi, stream.psi_image  # (B, 1, H, W) physical; (B, 3, H, W) in [0, 1]
+
+        # 3. Masked sketch -> first frame
+        first_frame = self.first_frame_pipeline(
+            masked_sketch,
+            height=height,
+            width=width,
+            num_inference_steps=ldm_steps,
+            generator=generator,
+            output_type="pt",
+        ).images  # (B, 3, H, W) in [0, 1]
+
+        # 4. Optional style step
+        styled = style(first_frame, prompt, generator=generator) if style is not None else None
+
+        # 5. Prompt + first frame + ψ image -> video
+        prompts = [prompt] * batch_size if isinstance(prompt, str) else list(prompt)
+        frames = self.video_pipeline(
+            prompts,
+            first_frame=styled if styled is not None else first_frame,
+            psi_images=psi_image,
+            num_frames=num_frames,
+            height=height,
+            width=width,
+            num_inference_steps=num_inference_steps,
+            guidance_scale=guidance_scale,
+            negative_prompt=negative_prompt,
+            motion_scale=motion_scale,
+            motion_control_timestep_threshold=motion_control_timestep_threshold,
+            generator=generator,
+            latents=latents,
+            output_type=output_type,
+            callback_on_step_end=callback_on_step_end,
+            callback_on_step_end_tensor_inputs=callback_on_step_end_tensor_inputs,
+        ).frames
+
+        # 6. Intermediates in the requested output type
+        tensors = output_type in ("pt", "latent")
+        output = SmokeVideoPipelineOutput(
+            frames=frames,
+            psi=psi if tensors else psi[:, 0].numpy(),
+            psi_image=_images_out(psi_image, output_type),
+            masked_sketch=masked_sketch if tensors else masked_sketch[:, 0].numpy(),
+            first_frame=_images_out(first_frame, output_type),
+            styled_first_frame=None if styled is None else _images_out(styled, output_type),
+        )
+        self.maybe_free_model_hooks()
+        return output if return_dict else output.to_tuple()
