@@ -1,5 +1,5 @@
 """Compiled (numba) inner loops of `step`: the same schemes as the NumPy reference operators
-(`advect.py`, `forces.py`, `project.py`), fused into one parallel pass over the grid each.
+(`advect.py`, `forces.py`, `project.py`), fused into one pass over the grid each.
 
 - advection: semi-Lagrangian RK2 velocity advection (Stam 1999), MacCormack with the Selle et
   al. (2008) clamp, bilinear sampling;
@@ -8,7 +8,9 @@
 - projection helpers: MAC divergence and gradient subtraction.
 
 They agree with the references to float32 round-off (tests/sim/test_physics_kernels.py).
-Compiled on first use and cached on disk (`cache=True`).
+Compiled on first use and cached on disk (`cache=True`). Serial by design: the dataset builder
+runs one scene per process, and threads inside each process would oversubscribe the cores
+(measured: a 2-thread kernel beside another busy process ran ~10x slower than serial).
 """
 
 from __future__ import annotations
@@ -55,17 +57,17 @@ def _trace(u, v, x, y, vx, vy, dt, w, h):
     return _clamp(x - dt * um, 0.0, w), _clamp(y - dt * vm, 0.0, h)
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True)
 def _advect_velocity(u, v, dt, u_out, v_out):
     h = u.shape[0]
     w = v.shape[1]
-    for j in numba.prange(h):
+    for j in range(h):
         for i in range(1, w):
             vx = u[j, i]
             vy = 0.25 * (v[j, i - 1] + v[j, i] + v[j + 1, i - 1] + v[j + 1, i])
             bx, by = _trace(u, v, float(i), j + 0.5, vx, vy, dt, w, h)
             u_out[j, i] = _bilinear(u, bx, by - 0.5)
-    for j in numba.prange(1, h):
+    for j in range(1, h):
         for i in range(w):
             vx = 0.25 * (u[j - 1, i] + u[j - 1, i + 1] + u[j, i] + u[j, i + 1])
             vy = v[j, i]
@@ -73,10 +75,10 @@ def _advect_velocity(u, v, dt, u_out, v_out):
             v_out[j, i] = _bilinear(v, bx - 0.5, by)
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True)
 def _maccormack(f, u, v, dt, forward, lo, hi, out):
     h, w = f.shape
-    for j in numba.prange(h):
+    for j in range(h):
         for i in range(w):
             vx = 0.5 * (u[j, i] + u[j, i + 1])
             vy = 0.5 * (v[j, i] + v[j + 1, i])
@@ -90,7 +92,7 @@ def _maccormack(f, u, v, dt, forward, lo, hi, out):
             forward[j, i] = _bilinear(f, gx, gy)
             lo[j, i] = min(min(f[j0, i0], f[j0, i1]), min(f[j1, i0], f[j1, i1]))
             hi[j, i] = max(max(f[j0, i0], f[j0, i1]), max(f[j1, i0], f[j1, i1]))
-    for j in numba.prange(h):
+    for j in range(h):
         for i in range(w):
             vx = 0.5 * (u[j, i] + u[j, i + 1])
             vy = 0.5 * (v[j, i] + v[j + 1, i])
@@ -118,12 +120,12 @@ def advect_maccormack_fast(f: np.ndarray, u: np.ndarray, v: np.ndarray, dt: floa
     return out
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True)
 def _vorticity_force(u, v, eps, fx, fy, omega):
     """Vorticity confinement at cell centres, as `forces.vorticity_confinement` before face averaging."""
     h = u.shape[0]
     w = v.shape[1]
-    for j in numba.prange(h):  # cell-centred curl: mean of the 4 corner nodes (0 on the walls)
+    for j in range(h):  # cell-centred curl: mean of the 4 corner nodes (0 on the walls)
         for i in range(w):
             s = 0.0
             for dj in range(2):
@@ -138,7 +140,7 @@ def _vorticity_force(u, v, eps, fx, fy, omega):
         for i in range(w):
             peak = max(peak, abs(omega[j, i]))
     tiny = 1e-6 * (peak + 1e-30)
-    for j in numba.prange(h):
+    for j in range(h):
         for i in range(w):
             if i == 0:
                 gx = abs(omega[j, 1]) - abs(omega[j, 0])
@@ -157,11 +159,11 @@ def _vorticity_force(u, v, eps, fx, fy, omega):
             fy[j, i] = -eps * (gx / norm) * omega[j, i]
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True)
 def _apply_forces(u, v, rho, static_u, static_v, cx, cy, buoy, wdx, wdy, dt, keep, has_static, has_vc):
     h = u.shape[0]
     w = v.shape[1]
-    for j in numba.prange(h):
+    for j in range(h):
         for i in range(1, w):
             f = wdx * 0.5 * (rho[j, i - 1] + rho[j, i])
             if has_static:
@@ -169,7 +171,7 @@ def _apply_forces(u, v, rho, static_u, static_v, cx, cy, buoy, wdx, wdy, dt, kee
             if has_vc:
                 f += 0.5 * (cx[j, i - 1] + cx[j, i])
             u[j, i] = (u[j, i] + dt * f) * keep
-    for j in numba.prange(1, h):
+    for j in range(1, h):
         for i in range(w):
             f = (buoy + wdy) * 0.5 * (rho[j - 1, i] + rho[j, i])
             if has_static:
@@ -227,21 +229,21 @@ def add_forces_fast(
     )
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True)
 def _divergence(u, v, out):
     h, w = out.shape
-    for j in numba.prange(h):
+    for j in range(h):
         for i in range(w):
             out[j, i] = (u[j, i + 1] - u[j, i]) + (v[j + 1, i] - v[j, i])
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True)
 def _subtract_gradient(u, v, p):
     h, w = p.shape
-    for j in numba.prange(h):
+    for j in range(h):
         for i in range(1, w):
             u[j, i] -= p[j, i] - p[j, i - 1]
-    for j in numba.prange(1, h):
+    for j in range(1, h):
         for i in range(w):
             v[j, i] -= p[j, i] - p[j - 1, i]
 

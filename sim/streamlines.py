@@ -1,5 +1,5 @@
-"""Streamline sketch (Dissertation Alg. 4.2-4.3): RK4 streamlines from the k fastest cells, vectorised
-over all seeds, rasterised anti-aliased with OpenCV.
+"""Streamline sketch (Dissertation Alg. 4.2-4.3): RK4 streamlines from the k fastest cells, traced for all
+seeds in one compiled (numba) loop, rasterised anti-aliased with OpenCV.
 
 Fields come in IMAGE layout (H, W), row 0 = top; `u` is rightward and `v` upward (physical),
 so in pixel coordinates (x = column, y = row) a point moves by (u, -v). Pixel centres are at
@@ -8,6 +8,14 @@ unit tangent u/|u|, step `step` pixels) rather than in time: the curve is the sa
 point spacing is even, and slow regions do not stall the trace. A line stops at the walls
 (leaving the pixel-centre hull [0, W-1] x [0, H-1]), where the speed falls below
 `stagnation` x the field's max speed, or after `max_length` pixels in each direction.
+
+Seeds: Alg. 4.2 takes the k fastest cells. On a fine grid those cells form one blob and their
+streamlines merge into a solid band, so seeds are the k fastest points of a lattice with
+stride `seed_stride` (default min(H, W) // 64, i.e. the algorithm as on a 64^2 field);
+`seed_stride=1` is the literal algorithm.
+
+Strokes: thin anti-aliased OpenCV polylines (LINE_AA, sub-pixel coordinates), widened to the
+stroke width by a morphological dilation with a disc; OpenCV's own thick AA lines cost ~10x more.
 """
 
 from __future__ import annotations
@@ -15,67 +23,83 @@ from __future__ import annotations
 import math
 
 import cv2
+import numba
 import numpy as np
 
 
-def _flow_sampler(u_img: np.ndarray, v_img: np.ndarray):
-    """Bilinear sampler of the unit tangent and speed at pixel positions (n, 2) = (x, y)."""
-    h, w = u_img.shape
-    flow = np.stack([u_img, -v_img], axis=-1).astype(np.float64).reshape(h * w, 2)  # (H*W, 2) = (dx, dy)
+@numba.njit(inline="always")
+def _tangent(fu, fv, x, y):
+    """Bilinear flow (fu, fv) at pixel position (x, y) (clamped): unit tangent and speed."""
+    h, w = fu.shape
+    x = min(max(x, 0.0), w - 1.0)
+    y = min(max(y, 0.0), h - 1.0)
+    i0 = int(x)
+    j0 = int(y)
+    tx = x - i0
+    ty = y - j0
+    i1 = i0 + 1 if i0 < w - 1 else i0
+    j1 = j0 + 1 if j0 < h - 1 else j0
+    a = fu[j0, i0] + tx * (fu[j0, i1] - fu[j0, i0])
+    b = fu[j1, i0] + tx * (fu[j1, i1] - fu[j1, i0])
+    gx = a + ty * (b - a)
+    a = fv[j0, i0] + tx * (fv[j0, i1] - fv[j0, i0])
+    b = fv[j1, i0] + tx * (fv[j1, i1] - fv[j1, i0])
+    gy = a + ty * (b - a)
+    speed = np.sqrt(gx * gx + gy * gy)
+    if speed > 0.0:
+        return gx / speed, gy / speed, speed
+    return 0.0, 0.0, 0.0
 
-    def sample(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        x = np.clip(p[:, 0], 0.0, w - 1)
-        y = np.clip(p[:, 1], 0.0, h - 1)
-        i0 = np.minimum(x.astype(np.intp), w - 2)
-        j0 = np.minimum(y.astype(np.intp), h - 2)
-        fx = (x - i0)[:, None]
-        fy = (y - j0)[:, None]
-        idx = j0 * w + i0
-        a = flow[idx] + fx * (flow[idx + 1] - flow[idx])
-        b = flow[idx + w] + fx * (flow[idx + w + 1] - flow[idx + w])
-        f = a + fy * (b - a)  # (n, 2)
-        speed = np.hypot(f[:, 0], f[:, 1])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            t = np.where(speed[:, None] > 0, f / speed[:, None], 0.0)
-        return t, speed
 
-    return sample
+@numba.njit(cache=True)
+def _integrate(fu, fv, seeds, ds, n_steps, min_speed, pts, counts):
+    """RK4 (Alg. 4.3) from every seed; pts (n, n_steps+1, 2) gets counts[s] points of seed s."""
+    h, w = fu.shape
+    for s in range(seeds.shape[0]):
+        x = seeds[s, 0]
+        y = seeds[s, 1]
+        pts[s, 0, 0] = x
+        pts[s, 0, 1] = y
+        c = 1
+        for _ in range(n_steps):
+            k1x, k1y, speed = _tangent(fu, fv, x, y)
+            if speed <= 0.0 or speed < min_speed:
+                break
+            k2x, k2y, _s = _tangent(fu, fv, x + 0.5 * ds * k1x, y + 0.5 * ds * k1y)
+            k3x, k3y, _s = _tangent(fu, fv, x + 0.5 * ds * k2x, y + 0.5 * ds * k2y)
+            k4x, k4y, _s = _tangent(fu, fv, x + ds * k3x, y + ds * k3y)
+            qx = x + ds / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+            qy = y + ds / 6.0 * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
+            if not (0.0 <= qx <= w - 1.0 and 0.0 <= qy <= h - 1.0):
+                break
+            x = qx
+            y = qy
+            pts[s, c, 0] = x
+            pts[s, c, 1] = y
+            c += 1
+        counts[s] = c
 
 
-def seed_points(u_img: np.ndarray, v_img: np.ndarray, k: int) -> np.ndarray:
-    """Pixel centres (n <= k, 2) = (x, y) of the k fastest cells (Alg. 4.2 lines 1-6); motionless cells excluded."""
-    speed = np.hypot(u_img, v_img).ravel()
+def default_seed_stride(height: int, width: int) -> int:
+    """Seed lattice stride: min(H, W) // 64, at least 1."""
+    return max(1, min(height, width) // 64)
+
+
+def seed_points(u_img: np.ndarray, v_img: np.ndarray, k: int, stride: int = 1) -> np.ndarray:
+    """Pixel centres (n <= k, 2) = (x, y) of the k fastest cells of the stride lattice (Alg. 4.2 lines 1-6).
+
+    Motionless cells are excluded; ties at the threshold are broken by position (row-major).
+    """
+    off = (stride - 1) // 2
+    sub = np.hypot(u_img[off::stride, off::stride], v_img[off::stride, off::stride])  # (H', W') lattice speeds
+    speed = sub.ravel()
     k = min(int(k), speed.size)
     if k <= 0:
         return np.zeros((0, 2))
-    idx = np.argpartition(-speed, k - 1)[:k] if k < speed.size else np.arange(speed.size)
+    idx = np.argsort(-speed, kind="stable")[:k]
     idx = np.sort(idx[speed[idx] > 0])
-    rows, cols = np.divmod(idx, u_img.shape[1])
-    return np.stack([cols, rows], axis=1).astype(np.float64)
-
-
-def _integrate(sample, seeds: np.ndarray, sign: float, step: float, n_steps: int, min_speed: float, shape):
-    """RK4 (Alg. 4.3) from every seed at once; returns positions (n_steps+1, n, 2) with NaN after a stop."""
-    h, w = shape
-    n = seeds.shape[0]
-    pts = np.full((n_steps + 1, n, 2), np.nan)
-    pts[0] = seeds
-    p = seeds.copy()
-    alive = np.ones(n, bool)
-    ds = sign * step
-    for s in range(n_steps):
-        k1, speed = sample(p)
-        k2, _ = sample(p + 0.5 * ds * k1)
-        k3, _ = sample(p + 0.5 * ds * k2)
-        k4, _ = sample(p + ds * k3)
-        q = p + (ds / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        inside = (q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)
-        alive &= inside & (speed >= min_speed)
-        if not alive.any():
-            break
-        p = np.where(alive[:, None], q, p)
-        pts[s + 1, alive] = q[alive]
-    return pts
+    rows, cols = np.divmod(idx, sub.shape[1])
+    return np.stack([off + stride * cols, off + stride * rows], axis=1).astype(np.float64)
 
 
 def trace_streamlines(
@@ -86,6 +110,7 @@ def trace_streamlines(
     max_length: float | None = None,
     stagnation: float = 1e-3,
     backward: bool = True,
+    seed_stride: int | None = None,
 ) -> list[np.ndarray]:
     """Streamlines (Alg. 4.2) as polylines (n_i, 2) = (x, y) in pixels of the input grid, image layout.
 
@@ -106,21 +131,30 @@ def trace_streamlines(
     h, w = u_img.shape
     max_length = 0.5 * max(h, w) if max_length is None else float(max_length)
     n_steps = max(int(math.ceil(max_length / step)), 1)
-    seeds = seed_points(u_img, v_img, k)
+    stride = default_seed_stride(h, w) if seed_stride is None else int(seed_stride)
+    if stride < 1:
+        raise ValueError(f"trace_streamlines: expected seed_stride >= 1, got {seed_stride!r}")
+    seeds = seed_points(u_img, v_img, k, stride)
     if seeds.shape[0] == 0:
         return []
-    sample = _flow_sampler(u_img, v_img)
+    fu = np.ascontiguousarray(u_img)
+    fv = np.ascontiguousarray(-v_img)  # rows grow downward: drow/dt = -v
     min_speed = stagnation * float(np.hypot(u_img, v_img).max())
-    fwd = _integrate(sample, seeds, 1.0, step, n_steps, min_speed, (h, w))
-    bwd = _integrate(sample, seeds, -1.0, step, n_steps, min_speed, (h, w)) if backward else None
+    n = seeds.shape[0]
+    fwd = np.empty((n, n_steps + 1, 2))  # (seed, point, xy)
+    nf = np.empty(n, np.int64)
+    _integrate(fu, fv, seeds, float(step), n_steps, min_speed, fwd, nf)
+    if backward:
+        bwd = np.empty((n, n_steps + 1, 2))
+        nb = np.empty(n, np.int64)
+        _integrate(fu, fv, seeds, -float(step), n_steps, min_speed, bwd, nb)
     lines = []
-    for i in range(seeds.shape[0]):
-        f = fwd[:, i][~np.isnan(fwd[:, i, 0])]
-        if bwd is not None:
-            b = bwd[1:, i][~np.isnan(bwd[1:, i, 0])]
-            f = np.concatenate([b[::-1], f], axis=0)
-        if f.shape[0] >= 2:
-            lines.append(f)
+    for i in range(n):
+        line = fwd[i, : nf[i]]
+        if backward and nb[i] > 1:
+            line = np.concatenate([bwd[i, nb[i] - 1 : 0 : -1], line], axis=0)
+        if line.shape[0] >= 2:
+            lines.append(line)
     return lines
 
 
@@ -129,7 +163,8 @@ def rasterize_polylines(
 ) -> np.ndarray:
     """Draw polylines (pixel coords of an `in_size` grid) into a uint8 (H, W) canvas, 255 = stroke, LINE_AA.
 
-    Stroke width = max(1, round(stroke * min(out H, out W))) pixels.
+    Stroke width = max(1, round(stroke * min(out H, out W))) pixels: 1-pixel LINE_AA polylines
+    dilated by a disc of that diameter.
     """
     out_h, out_w = int(out_size[0]), int(out_size[1])
     if out_h < 1 or out_w < 1:
@@ -143,8 +178,10 @@ def rasterize_polylines(
         np.round(((ln + 0.5) * (sx, sy) - 0.5) * (1 << shift)).astype(np.int32).reshape(-1, 1, 2)  # (n, 1, 2)
         for ln in lines
     ]
-    thickness = max(1, int(round(stroke * min(out_h, out_w))))
-    cv2.polylines(canvas, pts, False, 255, thickness=thickness, lineType=cv2.LINE_AA, shift=shift)
+    cv2.polylines(canvas, pts, False, 255, thickness=1, lineType=cv2.LINE_AA, shift=shift)
+    width = max(1, int(round(stroke * min(out_h, out_w))))
+    if width > 1:
+        canvas = cv2.dilate(canvas, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (width, width)))
     return canvas
 
 
@@ -157,13 +194,17 @@ def streamline_sketch(
     max_length: float | None = None,
     stroke: float = 1.0 / 128,
     stagnation: float = 1e-3,
+    seed_stride: int | None = None,
 ) -> np.ndarray:
     """The streamline sketch of one velocity frame: uint8 (H, W), 255 = stroke, 0 = background, image layout.
 
     `u_img`, `v_img` are image-layout (H, W) velocities (u rightward, v upward), e.g. from
-    `frame_fields`; `out_size` defaults to (H, W).
+    `frame_fields`; `out_size` defaults to (H, W). `k` seeds (Alg. 4.2), `step` and
+    `max_length` in input pixels, `stroke` = stroke width / min(out H, out W).
     """
     u_img = np.asarray(u_img)
     out_size = tuple(u_img.shape) if out_size is None else out_size
-    lines = trace_streamlines(u_img, v_img, k=k, step=step, max_length=max_length, stagnation=stagnation)
+    lines = trace_streamlines(
+        u_img, v_img, k=k, step=step, max_length=max_length, stagnation=stagnation, seed_stride=seed_stride
+    )
     return rasterize_polylines(lines, u_img.shape, out_size, stroke)
