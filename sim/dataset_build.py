@@ -185,6 +185,7 @@ def build_scene(cfg: DatasetConfig, root: Path, index: int) -> tuple[dict[str, A
         "first_sim_frame": cfg.clip_start,
         "video_fps": cfg.video_fps,
         "pair_frames": pairs.tolist(),
+        "psi_abs_max": float(scales.max()),
         "sim_params": setup.params.to_dict(),
         "render_params": dataclasses.asdict(setup.render),
         "motion": dataclasses.asdict(motion),
@@ -230,7 +231,7 @@ def write_manifest(cfg: DatasetConfig, root: Path) -> int:
         meta = sf.read_scene_json(scene_dir)
         if meta is None:
             continue
-        keys = ("scene", "index", "split", "seed", "prompt", "n_frames", "height", "width", "pair_frames", "files")
+        keys = ("scene", "index", "split", "seed", "prompt", "n_frames", "height", "width", "pair_frames", "psi_abs_max")
         entry = {k: meta[k] for k in keys}
         entry["files"] = {**meta["files"], sf.SCENE_JSON: sf.file_record(scene_dir / sf.SCENE_JSON)}
         lines.append(json.dumps(entry, sort_keys=True, separators=(",", ":")) + "\n")

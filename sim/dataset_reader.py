@@ -1,19 +1,23 @@
 """`torch.utils.data.Dataset` over a built dataset, serving the three sample kinds of Dissertation Sec. 7.1.
 
-Kinds (every image tensor is float32 in [-1, 1], channels first, row 0 = top; H x W pixels):
+Conventions (H x W pixels, channels first, row 0 = top, all float32):
+- sketches are in [0, 1], strokes 1 on background 0 (as `smoke_video.pipelines.sketch_input`);
+- RGB frames and psi images are in [-1, 1] (diffusers' image convention);
+- `psi` is the physical stream function (velocity x cells; with y up u = dpsi/dy, v = -dpsi/dx).
+  `SmokeDataset.psi_abs_max` is max |psi| over the split, a dataset-wide normalisation scale.
 
-- "sketch_to_psi" — one sample per stored frame (stream function generator, Fig. 7.6):
-  `sketch` (1, H, W): +1 = stroke, -1 = background; `psi` (1, H, W): psi / psi_scale in [-1, 1];
-  `psi_image` (3, H, W): the rainbow colormap of psi (red = +, blue = -, `psi_to_rgb`);
-  `psi_scale` () float32: max |psi| of the frame (psi = psi * psi_scale, in cells x velocity).
+Kinds:
+- "sketch_to_psi" — one sample per stored frame (the stream function generator, Fig. 7.6):
+  `sketch` (1, H, W); `psi` (1, H, W); `psi_image` (3, H, W), the rainbow colormap of psi
+  (red = +, blue = -, `psi_to_rgb`) normalised by the frame's max |psi|; `psi_scale` () that max.
 - "masked_sketch_to_frame" — one sample per sketch / first-frame pair (`pairs_per_scene` per
-  scene, Sec. 7.1.2): `masked_sketch` (1, H, W), `sketch` (1, H, W), `first_frame` (3, H, W) the RGB render.
-- "video" — `sample_frames` frames at `sample_stride` (video AnimateDiff + OMCM, eq. 7.1):
-  `video` (F, 3, H, W); `first_frame` (3, H, W) = video[0]; `psi` (F, 1, H, W) divided by the
-  clip's max |psi| so that one colour means one value across the clip; `psi_image` (F, 3, H, W)
-  colormapped with that shared scale; `psi_scale` () float32 that scale.
+  scene, Sec. 7.1.2): `masked_sketch` (1, H, W), `sketch` (1, H, W), `first_frame` (3, H, W) the render.
+- "video" — `sample_frames` frames every `sample_stride` stored frames (AnimateDiff + OMCM, eq. 7.1):
+  `video` (F, 3, H, W); `first_frame` (3, H, W) = video[0]; `psi` (F, 1, H, W); `psi_image`
+  (F, 3, H, W) colormapped with one scale for the clip (one colour = one value in every frame);
+  `psi_scale` () that scale, max |psi| over the clip's frames.
 
-Every sample also has `prompt` (str), `scene` (str) and `frame` (int, stored clip frame of the
+Every sample also has `prompt` (str), `scene` (str) and `frame` (int, the stored clip frame of the
 sample's first frame). The default collate turns strings into lists and ints into tensors.
 """
 
@@ -37,9 +41,14 @@ KINDS = ("sketch_to_psi", "masked_sketch_to_frame", "video")
 
 
 def _image_tensor(image: np.ndarray) -> torch.Tensor:
-    """uint8 (H, W) or (H, W, 3) -> float32 (C, H, W) in [-1, 1]."""
+    """uint8 RGB (H, W, 3) -> float32 (3, H, W) in [-1, 1]."""
     x = torch.from_numpy(np.ascontiguousarray(image)).float().div_(127.5).sub_(1.0)
-    return x.unsqueeze(0) if x.ndim == 2 else x.permute(2, 0, 1).contiguous()  # (C, H, W)
+    return x.permute(2, 0, 1).contiguous()  # (3, H, W)
+
+
+def _sketch_tensor(sketch: np.ndarray) -> torch.Tensor:
+    """uint8 (H, W), 255 = stroke -> float32 (1, H, W) in [0, 1], strokes 1."""
+    return torch.from_numpy(np.ascontiguousarray(sketch)).float().div_(255.0).unsqueeze(0)  # (1, H, W)
 
 
 class SmokeDataset(Dataset):
@@ -83,6 +92,7 @@ class SmokeDataset(Dataset):
             else:
                 frames = range(0, entry["n_frames"] - span + 1, step)
             self._items.extend((s, int(f)) for f in frames)
+        self.psi_abs_max = max((float(e["psi_abs_max"]) for e in self.scenes), default=1.0)
         self._open: dict[int, dict[str, Any]] = {}  # per-process cache of open archives / memory maps
 
     def _verify(self) -> None:
@@ -115,24 +125,24 @@ class SmokeDataset(Dataset):
         scene = self._scene(s)
         out: dict[str, Any] = {"prompt": self.scenes[s]["prompt"], "scene": self.scenes[s]["scene"], "frame": f}
         if self.kind == "sketch_to_psi":
-            psi = np.asarray(scene["psi"][f], dtype=np.float32)  # (H, W) in [-1, 1]
-            out["sketch"] = _image_tensor(scene["sketch"].frame(f))
-            out["psi"] = torch.from_numpy(psi).unsqueeze(0)  # (1, H, W)
-            out["psi_image"] = _image_tensor(psi_to_rgb(psi, vmax=1.0))
-            out["psi_scale"] = torch.tensor(float(scene["psi_scale"][f]))
+            unit = np.asarray(scene["psi"][f], dtype=np.float32)  # (H, W) psi / scale, in [-1, 1]
+            scale = np.float32(scene["psi_scale"][f])
+            out["sketch"] = _sketch_tensor(scene["sketch"].frame(f))
+            out["psi"] = torch.from_numpy(unit * scale).unsqueeze(0)  # (1, H, W)
+            out["psi_image"] = _image_tensor(psi_to_rgb(unit, vmax=1.0))
+            out["psi_scale"] = torch.tensor(float(scale))
         elif self.kind == "masked_sketch_to_frame":
-            out["masked_sketch"] = _image_tensor(scene["masked_sketch"].frame(f))
-            out["sketch"] = _image_tensor(scene["sketch"].frame(f))
+            out["masked_sketch"] = _sketch_tensor(scene["masked_sketch"].frame(f))
+            out["sketch"] = _sketch_tensor(scene["sketch"].frame(f))
             out["first_frame"] = _image_tensor(scene["rgb"].frame(f))
         else:
             frames = list(range(f, f + self.sample_frames * self.sample_stride, self.sample_stride))
-            psi = np.asarray(scene["psi"][frames], dtype=np.float32) * scene["psi_scale"][frames, None, None]
+            psi = np.asarray(scene["psi"][frames], dtype=np.float32) * scene["psi_scale"][frames, None, None]  # (F, H, W)
             vmax = float(np.max(np.abs(psi))) or 1.0
-            psi /= vmax  # (F, H, W) in [-1, 1], one scale for the clip
             video = torch.stack([_image_tensor(scene["rgb"].frame(k)) for k in frames])  # (F, 3, H, W)
             out["video"] = video
             out["first_frame"] = video[0].clone()
             out["psi"] = torch.from_numpy(psi).unsqueeze(1)  # (F, 1, H, W)
-            out["psi_image"] = torch.stack([_image_tensor(im) for im in psi_to_rgb(psi, vmax=1.0)])  # (F, 3, H, W)
+            out["psi_image"] = torch.stack([_image_tensor(im) for im in psi_to_rgb(psi, vmax=vmax)])  # (F, 3, H, W)
             out["psi_scale"] = torch.tensor(vmax, dtype=torch.float32)
         return out

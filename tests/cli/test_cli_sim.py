@@ -1,0 +1,100 @@
+"""`smoke-video simulate` and `smoke-video build-dataset` end to end, and their bad-argument errors."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from smoke_video.cli.main import main
+
+
+SMALL = ["--size=16", "--n-scenes=2", "--n-frames=10", "--clip-start=2", "--clip-end=8", "--sample-frames=3"]
+SMALL += ["--pairs-per-scene=2", "--quiet"]
+
+
+def run_cli(argv, capsys) -> tuple[int, str]:
+    """Exit code and stderr of one in-process CLI call (argparse errors raise SystemExit)."""
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    return code, capsys.readouterr().err
+
+
+def test_simulate_writes_preview_and_fields(tmp_path, capsys):
+    import imageio.v3 as iio
+
+    out = tmp_path / "preview"
+    assert main(["simulate", "--size=16", "--frames=6", "--seed=1", f"--out={out}", "--quiet"]) == 0
+    frames = iio.imread(out / "preview.mp4")
+    assert frames.shape == (6, 16, 48, 3)  # smoke | psi | sketch
+    with np.load(out / "fields.npz") as z:
+        assert {k: z[k].shape for k in ("density", "u", "v", "psi", "sketch")} == {
+            k: (6, 16, 16) for k in ("density", "u", "v", "psi", "sketch")
+        }
+        assert z["rgb"].shape == (6, 16, 16, 3) and z["rgb"].dtype == np.uint8
+        psi_panel = frames[-1, :, 16:32].astype(float)
+        assert psi_panel.std() > 1.0  # the psi colormap is not blank
+    meta = json.loads((out / "scene.json").read_text())
+    assert meta["seed"] == 1 and "smoke" in meta["prompt"]
+    first = (out / "fields.npz").read_bytes()
+    assert main(["simulate", "--size=16", "--frames=6", "--seed=1", f"--out={out}", "--quiet"]) == 0
+    assert (out / "fields.npz").read_bytes() == first  # deterministic, no zip timestamps
+
+
+def test_build_dataset_command_and_rerun(tmp_path, capsys):
+    out = tmp_path / "data"
+    assert main(["build-dataset", f"--out={out}", "--workers=2", *SMALL]) == 0
+    assert "built 2 scene(s)" in capsys.readouterr().out
+    assert len((out / "manifest.jsonl").read_text().splitlines()) == 2
+    cfg = json.loads((out / "config.json").read_text())
+    assert (cfg["height"], cfg["width"], cfg["n_scenes"], cfg["preset"]) == (16, 16, 2, "tiny")
+    assert main(["build-dataset", f"--out={out}", *SMALL]) == 0
+    assert "built 0 scene(s), 2 already done" in capsys.readouterr().out
+    code, err = run_cli(["build-dataset", f"--out={out}", *SMALL, "--seed=5"], capsys)
+    assert code == 2 and "--out" in err and "seed" in err
+
+
+@pytest.mark.parametrize(
+    "argv, flag",
+    [
+        (["build-dataset", "--size=0"], "--size"),
+        (["build-dataset", "--height=0"], "--height"),
+        (["build-dataset", "--dt=-0.5"], "--dt"),
+        (["build-dataset", "--preset=huge"], "--preset"),
+        (["build-dataset", "--shard=3/2"], "--shard"),
+        (["build-dataset", "--shard=two"], "--shard"),
+        (["build-dataset", "--workers=0"], "--workers"),
+        (["build-dataset", "--clip-end=999"], "--clip-end"),
+        (["build-dataset", "--family=storm"], "--family"),
+        (["build-dataset", "--n-scenes=many"], "--n-scenes"),
+        (["simulate", "--size=0"], "--size"),
+        (["simulate", "--dt=-1"], "--dt"),
+        (["simulate", "--frames=0"], "--frames"),
+        (["simulate", "--family=storm"], "--family"),
+    ],
+)
+def test_bad_arguments_give_one_line_naming_the_argument(argv, flag, tmp_path, capsys):
+    code, err = run_cli([*argv, f"--out={tmp_path / 'x'}"], capsys)
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1 and flag in err and "Traceback" not in err
+    assert not (tmp_path / "x").exists()  # nothing written for a bad command
+
+
+@pytest.mark.parametrize("command", ["build-dataset", "simulate"])
+def test_unwritable_out_is_one_line_error(command, tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    extra = SMALL if command == "build-dataset" else ["--size=16", "--frames=2", "--quiet"]
+    code, err = run_cli([command, f"--out={blocker / 'sub'}", *extra], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "--out" in err
+
+
+def test_console_script_prints_no_traceback(tmp_path):
+    code = "import sys; from smoke_video.cli.main import main; sys.exit(main(sys.argv[1:]))"
+    proc = subprocess.run(
+        [sys.executable, "-c", code, "build-dataset", "--shard=3/2", f"--out={tmp_path}"], capture_output=True, text=True
+    )
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "--shard" in proc.stderr
