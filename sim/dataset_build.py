@@ -231,7 +231,18 @@ def write_manifest(cfg: DatasetConfig, root: Path) -> int:
         meta = sf.read_scene_json(scene_dir)
         if meta is None:
             continue
-        keys = ("scene", "index", "split", "seed", "prompt", "n_frames", "height", "width", "pair_frames", "psi_abs_max")
+        keys = (
+            "scene",
+            "index",
+            "split",
+            "seed",
+            "prompt",
+            "n_frames",
+            "height",
+            "width",
+            "pair_frames",
+            "psi_abs_max",
+        )
         entry = {k: meta[k] for k in keys}
         entry["files"] = {**meta["files"], sf.SCENE_JSON: sf.file_record(scene_dir / sf.SCENE_JSON)}
         lines.append(json.dumps(entry, sort_keys=True, separators=(",", ":")) + "\n")

@@ -137,7 +137,9 @@ class SmokeDataset(Dataset):
             out["first_frame"] = _image_tensor(scene["rgb"].frame(f))
         else:
             frames = list(range(f, f + self.sample_frames * self.sample_stride, self.sample_stride))
-            psi = np.asarray(scene["psi"][frames], dtype=np.float32) * scene["psi_scale"][frames, None, None]  # (F, H, W)
+            psi = (
+                np.asarray(scene["psi"][frames], dtype=np.float32) * scene["psi_scale"][frames, None, None]
+            )  # (F, H, W)
             vmax = float(np.max(np.abs(psi))) or 1.0
             video = torch.stack([_image_tensor(scene["rgb"].frame(k)) for k in frames])  # (F, 3, H, W)
             out["video"] = video

@@ -31,9 +31,8 @@ def test_simulate_writes_preview_and_fields(tmp_path, capsys):
     frames = iio.imread(out / "preview.mp4")
     assert frames.shape == (6, 16, 48, 3)  # smoke | psi | sketch
     with np.load(out / "fields.npz") as z:
-        assert {k: z[k].shape for k in ("density", "u", "v", "psi", "sketch")} == {
-            k: (6, 16, 16) for k in ("density", "u", "v", "psi", "sketch")
-        }
+        keys = ("density", "u", "v", "psi", "sketch", "masked_sketch")
+        assert {k: z[k].shape for k in keys} == dict.fromkeys(keys, (6, 16, 16))
         assert z["rgb"].shape == (6, 16, 16, 3) and z["rgb"].dtype == np.uint8
         psi_panel = frames[-1, :, 16:32].astype(float)
         assert psi_panel.std() > 1.0  # the psi colormap is not blank
@@ -95,6 +94,8 @@ def test_unwritable_out_is_one_line_error(command, tmp_path, capsys):
 def test_console_script_prints_no_traceback(tmp_path):
     code = "import sys; from smoke_video.cli.main import main; sys.exit(main(sys.argv[1:]))"
     proc = subprocess.run(
-        [sys.executable, "-c", code, "build-dataset", "--shard=3/2", f"--out={tmp_path}"], capture_output=True, text=True
+        [sys.executable, "-c", code, "build-dataset", "--shard=3/2", f"--out={tmp_path}"],
+        capture_output=True,
+        text=True,
     )
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "--shard" in proc.stderr

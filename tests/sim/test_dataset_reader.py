@@ -97,7 +97,9 @@ def test_video_samples_and_batching(root):
 
 
 def test_splits_are_disjoint(root):
-    scenes = {s: {x["scene"] for x in SmokeDataset(root, "masked_sketch_to_frame", s)} for s in ("train", "val", "test")}
+    scenes = {
+        s: {x["scene"] for x in SmokeDataset(root, "masked_sketch_to_frame", s)} for s in ("train", "val", "test")
+    }
     assert all(scenes[s] for s in scenes)
     assert scenes["train"].isdisjoint(scenes["val"] | scenes["test"]) and scenes["val"].isdisjoint(scenes["test"])
     assert len(scenes["train"] | scenes["val"] | scenes["test"]) == CFG.n_scenes
