@@ -60,7 +60,7 @@ def rgb_to_tensor(value: object, name: str, sequence_axis: str = "frames") -> to
                 f"{name}: expected a channel-last array (H, W, 3), (F, H, W, 3) or (B, F, H, W, 3), "
                 f"got shape {value.shape}"
             )
-        tensor = torch.from_numpy(np.ascontiguousarray(value))
+        tensor = torch.from_numpy(np.array(value))  # a writable copy
         if tensor.ndim == 3 or (tensor.ndim == 4 and sequence_axis == "frames"):
             tensor = tensor.movedim(-1, 0)  # (3, H, W) or (3, F, H, W)
         else:

@@ -1,0 +1,222 @@
+"""MotionControlVideoPipeline end to end with tiny random components (2 steps, CPU)."""
+
+import numpy as np
+import PIL.Image
+import pytest
+import torch
+from diffusers import AnimateDiffPipeline, DiffusionPipeline
+
+from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
+from smoke_video.pipelines.video_components import tiny_video_components
+from smoke_video.psi_image import psi_to_rgb
+
+
+F, S = 4, 32  # frames, image size (latents 4x4)
+
+
+@pytest.fixture(scope="module")
+def components() -> dict:
+    return tiny_video_components(seed=0)
+
+
+@pytest.fixture(scope="module")
+def pipe(components) -> MotionControlVideoPipeline:
+    kept = {k: v for k, v in components.items() if k not in ("unet2d", "motion_adapter")}
+    pipeline = MotionControlVideoPipeline(**kept)
+    pipeline.set_progress_bar_config(disable=True)
+    return pipeline
+
+
+def _inputs(seed: int = 0, **overrides) -> dict:
+    g = torch.Generator().manual_seed(100 + seed)
+    inputs = {
+        "prompt": "white smoke rising",
+        "first_frame": torch.rand(1, 3, S, S, generator=g),
+        "psi_images": torch.rand(1, 3, F, S, S, generator=g),
+        "num_frames": F,
+        "num_inference_steps": 2,
+        "guidance_scale": 7.5,
+        "generator": torch.Generator().manual_seed(seed),
+        "output_type": "pt",
+    }
+    inputs.update(overrides)
+    return inputs
+
+
+def _frames(pipe, **overrides) -> torch.Tensor:
+    return pipe(**_inputs(**overrides)).frames
+
+
+@pytest.fixture(scope="module")
+def baseline(pipe) -> torch.Tensor:
+    """The video of the default inputs (computed once, compared against by several tests)."""
+    return _frames(pipe)
+
+
+@pytest.mark.parametrize(
+    ("output_type", "check"),
+    [
+        ("pt", lambda v: isinstance(v, torch.Tensor) and v.shape == (1, F, 3, S, S) and 0 <= v.min() <= v.max() <= 1),
+        ("np", lambda v: isinstance(v, np.ndarray) and v.shape == (1, F, S, S, 3)),
+        ("pil", lambda v: len(v) == 1 and len(v[0]) == F and v[0][0].size == (S, S)),
+        ("latent", lambda v: isinstance(v, torch.Tensor) and v.shape == (1, 4, F, S // 8, S // 8)),
+    ],
+)
+def test_output_types(pipe, output_type, check):
+    assert check(_frames(pipe, output_type=output_type))
+
+
+def test_same_generator_same_video_and_other_seed_differs(pipe, baseline):
+    torch.testing.assert_close(_frames(pipe), baseline, rtol=0, atol=0)
+    assert (baseline - _frames(pipe, generator=torch.Generator().manual_seed(1))).abs().max() > 1e-3
+
+
+def test_motion_scale_controls_the_video(pipe, baseline):
+    assert (_frames(pipe, motion_scale=0.0) - baseline).abs().max() > 1e-3  # baseline: motion_scale=1
+
+
+def test_features_only_apply_above_the_threshold(pipe):
+    # DDIM "linspace" with 2 steps samples t = 999 and t = 0: a threshold above both disables motion control.
+    assert pipe.scheduler.config.timestep_spacing == "linspace"
+    above_all = _frames(pipe, motion_control_timestep_threshold=1000)
+    torch.testing.assert_close(above_all, _frames(pipe, motion_scale=0.0), rtol=0, atol=0)
+    # Threshold 500 keeps t = 999 only: it differs from "never" and (the last DDIM step's eps barely matters at t = 0,
+    # but the computation is deterministic, so any difference is the feature's) from "always".
+    partial = _frames(pipe, motion_control_timestep_threshold=500)
+    always = _frames(pipe, motion_control_timestep_threshold=0)
+    assert (partial - above_all).abs().max() > 1e-3
+    assert not torch.equal(partial, always)
+
+
+def test_first_frame_changes_the_video(pipe):
+    black = _frames(pipe, first_frame=torch.zeros(1, 3, S, S))
+    white = _frames(pipe, first_frame=torch.ones(1, 3, S, S))
+    assert (black - white).abs().mean() > 1e-3
+
+
+def test_single_psi_image_is_broadcast(pipe):
+    image = torch.rand(1, 3, S, S, generator=torch.Generator().manual_seed(5))
+    single = _frames(pipe, psi_images=image)
+    repeated = _frames(pipe, psi_images=image[:, :, None].repeat(1, 1, F, 1, 1))
+    torch.testing.assert_close(single, repeated)
+
+
+def test_numpy_and_pil_inputs_match_tensors(pipe):
+    rng = np.random.default_rng(0)
+    psi_rgb = psi_to_rgb(rng.standard_normal((F, S, S)))  # (F, H, W, 3) uint8
+    first = (rng.random((S, S, 3)) * 255).astype(np.uint8)
+    from_numpy = _frames(pipe, first_frame=first, psi_images=psi_rgb)
+    from_pil = _frames(
+        pipe, first_frame=PIL.Image.fromarray(first), psi_images=[PIL.Image.fromarray(p) for p in psi_rgb]
+    )
+    as_tensor = torch.from_numpy(psi_rgb).permute(3, 0, 1, 2)[None].float() / 255  # (1, 3, F, H, W)
+    from_tensor = _frames(
+        pipe, first_frame=torch.from_numpy(first).permute(2, 0, 1).float() / 255, psi_images=as_tensor
+    )
+    torch.testing.assert_close(from_numpy, from_tensor)
+    torch.testing.assert_close(from_pil, from_tensor)
+
+
+def test_inputs_of_another_size_are_resized(pipe):
+    video = _frames(
+        pipe, first_frame=torch.rand(1, 3, 48, 48), psi_images=torch.rand(1, 3, F, 20, 24), height=S, width=S
+    )
+    assert video.shape == (1, F, 3, S, S)
+
+
+def test_guidance_and_negative_prompt_matter(pipe, baseline):
+    guided = baseline
+    assert (guided - _frames(pipe, guidance_scale=1.0)).abs().max() > 1e-3
+    assert (guided - _frames(pipe, negative_prompt="dark blue")).abs().max() > 1e-3
+
+
+def test_batch_of_prompts(pipe):
+    video = _frames(
+        pipe, prompt=["white smoke", "red smoke"], generator=[torch.Generator().manual_seed(i) for i in (0, 1)]
+    )
+    assert video.shape == (2, F, 3, S, S)
+    assert (video[0] - video[1]).abs().max() > 1e-3
+
+
+def test_callback_on_step_end_sees_and_replaces_latents(pipe):
+    seen = []
+
+    def callback(pipeline, step, timestep, tensors):
+        seen.append((step, int(timestep), tuple(tensors["latents"].shape)))
+        return {"latents": torch.zeros_like(tensors["latents"])}
+
+    zeroed = _frames(pipe, output_type="latent", callback_on_step_end=callback)
+    assert seen == [(0, 999, (1, 4, F, 4, 4)), (1, 0, (1, 4, F, 4, 4))]
+    assert not zeroed.any()
+
+
+def test_matches_diffusers_animatediff_without_motion_control(components):
+    """Zero first-frame weights + motion_scale=0: exactly AnimateDiffPipeline on the same weights and noise."""
+    from smoke_video.models.unet_motion_control import UNetMotionControlModel
+
+    unet = UNetMotionControlModel.from_unet2d(components["unet2d"], components["motion_adapter"])  # zero channels
+    ours = MotionControlVideoPipeline(
+        components["vae"], components["text_encoder"], components["tokenizer"], unet,
+        components["motion_control_adapter"], components["scheduler"],
+    )  # fmt: skip
+    reference = AnimateDiffPipeline(
+        vae=components["vae"], text_encoder=components["text_encoder"], tokenizer=components["tokenizer"],
+        unet=components["unet2d"], motion_adapter=components["motion_adapter"], scheduler=components["scheduler"],
+    )  # fmt: skip
+    for p in (ours, reference):
+        p.set_progress_bar_config(disable=True)
+    inputs = _inputs(motion_scale=0.0)
+    expected = reference(
+        prompt=inputs["prompt"], num_frames=F, height=S, width=S, num_inference_steps=2, guidance_scale=7.5,
+        generator=torch.Generator().manual_seed(0), output_type="pt",
+    ).frames  # fmt: skip
+    torch.testing.assert_close(ours(**inputs).frames, expected, rtol=1e-4, atol=1e-5)
+
+
+def test_diffusion_pipeline_from_pretrained_round_trip(pipe, baseline, tmp_path):
+    pipe.save_pretrained(tmp_path)
+    index = (tmp_path / "model_index.json").read_text()
+    assert '"smoke_video.models.unet_motion_control"' in index
+    assert '"smoke_video.models.motion_control_adapter"' in index
+    expected = baseline
+    for loaded in (
+        DiffusionPipeline.from_pretrained(tmp_path, trust_remote_code=True),
+        MotionControlVideoPipeline.from_pretrained(tmp_path),
+    ):
+        assert type(loaded) is MotionControlVideoPipeline
+        loaded.set_progress_bar_config(disable=True)
+        torch.testing.assert_close(_frames(loaded), expected, rtol=0, atol=0)
+
+
+_NAN_IMAGE = torch.full((1, 3, S, S), float("nan"))
+
+
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        ({"num_frames": 0}, r"num_frames: expected an integer in \[1, 32\], got 0"),
+        ({"num_frames": 33}, r"num_frames: expected an integer in \[1, 32\], got 33"),
+        ({"height": 30, "width": 32}, "multiples of 8"),
+        ({"first_frame": torch.rand(1, 3, 36, 36)}, "multiples of 8"),  # default size: the first frame's
+        ({"prompt": ["a", "b"], "first_frame": torch.rand(3, 3, S, S)}, "first_frame: expected one image or 2"),
+        ({"prompt": ["a", "b"], "negative_prompt": ["x"]}, "negative_prompt: expected a string or a list of 2"),
+        ({"prompt": 3}, "prompt: expected a string"),
+        ({"prompt": []}, "prompt: expected a string"),
+        ({"psi_images": torch.rand(1, 3, F + 1, S, S)}, r"psi_images: expected \(B, 3, F, H, W\)"),
+        ({"psi_images": torch.rand(1, 4, F, S, S)}, "psi_images: expected a channel-first tensor"),
+        ({"psi_images": torch.rand(2, 3, F, S, S)}, r"psi_images: expected \(B, 3, F, H, W\) with B in \{1, 1\}"),
+        ({"psi_images": np.zeros((F, S, S, 4))}, "psi_images: expected a channel-last array"),
+        ({"psi_images": "psi.png"}, "psi_images: expected a PIL image"),
+        ({"psi_images": torch.rand(1, 3, F, S, S) * 3}, r"psi_images: expected float values in \[0, 1\]"),
+        ({"first_frame": _NAN_IMAGE}, "first_frame: expected finite values, got NaN"),
+        ({"psi_images": _NAN_IMAGE}, "psi_images: expected finite values, got NaN"),
+        ({"latents": torch.zeros(1, 4, F, 8, 8)}, r"latents: expected shape \(1, 4, 4, 4, 4\)"),
+        ({"output_type": "gif"}, "output_type: expected"),
+        ({"num_inference_steps": 0}, "num_inference_steps: expected an integer >= 1"),
+        ({"callback_on_step_end_tensor_inputs": ["noise"]}, "callback_on_step_end_tensor_inputs"),
+        ({"generator": [torch.Generator()] * 2}, "generator: expected 1 generators"),
+    ],
+)
+def test_bad_inputs_raise_value_error(pipe, overrides, match):
+    with pytest.raises(ValueError, match=match):
+        pipe(**_inputs(**overrides))
