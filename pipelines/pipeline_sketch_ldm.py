@@ -229,7 +229,8 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
         """
         # 1. Check inputs
         default_h, default_w = self.default_size
-        height, width = height or default_h, width or default_w
+        height = default_h if height is None else height
+        width = default_w if width is None else width
         self.check_inputs(height, width, num_inference_steps, output_type, latents, callback_on_step_end_tensor_inputs)
         device = self._execution_device
 
@@ -254,7 +255,8 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
                 model_output = self.unet(model_input.to(self.unet.dtype), t).sample
                 latents = self.scheduler.step(model_output, t, latents, **extra_step_kwargs).prev_sample
                 if callback_on_step_end is not None:
-                    callback_kwargs = {k: locals()[k] for k in callback_on_step_end_tensor_inputs}
+                    step_tensors = {"latents": latents, "cond_latents": cond_latents}
+                    callback_kwargs = {k: step_tensors[k] for k in callback_on_step_end_tensor_inputs}
                     callback_outputs = callback_on_step_end(self, i, t, callback_kwargs)
                     latents = callback_outputs.pop("latents", latents)
                 progress_bar.update()

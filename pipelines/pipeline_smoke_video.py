@@ -287,7 +287,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         """
         # 1. Check inputs and normalise the sketch
         default_h, default_w = self.default_size
-        height, width = height or default_h, width or default_w
+        height = default_h if height is None else height
+        width = default_w if width is None else width
         if not (isinstance(height, int) and isinstance(width, int) and height > 0 and width > 0):
             raise ValueError(f"height/width: expected positive integers, got {height!r} x {width!r}")
         sketch_tensor = load_sketch(sketch, height, width)  # (B, 1, H, W), strokes 1

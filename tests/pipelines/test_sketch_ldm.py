@@ -1,0 +1,264 @@
+"""Autoencoders, the conditional LDM U-Net + DDPM loss, and the sketch->ψ / masked sketch->first frame pipelines."""
+
+import numpy as np
+import PIL.Image
+import pytest
+import torch
+from diffusers import AutoencoderKL, DDIMScheduler, DDPMScheduler, DiffusionPipeline, UNet2DModel
+
+from smoke_video.models.conditional_ldm_loss import concat_condition, conditional_ldm_loss
+from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
+from smoke_video.pipelines.pipeline_sketch_ldm import (
+    SketchConditionedLDMPipeline,
+    SketchToFirstFramePipeline,
+    SketchToStreamPipeline,
+)
+
+
+def vae_kwargs(channels: int) -> dict:
+    return {
+        "in_channels": channels,
+        "out_channels": channels,
+        "block_out_channels": (8, 8),
+        "down_block_types": ("DownEncoderBlock2D",) * 2,
+        "up_block_types": ("UpDecoderBlock2D",) * 2,
+        "latent_channels": 2,
+        "norm_num_groups": 2,
+        "sample_size": 16,
+    }
+
+
+def get_dummy_components(target: str = "psi") -> dict:
+    """Tiny random components, `torch.manual_seed(0)` before each (diffusers' `get_dummy_components`)."""
+    torch.manual_seed(0)
+    cond_vae = AutoencoderKL(**vae_kwargs(1))
+    torch.manual_seed(0)
+    if target == "psi":
+        vae = StreamFunctionAutoencoderKL(**vae_kwargs(1), psi_scale=2.5)
+    else:
+        vae = AutoencoderKL(**vae_kwargs(3))
+    torch.manual_seed(0)
+    unet = UNet2DModel(
+        sample_size=8,
+        in_channels=4,
+        out_channels=2,
+        block_out_channels=(8, 8),
+        layers_per_block=1,
+        norm_num_groups=2,
+        down_block_types=("DownBlock2D", "AttnDownBlock2D"),
+        up_block_types=("AttnUpBlock2D", "UpBlock2D"),
+        attention_head_dim=4,
+    )
+    scheduler = DDIMScheduler(beta_schedule="scaled_linear", beta_start=0.00085, beta_end=0.012, clip_sample=False)
+    return {"cond_vae": cond_vae, "vae": vae, "unet": unet, "scheduler": scheduler}
+
+
+def stream_pipe() -> SketchToStreamPipeline:
+    pipe = SketchToStreamPipeline(**get_dummy_components("psi"))
+    pipe.set_progress_bar_config(disable=True)
+    return pipe
+
+
+def frame_pipe() -> SketchToFirstFramePipeline:
+    pipe = SketchToFirstFramePipeline(**get_dummy_components("frame"))
+    pipe.set_progress_bar_config(disable=True)
+    return pipe
+
+
+def sketch(kind: str = "cross") -> np.ndarray:
+    a = np.zeros((16, 16), np.uint8)
+    if kind == "cross":
+        a[7:9, 2:14] = 255
+        a[2:14, 7:9] = 255
+    else:
+        a[2:4, 2:14] = 255
+    return a
+
+
+def gen(seed: int = 0) -> torch.Generator:
+    return torch.Generator().manual_seed(seed)
+
+
+# ---- models --------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("target", ["psi", "frame"])
+def test_autoencoders_forward_backward_and_round_trip(target, tmp_path):
+    components = get_dummy_components(target)
+    for name in ("cond_vae", "vae"):
+        model = components[name]
+        x = torch.randn(2, model.config.in_channels, 16, 16)
+        out = model(x).sample
+        assert out.shape == x.shape
+        out.mean().backward()
+        assert all(p.grad is not None for p in model.parameters() if p.requires_grad)
+        model.save_pretrained(tmp_path / name)
+        reloaded = type(model).from_pretrained(tmp_path / name)
+        assert type(reloaded) is type(model)
+        with torch.no_grad():
+            assert torch.equal(reloaded(x).sample, model(x).sample)
+
+
+def test_stream_autoencoder_keeps_psi_scale(tmp_path):
+    vae = get_dummy_components("psi")["vae"]
+    psi = torch.randn(1, 1, 16, 16) * 3.0
+    assert torch.allclose(vae.denormalize_psi(vae.normalize_psi(psi)), psi)
+    assert torch.allclose(vae.normalize_psi(psi), psi / 2.5)
+    vae.save_pretrained(tmp_path)
+    assert StreamFunctionAutoencoderKL.from_pretrained(tmp_path).config.psi_scale == 2.5
+    with pytest.raises(ValueError, match="psi_scale > 0"):
+        StreamFunctionAutoencoderKL(**vae_kwargs(1), psi_scale=0.0)
+
+
+def test_conditional_unet_loss_backward_and_round_trip(tmp_path):
+    components = get_dummy_components("psi")
+    unet = components["unet"]
+    latents, cond = torch.randn(2, 2, 8, 8), torch.randn(2, 2, 8, 8)
+    loss = conditional_ldm_loss(unet, DDPMScheduler(), latents, cond, generator=gen())
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    loss.backward()
+    assert all(p.grad is not None for p in unet.parameters())
+    # Same generator -> same noise and timesteps -> same loss; the condition enters the loss.
+    with torch.no_grad():
+        again = conditional_ldm_loss(unet, DDPMScheduler(), latents, cond, generator=gen())
+        other = conditional_ldm_loss(unet, DDPMScheduler(), latents, cond + 1.0, generator=gen())
+    assert torch.equal(loss.detach(), again) and not torch.equal(again, other)
+    unet.save_pretrained(tmp_path)
+    x = concat_condition(latents, cond)
+    with torch.no_grad():
+        assert torch.allclose(UNet2DModel.from_pretrained(tmp_path)(x, 10).sample, unet(x, 10).sample, atol=1e-6)
+
+
+@pytest.mark.parametrize("prediction_type", ["epsilon", "v_prediction", "sample"])
+def test_loss_targets(prediction_type):
+    unet = get_dummy_components("psi")["unet"]
+    scheduler = DDPMScheduler(prediction_type=prediction_type)
+    with torch.no_grad():
+        loss = conditional_ldm_loss(
+            unet, scheduler, torch.randn(1, 2, 8, 8), torch.randn(1, 2, 8, 8), gen(), torch.tensor([500])
+        )
+    assert torch.isfinite(loss)
+
+
+def test_loss_and_concat_reject_mismatched_shapes():
+    unet = get_dummy_components("psi")["unet"]
+    with pytest.raises(ValueError, match="in_channels"):
+        conditional_ldm_loss(unet, DDPMScheduler(), torch.randn(1, 2, 8, 8), torch.randn(1, 3, 8, 8))
+    with pytest.raises(ValueError, match="same batch and spatial size"):
+        concat_condition(torch.randn(1, 2, 8, 8), torch.randn(1, 2, 4, 4))
+
+
+# ---- pipelines -----------------------------------------------------------------------------------------------
+
+
+def test_stream_pipeline_end_to_end_all_output_types():
+    pipe = stream_pipe()
+    np_out = pipe(sketch(), num_inference_steps=2, generator=gen(), output_type="np")
+    assert np_out.psi.shape == (1, 16, 16) and np_out.psi.dtype == np.float32
+    assert np_out.psi_image.shape == (1, 16, 16, 3) and 0.0 <= np_out.psi_image.min() <= np_out.psi_image.max() <= 1.0
+    pt = pipe(sketch(), num_inference_steps=2, generator=gen(), output_type="pt")
+    assert pt.psi.shape == (1, 1, 16, 16) and pt.psi_image.shape == (1, 3, 16, 16)
+    assert np.allclose(pt.psi[:, 0].numpy(), np_out.psi)
+    pil = pipe(sketch(), num_inference_steps=2, generator=gen(), output_type="pil")
+    assert isinstance(pil.psi_image[0], PIL.Image.Image) and pil.psi_image[0].mode == "RGB"
+    latent = pipe(sketch(), num_inference_steps=2, generator=gen(), output_type="latent")
+    assert latent.psi.shape == (1, 2, 8, 8) and latent.psi_image is None
+
+
+def test_stream_pipeline_returns_physical_psi():
+    """ψ = decoded sample x psi_scale: doubling psi_scale doubles ψ and leaves the colour map unchanged."""
+    pipe = stream_pipe()
+    a = pipe(sketch(), num_inference_steps=2, generator=gen(), output_type="np")
+    pipe.vae.register_to_config(psi_scale=5.0)
+    b = pipe(sketch(), num_inference_steps=2, generator=gen(), output_type="np")
+    assert np.allclose(b.psi, 2.0 * a.psi, rtol=1e-5, atol=1e-6)
+    assert np.allclose(a.psi_image, b.psi_image, atol=1.5 / 255)
+
+
+def test_first_frame_pipeline_end_to_end():
+    out = frame_pipe()(sketch(), num_inference_steps=2, generator=gen(), output_type="pt")
+    assert out.images.shape == (1, 3, 16, 16) and 0.0 <= float(out.images.min()) <= float(out.images.max()) <= 1.0
+    pil = frame_pipe()([sketch(), sketch("line")], num_inference_steps=2, generator=gen(), output_type="pil")
+    assert len(pil.images) == 2 and pil.images[0].size == (16, 16)
+
+
+def test_same_generator_same_output_and_seed_matters():
+    pipe = frame_pipe()
+    a = pipe(sketch(), num_inference_steps=2, generator=gen(0), output_type="pt").images
+    b = pipe(sketch(), num_inference_steps=2, generator=gen(0), output_type="pt").images
+    c = pipe(sketch(), num_inference_steps=2, generator=gen(1), output_type="pt").images
+    assert torch.equal(a, b) and (a - c).abs().max() > 1e-4
+
+
+@pytest.mark.parametrize("make", [stream_pipe, frame_pipe])
+def test_the_sketch_condition_changes_the_output(make):
+    pipe = make()
+    field = "psi" if isinstance(pipe, SketchToStreamPipeline) else "images"
+    a = getattr(pipe(sketch("cross"), num_inference_steps=2, generator=gen(), output_type="pt"), field)
+    b = getattr(pipe(sketch("line"), num_inference_steps=2, generator=gen(), output_type="pt"), field)
+    assert (a - b).abs().mean() > 1e-4 * a.abs().mean()
+    assert (a - b).abs().max() > 1e-4
+
+
+def test_callback_and_latents_and_other_scheduler():
+    pipe = stream_pipe()
+    seen = []
+
+    def callback(p, i, t, tensors):
+        seen.append(int(t))
+        return {"latents": tensors["latents"] * 0.0}
+
+    out = pipe(sketch(), num_inference_steps=2, generator=gen(), output_type="latent", callback_on_step_end=callback)
+    assert len(seen) == 2 and seen[0] > seen[1] and float(out.psi.abs().max()) == 0.0
+    latents = torch.randn(1, 2, 8, 8, generator=gen(3))
+    a = pipe(sketch(), num_inference_steps=2, latents=latents, output_type="pt").psi
+    b = pipe(sketch(), num_inference_steps=2, latents=latents, output_type="pt").psi
+    assert torch.equal(a, b)
+    pipe.scheduler = DDPMScheduler.from_config(pipe.scheduler.config)
+    assert pipe(sketch(), num_inference_steps=2, generator=gen(), output_type="np").psi.shape == (1, 16, 16)
+
+
+@pytest.mark.parametrize(
+    "cls, make", [(SketchToStreamPipeline, stream_pipe), (SketchToFirstFramePipeline, frame_pipe)]
+)
+def test_save_and_load_round_trips(cls, make, tmp_path):
+    pipe = make()
+    expected = pipe(sketch(), num_inference_steps=2, generator=gen(), output_type="np").to_tuple()[0]
+    pipe.save_pretrained(tmp_path)
+    for loaded in (cls.from_pretrained(tmp_path), DiffusionPipeline.from_pretrained(tmp_path, trust_remote_code=True)):
+        assert type(loaded) is cls
+        loaded.set_progress_bar_config(disable=True)
+        got = loaded(sketch(), num_inference_steps=2, generator=gen(), output_type="np").to_tuple()[0]
+        assert np.array_equal(got, expected)
+    if cls is SketchToStreamPipeline:
+        assert isinstance(cls.from_pretrained(tmp_path).vae, StreamFunctionAutoencoderKL)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"height": 18, "width": 16}, "divisible by 4"),
+        ({"height": 0}, "expected positive integer"),
+        ({"num_inference_steps": 0}, "num_inference_steps >= 1"),
+        ({"output_type": "jpeg"}, "output_type"),
+        ({"latents": torch.randn(1, 3, 8, 8)}, "expected latents"),
+        ({"callback_on_step_end_tensor_inputs": ["noise"]}, "callback_on_step_end_tensor_inputs"),
+        ({"generator": [gen(), gen()]}, "expected 1 generators"),
+    ],
+)
+def test_bad_call_arguments(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        stream_pipe()(sketch(), num_inference_steps=kwargs.pop("num_inference_steps", 2), **kwargs)
+
+
+def test_bad_sketch_and_mismatched_components():
+    with pytest.raises(ValueError, match="empty sketch"):
+        stream_pipe()(np.zeros((16, 16), np.uint8), num_inference_steps=2)
+    components = get_dummy_components("psi")
+    torch.manual_seed(0)
+    components["unet"] = UNet2DModel(
+        sample_size=8, in_channels=3, out_channels=2, block_out_channels=(8, 8), norm_num_groups=2, layers_per_block=1,
+        down_block_types=("DownBlock2D", "DownBlock2D"), up_block_types=("UpBlock2D", "UpBlock2D"),
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="in_channels"):
+        SketchConditionedLDMPipeline(**components)(sketch(), num_inference_steps=2)
