@@ -64,8 +64,20 @@ def frechet_distance(mu1: np.ndarray, sigma1: np.ndarray, mu2: np.ndarray, sigma
 
 
 def frechet_distance_from_features(features1: np.ndarray, features2: np.ndarray) -> float:
-    """Fréchet distance between Gaussians fitted to two feature sets (N1, D) and (N2, D)."""
-    return frechet_distance(*feature_statistics(features1), *feature_statistics(features2))
+    """Fréchet distance between Gaussians fitted to two feature sets (N1, D) and (N2, D).
+
+    When N1 + N2 <= D both covariances and the mean difference live in the span of the centred
+    features and the mean difference; everything is expressed in an orthonormal basis of that
+    span first (exact: traces and Tr sqrt(S1 S2) are invariant), so sqrtm runs on a small matrix.
+    """
+    mu1, s1 = feature_statistics(features1)
+    mu2, s2 = feature_statistics(features2)
+    f1, f2 = np.asarray(features1, np.float64), np.asarray(features2, np.float64)
+    if len(f1) + len(f2) <= f1.shape[1]:
+        span = np.concatenate([f1 - mu1, f2 - mu2, (mu1 - mu2)[None]]).T  # (D, N1 + N2 + 1)
+        q, _ = np.linalg.qr(span)  # (D, K) orthonormal
+        return frechet_distance(q.T @ mu1, q.T @ s1 @ q, q.T @ mu2, q.T @ s2 @ q)
+    return frechet_distance(mu1, s1, mu2, s2)
 
 
 def frechet_distance_lowrank(features1: np.ndarray, features2: np.ndarray) -> float:

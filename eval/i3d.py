@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import warnings
 import zipfile
 from pathlib import Path
 
@@ -209,8 +210,11 @@ class I3DFeatureExtractor:
         path = Path(source.path)
         digest = file_digest(path)[:16]
         if is_torchscript(path):
+            with warnings.catch_warnings():  # torch.jit is deprecated, but published FVD detectors are TorchScript
+                warnings.simplefilter("ignore", DeprecationWarning)
+                module = torch.jit.load(str(path), map_location="cpu")
             return cls(
-                torch.jit.load(str(path), map_location="cpu"),
+                module,
                 source,
                 f"i3d-torchscript:{digest}",
                 torchscript=True,

@@ -42,8 +42,8 @@ def ssim_per_frame(pred: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
     if min(pred.shape[-2:]) < SSIM_WINDOW:
         raise ValueError(f"ssim_per_frame: expected frames of at least {SSIM_WINDOW} px, got {tuple(pred.shape[-2:])}")
     _, ssim_map = structural_similarity_index_measure(
-        pred.double(),
-        ref.double(),
+        pred.float(),
+        ref.float(),
         gaussian_kernel=True,
         sigma=SSIM_SIGMA,
         kernel_size=SSIM_WINDOW,

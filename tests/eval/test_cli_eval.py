@@ -1,0 +1,175 @@
+"""`smoke-video eval` end to end on tiny synthetic videos: outputs, labels, cache, mismatch and missing-weights errors."""
+
+import csv
+import json
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+import torch
+
+from smoke_video.cli.main import main
+from smoke_video.eval.i3d import InceptionI3d
+from smoke_video.eval.lpips import ALEXNET_CHANNELS, AlexNetFeatures
+
+
+NAMES = ("v0", "v1", "v2")
+FRAMES, SIZE = 16, 32
+
+
+def _video(rng: np.random.Generator, frames: int = FRAMES, size: int = SIZE) -> np.ndarray:
+    yy, xx = np.mgrid[0:size, 0:size].astype(np.float32)
+    cy, cx = rng.uniform(0.3 * size, 0.7 * size, 2)
+    out = []
+    for t in range(frames):
+        blob = np.exp(-((yy - cy + 0.5 * t) ** 2 + (xx - cx) ** 2) / (2 * (0.2 * size) ** 2))
+        out.append(blob * (0.8 + 0.2 * np.sin(xx / 3.0 + t)))
+    return np.repeat((np.clip(np.stack(out), 0, 1) * 255).astype(np.uint8)[..., None], 3, axis=-1)  # (F, H, W, 3)
+
+
+@pytest.fixture
+def dirs(tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))  # an empty hub cache: no weights anywhere
+    for env in ("SMOKE_VIDEO_I3D_WEIGHTS", "SMOKE_VIDEO_LPIPS_WEIGHTS", "SMOKE_VIDEO_ALEXNET_WEIGHTS"):
+        monkeypatch.delenv(env, raising=False)
+    rng = np.random.default_rng(0)
+    d = {k: tmp_path / k for k in ("ref", "ours", "animatediff", "psi")}
+    for p in d.values():
+        p.mkdir()
+    for i, name in enumerate(NAMES):
+        ref = _video(rng)
+        np.savez(d["ref"] / f"{name}.npz", video=ref)
+        noisy = np.clip(ref.astype(int) + rng.integers(-12, 13, ref.shape), 0, 255).astype(np.uint8)
+        if i == 0:
+            iio.imwrite(d["ours"] / f"{name}.gif", noisy)
+        elif i == 1:
+            (d["ours"] / name).mkdir()
+            for t, frame in enumerate(noisy):
+                iio.imwrite(d["ours"] / name / f"{t:03d}.png", frame)
+        else:
+            np.savez(d["ours"] / f"{name}.npz", video=noisy)
+        np.savez(d["animatediff"] / f"{name}.npz", video=_video(rng))
+        np.save(d["psi"] / f"{name}.npy", rng.standard_normal((24, 24)).astype(np.float32))
+    d["out"] = tmp_path / "out"
+    return d
+
+
+def _args(d, *extra, preds=("ours", "animatediff")):
+    args = ["eval", "--ref", str(d["ref"]), "--out", str(d["out"]), "--no-progress"]
+    for p in preds:
+        args += ["--pred", f"{p}={d[p]}"]
+    return args + list(extra)
+
+
+RANDOM = ("--allow-random-backbones", "--fvd-resolution", "32", "--fvd-bootstrap", "5")
+
+
+def test_end_to_end_with_labelled_random_backbones(dirs, capsys):
+    assert main(_args(dirs, "--psi", str(dirs["psi"]), *RANDOM)) == 0
+    summary = json.loads((dirs["out"] / "summary.json").read_text())
+    fvd, lp = "FVD[random-I3D,32px]", "LPIPS[random-AlexNet+lin]"
+    assert summary["labels"] == {"psnr": "PSNR", "ssim": "SSIM", "fvd": fvd, "lpips": lp}
+    ours = summary["methods"]["ours"]
+    assert {"FVD", "LPIPS"}.isdisjoint(ours) and fvd in ours and lp in ours
+    assert ours["PSNR"]["n"] == 3 and ours["PSNR"]["std"] > 0 and ours[fvd]["n_bootstrap"] == 5
+    assert (
+        ours["PSNR"]["mean"] > summary["methods"]["animatediff"]["PSNR"]["mean"] + 5
+    )  # noisy copy beats unrelated videos
+    assert "motion_cosine" in summary["methods"]["reference"]["physics"]
+    assert "random-init" in summary["weights"][fvd][0]
+    with open(dirs["out"] / "per_video.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 9 and {r["method"] for r in rows} == {"ours", "animatediff", "reference"}
+    assert lp in rows[0] and "LPIPS" not in rows[0] and "motion_cosine" in rows[0]
+    md = (dirs["out"] / "tables.md").read_text()
+    assert f"| Method | {fvd}↓ | {lp}↓ | PSNR↑ | SSIM↑ |" in md
+    assert f"| Method | {lp} std | PSNR std | SSIM std |" in md
+    assert "| ours |" in md and "| animatediff |" in md and "| FVD↓" not in md
+    assert "random-init" in capsys.readouterr().err
+
+    # a rerun with a new method reuses the cached reference features; identical videos give the identities
+    assert main(_args(dirs, *RANDOM, "--metrics", "fvd,lpips,psnr,ssim", "--pred", f"copy={dirs['ref']}")) == 0
+    summary = json.loads((dirs["out"] / "summary.json").read_text())
+    # keys are content hashes: `copy` holds the reference files, so all 12 feature look-ups hit the cache
+    assert summary["feature_cache"] == {**summary["feature_cache"], "hits": 12, "misses": 0}
+    copy = summary["methods"]["copy"]
+    assert copy["PSNR"]["mean"] == 100.0 and copy["SSIM"]["mean"] == pytest.approx(1.0, abs=1e-6)
+    assert copy[lp]["mean"] == 0.0 and copy[fvd]["value"] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_name_mismatch_is_one_error(dirs, capsys):
+    (dirs["ours"] / "v2.npz").unlink()
+    np.savez(dirs["ours"] / "extra.npz", video=_video(np.random.default_rng(1)))
+    (dirs["animatediff"] / "v0.npz").unlink()
+    assert main(_args(dirs, "--metrics", "psnr", "--psi", str(dirs["psi"]))) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "--pred ours: missing 1 video(s) present in --ref: v2" in err
+    assert "--pred ours: 1 video(s) not in --ref: extra" in err
+    assert "--pred animatediff: missing 1 video(s) present in --ref: v0" in err
+    assert not (dirs["out"] / "summary.json").exists()
+
+
+def test_shape_mismatch_is_one_error_unless_a_policy_allows_it(dirs, capsys):
+    rng = np.random.default_rng(2)
+    np.savez(dirs["ours"] / "v2.npz", video=_video(rng, frames=FRAMES + 2))
+    np.savez(dirs["animatediff"] / "v1.npz", video=_video(rng, size=64))
+    assert main(_args(dirs, "--metrics", "psnr,ssim")) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "2 mismatch(es)" in err
+    assert "ours/v2: 18 frames vs 16 in --ref" in err and "animatediff/v1: 64x64 px vs 32x32 in --ref" in err
+    assert main(_args(dirs, "--metrics", "psnr,ssim", "--frames", "truncate", "--resize", "ref")) == 0
+    summary = json.loads((dirs["out"] / "summary.json").read_text())
+    assert summary["methods"]["animatediff"]["PSNR"]["n"] == 3
+
+
+def test_missing_weights_message(dirs, capsys):
+    assert main(_args(dirs)) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1
+    for needle in (
+        "I3D (Kinetics-400) weights not found",
+        "i3d_torchscript.pt",
+        "--i3d-weights",
+        "SMOKE_VIDEO_I3D_WEIGHTS",
+        "alexnet-owt-7be5be79.pth",
+        "--alexnet-weights",
+        "--lpips-weights",
+        "--allow-random-backbones",
+    ):
+        assert needle in err
+    assert not dirs["out"].exists()
+    # the weight-free metrics still run
+    assert main(_args(dirs, "--metrics", "psnr,ssim,physics")) == 0
+    assert set(json.loads((dirs["out"] / "summary.json").read_text())["labels"]) == {"psnr", "ssim"}
+
+
+def test_weights_from_files_are_labelled_as_the_real_metric(dirs, tmp_path, monkeypatch):
+    g = torch.Generator().manual_seed(0)
+    torch.save(InceptionI3d().init_random(g).state_dict(), tmp_path / "i3d.pt")
+    torch.save(
+        {k: torch.randn(v.shape, generator=g) * 0.05 for k, v in AlexNetFeatures().state_dict().items()},
+        tmp_path / "alex_net.pth",
+    )
+    torch.save(
+        {f"lin{i}.model.1.weight": torch.rand(1, c, 1, 1, generator=g) for i, c in enumerate(ALEXNET_CHANNELS)},
+        tmp_path / "lin.pth",
+    )
+    monkeypatch.setenv("SMOKE_VIDEO_LPIPS_WEIGHTS", str(tmp_path / "lin.pth"))
+    extra = (
+        "--metrics",
+        "fvd,lpips",
+        "--fvd-bootstrap",
+        "0",
+        "--fvd-resolution",
+        "32",
+        "--i3d-weights",
+        str(tmp_path / "i3d.pt"),
+        "--alexnet-weights",
+        str(tmp_path / "alex_net.pth"),
+    )
+    assert main(_args(dirs, *extra, preds=("ours",))) == 0
+    summary = json.loads((dirs["out"] / "summary.json").read_text())
+    assert summary["labels"] == {"psnr": "PSNR", "ssim": "SSIM", "fvd": "FVD[32px]", "lpips": "LPIPS"}
+    assert str(tmp_path / "i3d.pt") in summary["weights"]["FVD[32px]"][0]
+    assert "env SMOKE_VIDEO_LPIPS_WEIGHTS" in summary["weights"]["LPIPS"][1]

@@ -1,0 +1,102 @@
+"""Motion adherence against a known ψ; divergence and flicker on analytic cases."""
+
+import cv2
+import numpy as np
+import pytest
+
+from smoke_video.eval.motion import psi_flow_for_pairs, resample_psi
+from smoke_video.eval.physics import PhysicsConfig, divergence_metrics, flicker_metrics, flow_divergence, video_physics
+from smoke_video.psi_image import image_flow_from_psi
+
+
+N = 64
+
+
+def random_psi(rng: np.random.Generator, max_px_per_frame: float = 1.5) -> np.ndarray:
+    """Sum of signed Gaussian vortices, scaled so the fastest pixel moves `max_px_per_frame`."""
+    yy, xx = np.mgrid[0:N, 0:N].astype(np.float64)
+    psi = np.zeros((N, N))
+    for _ in range(4):
+        cy, cx = rng.uniform(0.2 * N, 0.8 * N, 2)
+        s = rng.uniform(0.15 * N, 0.3 * N)
+        psi += rng.choice([-1.0, 1.0]) * np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * s * s))
+    return (psi * max_px_per_frame / np.abs(image_flow_from_psi(psi)).max()).astype(np.float32)
+
+
+def advect(psi: np.ndarray, rng: np.random.Generator, frames: int = 12) -> np.ndarray:
+    """Textured smoke blob carried by ψ's flow: semi-Lagrangian backtrace with cv2.remap, RGB (F, H, W, 3)."""
+    flow = image_flow_from_psi(psi)  # (H, W, 2) = (dx, drow) px/frame
+    yy, xx = np.mgrid[0:N, 0:N].astype(np.float32)
+    noise = cv2.GaussianBlur(rng.random((N, N)).astype(np.float32), (0, 0), 1.5)
+    blob = np.exp(-((yy - N / 2) ** 2 + (xx - N / 2) ** 2) / (2 * (0.3 * N) ** 2))
+    img = np.clip(blob * (0.3 + 1.4 * noise), 0, 1).astype(np.float32)
+    out = [img]
+    for _ in range(frames - 1):
+        img = cv2.remap(img, xx - flow[..., 0], yy - flow[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        out.append(img)
+    return np.repeat(np.stack(out)[..., None], 3, axis=-1)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    rng = np.random.default_rng(0)
+    psi = random_psi(rng)
+    return psi, random_psi(np.random.default_rng(5)), advect(psi, rng)
+
+
+@pytest.mark.parametrize("method", ["dis", "farneback"])
+def test_motion_adherence_high_for_true_psi_low_otherwise(scene, method):
+    psi, other, video = scene
+    cfg = PhysicsConfig(flow_method=method)
+    good = video_physics(video, psi[None], cfg)
+    wrong = video_physics(video, other[None], cfg)
+    backwards = video_physics(video[::-1].copy(), psi[None], cfg)
+    assert good["motion_cosine"] > 0.8
+    assert wrong["motion_cosine"] < 0.3
+    assert backwards["motion_cosine"] < -0.5
+    assert good["motion_scale"] > 0 > backwards["motion_scale"]
+    assert good["motion_epe"] < wrong["motion_epe"]
+
+
+def test_psi_resolution_and_time_broadcast(scene):
+    psi, _, video = scene
+    small = cv2.resize(psi, (N // 2, N // 2), interpolation=cv2.INTER_AREA) / 4.0  # ψ scales with (cells)^2
+    full = video_physics(video, psi[None])
+    half = video_physics(video, small[None])
+    per_frame = video_physics(video, np.repeat(psi[None], len(video), axis=0))
+    assert half["motion_cosine"] == pytest.approx(full["motion_cosine"], abs=0.02)
+    assert half["motion_scale"] == pytest.approx(full["motion_scale"], rel=0.05)
+    assert per_frame["motion_cosine"] == pytest.approx(full["motion_cosine"], abs=1e-6)
+    np.testing.assert_allclose(resample_psi(small[None], N, N)[0], psi, atol=0.05 * np.abs(psi).max())
+    with pytest.raises(ValueError, match="1, 11 or 12 frames"):
+        psi_flow_for_pairs(np.zeros((5, N, N), np.float32), 12, N, N)
+    with pytest.raises(ValueError, match="aspect ratio"):
+        resample_psi(np.zeros((1, 32, 16), np.float32), N, N)
+
+
+def test_divergence_of_analytic_flows():
+    yy, xx = np.mgrid[0:32, 0:32].astype(np.float64)
+    expand = np.stack([0.1 * (xx - 16), 0.1 * (yy - 16)], axis=-1)[None]  # div = 0.2 everywhere
+    np.testing.assert_allclose(flow_divergence(expand), 0.2, atol=1e-12)
+    psi = np.sin(xx / 5.0) * np.cos(yy / 7.0)
+    rot = image_flow_from_psi(psi)[None].astype(np.float64)
+    mask = np.zeros((1, 32, 32), bool)
+    mask[:, 4:-4, 4:-4] = True
+    assert divergence_metrics(expand, mask)["div_ratio"] == pytest.approx(np.sqrt(2.0), rel=1e-6)
+    assert divergence_metrics(rot, mask)["div_ratio"] < 0.05
+
+
+def test_flicker():
+    rng = np.random.default_rng(0)
+    static = np.repeat((rng.random((1, 32, 32)) * 40).astype(np.uint8), 6, axis=0)
+    mask = np.zeros(static.shape, bool)
+    still = flicker_metrics(static, mask)
+    assert still["flicker_bg"] == 0 and still["flicker_total"] == 0 and still["flicker_total_hf"] == 0
+    flicker = static.copy()
+    flicker[1::2] += 20  # background brightness toggles every frame
+    f = flicker_metrics(flicker, mask)
+    assert f["flicker_bg"] == pytest.approx(20 / 255) and f["flicker_total"] == pytest.approx(20 / 255)
+    ramp = np.stack([static[0] + 3 * t for t in range(6)]).astype(
+        np.uint8
+    )  # steady brightening: no high-frequency flicker
+    assert flicker_metrics(ramp, mask)["flicker_total_hf"] == pytest.approx(0.0, abs=1e-12)
