@@ -57,7 +57,10 @@ class BuildResult:
     skipped: int  # scenes of this shard that were already complete
     complete: int  # complete scenes in the directory afterwards (all shards)
     total: int  # scenes in the config
-    stage_seconds: dict[str, float] = dataclasses.field(default_factory=dict)  # summed over built scenes (all workers)
+    stage_seconds: dict[str, float] = dataclasses.field(default_factory=dict)  # wall s per stage, summed over scenes
+    stage_cpu_seconds: dict[str, float] = dataclasses.field(
+        default_factory=dict
+    )  # CPU s per stage, summed over scenes
 
 
 def scene_seed(root_seed: int, index: int) -> int:
@@ -88,16 +91,18 @@ def scene_split(cfg: DatasetConfig, index: int) -> str:
 
 
 class Stopwatch:
-    """Wall-clock seconds per stage, accumulated by `lap(stage)` (time since the previous lap)."""
+    """Wall-clock and CPU seconds per stage, accumulated by `lap(stage)` (time since the previous lap)."""
 
     def __init__(self) -> None:
-        self.seconds: dict[str, float] = {}
-        self._last = time.perf_counter()
+        self.seconds: dict[str, float] = {}  # wall clock
+        self.cpu_seconds: dict[str, float] = {}  # this process's CPU time (unaffected by other load)
+        self._wall, self._cpu = time.perf_counter(), time.process_time()
 
     def lap(self, stage: str) -> None:
-        now = time.perf_counter()
-        self.seconds[stage] = self.seconds.get(stage, 0.0) + now - self._last
-        self._last = now
+        wall, cpu = time.perf_counter(), time.process_time()
+        self.seconds[stage] = self.seconds.get(stage, 0.0) + wall - self._wall
+        self.cpu_seconds[stage] = self.cpu_seconds.get(stage, 0.0) + cpu - self._cpu
+        self._wall, self._cpu = wall, cpu
 
 
 def _jsonable(obj: Any) -> Any:
@@ -111,8 +116,8 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
-def build_scene(cfg: DatasetConfig, root: Path, index: int) -> tuple[dict[str, Any], dict[str, float]]:
-    """Simulate scene `index`, write its files and (last) its scene.json; returns (metadata, seconds per stage)."""
+def build_scene(cfg: DatasetConfig, root: Path, index: int) -> tuple[dict[str, Any], Stopwatch]:
+    """Simulate scene `index`, write its files and (last) its scene.json; returns (metadata, time per stage)."""
     from smoke_video.sim.frame import frame_fields
     from smoke_video.sim.simulate import simulate
     from smoke_video.sim.streamlines import streamline_sketch
@@ -194,7 +199,7 @@ def build_scene(cfg: DatasetConfig, root: Path, index: int) -> tuple[dict[str, A
     meta = _jsonable(meta)
     sf.write_scene_json(scene_dir, meta)
     watch.lap("write")
-    return meta, watch.seconds
+    return meta, watch
 
 
 def prepare_output(cfg: DatasetConfig, root: Path) -> None:
@@ -274,10 +279,12 @@ def build_dataset(
     todo = [k for k in mine if sf.read_scene_json(root / "scenes" / sf.scene_name(k)) is None]
     bar = tqdm(total=len(todo), desc=f"scenes (shard {i}/{n})", unit="scene", disable=not progress)
     stages: dict[str, float] = {}
+    cpu: dict[str, float] = {}
 
-    def done(seconds: dict[str, float]) -> None:
-        for stage, t in seconds.items():
-            stages[stage] = stages.get(stage, 0.0) + t
+    def done(watch: Stopwatch) -> None:
+        for stage in watch.seconds:
+            stages[stage] = stages.get(stage, 0.0) + watch.seconds[stage]
+            cpu[stage] = cpu.get(stage, 0.0) + watch.cpu_seconds[stage]
         bar.update()
 
     if workers == 1 or len(todo) <= 1:
@@ -298,4 +305,4 @@ def build_dataset(
     if n == 1:
         sf.remove_stale_temporaries(root, (MANIFEST, CONFIG_JSON))
     complete = write_manifest(cfg, root)
-    return BuildResult(len(todo), len(mine) - len(todo), complete, cfg.n_scenes, stages)
+    return BuildResult(len(todo), len(mine) - len(todo), complete, cfg.n_scenes, stages, cpu)

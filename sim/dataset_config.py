@@ -47,7 +47,7 @@ class DatasetConfig:
     mask_threshold: float = 0.1  # masked sketch keeps strokes where the render's smoke opacity exceeds this
     mask_dilation: float = 0.02  # ... after dilating that mask by this fraction of the shorter image side
     psi_dtype: str = "float16"  # storage dtype of psi / psi_scale ("float16" or "float32")
-    png_level: int = 3  # PNG (zlib) compression level 0-9 of stored images; 3 is OpenCV's fast default
+    png_level: int = 1  # PNG (zlib) compression level 0-9 of stored images (1: fastest, ~3 % larger than 3)
     val_fraction: float = 0.1  # fraction of scenes in the validation split
     test_fraction: float = 0.1  # fraction of scenes in the test split
     seed: int = 0  # root seed; scene i's seed is derived from (seed, i)

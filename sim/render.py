@@ -93,8 +93,10 @@ def composite(alpha: np.ndarray, params: RenderParams, background: np.ndarray) -
     if background.shape != (*alpha.shape, 3):
         raise ValueError(f"composite: expected background of shape {(*alpha.shape, 3)}, got {background.shape}")
     smoke = np.asarray(SMOKE_COLOURS[params.smoke_colour], dtype=np.float32)
-    rgb = background + alpha[..., None] * (smoke - background)  # (H, W, 3)
-    return (rgb * 255.0 + 0.5).astype(np.uint8)
+    base = background[:, :1] if background.strides[1] == 0 else background  # (H, 1, 3) for a per-row background
+    rgb = np.multiply(alpha[..., None], np.float32(255.0) * (smoke - base), dtype=np.float32)  # (H, W, 3)
+    rgb += np.float32(255.0) * base + np.float32(0.5)
+    return rgb.astype(np.uint8)
 
 
 def render_smoke(density: np.ndarray, params: RenderParams, background: np.ndarray | None = None) -> np.ndarray:
