@@ -8,15 +8,32 @@
 - projection helpers: MAC divergence and gradient subtraction.
 
 They agree with the references to float32 round-off (tests/sim/test_physics_kernels.py).
-Compiled on first use and cached on disk (`cache=True`). Serial by design: the dataset builder
-runs one scene per process, and threads inside each process would oversubscribe the cores
-(measured: a 2-thread kernel beside another busy process ran ~10x slower than serial).
+Compiled on first use and cached on disk (`cache=True`). Compiled with `parallel=True` (its
+code generation is ~2.7x faster than plain `njit` for these loops even on one thread) but run
+on ONE thread unless `set_threads(n)` says otherwise: the dataset builder runs one scene per
+process, and threads inside each process would oversubscribe the cores (measured: a 2-thread
+kernel beside another busy process ran ~10x slower).
 """
 
 from __future__ import annotations
 
 import numba
 import numpy as np
+
+
+_THREADS = [1]  # threads for the parallel kernels; see set_threads
+
+
+def set_threads(n: int) -> None:
+    """Let the simulator kernels use `n` threads (default 1; at most numba.config.NUMBA_NUM_THREADS)."""
+    if not isinstance(n, int) or n < 1:
+        raise ValueError(f"set_threads: expected an integer >= 1, got {n!r}")
+    _THREADS[0] = min(n, numba.config.NUMBA_NUM_THREADS)
+
+
+def use_threads() -> None:
+    """Apply the `set_threads` count to numba's parallel regions started from this thread."""
+    numba.set_num_threads(_THREADS[0])
 
 
 @numba.njit(inline="always")
@@ -57,17 +74,17 @@ def _trace(u, v, x, y, vx, vy, dt, w, h):
     return _clamp(x - dt * um, 0.0, w), _clamp(y - dt * vm, 0.0, h)
 
 
-@numba.njit(cache=True)
+@numba.njit(parallel=True, cache=True)
 def _advect_velocity(u, v, dt, u_out, v_out):
     h = u.shape[0]
     w = v.shape[1]
-    for j in range(h):
+    for j in numba.prange(h):
         for i in range(1, w):
             vx = u[j, i]
             vy = 0.25 * (v[j, i - 1] + v[j, i] + v[j + 1, i - 1] + v[j + 1, i])
             bx, by = _trace(u, v, float(i), j + 0.5, vx, vy, dt, w, h)
             u_out[j, i] = _bilinear(u, bx, by - 0.5)
-    for j in range(1, h):
+    for j in numba.prange(1, h):
         for i in range(w):
             vx = 0.25 * (u[j - 1, i] + u[j - 1, i + 1] + u[j, i] + u[j, i + 1])
             vy = v[j, i]
@@ -75,10 +92,10 @@ def _advect_velocity(u, v, dt, u_out, v_out):
             v_out[j, i] = _bilinear(v, bx - 0.5, by)
 
 
-@numba.njit(cache=True)
+@numba.njit(parallel=True, cache=True)
 def _maccormack(f, u, v, dt, forward, lo, hi, out):
     h, w = f.shape
-    for j in range(h):
+    for j in numba.prange(h):
         for i in range(w):
             vx = 0.5 * (u[j, i] + u[j, i + 1])
             vy = 0.5 * (v[j, i] + v[j + 1, i])
@@ -92,7 +109,7 @@ def _maccormack(f, u, v, dt, forward, lo, hi, out):
             forward[j, i] = _bilinear(f, gx, gy)
             lo[j, i] = min(min(f[j0, i0], f[j0, i1]), min(f[j1, i0], f[j1, i1]))
             hi[j, i] = max(max(f[j0, i0], f[j0, i1]), max(f[j1, i0], f[j1, i1]))
-    for j in range(h):
+    for j in numba.prange(h):
         for i in range(w):
             vx = 0.5 * (u[j, i] + u[j, i + 1])
             vy = 0.5 * (v[j, i] + v[j + 1, i])
@@ -103,6 +120,7 @@ def _maccormack(f, u, v, dt, forward, lo, hi, out):
 
 def advect_velocity_fast(u: np.ndarray, v: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Compiled `advect.advect_velocity`: semi-Lagrangian RK2 self-advection; wall faces stay 0."""
+    use_threads()
     u_out = np.zeros_like(u)
     v_out = np.zeros_like(v)
     _advect_velocity(np.ascontiguousarray(u), np.ascontiguousarray(v), float(dt), u_out, v_out)
@@ -111,6 +129,7 @@ def advect_velocity_fast(u: np.ndarray, v: np.ndarray, dt: float) -> tuple[np.nd
 
 def advect_maccormack_fast(f: np.ndarray, u: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
     """Compiled `advect.advect_maccormack`: MacCormack + min/max clamp of a cell scalar."""
+    use_threads()
     f = np.ascontiguousarray(f)
     forward = np.empty_like(f)
     lo = np.empty_like(f)
@@ -120,12 +139,12 @@ def advect_maccormack_fast(f: np.ndarray, u: np.ndarray, v: np.ndarray, dt: floa
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(parallel=True, cache=True)
 def _vorticity_force(u, v, eps, fx, fy, omega):
     """Vorticity confinement at cell centres, as `forces.vorticity_confinement` before face averaging."""
     h = u.shape[0]
     w = v.shape[1]
-    for j in range(h):  # cell-centred curl: mean of the 4 corner nodes (0 on the walls)
+    for j in numba.prange(h):  # cell-centred curl: mean of the 4 corner nodes (0 on the walls)
         for i in range(w):
             s = 0.0
             for dj in range(2):
@@ -140,7 +159,7 @@ def _vorticity_force(u, v, eps, fx, fy, omega):
         for i in range(w):
             peak = max(peak, abs(omega[j, i]))
     tiny = 1e-6 * (peak + 1e-30)
-    for j in range(h):
+    for j in numba.prange(h):
         for i in range(w):
             if i == 0:
                 gx = abs(omega[j, 1]) - abs(omega[j, 0])
@@ -159,11 +178,11 @@ def _vorticity_force(u, v, eps, fx, fy, omega):
             fy[j, i] = -eps * (gx / norm) * omega[j, i]
 
 
-@numba.njit(cache=True)
+@numba.njit(parallel=True, cache=True)
 def _apply_forces(u, v, rho, static_u, static_v, cx, cy, buoy, wdx, wdy, dt, keep, has_static, has_vc):
     h = u.shape[0]
     w = v.shape[1]
-    for j in range(h):
+    for j in numba.prange(h):
         for i in range(1, w):
             f = wdx * 0.5 * (rho[j, i - 1] + rho[j, i])
             if has_static:
@@ -171,7 +190,7 @@ def _apply_forces(u, v, rho, static_u, static_v, cx, cy, buoy, wdx, wdy, dt, kee
             if has_vc:
                 f += 0.5 * (cx[j, i - 1] + cx[j, i])
             u[j, i] = (u[j, i] + dt * f) * keep
-    for j in range(1, h):
+    for j in numba.prange(1, h):
         for i in range(w):
             f = (buoy + wdy) * 0.5 * (rho[j - 1, i] + rho[j, i])
             if has_static:
@@ -199,6 +218,7 @@ def add_forces_fast(
     Confinement is computed from the incoming (advected) velocity; `extra` = (fu (H, W-1),
     fv (H-1, W)) is any further interior-face acceleration (e.g. the guide force).
     """
+    use_threads()
     h, w = density.shape
     has_vc = vorticity_eps != 0.0
     cx = np.empty((h, w), u.dtype) if has_vc else np.empty((1, 1), u.dtype)
@@ -229,27 +249,28 @@ def add_forces_fast(
     )
 
 
-@numba.njit(cache=True)
+@numba.njit(parallel=True, cache=True)
 def _divergence(u, v, out):
     h, w = out.shape
-    for j in range(h):
+    for j in numba.prange(h):
         for i in range(w):
             out[j, i] = (u[j, i + 1] - u[j, i]) + (v[j + 1, i] - v[j, i])
 
 
-@numba.njit(cache=True)
+@numba.njit(parallel=True, cache=True)
 def _subtract_gradient(u, v, p):
     h, w = p.shape
-    for j in range(h):
+    for j in numba.prange(h):
         for i in range(1, w):
             u[j, i] -= p[j, i] - p[j, i - 1]
-    for j in range(1, h):
+    for j in numba.prange(1, h):
         for i in range(w):
             v[j, i] -= p[j, i] - p[j - 1, i]
 
 
 def divergence_fast(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Compiled `grid.divergence`: cell divergence (H, W)."""
+    use_threads()
     out = np.empty((u.shape[0], v.shape[1]), u.dtype)
     _divergence(u, v, out)
     return out
@@ -257,4 +278,5 @@ def divergence_fast(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def subtract_gradient_inplace(u: np.ndarray, v: np.ndarray, p: np.ndarray) -> None:
     """In place: u -= grad p on the interior faces (compiled `project.subtract_gradient`)."""
+    use_threads()
     _subtract_gradient(u, v, p.astype(u.dtype, copy=False))

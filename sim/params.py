@@ -49,7 +49,9 @@ class SimParams:
     source_radius: float = 0.04  # auto-placed disc radius as a fraction of min(height, width)
     source_rate: float = 0.1  # density added per unit time inside a disc (rho += rate * dt)
     warmup_steps: int = 40  # force-field warm-up steps before sources are placed (where |u| is high)
-    cfl: float = 2.0  # max cells a value may travel per substep; more triggers substepping
+    cfl: float = (
+        3.0  # max cells a value may travel per substep (semi-Lagrangian tolerates up to ~5: Bridson 2015, ch. 3)
+    )
     max_substeps: int = 8  # cap on CFL substeps per step
     projection: str = "direct"  # pressure solver: "direct" (DCT, box only) or "cg" (PCG, obstacles allowed)
     cg_tol: float = 1e-8  # PCG stop: max |residual| <= cg_tol * max |divergence|

@@ -38,10 +38,10 @@ def neumann_eigenvalues(height: int, width: int, dtype: str) -> np.ndarray:
 def solve_poisson_neumann(b: np.ndarray) -> np.ndarray:
     """Solve L p = b (Neumann box, zero-mean p) by DCT-II; the mean of b is dropped."""
     lam = neumann_eigenvalues(b.shape[0], b.shape[1], b.dtype.name)
-    bh = scipy.fft.dctn(b, type=2, norm="ortho", workers=-1)
+    bh = scipy.fft.dctn(b, type=2, norm="ortho", workers=1)
     bh /= lam
     bh[0, 0] = 0.0
-    return scipy.fft.idctn(bh, type=2, norm="ortho", workers=-1)
+    return scipy.fft.idctn(bh, type=2, norm="ortho", workers=1)
 
 
 def subtract_gradient(u: np.ndarray, v: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -140,5 +140,5 @@ def step(
     n = substeps(state, params, dt)
     for _ in range(n):
         state = substep(state, params, dt / n, fields, guide)
-        _check_finite(state, params, state.step_index + 1)
+    _check_finite(state, params, state.step_index + 1)  # kernels clamp NaN positions, so NaN cannot crash them
     return state.replace(step_index=state.step_index + 1)

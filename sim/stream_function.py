@@ -33,10 +33,10 @@ def stream_function(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     h, w = u.shape[0], v.shape[1]
     omega = curl_nodes(u, v).astype(np.float64)  # (H-1, W-1)
     lam = dirichlet_eigenvalues(h, w, "float64")
-    wh = scipy.fft.dstn(-omega, type=1, norm="ortho", workers=-1)
+    wh = scipy.fft.dstn(-omega, type=1, norm="ortho", workers=1)
     wh /= lam
     psi = np.zeros((h + 1, w + 1), u.dtype)
-    psi[1:-1, 1:-1] = scipy.fft.idstn(wh, type=1, norm="ortho", workers=-1)
+    psi[1:-1, 1:-1] = scipy.fft.idstn(wh, type=1, norm="ortho", workers=1)
     return psi
 
 

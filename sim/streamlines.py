@@ -26,6 +26,8 @@ import cv2
 import numba
 import numpy as np
 
+from smoke_video.sim.kernels import use_threads
+
 
 @numba.njit(inline="always")
 def _tangent(fu, fv, x, y):
@@ -51,11 +53,11 @@ def _tangent(fu, fv, x, y):
     return 0.0, 0.0, 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(parallel=True, cache=True)
 def _integrate(fu, fv, seeds, ds, n_steps, min_speed, pts, counts):
     """RK4 (Alg. 4.3) from every seed; pts (n, n_steps+1, 2) gets counts[s] points of seed s."""
     h, w = fu.shape
-    for s in range(seeds.shape[0]):
+    for s in numba.prange(seeds.shape[0]):
         x = seeds[s, 0]
         y = seeds[s, 1]
         pts[s, 0, 0] = x
@@ -141,6 +143,7 @@ def trace_streamlines(
     fv = np.ascontiguousarray(-v_img)  # rows grow downward: drow/dt = -v
     min_speed = stagnation * float(np.hypot(u_img, v_img).max())
     n = seeds.shape[0]
+    use_threads()
     fwd = np.empty((n, n_steps + 1, 2))  # (seed, point, xy)
     nf = np.empty(n, np.int64)
     _integrate(fu, fv, seeds, float(step), n_steps, min_speed, fwd, nf)
