@@ -221,7 +221,17 @@ def evaluate(
     return result
 
 
-def summarize(rows, pred_sets, names, ref_feats, pred_feats, labels, config, backbones, cache) -> dict:
+def summarize(
+    rows: list[dict],
+    pred_sets: dict[str, dict[str, VideoEntry]],
+    names: list[str],
+    ref_feats: dict[str, list[np.ndarray]],
+    pred_feats: dict[str, list[np.ndarray]],
+    labels: dict[str, str],
+    config: EvalConfig,
+    backbones: Backbones,
+    cache: FeatureCache,
+) -> dict:
     """Aggregates per method (mean/std over videos, FVD with bootstrap), the weights each metric used, and settings."""
     rng = np.random.default_rng(config.seed)
     per_video_keys = [labels[m] for m in ("lpips", "psnr", "ssim") if m in config.metrics]
@@ -254,9 +264,10 @@ def summarize(rows, pred_sets, names, ref_feats, pred_feats, labels, config, bac
     if backbones.lpips is not None:
         weights[labels["lpips"]] = [s.describe() for s in backbones.lpips.sources]
     notes = []
-    if "fvd" in config.metrics and names and len(names) < 400:
+    dim = next((len(f[0]) for f in pred_feats.values() if f), 0)
+    if "fvd" in config.metrics and names and len(names) < dim:
         notes.append(
-            f"FVD from {len(names)} videos per set (< feature dim): covariances are rank-deficient, values are biased upward and noisy"
+            f"FVD from {len(names)} videos per set (< feature dim {dim}): covariances are rank-deficient, values are biased upward and noisy"
         )
     if (
         backbones.i3d is not None

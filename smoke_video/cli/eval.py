@@ -214,7 +214,7 @@ def run(args: argparse.Namespace) -> int:
         result = evaluate(args.ref, preds, args.psi, config, backbones, cache, progress=not args.no_progress)
     except (MatchError, FileNotFoundError) as err:
         raise CLIError(str(err)) from err
-    except ValueError as err:  # a file that is not a readable video / psi
+    except (ValueError, OSError) as err:  # a file that is not a readable video / psi
         raise CLIError(f"bad input: {err}") from err
     paths = write_reports(args.out, result.rows, result.summary)
     for metric, sources in result.summary["weights"].items():
