@@ -29,10 +29,10 @@ def dirichlet_eigenvalues(height: int, width: int, dtype: str) -> np.ndarray:
 
 
 def stream_function(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Nodal psi (H+1, W+1) with -lap psi = curl(u, v) and psi = 0 on the walls; dtype of `u`."""
+    """Nodal psi (H+1, W+1) with -lap psi = curl(u, v) and psi = 0 on the walls; solved in the dtype of `u`."""
     h, w = u.shape[0], v.shape[1]
-    omega = curl_nodes(u, v).astype(np.float64)  # (H-1, W-1)
-    lam = dirichlet_eigenvalues(h, w, "float64")
+    omega = curl_nodes(u, v)  # (H-1, W-1)
+    lam = dirichlet_eigenvalues(h, w, omega.dtype.name)
     wh = scipy.fft.dstn(-omega, type=1, norm="ortho", workers=1)
     wh /= lam
     psi = np.zeros((h + 1, w + 1), u.dtype)

@@ -70,3 +70,15 @@ def test_bad_input_is_rejected():
         trace_streamlines(np.full((4, 4), np.nan), np.zeros((4, 4)))
     with pytest.raises(ValueError, match="one shape"):
         trace_streamlines(np.zeros((4, 4)), np.zeros((4, 5)))
+
+
+def test_seed_lattice_spreads_the_seeds():
+    u, v = _image_vortex(256, 256)
+    lines = trace_streamlines(u, v, k=30, max_length=5)  # default stride 256 // 64 = 4
+    seeds = seed_points(u, v, 30, stride=4)
+    assert len(lines) == 30
+    assert np.all(seeds % 4 == 1)  # lattice offset (stride - 1) // 2
+    d = np.linalg.norm(seeds[:, None] - seeds[None, :], axis=-1) + 1e9 * np.eye(len(seeds))
+    assert d.min() >= 4
+    with pytest.raises(ValueError, match="seed_stride"):
+        trace_streamlines(u, v, seed_stride=0)

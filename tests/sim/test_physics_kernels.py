@@ -51,3 +51,19 @@ def test_compiled_substep_matches_reference(family, guided):
     assert scale > 1e-3
     assert np.abs(fast.u - ref.u).max() <= 1e-4 * scale and np.abs(fast.v - ref.v).max() <= 1e-4 * scale
     assert np.abs(fast.density - ref.density).max() <= 1e-4 * max(ref.density.max(), 1e-6)
+
+
+def test_kernels_give_identical_results_on_one_and_two_threads():
+    from smoke_video.sim.kernels import set_threads
+    from smoke_video.sim.simulate import simulate
+
+    params = random_scene_params(np.random.default_rng(2), 40, 40, warmup_steps=5)
+    one = list(simulate(params, np.random.default_rng(0), 5))[-1]
+    try:
+        set_threads(2)
+        two = list(simulate(params, np.random.default_rng(0), 5))[-1]
+    finally:
+        set_threads(1)
+    assert np.array_equal(one.u, two.u) and np.array_equal(one.density, two.density)
+    with pytest.raises(ValueError, match="set_threads"):
+        set_threads(0)

@@ -44,6 +44,16 @@ def test_random_scenes_make_moving_smoke_and_stay_divergence_free(family):
     assert last.step_index == 10 + 20 and math.isclose(last.time, 30.0)
 
 
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_rectangular_grids_and_dtypes(dtype):
+    params = random_scene_params(np.random.default_rng(7), 24, 56, warmup_steps=10, dtype=dtype)
+    last = list(simulate(params, np.random.default_rng(0), 10))[-1]
+    assert last.u.shape == (24, 57) and last.v.shape == (25, 56) and last.density.shape == (24, 56)
+    assert last.u.dtype == last.density.dtype == np.dtype(dtype)
+    assert last.density.max() > 0 and relative_divergence(last.u, last.v) <= 1e-5
+    assert frame_fields(last).psi.dtype == np.float32
+
+
 def test_nan_detection_raises_naming_the_step():
     params = SimParams(height=16, width=16, warmup_steps=0)
     state = SmokeState.zeros(16, 16).replace(step_index=7)
