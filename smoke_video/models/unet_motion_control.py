@@ -21,6 +21,7 @@ from __future__ import annotations
 import functools
 
 import torch
+from accelerate import init_empty_weights
 from diffusers import ModelMixin  # noqa: F401 (diffusers' pipeline loader looks ModelMixin up in this module)
 from diffusers.configuration_utils import register_to_config
 from diffusers.models import MotionAdapter, UNet2DConditionModel
@@ -205,8 +206,16 @@ class UNetMotionControlModel(UNetMotionModel):
         first_frame_conditioning: bool = True,
         motion_control_timestep_threshold: int = 700,
     ) -> "UNetMotionControlModel":
-        """Compose image U-Net + AnimateDiff motion modules (upstream `from_unet2d`), then widen `conv_in` with zeros."""
-        base = UNetMotionModel.from_unet2d(unet, motion_adapter, load_weights=load_weights)
+        """Compose image U-Net + AnimateDiff motion modules (upstream `from_unet2d`), then widen `conv_in` with zeros.
+
+        With `load_weights=False` only the composed config is used: the upstream model is built on the meta
+        device (no memory), and the returned model has fresh random weights.
+        """
+        if load_weights:
+            base = UNetMotionModel.from_unet2d(unet, motion_adapter, load_weights=True)
+        else:
+            with init_empty_weights():
+                base = UNetMotionModel.from_unet2d(unet, motion_adapter, load_weights=False)
         latent_channels = base.config.out_channels
         target_in = 2 * latent_channels + 1 if first_frame_conditioning else latent_channels
         config = {k: v for k, v in base.config.items() if not k.startswith("_")}
