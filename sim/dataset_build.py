@@ -14,6 +14,7 @@ import concurrent.futures as cf
 import dataclasses
 import json
 import multiprocessing
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +22,6 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from smoke_video.atomic import atomic_write_text
 from smoke_video.psi_image import psi_scale
 from smoke_video.sim import scene_files as sf
 from smoke_video.sim.dataset_config import DatasetConfig
@@ -206,9 +206,8 @@ def prepare_output(cfg: DatasetConfig, root: Path) -> None:
     """Create `root` and save config.json; a directory built with another config is refused."""
     try:
         root.mkdir(parents=True, exist_ok=True)
-        probe = root / ".write-probe"
-        probe.write_bytes(b"")
-        probe.unlink()
+        with tempfile.TemporaryFile(dir=root):  # unique name: shards may probe one directory at once
+            pass
     except OSError as err:
         raise OutputError(f"expected a writable directory, got {str(root)!r} ({err.strerror or err})") from None
     path = root / CONFIG_JSON
@@ -225,7 +224,7 @@ def prepare_output(cfg: DatasetConfig, root: Path) -> None:
                 f"config.json differs in {diff}"
             )
     else:
-        atomic_write_text(path, wanted)
+        sf.write_text(path, wanted)
 
 
 def write_manifest(cfg: DatasetConfig, root: Path) -> int:
@@ -251,7 +250,7 @@ def write_manifest(cfg: DatasetConfig, root: Path) -> int:
         entry = {k: meta[k] for k in keys}
         entry["files"] = {**meta["files"], sf.SCENE_JSON: sf.file_record(scene_dir / sf.SCENE_JSON)}
         lines.append(json.dumps(entry, sort_keys=True, separators=(",", ":")) + "\n")
-    atomic_write_text(root / MANIFEST, "".join(lines))
+    sf.write_text(root / MANIFEST, "".join(lines))
     return len(lines)
 
 

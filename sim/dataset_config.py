@@ -32,9 +32,9 @@ class DatasetConfig:
     height: int = 64  # grid cells = image pixels in y
     width: int = 64  # grid cells = image pixels in x
     n_scenes: int = 24  # number of simulated videos
-    n_frames: int = 64  # simulated output frames per video (the first is taken after one frame of steps)
-    clip_start: int = 16  # first stored frame (inclusive; earlier frames are simulated, not stored)
-    clip_end: int = 56  # stored frames are [clip_start, clip_end)
+    n_frames: int = 100  # simulated output frames per video (the first is taken after one frame of steps)
+    clip_start: int = 40  # first stored frame (inclusive; earlier frames are simulated, not stored)
+    clip_end: int = 80  # stored frames are [clip_start, clip_end)
     steps_per_frame: int = 1  # solver steps per output frame
     dt: float = 0.0  # time step override for every scene; 0 = keep the scene generator's dt
     family: str = "random"  # forcing family: "random" (drawn per scene) or one of smoke_video.sim.params.FAMILIES
