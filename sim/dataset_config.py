@@ -32,11 +32,11 @@ class DatasetConfig:
     height: int = 64  # grid cells = image pixels in y
     width: int = 64  # grid cells = image pixels in x
     n_scenes: int = 24  # number of simulated videos
-    n_frames: int = 100  # simulated output frames per video (the first is taken after one frame of steps)
+    n_frames: int = 100  # frames per video (the paper's length; frames >= clip_end are skipped: none is stored)
     clip_start: int = 40  # first stored frame (inclusive; earlier frames are simulated, not stored)
     clip_end: int = 80  # stored frames are [clip_start, clip_end)
     steps_per_frame: int = 1  # solver steps per output frame
-    dt: float = 0.0  # time step override for every scene; 0 = keep the scene generator's dt
+    dt: float = 0.0  # time step for every scene (> 0); 0 = keep the scene generator's dt
     family: str = "random"  # forcing family: "random" (drawn per scene) or one of smoke_video.sim.params.FAMILIES
     video_fps: int = 8  # frame rate of the stored clip (frames per second of the video)
     sample_frames: int = 17  # frames per video training sample

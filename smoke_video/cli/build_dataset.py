@@ -20,6 +20,19 @@ def _config_fields() -> list[dataclasses.Field]:
     return [f for f in dataclasses.fields(DatasetConfig) if f.name != "preset"]
 
 
+def _field_comments() -> dict[str, str]:
+    """Each DatasetConfig field's trailing comment (the documentation lives beside the field)."""
+    import inspect
+
+    from smoke_video.sim.dataset_config import DatasetConfig
+
+    try:
+        source = inspect.getsource(DatasetConfig)
+    except (OSError, TypeError):
+        return {}
+    return dict(re.findall(r"^\s+(\w+): [^=]+= .+?  # (.+)$", source, flags=re.M))
+
+
 def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
@@ -41,10 +54,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--shard", default="0/1", help="build only scenes with index %% N == I, given as I/N")
     parser.add_argument("--size", type=int, default=None, help="sets both --height and --width")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    group = parser.add_argument_group("config overrides (defaults come from the preset)")
+    group = parser.add_argument_group("config overrides (defaults come from the preset; tiny's shown)")
+    comments = _field_comments()
     for f in _config_fields():
         kind = {"int": int, "float": float, "str": str}[str(f.type)]
-        group.add_argument(_flag(f.name), type=kind, default=None, metavar=str(f.type).upper(), dest=f"cfg_{f.name}")
+        text = f"{comments.get(f.name, f.name)} (tiny: {f.default})".replace("%", "%%")
+        group.add_argument(
+            _flag(f.name), type=kind, default=None, metavar=str(f.type).upper(), dest=f"cfg_{f.name}", help=text
+        )
     parser.set_defaults(func=run)
     return parser
 
