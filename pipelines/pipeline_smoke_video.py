@@ -119,12 +119,12 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     # ---- construction ----------------------------------------------------------------------------------------
 
     @classmethod
-    def from_config(cls, config: str | os.PathLike | dict = "tiny", seed: int = 0, **kwargs) -> "SmokeVideoPipeline":
+    def from_config(cls, config: str | os.PathLike | dict = "tiny", seed: int = 0) -> "SmokeVideoPipeline":
         """Random-weight pipeline from a preset name ("tiny", "sd15"), a dict or a JSON/YAML path (see `presets`).
 
         A dict's `"pretrained"` entry loads whole stages from local folders instead: `{"stream": folder of a saved
         SketchToStreamPipeline, "first_frame": ... SketchToFirstFramePipeline, "video": ... MotionControlVideoPipeline}`.
-        `seed` fixes the random weights; `kwargs` are ignored diffusers `from_config` options.
+        `seed` fixes the random weights.
         """
         resolved = presets.resolve_config(config)
         pretrained = resolved.pop("pretrained", {})
@@ -276,7 +276,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             sketch: streamline sketch(es): path, PIL, array or tensor, any size/polarity (`sketch_input` rules).
             prompt: text prompt, or one per sketch.
             first_frame_sketch: the masked sketch for the first frame; `erase_mask` instead erases a region of
-                `sketch` (white / 1 = erase); neither: the whole sketch conditions the first frame.
+                `sketch` (white / 1 = erase; give it the sketch's size so both letterbox alike); neither: the whole
+                sketch conditions the first frame.
             style: a `LoRAStyleStep` applied to the first frame before the video model.
             num_frames, guidance_scale, negative_prompt, motion_scale, motion_control_timestep_threshold,
             latents, callback_on_step_end(_tensor_inputs): the video model's (`MotionControlVideoPipeline`).

@@ -225,6 +225,8 @@ def test_save_and_load_round_trips(cls, make, tmp_path):
     pipe = make()
     expected = pipe(sketch(), num_inference_steps=2, generator=gen(), output_type="np").to_tuple()[0]
     pipe.save_pretrained(tmp_path)
+    with pytest.raises(ValueError, match="trust_remote_code"):  # diffusers runs the folder's import shim only then
+        DiffusionPipeline.from_pretrained(tmp_path)
     for loaded in (cls.from_pretrained(tmp_path), DiffusionPipeline.from_pretrained(tmp_path, trust_remote_code=True)):
         assert type(loaded) is cls
         loaded.set_progress_bar_config(disable=True)
