@@ -2,7 +2,8 @@
 
 Run: python benchmarks/bench_eval.py [--repeats 3]
 The backbones are random-init (no real weights on our machines): the numbers time the
-computation only; they are not FVD or LPIPS values.
+computation only; they are not FVD or LPIPS values. Each cell: median wall seconds per video
+(and process CPU seconds, all threads, which is less sensitive to other jobs on the machine).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import time
 import numpy as np
 import torch
 
-from smoke_video.eval.frechet import frechet_distance_from_features
+from smoke_video.eval.frechet import frechet_distance_from_features, frechet_distance_lowrank
 from smoke_video.eval.i3d import I3DFeatureExtractor
 from smoke_video.eval.lpips import LPIPSAlex
 from smoke_video.eval.physics import video_physics
@@ -36,14 +37,16 @@ def _video(rng: np.random.Generator, size: int, frames: int) -> np.ndarray:
     return np.repeat(video, 3, axis=-1).astype(np.float32)
 
 
-def _time(fn, repeats: int) -> float:
+def _time(fn, repeats: int) -> tuple[float, float]:
+    """Median wall seconds and median process CPU seconds (all threads) of `fn` after one warm-up call."""
     fn()  # warm-up
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return float(np.median(wall)), float(np.median(cpu))
 
 
 def main() -> None:
@@ -73,15 +76,15 @@ def main() -> None:
             _time(lambda: i3d(p), args.repeats),
             _time(lambda: video_physics(pred, psi), args.repeats),
         ]
-        print(f"| {size}x{size}x{frames} | " + " | ".join(f"{s:.3f} s" for s in row) + " |")
-    feats = [rng.standard_normal((n, 400)) for n in (100, 100)]
-    print(
-        f"\nFréchet distance (scipy sqrtm), 100 vs 100 videos x 400 features: {_time(lambda: frechet_distance_from_features(*feats), args.repeats):.3f} s per method"
-    )
-    feats = [rng.standard_normal((n, 400)) for n in (580, 580)]
-    print(
-        f"Fréchet distance (scipy sqrtm), 580 vs 580 videos x 400 features: {_time(lambda: frechet_distance_from_features(*feats), args.repeats):.3f} s per method"
-    )
+        print(f"| {size}x{size}x{frames} | " + " | ".join(f"{w:.3f} s (cpu {c:.3f})" for w, c in row) + " |")
+    print()
+    for n in (100, 580):
+        feats = [rng.standard_normal((n, 400)) for _ in range(2)]
+        w, c = _time(lambda: frechet_distance_from_features(*feats), args.repeats)
+        print(f"Fréchet distance (scipy sqrtm), {n} vs {n} videos x 400 features: {w:.3f} s (cpu {c:.3f}) per method")
+        w, c = _time(lambda: frechet_distance_lowrank(*feats), args.repeats)
+        print(f"  one bootstrap resample (exact low-rank form): {w:.3f} s (cpu {c:.3f})")
+    print(f"# load avg {os.getloadavg()[0]:.1f} at end")
 
 
 if __name__ == "__main__":

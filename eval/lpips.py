@@ -145,7 +145,7 @@ class LPIPSAlex(nn.Module):
             raise ValueError(f"LPIPSAlex: expected (N, 3, H, W) RGB images, got shape {tuple(images.shape)}")
         if min(images.shape[-2:]) < 32:
             raise ValueError(f"LPIPSAlex: expected images of at least 32x32 px, got {tuple(images.shape[-2:])}")
-        x = (images.float() * 2.0 - 1.0 - self.shift) / self.scale
+        x = (images.to(self.shift.device).float() * 2.0 - 1.0 - self.shift) / self.scale
         return [normalize_channels(f) for f in self.net(x)]
 
     @torch.no_grad()
@@ -158,4 +158,4 @@ class LPIPSAlex(nn.Module):
             lpips_from_features(self.features(a[i : i + chunk]), self.features(b[i : i + chunk]), weights)
             for i in range(0, len(a), chunk)
         ]
-        return torch.cat(out)
+        return torch.cat(out).cpu()

@@ -97,7 +97,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     parser.add_argument("--cache-dir", metavar="DIR", help="feature cache (default: OUT/feature_cache)")
     parser.add_argument("--no-cache", action="store_true", help="do not read or write the feature cache")
-    parser.add_argument("--device", default="cpu", help="torch device for I3D (default cpu)")
+    parser.add_argument("--device", default="cpu", help="torch device for I3D and LPIPS (default cpu)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap and of random-init backbones")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.set_defaults(func=run)
@@ -171,7 +171,7 @@ def load_backbones(args, metrics: tuple[str, ...]):
             if not lin_src.is_random:
                 lpips.load_lin(lin_src.path)
             lpips.sources = (alex_src, lin_src)
-            backbones.lpips = lpips
+            backbones.lpips = lpips.to(args.device)
     except (CheckpointKeyError, ValueError) as err:
         raise CLIError(str(err)) from err
     return backbones
