@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from smoke_video.sim.frame import frame_fields
-from smoke_video.sim.kernels import add_forces_fast, advect_maccormack_fast, advect_velocity_fast
+from smoke_video.sim.kernels import add_forces_fast, advect_maccormack_fast, advect_velocity_fast, set_threads
 from smoke_video.sim.project import project_direct
 from smoke_video.sim.scene import random_scene_params
 from smoke_video.sim.simulate import warm_up
@@ -136,12 +136,15 @@ def main() -> None:
     ap.add_argument("--spin-steps", type=int, default=60, help="steps with smoke before timing")
     ap.add_argument("--phiflow-steps", type=int, default=4)
     ap.add_argument("--no-phiflow", action="store_true")
+    ap.add_argument("--threads", type=int, default=1, help="numba threads for our kernels (dataset workers use 1)")
     args = ap.parse_args()
+    set_threads(args.threads)
 
     print(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; "
-        f"load average {os.getloadavg()[0]:.2f} at start"
+        f"load average {os.getloadavg()[0]:.2f} at start; our kernels on {args.threads} thread(s)"
     )
+    results = {}
     print(
         "| grid | step ms wall / CPU | steps/s wall / CPU | CFL substeps now / mean | advection ms | forces ms | "
         "projection ms | derived ms/frame (psi + sketch) | PhiFlow-CG s/step wall / CPU | speed-up wall / CPU |"
@@ -149,6 +152,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for n in args.sizes:
         r = bench_ours(n, args.repeats, args.spin_steps)
+        results[n] = r
         phi = None if args.no_phiflow else bench_phiflow(n, args.phiflow_steps)
         wall, cpu = r["step"]
         phi_txt = "n/a" if phi is None else f"{phi[0]:.3f} / {phi[1]:.3f}"
@@ -161,6 +165,18 @@ def main() -> None:
             flush=True,
         )
     print(f"load average {os.getloadavg()[0]:.2f} at end")
+    if 384 in results:
+        r = results[384]
+        warmup = 40  # SimParams.warmup_steps default
+        for frames, derived_frames, label in (
+            (320, 320, "derived fields for all 320 frames"),
+            (240, 160, "simulate to frame 240, derived fields for frames 80-240"),
+        ):
+            cpu_s = 580 * ((warmup + frames) * r["step"][1] + derived_frames * r["derived"][1])
+            print(
+                f"paper preset, simulator + derived fields only ({label}): {cpu_s / 3600:.2f} CPU-hours "
+                f"= {cpu_s / 7200:.2f} h on 2 worker processes (rendering and file I/O not included)"
+            )
     print(
         "advection = velocity (RK2 semi-Lagrangian) + density (MacCormack) for one substep; forces = emission + "
         "all forces for one substep; projection = DCT solve + gradient; a step = CFL substeps x (all of them) + "

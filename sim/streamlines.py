@@ -108,7 +108,7 @@ def trace_streamlines(
     u_img: np.ndarray,
     v_img: np.ndarray,
     k: int = 200,
-    step: float = 1.0,
+    step: float | None = None,
     max_length: float | None = None,
     stagnation: float = 1e-3,
     backward: bool = True,
@@ -116,21 +116,24 @@ def trace_streamlines(
 ) -> list[np.ndarray]:
     """Streamlines (Alg. 4.2) as polylines (n_i, 2) = (x, y) in pixels of the input grid, image layout.
 
+    `step` (pixels of arc length) defaults to max(1, min(H, W) / 192): RK4 is accurate far beyond
+    that on smooth fields, and 2-pixel segments at 384^2 look like 1-pixel ones once drawn.
     `max_length` (pixels per direction) defaults to half the larger side. Each line is
     reverse(backward) + forward with the seed once (Alg. 4.2 line 12); lines shorter than 2
     points are dropped.
     """
-    u_img = np.asarray(u_img, dtype=np.float64)
-    v_img = np.asarray(v_img, dtype=np.float64)
+    u_img = np.ascontiguousarray(u_img, dtype=np.float32)
+    v_img = np.ascontiguousarray(v_img, dtype=np.float32)
     if u_img.ndim != 2 or u_img.shape != v_img.shape or min(u_img.shape) < 2:
         raise ValueError(
             f"trace_streamlines: expected u, v of one shape (H, W) with H, W >= 2, got {u_img.shape}, {v_img.shape}"
         )
     if not (np.isfinite(u_img).all() and np.isfinite(v_img).all()):
         raise ValueError("trace_streamlines: expected finite velocities, got NaN or Inf")
+    h, w = u_img.shape
+    step = max(1.0, min(h, w) / 192) if step is None else step
     if not step > 0:
         raise ValueError(f"trace_streamlines: expected step > 0, got {step!r}")
-    h, w = u_img.shape
     max_length = 0.5 * max(h, w) if max_length is None else float(max_length)
     n_steps = max(int(math.ceil(max_length / step)), 1)
     stride = default_seed_stride(h, w) if seed_stride is None else int(seed_stride)
@@ -139,9 +142,9 @@ def trace_streamlines(
     seeds = seed_points(u_img, v_img, k, stride)
     if seeds.shape[0] == 0:
         return []
-    fu = np.ascontiguousarray(u_img)
-    fv = np.ascontiguousarray(-v_img)  # rows grow downward: drow/dt = -v
-    min_speed = stagnation * float(np.hypot(u_img, v_img).max())
+    fu = u_img
+    fv = -v_img  # rows grow downward: drow/dt = -v
+    min_speed = stagnation * math.sqrt(float((u_img * u_img + v_img * v_img).max()))
     n = seeds.shape[0]
     use_threads()
     fwd = np.empty((n, n_steps + 1, 2))  # (seed, point, xy)
@@ -193,7 +196,7 @@ def streamline_sketch(
     v_img: np.ndarray,
     out_size: tuple[int, int] | None = None,
     k: int = 200,
-    step: float = 1.0,
+    step: float | None = None,
     max_length: float | None = None,
     stroke: float = 1.0 / 128,
     stagnation: float = 1e-3,
@@ -203,7 +206,7 @@ def streamline_sketch(
 
     `u_img`, `v_img` are image-layout (H, W) velocities (u rightward, v upward), e.g. from
     `frame_fields`; `out_size` defaults to (H, W). `k` seeds (Alg. 4.2), `step` and
-    `max_length` in input pixels, `stroke` = stroke width / min(out H, out W).
+    `max_length` in input pixels (see `trace_streamlines`), `stroke` = stroke width / min(out H, out W).
     """
     u_img = np.asarray(u_img)
     out_size = tuple(u_img.shape) if out_size is None else out_size
