@@ -7,9 +7,11 @@ import PIL.Image
 import pytest
 import torch
 import yaml
-from diffusers import DiffusionPipeline
+from diffusers import DiffusionPipeline, MotionAdapter, UNet2DConditionModel
 
 from smoke_video.pipelines import presets
+from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
+from smoke_video.pipelines.pipeline_sketch_ldm import SketchToStreamPipeline
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 from smoke_video.psi_image import psi_to_rgb
 
@@ -174,6 +176,27 @@ def test_from_config_loads_pretrained_stage_folders_and_from_pipelines(pipe, tmp
     assert torch.equal(built.psi_unet.conv_in.weight, stream.unet.conv_in.weight)
     composed = SmokeVideoPipeline.from_pipelines(stream, pipe.first_frame_pipeline, pipe.video_pipeline)
     assert composed.psi_unet is stream.unet and composed.unet is pipe.unet
+
+
+def test_real_weight_layout_folders_plug_in(pipe, tmp_path):
+    """SD1.5-layout + AnimateDiff folders -> `from_sd15` video stage; saved LDM stages -> `from_pretrained`."""
+    parts = presets.build_components(presets.resolve_config("tiny"), seed=5)
+    sd = tmp_path / "sd15"
+    unet2d_config = presets.resolve_config("tiny")["unet"]["unet2d"]
+    torch.manual_seed(5)
+    UNet2DConditionModel(**unet2d_config).save_pretrained(sd / "unet")
+    for name in ("vae", "text_encoder", "tokenizer", "scheduler"):
+        parts[name].save_pretrained(sd / name)
+    torch.manual_seed(5)
+    MotionAdapter(**presets.resolve_config("tiny")["unet"]["motion_adapter"]).save_pretrained(tmp_path / "animatediff")
+    pipe.stream_pipeline.save_pretrained(tmp_path / "stream")
+    video = MotionControlVideoPipeline.from_sd15(sd, tmp_path / "animatediff", omcm_config={"num_res_blocks": 1})
+    stream = SketchToStreamPipeline.from_pretrained(tmp_path / "stream")
+    composed = SmokeVideoPipeline.from_pipelines(stream, pipe.first_frame_pipeline, video)
+    composed.set_progress_bar_config(disable=True)
+    assert torch.equal(composed.vae.encoder.conv_in.weight, parts["vae"].encoder.conv_in.weight)
+    out = composed(sketch(), "white smoke", generator=gen(), output_type="pt", **SIZE)
+    assert out.frames.shape == (1, 2, 3, 32, 32) and bool(torch.isfinite(out.frames).all())
 
 
 def test_sd15_preset_is_the_sd15_architecture():
