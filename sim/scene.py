@@ -30,7 +30,7 @@ def random_scene_params(
         "height": height,
         "width": width,
         "buoyancy": float(rng.uniform(0.01, 0.03)) * s,
-        "vorticity_eps": float(rng.uniform(0.05, 0.3)),
+        "vorticity_eps": float(rng.uniform(0.05, 0.2)),
         "velocity_damping": damping,
         "n_sources": int(rng.integers(1, 3)),
         "source_radius": float(rng.uniform(0.03, 0.06)),
