@@ -33,7 +33,7 @@ from smoke_video.pipelines import presets
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.pipelines.pipeline_sketch_ldm import OUTPUT_TYPES, SketchToFirstFramePipeline, SketchToStreamPipeline
-from smoke_video.pipelines.sketch_input import MIN_STROKE_CONTRAST, SketchInput, load_mask, load_sketch
+from smoke_video.pipelines.sketch_input import MIN_STROKE_CONTRAST, SketchInput, image_sizes, load_mask, load_sketch
 from smoke_video.pipelines.style import LoRAStyleStep
 
 
@@ -224,7 +224,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             raise ValueError(f"style: expected a LoRAStyleStep (or a callable) or None, got {type(style).__name__}")
 
     def prepare_masked_sketch(
-        self, sketch: torch.Tensor, first_frame_sketch: Any, erase_mask: Any, height: int, width: int
+        self, raw_sketch: Any, sketch: torch.Tensor, first_frame_sketch: Any, erase_mask: Any, height: int, width: int
     ) -> torch.Tensor:
         """The first-frame condition (B, 1, H, W): `first_frame_sketch`, or the sketch minus `erase_mask`, or the sketch."""
         batch = sketch.shape[0]
@@ -235,6 +235,11 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             mask = load_mask(erase_mask, height, width)  # (B or 1, 1, H, W), 1 = erase
             if mask.shape[0] not in (1, batch):
                 raise ValueError(f"erase_mask: expected 1 or {batch} masks (one per sketch), got {mask.shape[0]}")
+            sketch_sizes, mask_sizes = image_sizes(raw_sketch), image_sizes(erase_mask, "erase_mask")
+            for i, sketch_size in enumerate(sketch_sizes):  # same size -> both letterbox to the same pixels
+                mask_size = mask_sizes[0 if len(mask_sizes) == 1 else i]
+                if mask_size != sketch_size:
+                    raise ValueError(f"erase_mask: expected the sketch's size {sketch_size}, got {mask_size}")
             masked = sketch * (1.0 - mask)
             if bool((masked.flatten(1).amax(1) < MIN_STROKE_CONTRAST).any()):
                 raise ValueError("erase_mask: expected some strokes to remain for the first frame, got all erased")
@@ -298,7 +303,9 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             prompt, batch_size, num_frames, height, width, output_type, first_frame_sketch, erase_mask, style
         )
         ldm_steps = sketch_num_inference_steps or num_inference_steps
-        masked_sketch = self.prepare_masked_sketch(sketch_tensor, first_frame_sketch, erase_mask, height, width)
+        masked_sketch = self.prepare_masked_sketch(
+            sketch, sketch_tensor, first_frame_sketch, erase_mask, height, width
+        )
 
         # 2. Sketch -> ψ and its rainbow image
         stream = self.stream_pipeline(

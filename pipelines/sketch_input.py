@@ -177,6 +177,11 @@ def _check_size(height: int, width: int, name: str) -> None:
         raise ValueError(f"{name}: expected positive integer height and width, got {height!r} x {width!r}")
 
 
+def image_sizes(inputs: SketchInput | Sequence[SketchInput], name: str = "sketch") -> list[tuple[int, int]]:
+    """(height, width) of every image in an input (rule 1's layouts), before any resizing."""
+    return [tuple(array.shape[:2]) for item in _as_list(inputs, name) for array in _split_images(item, name)]
+
+
 def load_sketch(
     sketch: SketchInput | Sequence[SketchInput], height: int, width: int, name: str = "sketch"
 ) -> torch.Tensor:

@@ -235,6 +235,7 @@ def test_bad_configs(config, message):
         ((sketch(), "smoke"), {"output_type": "gif"}, "output_type"),
         ((sketch(), "smoke"), {"first_frame_sketch": sketch(), "erase_mask": sketch()}, "at most one"),
         ((sketch(), "smoke"), {"erase_mask": np.full((40, 60), 255, np.uint8)}, "all erased"),
+        ((sketch(), "smoke"), {"erase_mask": np.zeros((60, 40), np.uint8)}, "sketch's size"),
         ((np.full((40, 60), 255, np.uint8), "smoke"), {}, "empty sketch"),
         ((np.full((40, 60), np.nan, np.float32), "smoke"), {}, "NaN"),
         ((np.zeros((2, 2, 2, 40, 60)), "smoke"), {}, "got shape"),
