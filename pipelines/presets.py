@@ -71,6 +71,7 @@ def _scheduler_config() -> dict:
 
 
 def _vae(in_channels: int, block_out_channels: list[int], norm_num_groups: int, sample_size: int) -> dict:
+    """`AutoencoderKL` kwargs: one encoder/decoder block per channel entry, 4 latent channels (SD's layout)."""
     n = len(block_out_channels)
     return {
         "in_channels": in_channels,
@@ -86,6 +87,7 @@ def _vae(in_channels: int, block_out_channels: list[int], norm_num_groups: int, 
 
 
 def _ldm_unet(block_out_channels: list[int], norm_num_groups: int, sample_size: int, layers: int, heads: int) -> dict:
+    """`UNet2DModel` kwargs of an LDM denoiser (Rombach et al. 2022): self-attention below the top level."""
     n = len(block_out_channels)
     return {
         "sample_size": sample_size,
@@ -220,6 +222,7 @@ def build_scheduler(config: dict) -> SchedulerMixin:
 
 
 def _ldm_unet_model(config: dict, vae: dict, cond_vae: dict) -> UNet2DModel:
+    """The condition-concatenated U-Net: in = target + condition latent channels, out = target latent channels."""
     config = {
         "in_channels": vae["latent_channels"] + cond_vae["latent_channels"],
         "out_channels": vae["latent_channels"],
