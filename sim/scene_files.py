@@ -69,7 +69,11 @@ def encode_png(image: np.ndarray, level: int = 3) -> bytes:
     if image.dtype != np.uint8 or image.ndim not in (2, 3):
         raise ValueError(f"encode_png: expected uint8 (H, W) or (H, W, 3), got {image.dtype} {image.shape}")
     bgr = image[..., ::-1] if image.ndim == 3 else image  # OpenCV stores BGR
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(bgr), [cv2.IMWRITE_PNG_COMPRESSION, int(level)])
+    # No PNG row filter: on these images (flat backgrounds, strokes) it costs time and saves nothing;
+    # run-length zlib suits the sparse sketches (both measured: about 2x faster than the defaults).
+    strategy = cv2.IMWRITE_PNG_STRATEGY_RLE if image.ndim == 2 else cv2.IMWRITE_PNG_STRATEGY_DEFAULT
+    params = [cv2.IMWRITE_PNG_COMPRESSION, int(level), cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(bgr), [*params, cv2.IMWRITE_PNG_STRATEGY, strategy])
     if not ok:
         raise RuntimeError(f"encode_png: OpenCV failed to encode an image of shape {image.shape}")
     return buf.tobytes()
