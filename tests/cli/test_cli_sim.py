@@ -56,6 +56,25 @@ def test_build_dataset_command_and_rerun(tmp_path, capsys):
     assert code == 2 and "--out" in err and "seed" in err
 
 
+def test_simulate_with_a_scene_seed_replays_that_dataset_scene(tmp_path, capsys):
+    data = tmp_path / "data"
+    assert main(["build-dataset", f"--out={data}", *SMALL, "--n-scenes=1"]) == 0
+    meta = json.loads((data / "scenes/s00000/scene.json").read_text())
+    out = tmp_path / "replay"
+    assert main(["simulate", "--size=16", "--frames=8", f"--seed={meta['seed']}", f"--out={out}", "--quiet"]) == 0
+    stored = (
+        np.load(data / "scenes/s00000/psi.npy").astype(np.float32)
+        * np.load(data / "scenes/s00000/psi_scale.npy")[:, None, None]
+    )
+    with np.load(out / "fields.npz") as z:
+        replay = z["psi"][2:8]  # the dataset stores frames [clip_start=2, clip_end=8)
+        np.testing.assert_allclose(stored, replay, atol=1e-3 * np.abs(replay).max())
+        assert (
+            json.loads((out / "scene.json").read_text())["prompt"].split(" smoke")[0]
+            == meta["prompt"].split(" smoke")[0]
+        )
+
+
 @pytest.mark.parametrize(
     "argv, flag",
     [
