@@ -18,7 +18,7 @@ from smoke_video.eval.fvd import fvd_with_bootstrap
 from smoke_video.eval.i3d import FVD_CLIP_LEN, FVD_RESOLUTION, I3DFeatureExtractor
 from smoke_video.eval.lpips import LPIPSAlex
 from smoke_video.eval.physics import PhysicsConfig, video_physics
-from smoke_video.eval.psnr_ssim import psnr_video, ssim_video
+from smoke_video.eval.psnr_ssim import SSIM_WINDOW, psnr_video, ssim_video
 from smoke_video.eval.video_io import VideoEntry, content_digest, list_psi, list_videos, read_psi, read_video
 
 
@@ -111,11 +111,13 @@ def check_shapes(
                 problems.append(f"{method}/{n}: {hp}x{wp} px vs {hr}x{wr} in --ref")
             if "fvd" in config.metrics and min(fp, fr) < FVD_CLIP_LEN:
                 problems.append(f"{method}/{n}: FVD needs >= {FVD_CLIP_LEN} frames, got {min(fp, fr)}")
+            if "lpips" in config.metrics and min(hr, wr) < 32:
+                problems.append(f"{method}/{n}: LPIPS needs frames >= 32x32 px, got {hr}x{wr}")
+            if "ssim" in config.metrics and min(hr, wr) < SSIM_WINDOW:
+                problems.append(f"{method}/{n}: SSIM needs frames >= {SSIM_WINDOW}x{SSIM_WINDOW} px, got {hr}x{wr}")
     if problems:
-        hint = "use --frames truncate and/or --resize ref to allow them"
-        raise MatchError(
-            f"{len(problems)} mismatch(es) between predictions and references ({hint}): " + "; ".join(problems)
-        )
+        hint = "frame-count and size mismatches can be allowed with --frames truncate / --resize ref"
+        raise MatchError(f"{len(problems)} problem(s) with the video shapes ({hint}): " + "; ".join(problems))
 
 
 def apply_policies(pred: np.ndarray, ref: np.ndarray, config: EvalConfig) -> tuple[np.ndarray, np.ndarray]:

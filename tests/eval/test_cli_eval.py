@@ -116,7 +116,7 @@ def test_shape_mismatch_is_one_error_unless_a_policy_allows_it(dirs, capsys):
     np.savez(dirs["animatediff"] / "v1.npz", video=_video(rng, size=64))
     assert main(_args(dirs, "--metrics", "psnr,ssim")) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "2 mismatch(es)" in err
+    assert len(err.splitlines()) == 1 and "2 problem(s) with the video shapes" in err
     assert "ours/v2: 18 frames vs 16 in --ref" in err and "animatediff/v1: 64x64 px vs 32x32 in --ref" in err
     assert main(_args(dirs, "--metrics", "psnr,ssim", "--frames", "truncate", "--resize", "ref")) == 0
     summary = json.loads((dirs["out"] / "summary.json").read_text())
