@@ -1,6 +1,6 @@
 """Video model benchmark: tiny video vs diffusers' AnimateDiffPipeline (same weights, same run), SD1.5-sized step.
 
-Run: python benchmarks/bench_video.py [--steps 5] [--repeats 3] [--skip-sd15]
+Run: python benchmarks/bench_video.py [--steps 5] [--repeats 5] [--threads N] [--skip-sd15]
 
 Peak memory is the process's resident set size (RSS, from /proc/self/statm), sampled every 2 ms by a thread
 while the measured call runs; reported as the peak and as the rise over the RSS just before the call.
@@ -138,9 +138,12 @@ def bench_sd15(frames: int, size: int) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=5, help="DDIM steps of the tiny video")
-    parser.add_argument("--repeats", type=int, default=3, help="timed runs per pipeline (after one warm-up)")
+    parser.add_argument("--repeats", type=int, default=5, help="timed runs per pipeline (after one warm-up)")
+    parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     parser.add_argument("--skip-sd15", action="store_true", help="skip the SD1.5-sized step")
     args = parser.parse_args()
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     bench_tiny(args.steps, args.repeats)
     if not args.skip_sd15:

@@ -231,7 +231,7 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     def prepare_psi_images(
         self, psi_images: Any, batch_size: int, num_frames: int, height: int, width: int, device: torch.device
     ) -> torch.Tensor:
-        """ψ colour map(s) -> `(B, 3, F, H, W)` in [0, 1]: one per frame, or one image broadcast over all frames."""
+        """ψ colour map(s) -> `(B, 3, F, H, W)` in [0, 1] with F = `num_frames`, or F = 1 for one image for all frames."""
         images = rgb_to_tensor(psi_images, "psi_images", sequence_axis="frames")
         if images.ndim == 3:  # (3, H, W): one image for every frame
             images = images[None, :, None]
@@ -246,9 +246,7 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                 f"got {tuple(images.shape)}"
             )
         images = resize_images(images, height, width)
-        return images.expand(batch_size, -1, num_frames, -1, -1).to(
-            device=device, dtype=self.motion_control_adapter.dtype
-        )
+        return images.expand(batch_size, -1, -1, -1, -1).to(device=device, dtype=self.motion_control_adapter.dtype)
 
     def prepare_latents(
         self,
@@ -369,7 +367,10 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
 
         # 4. ψ colour maps -> OMCM features, once per video (they do not depend on t).
         psi = self.prepare_psi_images(psi_images, batch_size, num_frames, height, width, device)
-        features = self.motion_control_adapter(psi)  # each (B * F, C_i, h_i, w_i)
+        if psi.shape[2] == 1:  # one image for all frames: encode it once, repeat its features
+            features = self.motion_control_adapter(psi[:, :, 0], num_frames=num_frames)  # each (B * F, C_i, h_i, w_i)
+        else:
+            features = self.motion_control_adapter(psi)  # each (B * F, C_i, h_i, w_i)
         features = [torch.cat([f] * copies).to(prompt_embeds.dtype) for f in features]
 
         # 5. Timesteps.
