@@ -22,7 +22,7 @@ import numpy as np
 
 from smoke_video.sim.frame import frame_fields
 from smoke_video.sim.kernels import add_forces_fast, advect_maccormack_fast, advect_velocity_fast, set_threads
-from smoke_video.sim.project import project_direct
+from smoke_video.sim.project import project_cg, project_direct
 from smoke_video.sim.scene import random_scene_params
 from smoke_video.sim.simulate import warm_up
 from smoke_video.sim.sources import emit
@@ -80,6 +80,9 @@ def bench_ours(n: int, repeats: int, spin_steps: int) -> dict:
     out["advection"] = timed(advection, repeats)
     out["forces"] = timed(forces, repeats)
     out["projection"] = timed(lambda: project_direct(state.u, state.v), repeats)
+    solid = np.zeros((n, n), bool)
+    solid[n // 2 : n // 2 + n // 16, n // 4 : n // 2] = True  # a shelf: the obstacle (PCG) path
+    out["projection_cg"] = timed(lambda: project_cg(state.u, state.v, solid), max(repeats // 5, 3))
     out["derived"] = timed(derived, max(repeats // 2, 3))
     # CFL substeps over a stretch of the scene (the timed step uses the current count)
     counts = []
@@ -147,9 +150,10 @@ def main() -> None:
     results = {}
     print(
         "| grid | step ms wall / CPU | steps/s wall / CPU | CFL substeps now / mean | advection ms | forces ms | "
-        "projection ms | derived ms/frame (psi + sketch) | PhiFlow-CG s/step wall / CPU | speed-up wall / CPU |"
+        "projection ms | derived ms/frame (psi + sketch) | PCG projection + obstacle ms | PhiFlow-CG s/step wall / CPU | "
+        "speed-up wall / CPU |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for n in args.sizes:
         r = bench_ours(n, args.repeats, args.spin_steps)
         results[n] = r
@@ -157,7 +161,7 @@ def main() -> None:
         wall, cpu = r["step"]
         phi_txt = "n/a" if phi is None else f"{phi[0]:.3f} / {phi[1]:.3f}"
         ratio = "n/a" if phi is None else f"{phi[0] / wall:.0f}x / {phi[1] / cpu:.0f}x"
-        keys = ("advection", "forces", "projection", "derived")
+        keys = ("advection", "forces", "projection", "derived", "projection_cg")
         parts = " | ".join(f"{1e3 * r[k][0]:.2f} / {1e3 * r[k][1]:.2f}" for k in keys)
         print(
             f"| {n}^2 | {1e3 * wall:.2f} / {1e3 * cpu:.2f} | {1 / wall:.1f} / {1 / cpu:.1f} | "
@@ -179,7 +183,8 @@ def main() -> None:
             )
     print(
         "advection = velocity (RK2 semi-Lagrangian) + density (MacCormack) for one substep; forces = emission + "
-        "all forces for one substep; projection = DCT solve + gradient; a step = CFL substeps x (all of them) + "
+        "all forces for one substep; projection = DCT solve + gradient (PCG: float64 PCG with the DCT preconditioner "
+        "around a shelf obstacle, used only when a scene has obstacles); a step = CFL substeps x (all of them) + "
         "NaN checks. Component columns are wall / CPU ms."
     )
 

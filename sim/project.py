@@ -95,6 +95,11 @@ def masked_laplacian(p: np.ndarray, ux: np.ndarray, vy: np.ndarray) -> np.ndarra
     return lap
 
 
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """Inner product without BLAS (np.vdot's threads spin for ~10x its cost on a busy 2-core machine)."""
+    return float((a * b).sum())
+
+
 def project_cg(
     u: np.ndarray, v: np.ndarray, solid: np.ndarray | None = None, tol: float = 1e-8, max_iter: int = 500
 ) -> tuple[np.ndarray, np.ndarray, int]:
@@ -120,17 +125,17 @@ def project_cg(
     r = rhs.copy()
     z = -solve_poisson_neumann(r) * fluid
     d = z.copy()
-    rz = float(np.vdot(r, z))
+    rz = _dot(r, z)
     iters = 0
     for iters in range(1, max_iter + 1):
         ad = -masked_laplacian(d, ux, vy)
-        alpha = rz / float(np.vdot(d, ad))
+        alpha = rz / _dot(d, ad)
         p += alpha * d
         r -= alpha * ad
         if float(np.abs(r).max()) <= tol * scale:
             break
         z = -solve_poisson_neumann(r) * fluid
-        rz_new = float(np.vdot(r, z))
+        rz_new = _dot(r, z)
         d = z + (rz_new / rz) * d
         rz = rz_new
     else:
