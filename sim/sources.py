@@ -32,16 +32,17 @@ def place_sources(
     """Pick `n` disc centres among the fastest `top_fraction` of cells (speed (H, W), y-up), discs kept inside the box.
 
     Centres are drawn at random from the candidate cells, each at least 2r from the others when
-    possible; with no motion at all (speed == 0) every admissible cell is a candidate.
+    possible; with no motion at all (speed == 0) every admissible cell is a candidate. Centres
+    keep a distance r from the walls (less on grids too small for that).
     """
     h, w = speed.shape
-    margin = int(np.ceil(radius)) + 1
+    margin = min(int(np.ceil(radius)), (min(h, w) - 1) // 2)  # on tiny grids the disc may touch a wall
     ok = np.zeros((h, w), bool)
     ok[margin : h - margin, margin : w - margin] = True
     if solid is not None:
         ok &= ~solid
     if not ok.any():
-        raise ValueError(f"place_sources: a disc of radius {radius:.3g} does not fit in a {h}x{w} grid")
+        raise ValueError(f"place_sources: expected at least one fluid cell away from the walls in a {h}x{w} grid")
     vals = np.where(ok, speed, -np.inf).ravel()
     n_cand = max(int(top_fraction * ok.sum()), n, 1)
     cand = np.argpartition(-vals, min(n_cand, vals.size - 1))[:n_cand]

@@ -144,3 +144,11 @@ def test_frame_fields_are_image_layout():
     assert ff.density.shape == (8, 12) and ff.density.dtype == np.float32
     assert ff.density[-1, 3] == 1.0  # last image row = bottom
     assert ff.v[3, 5] == 2.0 and ff.psi.shape == (8, 12)
+
+
+@pytest.mark.parametrize("shape", [(4, 4), (5, 7), (8, 64)])
+def test_tiny_and_thin_grids_run_end_to_end(shape):
+    params = random_scene_params(np.random.default_rng(0), *shape, warmup_steps=3)
+    last = list(simulate(params, np.random.default_rng(0), 3))[-1]
+    assert last.density.sum() > 0
+    assert np.isfinite(frame_fields(last).psi).all()
