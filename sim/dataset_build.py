@@ -34,6 +34,19 @@ from smoke_video.sim.render import RenderParams, background_image, composite, ra
 MANIFEST = "manifest.jsonl"
 CONFIG_JSON = "config.json"
 SPLITS = ("train", "val", "test")
+# scene.json keys copied into each manifest line (plus `files`, with scene.json's own checksum).
+MANIFEST_KEYS = (
+    "scene",
+    "index",
+    "split",
+    "seed",
+    "prompt",
+    "n_frames",
+    "height",
+    "width",
+    "pair_frames",
+    "psi_abs_max",
+)
 
 
 class OutputError(ValueError):
@@ -57,10 +70,9 @@ class BuildResult:
     skipped: int  # scenes of this shard that were already complete
     complete: int  # complete scenes in the directory afterwards (all shards)
     total: int  # scenes in the config
-    stage_seconds: dict[str, float] = dataclasses.field(default_factory=dict)  # wall s per stage, summed over scenes
-    stage_cpu_seconds: dict[str, float] = dataclasses.field(
-        default_factory=dict
-    )  # CPU s per stage, summed over scenes
+    # Seconds per stage summed over the built scenes: wall clock, and the workers' CPU time.
+    stage_seconds: dict[str, float] = dataclasses.field(default_factory=dict)
+    stage_cpu_seconds: dict[str, float] = dataclasses.field(default_factory=dict)
 
 
 def scene_seed(root_seed: int, index: int) -> int:
@@ -235,19 +247,7 @@ def write_manifest(cfg: DatasetConfig, root: Path) -> int:
         meta = sf.read_scene_json(scene_dir)
         if meta is None:
             continue
-        keys = (
-            "scene",
-            "index",
-            "split",
-            "seed",
-            "prompt",
-            "n_frames",
-            "height",
-            "width",
-            "pair_frames",
-            "psi_abs_max",
-        )
-        entry = {k: meta[k] for k in keys}
+        entry = {k: meta[k] for k in MANIFEST_KEYS}
         entry["files"] = {**meta["files"], sf.SCENE_JSON: sf.file_record(scene_dir / sf.SCENE_JSON)}
         lines.append(json.dumps(entry, sort_keys=True, separators=(",", ":")) + "\n")
     sf.write_text(root / MANIFEST, "".join(lines))
