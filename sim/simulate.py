@@ -76,6 +76,10 @@ def simulate(
     `steps_per_frame` steps after the sources start. `obstacle` is a y-up (H, W) bool mask
     (needs projection="cg"); `guide` steers the flow (eq. 5.11-5.12). Same params and rng
     state give bit-identical states.
+
+    To record where the sources went: `resolved = warm_up(params, rng)[1]` (rng is only used
+    for the placement), then `simulate(resolved, rng2, ...)` yields exactly the frames that
+    `simulate(params, rng, ...)` would (the warm-up is deterministic).
     """
     if not isinstance(n_frames, int) or n_frames < 0:
         raise ValueError(f"simulate: expected n_frames >= 0, got {n_frames!r}")

@@ -152,3 +152,12 @@ def test_tiny_and_thin_grids_run_end_to_end(shape):
     last = list(simulate(params, np.random.default_rng(0), 3))[-1]
     assert last.density.sum() > 0
     assert np.isfinite(frame_fields(last).psi).all()
+
+
+def test_resolved_sources_reproduce_the_scene():
+    params = random_scene_params(np.random.default_rng(9), 32, 32, warmup_steps=8)
+    auto = list(simulate(params, np.random.default_rng(5), 4))
+    resolved = warm_up(params, np.random.default_rng(5))[1]
+    assert resolved.sources is not None and len(resolved.sources) == params.n_sources
+    again = list(simulate(resolved, np.random.default_rng(123), 4))
+    assert all(np.array_equal(a.density, b.density) and np.array_equal(a.u, b.u) for a, b in zip(auto, again))
