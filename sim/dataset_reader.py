@@ -24,6 +24,7 @@ sample's first frame). The default collate turns strings into lists and ints int
 from __future__ import annotations
 
 import json
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,7 @@ from smoke_video.sim.dataset_config import DatasetConfig
 
 
 KINDS = ("sketch_to_psi", "masked_sketch_to_frame", "video")
+OPEN_SCENES = 32  # scenes whose files a reader keeps open at once (4 handles each)
 
 
 def _image_tensor(image: np.ndarray) -> torch.Tensor:
@@ -82,6 +84,11 @@ class SmokeDataset(Dataset):
         self.sample_frames = sample_frames or self.config.sample_frames
         self.sample_stride = sample_stride or self.config.sample_stride
         span = (self.sample_frames - 1) * self.sample_stride + 1
+        if kind == "video" and span > self.config.clip_length:
+            raise ValueError(
+                f"SmokeDataset: expected a sample span (sample_frames - 1) * sample_stride + 1 <= "
+                f"{self.config.clip_length} stored frames, got {span}"
+            )
         step = window_step or max(1, span // 2)
         self._items: list[tuple[int, int]] = []  # (scene position, stored frame)
         for s, entry in enumerate(self.scenes):
@@ -93,7 +100,7 @@ class SmokeDataset(Dataset):
                 frames = range(0, entry["n_frames"] - span + 1, step)
             self._items.extend((s, int(f)) for f in frames)
         self.psi_abs_max = max((float(e["psi_abs_max"]) for e in self.scenes), default=1.0)
-        self._open: dict[int, dict[str, Any]] = {}  # per-process cache of open archives / memory maps
+        self._open: OrderedDict[int, dict[str, Any]] = OrderedDict()  # per-process LRU of open scene files
 
     def _verify(self) -> None:
         for entry in self.scenes:
@@ -106,7 +113,14 @@ class SmokeDataset(Dataset):
         return len(self._items)
 
     def _scene(self, s: int) -> dict[str, Any]:
-        if s not in self._open:
+        """Open archives / memory maps of scene `s`, keeping at most OPEN_SCENES scenes open (file handles)."""
+        if s in self._open:
+            self._open.move_to_end(s)
+        else:
+            while len(self._open) >= OPEN_SCENES:
+                _, old = self._open.popitem(last=False)
+                for key in ("rgb", "sketch", "masked_sketch"):
+                    old[key].close()
             d = self.root / "scenes" / self.scenes[s]["scene"]
             self._open[s] = {
                 "rgb": sf.PngArchive(d / "rgb.zip", rgb=True),
@@ -118,7 +132,7 @@ class SmokeDataset(Dataset):
         return self._open[s]
 
     def __getstate__(self) -> dict[str, Any]:  # DataLoader workers open their own files
-        return {**self.__dict__, "_open": {}}
+        return {**self.__dict__, "_open": OrderedDict()}
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         s, f = self._items[index]

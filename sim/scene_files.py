@@ -193,5 +193,11 @@ class PngArchive:
         """Stored frame `index` as uint8 (H, W, 3) or (H, W)."""
         return decode_png(self._open().read(member_name(index)), self.rgb)
 
+    def close(self) -> None:
+        """Close the file handle (the next `frame` reopens it)."""
+        if self._zip is not None:
+            self._zip.close()
+            self._zip = None
+
     def __getstate__(self) -> dict[str, Any]:  # DataLoader workers reopen their own handle
         return {"path": self.path, "rgb": self.rgb, "_zip": None}

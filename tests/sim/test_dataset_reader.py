@@ -123,3 +123,20 @@ def test_bad_arguments_and_corruption(root, tmp_path):
     path.write_bytes(bytes(data))
     with pytest.raises(ValueError, match="checksum"):
         SmokeDataset(tmp_path / "copy", "video", verify=True)
+
+
+def test_scene_file_cache_is_bounded(root, monkeypatch):
+    from smoke_video.sim import dataset_reader
+
+    ds = SmokeDataset(root, "masked_sketch_to_frame", "train")
+    expected = [ds[i]["first_frame"] for i in range(len(ds))]
+    monkeypatch.setattr(dataset_reader, "OPEN_SCENES", 1)
+    small = SmokeDataset(root, "masked_sketch_to_frame", "train")
+    for i in [*range(len(small)), 0]:  # revisit scene 0 after it was evicted
+        assert torch.equal(small[i]["first_frame"], expected[i])
+        assert len(small._open) == 1
+
+
+def test_video_span_longer_than_the_clip_is_an_error(root):
+    with pytest.raises(ValueError, match="span"):
+        SmokeDataset(root, "video", sample_frames=CFG.clip_length, sample_stride=2)
