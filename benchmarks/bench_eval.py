@@ -2,8 +2,8 @@
 
 Run: python benchmarks/bench_eval.py [--repeats 3]
 The backbones are random-init (no real weights on our machines): the numbers time the
-computation only; they are not FVD or LPIPS values. Each cell: median wall seconds per video
-(and process CPU seconds, all threads, which is less sensitive to other jobs on the machine).
+computation only; they are not FVD or LPIPS values. Each cell: the fastest of `--repeats`
+wall-clock times per video, and the fastest process CPU time (all threads).
 """
 
 from __future__ import annotations
@@ -38,7 +38,10 @@ def _video(rng: np.random.Generator, size: int, frames: int) -> np.ndarray:
 
 
 def _time(fn, repeats: int) -> tuple[float, float]:
-    """Median wall seconds and median process CPU seconds (all threads) of `fn` after one warm-up call."""
+    """Fastest wall seconds and fastest process CPU seconds (all threads) of `fn` over `repeats` calls after a warm-up.
+
+    The minimum, as in `timeit`: on a shared machine other jobs only ever add time.
+    """
     fn()  # warm-up
     wall, cpu = [], []
     for _ in range(repeats):
@@ -46,12 +49,12 @@ def _time(fn, repeats: int) -> tuple[float, float]:
         fn()
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
-    return float(np.median(wall)), float(np.median(cpu))
+    return float(np.min(wall)), float(np.min(cpu))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     rng = np.random.default_rng(0)
     lpips = LPIPSAlex.random(torch.Generator().manual_seed(0))
@@ -76,7 +79,7 @@ def main() -> None:
             _time(lambda: i3d(p), args.repeats),
             _time(lambda: video_physics(pred, psi), args.repeats),
         ]
-        print(f"| {size}x{size}x{frames} | " + " | ".join(f"{w:.3f} s (cpu {c:.3f})" for w, c in row) + " |")
+        print(f"| {size}x{size}x{frames} | " + " | ".join(f"{w:.4f} s (cpu {c:.4f})" for w, c in row) + " |")
     print()
     for n in (100, 580):
         feats = [rng.standard_normal((n, 400)) for _ in range(2)]
