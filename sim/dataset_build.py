@@ -262,9 +262,18 @@ def _init_worker() -> None:
 
 
 def build_dataset(
-    cfg: DatasetConfig, root: str | Path, workers: int = 1, shard: tuple[int, int] = (0, 1), progress: bool = True
+    cfg: DatasetConfig,
+    root: str | Path,
+    workers: int = 1,
+    shard: tuple[int, int] = (0, 1),
+    progress: bool = True,
+    verify: bool = False,
 ) -> BuildResult:
-    """Build (or finish) the scenes of shard `shard` = (i, n) of `cfg` under `root`, then rewrite the manifest."""
+    """Build (or finish) the scenes of shard `shard` = (i, n) of `cfg` under `root`, then rewrite the manifest.
+
+    A scene counts as done when its scene.json lists files of the right sizes; `verify` also
+    checks their sha256 (reads everything) and rebuilds scenes that fail.
+    """
     from tqdm.auto import tqdm
 
     i, n = shard
@@ -275,7 +284,7 @@ def build_dataset(
     root = Path(root)
     prepare_output(cfg, root)
     mine = [k for k in range(cfg.n_scenes) if k % n == i]
-    todo = [k for k in mine if sf.read_scene_json(root / "scenes" / sf.scene_name(k)) is None]
+    todo = [k for k in mine if sf.read_scene_json(root / "scenes" / sf.scene_name(k), verify) is None]
     bar = tqdm(total=len(todo), desc=f"scenes (shard {i}/{n})", unit="scene", disable=not progress)
     stages: dict[str, float] = {}
     cpu: dict[str, float] = {}

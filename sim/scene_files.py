@@ -146,8 +146,9 @@ def write_scene_json(scene_dir: Path, meta: dict[str, Any]) -> None:
     write_text(scene_dir / SCENE_JSON, dumps(meta))
 
 
-def read_scene_json(scene_dir: Path) -> dict[str, Any] | None:
-    """The scene's metadata, or None if the scene is incomplete (no scene.json, or a listed file missing or resized)."""
+def read_scene_json(scene_dir: Path, verify: bool = False) -> dict[str, Any] | None:
+    """The scene's metadata, or None if the scene is incomplete: no scene.json, or a listed file missing or
+    resized (or, with `verify`, whose sha256 differs)."""
     path = scene_dir / SCENE_JSON
     if not path.is_file():
         return None
@@ -158,6 +159,8 @@ def read_scene_json(scene_dir: Path) -> dict[str, Any] | None:
     for name, record in meta.get("files", {}).items():
         f = scene_dir / name
         if not f.is_file() or f.stat().st_size != record["bytes"]:
+            return None
+        if verify and sha256_file(f) != record["sha256"]:
             return None
     return meta
 

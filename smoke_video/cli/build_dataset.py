@@ -10,10 +10,6 @@ from pathlib import Path
 from smoke_video.cli.errors import CLIError
 
 
-# Options written here rather than generated from DatasetConfig's fields.
-_RUN_OPTIONS = ("preset", "out", "workers", "shard", "size", "quiet")
-
-
 def _config_fields() -> list[dataclasses.Field]:
     from smoke_video.sim.dataset_config import DatasetConfig
 
@@ -54,6 +50,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--shard", default="0/1", help="build only scenes with index %% N == I, given as I/N")
     parser.add_argument("--size", type=int, default=None, help="sets both --height and --width")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--verify", action="store_true", help="check the sha256 of finished scenes; rebuild bad ones")
     group = parser.add_argument_group("config overrides (defaults come from the preset; tiny's shown)")
     comments = _field_comments()
     for f in _config_fields():
@@ -103,7 +100,9 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(f"--workers: expected an integer >= 1, got {args.workers}")
     out = Path(args.out) if args.out else Path("data") / cfg.preset
     try:
-        result = build_dataset(cfg, out, workers=args.workers, shard=shard, progress=not args.quiet)
+        result = build_dataset(
+            cfg, out, workers=args.workers, shard=shard, progress=not args.quiet, verify=args.verify
+        )
     except OutputError as err:
         raise CLIError(f"--out: {err}") from None
     except RuntimeError as err:  # a scene failed (e.g. the simulator detected NaN); the message names it

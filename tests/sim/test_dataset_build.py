@@ -124,6 +124,17 @@ def test_resume_after_partial_state_rebuilds_exactly(reference, tmp_path):
     assert tree_bytes(tmp_path) == tree_bytes(reference)
 
 
+def test_verify_rebuilds_a_scene_whose_bytes_changed(reference, tmp_path):
+    shutil.copytree(reference, tmp_path, dirs_exist_ok=True)
+    path = tmp_path / "scenes/s00002/psi.npy"
+    data = bytearray(path.read_bytes())
+    data[-1] ^= 0x01  # same size: only a checksum notices
+    path.write_bytes(bytes(data))
+    assert build_dataset(CFG, tmp_path, progress=False).built == 0
+    assert build_dataset(CFG, tmp_path, progress=False, verify=True).built == 1
+    assert tree_bytes(tmp_path) == tree_bytes(reference)
+
+
 def test_resume_after_sigkill_matches_uninterrupted_build(reference, tmp_path):
     argv = ["build-dataset", f"--out={tmp_path}", "--workers=1", "--quiet", *CLI_OVERRIDES]
     code = f"import sys; from smoke_video.cli.main import main; sys.exit(main({argv!r}))"
