@@ -106,7 +106,10 @@ def _maccormack(f, u, v, dt, forward, lo, hi, out):
             j0 = int(gy)
             i1 = i0 + 1 if i0 < w - 1 else i0
             j1 = j0 + 1 if j0 < h - 1 else j0
-            forward[j, i] = _bilinear(f, gx, gy)
+            tx = gx - i0
+            a = f[j0, i0] + tx * (f[j0, i1] - f[j0, i0])
+            b = f[j1, i0] + tx * (f[j1, i1] - f[j1, i0])
+            forward[j, i] = a + (gy - j0) * (b - a)
             lo[j, i] = min(min(f[j0, i0], f[j0, i1]), min(f[j1, i0], f[j1, i1]))
             hi[j, i] = max(max(f[j0, i0], f[j0, i1]), max(f[j1, i0], f[j1, i1]))
     for j in numba.prange(h):

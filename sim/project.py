@@ -60,9 +60,13 @@ def project_direct(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray
     """
     u = np.array(u, order="C")
     v = np.array(v, order="C")
-    p = solve_poisson_neumann(divergence_fast(u, v))
-    subtract_gradient_inplace(u, v, p)
+    project_direct_inplace(u, v)
     return u, v
+
+
+def project_direct_inplace(u: np.ndarray, v: np.ndarray) -> None:
+    """`project_direct` overwriting C-contiguous u and v (used inside `step` on fresh arrays)."""
+    subtract_gradient_inplace(u, v, solve_poisson_neumann(divergence_fast(u, v)))
 
 
 def open_faces(solid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -12,7 +12,7 @@ from smoke_video.sim.forces import buoyancy_force, density_wind_force, vorticity
 from smoke_video.sim.guide import GuideField, guide_force
 from smoke_video.sim.kernels import add_forces_fast, advect_maccormack_fast, advect_velocity_fast
 from smoke_video.sim.params import SimParams
-from smoke_video.sim.project import close_solid_faces, project_cg, project_direct
+from smoke_video.sim.project import close_solid_faces, project_cg, project_direct_inplace
 from smoke_video.sim.sources import emit
 from smoke_video.sim.state import SmokeState
 
@@ -71,7 +71,7 @@ def substep(
     if fields.solid is not None:
         u, v = close_solid_faces(u, v, fields.solid)
     if params.projection == "direct" and fields.solid is None:
-        u, v = project_direct(u, v)
+        project_direct_inplace(u, v)
     else:
         u, v, _ = project_cg(u, v, fields.solid, params.cg_tol, params.cg_max_iter)
     density = advect_maccormack_fast(density, u, v, dt)
