@@ -8,7 +8,8 @@ Method: dissertation §7.1.3 (eq. 7.1): ε_θ(z_t, t, E_text(y), E(s), τ_omcm(�
   motion module of each down block (per instance, registered in `__init__`), which adds the residual that this
   model's `forward` stages for the duration of one call; no diffusers code is copied or patched. The residual
   is `motion_scale * feature`, applied only to samples whose timestep is `>= motion_control_timestep_threshold`
-  (MotionCtrl: 700 of 1000); below it the model is exactly the base `UNetMotionModel`.
+  (MotionCtrl: 700 of 1000); below it the model is exactly the base `UNetMotionModel`. The staged residuals make
+  one instance non-reentrant: do not run the same model object from two threads at once.
 * First-frame conditioning, PIA-style (Zhang et al. 2024): the U-Net input is the noisy latent `(B, C, F, h, w)`
   concatenated along channels with a mask channel (1 on frame 0, 0 elsewhere) and the clean first-frame latent
   repeated on every frame: `in_channels = 2 * out_channels + 1`, the layout of PIA's 9-channel `conv_in`, so a
