@@ -179,7 +179,7 @@ def evaluate(
 
     names, ref, pred_sets, psi_files = match_sets(ref_dir, preds, psi_dir, config.metrics)
     check_shapes(names, ref, pred_sets, config)
-    labels = metric_labels(backbones)
+    labels = {k: v for k, v in metric_labels(backbones).items() if k in config.metrics}
     want = set(config.metrics)
     result = EvalResult()
     ref_digests = {n: content_digest(ref[n].path) for n in names}
@@ -260,7 +260,7 @@ def summarize(
                 "feature_dim": int(refs.shape[1]),
             }
         methods[method] = entry
-    weights: dict[str, list[str]] = {"PSNR": ["none"], "SSIM": ["none"]}
+    weights: dict[str, list[str]] = {labels[m]: ["none (no network)"] for m in ("psnr", "ssim") if m in labels}
     if backbones.i3d is not None:
         weights[labels["fvd"]] = [backbones.i3d.source.describe()]
     if backbones.lpips is not None:

@@ -170,6 +170,7 @@ def test_weights_from_files_are_labelled_as_the_real_metric(dirs, tmp_path, monk
     )
     assert main(_args(dirs, *extra, preds=("ours",))) == 0
     summary = json.loads((dirs["out"] / "summary.json").read_text())
-    assert summary["labels"] == {"psnr": "PSNR", "ssim": "SSIM", "fvd": "FVD[32px]", "lpips": "LPIPS"}
+    assert summary["labels"] == {"fvd": "FVD[32px]", "lpips": "LPIPS"}  # not random-init, but a non-standard size
+    assert "| Method | FVD[32px]↓ | LPIPS↓ |" in (dirs["out"] / "tables.md").read_text()
     assert str(tmp_path / "i3d.pt") in summary["weights"]["FVD[32px]"][0]
     assert "env SMOKE_VIDEO_LPIPS_WEIGHTS" in summary["weights"]["LPIPS"][1]
