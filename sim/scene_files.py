@@ -15,13 +15,11 @@ never leaves a half-written one.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import io
 import json
-import os
 import zipfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -38,19 +36,9 @@ SCENE_JSON = "scene.json"
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)  # fixed member timestamp: zip headers carry no build time
 
 
-@contextlib.contextmanager
-def published_path(path: Path) -> Iterator[Path]:
-    """`atomic_path`, with the file made readable like any new file (mkstemp creates it 0600)."""
-    with atomic_path(path) as tmp:
-        yield tmp
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-
-
 def write_text(path: Path, text: str) -> None:
     """Atomically write UTF-8 text."""
-    with published_path(path) as tmp:
+    with atomic_path(path) as tmp:
         tmp.write_bytes(text.encode("utf-8"))
 
 
@@ -90,7 +78,7 @@ def decode_png(data: bytes, rgb: bool) -> np.ndarray:
 
 def write_png_zip(path: Path, pngs: Sequence[bytes]) -> None:
     """Atomically write PNG byte strings as members 00000.png, ... of a deterministic ZIP_STORED archive."""
-    with published_path(path) as tmp:
+    with atomic_path(path) as tmp:
         with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
             for i, data in enumerate(pngs):
                 info = zipfile.ZipInfo(member_name(i), date_time=_ZIP_DATE)
@@ -103,14 +91,14 @@ def write_npy(path: Path, array: np.ndarray) -> None:
     """Atomically write one array as .npy (the header holds only dtype, order and shape: deterministic)."""
     buf = io.BytesIO()
     np.save(buf, np.ascontiguousarray(array), allow_pickle=False)
-    with published_path(path) as tmp:
+    with atomic_path(path) as tmp:
         tmp.write_bytes(buf.getvalue())
 
 
 def write_npz(path: Path, arrays: dict[str, np.ndarray], compress: bool = True) -> None:
     """Atomically write a deterministic .npz (np.savez stamps the wall-clock time into each zip member)."""
     method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
-    with published_path(path) as tmp:
+    with atomic_path(path) as tmp:
         with zipfile.ZipFile(tmp, "w", compression=method, allowZip64=True) as zf:
             for key, value in arrays.items():
                 buf = io.BytesIO()

@@ -62,3 +62,13 @@ def test_cli_version(capsys):
 def test_console_script_installed():
     out = subprocess.run([sys.executable, "-m", "smoke_video.cli.main", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "smoke-video" in out.stdout
+
+
+def test_atomic_write_uses_normal_permissions(tmp_path):
+    import os
+
+    target = tmp_path / "b.txt"
+    atomic_write_text(target, "x")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (target.stat().st_mode & 0o777) == (0o666 & ~umask)

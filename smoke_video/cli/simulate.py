@@ -74,12 +74,12 @@ def write_preview(path: Path, rgb, psi_rgb, sketch, fps: int) -> None:
     import imageio.v2 as imageio
     import numpy as np
 
-    from smoke_video.sim.scene_files import published_path
+    from smoke_video.atomic import atomic_path
 
     panel = np.concatenate([rgb, psi_rgb, np.repeat(sketch[..., None], 3, axis=-1)], axis=2)  # (F, H, 3W, 3)
     f, h, w, _ = panel.shape
     panel = np.pad(panel, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
-    with published_path(path) as tmp:
+    with atomic_path(path) as tmp:
         writer = imageio.get_writer(
             tmp, fps=fps, codec="libx264", pixelformat="yuv420p", macro_block_size=1, ffmpeg_log_level="error"
         )
