@@ -15,7 +15,7 @@ PHYSICS_COLUMNS = (  # (summary key, markdown header)
     ("motion_cosine", "motion cos↑"),
     ("motion_epe", "motion EPE↓ (px/frame)"),
     ("div_ratio", "div ratio↓"),
-    ("div_abs", "|div|↓ (1/frame)"),
+    ("div_abs", "mean abs div↓ (1/frame)"),
     ("flicker_bg", "flicker bg↓"),
     ("flicker_total", "flicker total↓"),
     ("flicker_total_hf", "flicker total HF↓"),
