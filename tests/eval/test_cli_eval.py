@@ -85,6 +85,9 @@ def test_end_to_end_with_labelled_random_backbones(dirs, capsys):
     assert f"| Method | {fvd}↓ | {lp}↓ | PSNR↑ | SSIM↑ |" in md
     assert f"| Method | {lp} std | PSNR std | SSIM std |" in md
     assert "| ours |" in md and "| animatediff |" in md and "| FVD↓" not in md
+    for block in md.split("\n\n"):  # every markdown table is rectangular
+        rows = [line for line in block.splitlines() if line.startswith("|")]
+        assert len({line.count("|") for line in rows}) <= 1, block
     assert "random-init" in capsys.readouterr().err
 
     # a rerun with a new method reuses the cached reference features; identical videos give the identities
