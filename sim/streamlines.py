@@ -1,5 +1,6 @@
-"""Streamline sketch (Dissertation Alg. 4.2-4.3): RK4 streamlines from the k fastest cells, traced for all
-seeds in one compiled (numba) loop, rasterised anti-aliased with OpenCV.
+"""Streamline sketch (Dissertation Alg. 4.2-4.3): RK4 streamlines from the k fastest cells, kept
+apart like a sketch's strokes (Jobard & Lefer 1997), traced in one compiled (numba) loop,
+rasterised anti-aliased with OpenCV.
 
 Fields come in IMAGE layout (H, W), row 0 = top; `u` is rightward and `v` upward (physical),
 so in pixel coordinates (x = column, y = row) a point moves by (u, -v). Pixel centres are at
@@ -12,7 +13,10 @@ point spacing is even, and slow regions do not stall the trace. A line stops at 
 Seeds: Alg. 4.2 takes the k fastest cells. On a fine grid those cells form one blob and their
 streamlines merge into a solid band, so seeds are the k fastest points of a lattice with
 stride `seed_stride` (default min(H, W) // 64, i.e. the algorithm as on a 64^2 field);
-`seed_stride=1` is the literal algorithm.
+`seed_stride=1` is the literal algorithm. Even so, 200 full-length lines from one fast region
+overlap into a filled blob (~40-50 % of the pixels), nothing like a sketch; so lines are kept
+`separation` apart: fastest seed first, a seed near an earlier line is skipped, and a line
+stops when it runs into another (or closes on itself). `separation=0` is Alg. 4.2 as written.
 
 Strokes: thin anti-aliased OpenCV polylines (LINE_AA, sub-pixel coordinates), widened to the
 stroke width by a morphological dilation with a disc; OpenCV's own thick AA lines cost ~10x more.
@@ -25,8 +29,6 @@ import math
 import cv2
 import numba
 import numpy as np
-
-from smoke_video.sim.kernels import use_threads
 
 
 @numba.njit(inline="always")
@@ -53,31 +55,109 @@ def _tangent(fu, fv, x, y):
     return 0.0, 0.0, 0.0
 
 
-@numba.njit(parallel=True, cache=True)
-def _integrate(fu, fv, seeds, ds, n_steps, min_speed, pts, counts):
-    """RK4 (Alg. 4.3) from every seed; pts (n, n_steps+1, 2) gets counts[s] points of seed s."""
+@numba.njit(cache=True)
+def _near_other(cell_line, cell_idx, cell_x, cell_y, x, y, cs, radius, line, idx, min_gap):
+    """True if a recorded point of another line (or of `line`, more than `min_gap` points back) is within `radius`."""
+    gh, gw = cell_line.shape
+    ci = int(x / cs)
+    cj = int(y / cs)
+    reach = int(math.ceil(radius / cs))
+    r2 = radius * radius
+    for j in range(max(cj - reach, 0), min(cj + reach + 1, gh)):
+        for i in range(max(ci - reach, 0), min(ci + reach + 1, gw)):
+            other = cell_line[j, i]
+            if other < 0:
+                continue
+            if other == line and abs(cell_idx[j, i] - idx) <= min_gap:
+                continue
+            dx = cell_x[j, i] - x
+            dy = cell_y[j, i] - y
+            if dx * dx + dy * dy < r2:
+                return True
+    return False
+
+
+@numba.njit(cache=True)
+def _trace_one(fu, fv, x, y, ds, n_steps, min_speed, d_test, min_gap, line, sign, cells, cs, out):
+    """RK4 (Alg. 4.3) from (x, y) in direction `sign`; writes points to `out`, returns their count.
+
+    Stops at the walls, below `min_speed`, after `n_steps`, or within `d_test` of another line
+    (or of itself, `min_gap` points back: a closed orbit), Jobard & Lefer 1997. Records each
+    point in `cells` (line, index, x, y per coarse cell) as it goes.
+    """
     h, w = fu.shape
-    for s in numba.prange(seeds.shape[0]):
-        x = seeds[s, 0]
-        y = seeds[s, 1]
-        pts[s, 0, 0] = x
-        pts[s, 0, 1] = y
-        c = 1
-        for _ in range(n_steps):
-            k1x, k1y, speed = _tangent(fu, fv, x, y)
-            if speed <= 0.0 or speed < min_speed:
-                break
-            k2x, k2y, _s = _tangent(fu, fv, x + 0.5 * ds * k1x, y + 0.5 * ds * k1y)
-            k3x, k3y, _s = _tangent(fu, fv, x + 0.5 * ds * k2x, y + 0.5 * ds * k2y)
-            k4x, k4y, _s = _tangent(fu, fv, x + ds * k3x, y + ds * k3y)
-            qx = x + ds / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
-            qy = y + ds / 6.0 * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
-            if not (0.0 <= qx <= w - 1.0 and 0.0 <= qy <= h - 1.0):
-                break
-            x = qx
-            y = qy
-            pts[s, c, 0] = x
-            pts[s, c, 1] = y
+    cell_line, cell_idx, cell_x, cell_y = cells
+    c = 0
+    for n in range(n_steps):
+        k1x, k1y, speed = _tangent(fu, fv, x, y)
+        if speed <= 0.0 or speed < min_speed:
+            break
+        k2x, k2y, _s = _tangent(fu, fv, x + 0.5 * ds * k1x, y + 0.5 * ds * k1y)
+        k3x, k3y, _s = _tangent(fu, fv, x + 0.5 * ds * k2x, y + 0.5 * ds * k2y)
+        k4x, k4y, _s = _tangent(fu, fv, x + ds * k3x, y + ds * k3y)
+        qx = x + ds / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+        qy = y + ds / 6.0 * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
+        if not (0.0 <= qx <= w - 1.0 and 0.0 <= qy <= h - 1.0):
+            break
+        idx = sign * (n + 1)
+        if d_test > 0.0 and _near_other(cell_line, cell_idx, cell_x, cell_y, qx, qy, cs, d_test, line, idx, min_gap):
+            break
+        x = qx
+        y = qy
+        out[c, 0] = x
+        out[c, 1] = y
+        c += 1
+        if d_test > 0.0:
+            j = int(y / cs)
+            i = int(x / cs)
+            cell_line[j, i] = line
+            cell_idx[j, i] = idx
+            cell_x[j, i] = x
+            cell_y[j, i] = y
+    return c
+
+
+@numba.njit(cache=True)
+def _trace_all(fu, fv, seeds, ds, n_steps, min_speed, d_sep, d_test, backward, pts, counts):
+    """Streamlines from the seeds in order; a seed within `d_sep` of an earlier line is skipped.
+
+    pts (n, 2 n_steps + 1, 2) gets counts[s] points of seed s (backward part reversed, then the
+    seed, then the forward part); counts[s] = 0 for a skipped seed.
+    """
+    h, w = fu.shape
+    cs = max(d_test, 1.0)  # coarse cell size of the occupancy grid
+    gh = int(h / cs) + 1
+    gw = int(w / cs) + 1
+    cells = (
+        np.full((gh, gw), -1, np.int64),
+        np.zeros((gh, gw), np.int64),
+        np.zeros((gh, gw)),
+        np.zeros((gh, gw)),
+    )
+    min_gap = int(math.ceil(3.0 * d_sep / abs(ds))) + 1
+    fwd = np.empty((n_steps, 2))
+    bwd = np.empty((n_steps, 2))
+    for s in range(seeds.shape[0]):
+        x0 = seeds[s, 0]
+        y0 = seeds[s, 1]
+        counts[s] = 0
+        if d_sep > 0.0 and _near_other(cells[0], cells[1], cells[2], cells[3], x0, y0, cs, d_sep, -2, 0, 0):
+            continue
+        nb = 0
+        if backward:
+            nb = _trace_one(fu, fv, x0, y0, -ds, n_steps, min_speed, d_test, min_gap, s, -1, cells, cs, bwd)
+        nf = _trace_one(fu, fv, x0, y0, ds, n_steps, min_speed, d_test, min_gap, s, 1, cells, cs, fwd)
+        c = 0
+        for i in range(nb - 1, -1, -1):
+            pts[s, c, 0] = bwd[i, 0]
+            pts[s, c, 1] = bwd[i, 1]
+            c += 1
+        pts[s, c, 0] = x0
+        pts[s, c, 1] = y0
+        c += 1
+        for i in range(nf):
+            pts[s, c, 0] = fwd[i, 0]
+            pts[s, c, 1] = fwd[i, 1]
             c += 1
         counts[s] = c
 
@@ -113,6 +193,7 @@ def trace_streamlines(
     stagnation: float = 1e-3,
     backward: bool = True,
     seed_stride: int | None = None,
+    separation: float = 1.0 / 32,
 ) -> list[np.ndarray]:
     """Streamlines (Alg. 4.2) as polylines (n_i, 2) = (x, y) in pixels of the input grid, image layout.
 
@@ -121,6 +202,11 @@ def trace_streamlines(
     `max_length` (pixels per direction) defaults to half the larger side. Each line is
     reverse(backward) + forward with the seed once (Alg. 4.2 line 12); lines shorter than 2
     points are dropped.
+
+    `separation` (fraction of min(H, W)) keeps strokes apart, as a sketch's are (Jobard & Lefer
+    1997): seeds are taken fastest first, a seed closer than d_sep = separation x min(H, W) to an
+    earlier line is skipped, and a line stops within d_sep / 2 of another line or of its own
+    earlier part (a closed orbit). `separation=0` traces every seed to the end (Alg. 4.2 as written).
     """
     u_img = np.ascontiguousarray(u_img, dtype=np.float32)
     v_img = np.ascontiguousarray(v_img, dtype=np.float32)
@@ -134,6 +220,8 @@ def trace_streamlines(
     step = max(1.0, min(h, w) / 192) if step is None else step
     if not step > 0:
         raise ValueError(f"trace_streamlines: expected step > 0, got {step!r}")
+    if not separation >= 0:
+        raise ValueError(f"trace_streamlines: expected separation >= 0, got {separation!r}")
     max_length = 0.5 * max(h, w) if max_length is None else float(max_length)
     n_steps = max(int(math.ceil(max_length / step)), 1)
     stride = default_seed_stride(h, w) if seed_stride is None else int(seed_stride)
@@ -145,23 +233,11 @@ def trace_streamlines(
     fu = u_img
     fv = -v_img  # rows grow downward: drow/dt = -v
     min_speed = stagnation * math.sqrt(float((u_img * u_img + v_img * v_img).max()))
-    n = seeds.shape[0]
-    use_threads()
-    fwd = np.empty((n, n_steps + 1, 2))  # (seed, point, xy)
-    nf = np.empty(n, np.int64)
-    _integrate(fu, fv, seeds, float(step), n_steps, min_speed, fwd, nf)
-    if backward:
-        bwd = np.empty((n, n_steps + 1, 2))
-        nb = np.empty(n, np.int64)
-        _integrate(fu, fv, seeds, -float(step), n_steps, min_speed, bwd, nb)
-    lines = []
-    for i in range(n):
-        line = fwd[i, : nf[i]]
-        if backward and nb[i] > 1:
-            line = np.concatenate([bwd[i, nb[i] - 1 : 0 : -1], line], axis=0)
-        if line.shape[0] >= 2:
-            lines.append(line)
-    return lines
+    d_sep = separation * min(h, w)
+    pts = np.empty((seeds.shape[0], 2 * n_steps + 1, 2))  # (seed, point, xy)
+    counts = np.empty(seeds.shape[0], np.int64)
+    _trace_all(fu, fv, seeds, float(step), n_steps, min_speed, d_sep, 0.5 * d_sep, backward, pts, counts)
+    return [pts[i, : counts[i]].copy() for i in range(seeds.shape[0]) if counts[i] >= 2]
 
 
 def rasterize_polylines(
@@ -201,16 +277,25 @@ def streamline_sketch(
     stroke: float = 1.0 / 128,
     stagnation: float = 1e-3,
     seed_stride: int | None = None,
+    separation: float = 1.0 / 32,
 ) -> np.ndarray:
     """The streamline sketch of one velocity frame: uint8 (H, W), 255 = stroke, 0 = background, image layout.
 
     `u_img`, `v_img` are image-layout (H, W) velocities (u rightward, v upward), e.g. from
     `frame_fields`; `out_size` defaults to (H, W). `k` seeds (Alg. 4.2), `step` and
-    `max_length` in input pixels (see `trace_streamlines`), `stroke` = stroke width / min(out H, out W).
+    `max_length` in input pixels, `separation` as a fraction of min(H, W) (see `trace_streamlines`),
+    `stroke` = stroke width / min(out H, out W).
     """
     u_img = np.asarray(u_img)
     out_size = tuple(u_img.shape) if out_size is None else out_size
     lines = trace_streamlines(
-        u_img, v_img, k=k, step=step, max_length=max_length, stagnation=stagnation, seed_stride=seed_stride
+        u_img,
+        v_img,
+        k=k,
+        step=step,
+        max_length=max_length,
+        stagnation=stagnation,
+        seed_stride=seed_stride,
+        separation=separation,
     )
     return rasterize_polylines(lines, u_img.shape, out_size, stroke)

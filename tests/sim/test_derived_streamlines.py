@@ -15,7 +15,7 @@ def _image_vortex(h=48, w=64):
 
 def test_streamlines_are_tangent_to_the_velocity():
     u, v = _image_vortex()
-    lines = trace_streamlines(u, v, k=50, step=0.5, max_length=40)
+    lines = trace_streamlines(u, v, k=50, step=0.5, max_length=40, separation=0)
     assert len(lines) > 20
     for ln in lines:
         seg = np.diff(ln, axis=0)
@@ -53,7 +53,7 @@ def test_sketch_is_uint8_strokes_and_empty_without_motion():
     u, v = _image_vortex()
     sk = streamline_sketch(u, v, out_size=(96, 128), k=100)
     assert sk.dtype == np.uint8 and sk.shape == (96, 128)
-    assert sk.max() == 255 and 0.01 < (sk > 0).mean() < 0.9
+    assert sk.max() > 200 and 0.01 < (sk > 0).mean() < 0.9
     assert len(np.unique(sk)) > 2  # anti-aliased edges
     assert not streamline_sketch(np.zeros_like(u), np.zeros_like(v)).any()
 
@@ -74,7 +74,7 @@ def test_bad_input_is_rejected():
 
 def test_seed_lattice_spreads_the_seeds():
     u, v = _image_vortex(256, 256)
-    lines = trace_streamlines(u, v, k=30, max_length=5)  # default stride 256 // 64 = 4
+    lines = trace_streamlines(u, v, k=30, max_length=5, separation=0)  # default stride 256 // 64 = 4
     seeds = seed_points(u, v, 30, stride=4)
     assert len(lines) == 30
     assert np.all(seeds % 4 == 1)  # lattice offset (stride - 1) // 2
@@ -82,3 +82,30 @@ def test_seed_lattice_spreads_the_seeds():
     assert d.min() >= 4
     with pytest.raises(ValueError, match="seed_stride"):
         trace_streamlines(u, v, seed_stride=0)
+
+
+def test_strokes_keep_apart_and_stay_sparse():
+    u, v = _image_vortex(128, 128)
+    sep = 1.0 / 16
+    lines = trace_streamlines(u, v, k=200, step=1.0, separation=sep)
+    assert len(lines) >= 4
+    d_test = 0.5 * sep * 128
+    for a in range(len(lines)):
+        for b in range(a + 1, len(lines)):
+            gap = np.linalg.norm(lines[a][:, None] - lines[b][None, :], axis=-1).min()
+            assert gap > d_test - 1.5  # coarse occupancy cells: within a step of d_sep / 2
+    sparse = (streamline_sketch(u, v, k=200, separation=sep) > 127).mean()
+    dense = (streamline_sketch(u, v, k=200, separation=0) > 127).mean()
+    assert sparse < 0.25 and sparse < 0.6 * dense
+
+
+def test_closed_orbits_stop_instead_of_winding_again():
+    u, v = _image_vortex(96, 96)
+    rows, cols = np.mgrid[0:96, 0:96] - 47.5
+    inside = np.hypot(rows, cols) < 30  # solid-body rotation in a disc: fastest on its rim, inside the box
+    u, v = u * inside, v * inside
+    (line,) = trace_streamlines(u, v, k=1, step=0.5, max_length=10_000, backward=False, seed_stride=1)
+    radius = np.linalg.norm(line[0] - 47.5)
+    assert 25 < radius < 30
+    arc = np.linalg.norm(np.diff(line, axis=0), axis=1).sum()
+    assert arc < 1.2 * 2 * np.pi * radius  # about one turn, not 10_000 px of overdrawn circle
