@@ -25,10 +25,9 @@ import numpy as np
 from smoke_video.psi_image import psi_scale
 from smoke_video.sim import scene_files as sf
 from smoke_video.sim.dataset_config import DatasetConfig
-from smoke_video.sim.masked_sketch import dilation_radius, masked_sketch
 from smoke_video.sim.params import SimParams
 from smoke_video.sim.prompt import DriftMeter, make_prompt
-from smoke_video.sim.render import RenderParams, background_image, composite, random_render_params, smoke_alpha
+from smoke_video.sim.render import RenderParams, random_render_params
 
 
 MANIFEST = "manifest.jsonl"
@@ -130,9 +129,8 @@ def _jsonable(obj: Any) -> Any:
 
 def build_scene(cfg: DatasetConfig, root: Path, index: int) -> tuple[dict[str, Any], Stopwatch]:
     """Simulate scene `index`, write its files and (last) its scene.json; returns (metadata, time per stage)."""
-    from smoke_video.sim.frame import frame_fields
+    from smoke_video.sim.derive_frame import FrameDeriver
     from smoke_video.sim.simulate import simulate
-    from smoke_video.sim.streamlines import streamline_sketch
 
     watch = Stopwatch()
     seed = scene_seed(cfg.seed, index)
@@ -147,9 +145,7 @@ def build_scene(cfg: DatasetConfig, root: Path, index: int) -> tuple[dict[str, A
     rgb_png: list[bytes] = []
     sketch_png: list[bytes] = []
     masked_png: list[bytes] = []
-    background = background_image(setup.render, h, w)
-    radius = dilation_radius(h, w, cfg.mask_dilation)
-    step = cfg.sketch_step * min(h, w)
+    derive = FrameDeriver(setup.render, h, w, cfg.sketch_k, cfg.sketch_step, cfg.mask_threshold, cfg.mask_dilation)
     drift = DriftMeter()
     watch.lap("setup")
     # Frames after the clip are not simulated: nothing of them is stored.
@@ -160,20 +156,14 @@ def build_scene(cfg: DatasetConfig, root: Path, index: int) -> tuple[dict[str, A
             if frame < cfg.clip_start:
                 continue
             f = frame - cfg.clip_start
-            fields = frame_fields(state)  # image layout; solves for psi
+            frame_out = derive(state, watch.lap)
+            fields = frame_out.fields
             scales[f] = psi_scale(fields.psi)
             psi[f] = fields.psi / scales[f]
             drift.add(fields.density, fields.u, fields.v)
-            watch.lap("psi")
-            sketch = streamline_sketch(fields.u, fields.v, out_size=(h, w), k=cfg.sketch_k, step=step)
-            watch.lap("sketch")
-            alpha = smoke_alpha(fields.density, setup.render.gain)  # (H, W) opacity: the render and the mask
-            rgb = composite(alpha, setup.render, background)
-            masked = masked_sketch(sketch, alpha, threshold=cfg.mask_threshold, radius=radius)
-            watch.lap("render+mask")
-            rgb_png.append(sf.encode_png(rgb, cfg.png_level))
-            sketch_png.append(sf.encode_png(sketch, cfg.png_level))
-            masked_png.append(sf.encode_png(masked, cfg.png_level))
+            rgb_png.append(sf.encode_png(frame_out.rgb, cfg.png_level))
+            sketch_png.append(sf.encode_png(frame_out.sketch, cfg.png_level))
+            masked_png.append(sf.encode_png(frame_out.masked_sketch, cfg.png_level))
             watch.lap("png")
     except (FloatingPointError, ArithmeticError, RuntimeError, ValueError) as err:
         raise RuntimeError(f"scene {index} (seed {seed}): {err}") from err

@@ -100,12 +100,9 @@ def run(args: argparse.Namespace) -> int:
     from smoke_video.sim import scene_files as sf
     from smoke_video.sim.dataset_build import scene_setup
     from smoke_video.sim.dataset_config import DatasetConfig
-    from smoke_video.sim.frame import frame_fields
-    from smoke_video.sim.masked_sketch import dilation_radius, masked_sketch
+    from smoke_video.sim.derive_frame import FrameDeriver
     from smoke_video.sim.prompt import DriftMeter, make_prompt
-    from smoke_video.sim.render import background_image, composite, smoke_alpha
     from smoke_video.sim.simulate import simulate
-    from smoke_video.sim.streamlines import streamline_sketch
 
     height, width = _check_args(args)
     out = Path(args.out)
@@ -117,20 +114,17 @@ def run(args: argparse.Namespace) -> int:
     rgb = np.empty((n, height, width, 3), np.uint8)
     sketch = np.empty((n, height, width), np.uint8)
     masked = np.empty((n, height, width), np.uint8)
-    background = background_image(setup.render, height, width)
     look = DatasetConfig()  # the dataset's sketch and mask settings, so the preview matches the data
-    radius = dilation_radius(height, width, look.mask_dilation)
-    step = look.sketch_step * min(height, width)
+    derive = FrameDeriver(
+        setup.render, height, width, args.sketch_k, look.sketch_step, look.mask_threshold, look.mask_dilation
+    )
     states = simulate(setup.params, setup.sim_rng, n, steps_per_frame=args.steps_per_frame)
     try:
         for f, state in enumerate(tqdm(states, total=n, desc="frames", unit="frame", disable=args.quiet)):
-            ff = frame_fields(state)
+            frame_out = derive(state)
             for k in keys:
-                fields[k][f] = getattr(ff, k)
-            alpha = smoke_alpha(ff.density, setup.render.gain)
-            rgb[f] = composite(alpha, setup.render, background)
-            sketch[f] = streamline_sketch(ff.u, ff.v, out_size=(height, width), k=args.sketch_k, step=step)
-            masked[f] = masked_sketch(sketch[f], alpha, threshold=look.mask_threshold, radius=radius)
+                fields[k][f] = getattr(frame_out.fields, k)
+            rgb[f], sketch[f], masked[f] = frame_out.rgb, frame_out.sketch, frame_out.masked_sketch
     except (RuntimeError, ArithmeticError, ValueError) as err:
         raise CLIError(f"simulation failed (seed {args.seed}): {err}") from None
 

@@ -1,0 +1,64 @@
+"""Everything stored per frame, from one simulator state: fields, render, sketch, masked sketch.
+
+One place for the dataset's per-frame recipe, so `build-dataset` and the `simulate` preview
+produce the same products from the same state (Dissertation Sec. 7.1.1-7.1.2).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from smoke_video.sim.frame import FrameFields, frame_fields
+from smoke_video.sim.masked_sketch import dilation_radius, masked_sketch
+from smoke_video.sim.render import RenderParams, background_image, composite, smoke_alpha
+from smoke_video.sim.state import SmokeState
+from smoke_video.sim.streamlines import streamline_sketch
+
+
+@dataclass(frozen=True)
+class DerivedFrame:
+    """One frame's products, image layout (row 0 = top)."""
+
+    fields: FrameFields  # density, u, v, psi: float32 (H, W)
+    alpha: np.ndarray  # (H, W) float32 smoke opacity
+    rgb: np.ndarray  # (H, W, 3) uint8 render
+    sketch: np.ndarray  # (H, W) uint8 streamline sketch, 255 = stroke
+    masked_sketch: np.ndarray  # (H, W) uint8 sketch occluded by the frame's smoke
+
+
+class FrameDeriver:
+    """Derives a scene's per-frame products with fixed look and sketch settings (background drawn once)."""
+
+    def __init__(
+        self,
+        render: RenderParams,
+        height: int,
+        width: int,
+        sketch_k: int,
+        sketch_step: float,
+        mask_threshold: float,
+        mask_dilation: float,
+    ) -> None:
+        self.render = render
+        self.size = (height, width)
+        self.sketch_k = sketch_k
+        self.step = sketch_step * min(height, width)  # fraction of the shorter side -> pixels
+        self.mask_threshold = mask_threshold
+        self.radius = dilation_radius(height, width, mask_dilation)
+        self.background = background_image(render, height, width)
+
+    def __call__(self, state: SmokeState, lap: Callable[[str], None] | None = None) -> DerivedFrame:
+        """Products of `state`; `lap(stage)` (e.g. `Stopwatch.lap`) is called after psi, sketch and render+mask."""
+        lap = lap or (lambda stage: None)
+        fields = frame_fields(state)  # image layout; solves for psi
+        lap("psi")
+        sketch = streamline_sketch(fields.u, fields.v, out_size=self.size, k=self.sketch_k, step=self.step)
+        lap("sketch")
+        alpha = smoke_alpha(fields.density, self.render.gain)  # (H, W) opacity: the render and the mask
+        rgb = composite(alpha, self.render, self.background)
+        masked = masked_sketch(sketch, alpha, threshold=self.mask_threshold, radius=self.radius)
+        lap("render+mask")
+        return DerivedFrame(fields, alpha, rgb, sketch, masked)
