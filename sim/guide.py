@@ -51,3 +51,45 @@ def guide_force(
     if guide.alpha != 0.0:
         fv = fv + guide.alpha * centres_to_v_faces(density)
     return fu.astype(u.dtype, copy=False), fv.astype(v.dtype, copy=False)
+
+
+def guide_from_psi_image(
+    psi: np.ndarray,
+    height: int,
+    width: int,
+    c: float = 1.0,
+    alpha: float = 0.0,
+    mask: np.ndarray | None = None,
+) -> GuideField:
+    """A GuideField whose V_G is the velocity of an image-layout psi (H', W') (e.g. a generated one).
+
+    psi (README conventions: pixel centres, row 0 = top, units of velocity x pixels) is resized
+    to the (height, width) grid with its values scaled by the size ratio (psi ~ speed x length,
+    so speeds in cells per unit time are kept), flipped y-up, averaged to the MAC nodes, shifted
+    so its wall mean is 0 and pinned to 0 on the walls (u.n = 0), then differentiated on the MAC
+    grid (`velocity_from_stream`), so V_G is exactly divergence-free. `mask` is image-layout (height, width).
+    """
+    import cv2
+
+    from smoke_video.sim.stream_function import velocity_from_stream
+
+    psi = np.asarray(psi, dtype=np.float32)
+    if psi.ndim != 2 or min(psi.shape) < 2:
+        raise ValueError(f"guide_from_psi_image: expected psi of shape (H, W) with H, W >= 2, got {psi.shape}")
+    if not np.isfinite(psi).all():
+        raise ValueError("guide_from_psi_image: expected a finite psi, got NaN or Inf")
+    if psi.shape != (height, width):
+        scale = np.sqrt((height / psi.shape[0]) * (width / psi.shape[1]))
+        psi = cv2.resize(psi, (width, height), interpolation=cv2.INTER_LINEAR) * scale
+    centres = np.pad(psi[::-1], 1, mode="edge")  # y-up, edge-padded (H+2, W+2)
+    nodes = 0.25 * (centres[:-1, :-1] + centres[1:, :-1] + centres[:-1, 1:] + centres[1:, 1:])  # (H+1, W+1)
+    wall = np.concatenate([nodes[0], nodes[-1], nodes[1:-1, 0], nodes[1:-1, -1]])
+    nodes = nodes - wall.mean()
+    nodes[0], nodes[-1], nodes[:, 0], nodes[:, -1] = 0.0, 0.0, 0.0, 0.0
+    u, v = velocity_from_stream(nodes)
+    if mask is not None:
+        mask = np.asarray(mask)
+        if mask.shape != (height, width):
+            raise ValueError(f"guide_from_psi_image: expected a mask of shape {(height, width)}, got {mask.shape}")
+        mask = mask[::-1].copy()  # y-up, like the MAC fields
+    return GuideField(u=u, v=v, mask=mask, c=c, alpha=alpha)

@@ -28,6 +28,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--seed", type=int, default=0, help="scene seed (default: 0)")
     parser.add_argument("--fps", type=int, default=24, help="preview frame rate (default: 24)")
     parser.add_argument("--sketch-k", type=int, default=200, help="streamline seeds (default: 200)")
+    parser.add_argument(
+        "--guide-psi",
+        default=None,
+        help="guide the smoke with this stream function (Dissertation eq. 5.11-5.12): a .npy (H, W) or a .npz "
+        "with key 'psi' (e.g. a SketchToStreamPipeline output), image layout, resized to the grid",
+    )
+    parser.add_argument("--guide-c", type=float, default=1.0, help="guidance strength c (default: 1.0)")
+    parser.add_argument("--guide-alpha", type=float, default=0.0, help="upward force alpha per unit density (0)")
     parser.add_argument("--out", default="outputs/preview", help="output directory (default: outputs/preview)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
@@ -56,7 +64,34 @@ def _check_args(args: argparse.Namespace) -> tuple[int, int]:
         raise CLIError(f"--family: expected 'random' or one of {FAMILIES}, got {args.family!r}")
     if args.seed < 0:
         raise CLIError(f"--seed: expected an integer >= 0, got {args.seed}")
+    if not args.guide_c >= 0:
+        raise CLIError(f"--guide-c: expected a number >= 0, got {args.guide_c}")
     return height, width
+
+
+def _load_guide(args: argparse.Namespace, height: int, width: int):
+    """The GuideField of `--guide-psi` (None without it); bad files are CLIErrors naming the flag."""
+    import numpy as np
+
+    from smoke_video.sim.guide import guide_from_psi_image
+
+    if args.guide_psi is None:
+        return None
+    path = Path(args.guide_psi)
+    try:
+        data = np.load(path, allow_pickle=False)
+        if isinstance(data, np.lib.npyio.NpzFile):
+            with data:
+                data = data["psi"]
+        psi = np.asarray(data)
+    except (OSError, KeyError, ValueError) as err:
+        raise CLIError(
+            f"--guide-psi: expected a .npy array or a .npz with key 'psi', got {str(path)!r} ({err})"
+        ) from None
+    try:
+        return guide_from_psi_image(psi, height, width, c=args.guide_c, alpha=args.guide_alpha)
+    except ValueError as err:
+        raise CLIError(f"--guide-psi: {err}") from None
 
 
 def _prepare_out(path: Path) -> None:
@@ -118,7 +153,8 @@ def run(args: argparse.Namespace) -> int:
     derive = FrameDeriver(
         setup.render, height, width, args.sketch_k, look.sketch_step, look.mask_threshold, look.mask_dilation
     )
-    states = simulate(setup.params, setup.sim_rng, n, steps_per_frame=args.steps_per_frame)
+    guide = _load_guide(args, height, width)
+    states = simulate(setup.params, setup.sim_rng, n, steps_per_frame=args.steps_per_frame, guide=guide)
     try:
         for f, state in enumerate(tqdm(states, total=n, desc="frames", unit="frame", disable=args.quiet)):
             frame_out = derive(state)
@@ -142,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
         "frames": n,
         "steps_per_frame": args.steps_per_frame,
         "psi_vmax": vmax,
+        "guide": None if guide is None else {"psi": str(args.guide_psi), "c": args.guide_c, "alpha": args.guide_alpha},
     }
     sf.write_text(out / "scene.json", sf.dumps(meta))
     print(f"{out / 'preview.mp4'}, {out / 'fields.npz'}: {n} frames at {height}x{width}; prompt: {meta['prompt']}")

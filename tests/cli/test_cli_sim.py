@@ -118,3 +118,25 @@ def test_console_script_prints_no_traceback(tmp_path):
         text=True,
     )
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "--shard" in proc.stderr
+
+
+def test_simulate_guided_by_a_psi_file(tmp_path, capsys):
+    # a counter-clockwise vortex psi = -(x^2 + y^2) (y up): the guided flow must turn that way
+    n = 24
+    rows, cols = np.mgrid[0:n, 0:n] - (n - 1) / 2
+    psi = (-(rows**2 + cols**2) * 0.01).astype(np.float32)
+    np.save(tmp_path / "psi.npy", psi)
+    common = ["simulate", "--size=24", "--frames=8", "--seed=2", "--quiet"]
+    assert main([*common, f"--out={tmp_path / 'free'}"]) == 0
+    assert main([*common, f"--out={tmp_path / 'g'}", f"--guide-psi={tmp_path / 'psi.npy'}", "--guide-c=0.5"]) == 0
+
+    def circulation(folder):
+        with np.load(tmp_path / folder / "fields.npz") as z:
+            u, v = z["u"][-1], z["v"][-1]  # image layout, v upward
+        x, up = cols, -rows
+        return float((x * v - up * u).mean())  # > 0: counter-clockwise
+
+    assert circulation("g") > 0 and circulation("g") > 5 * abs(circulation("free"))
+    assert json.loads((tmp_path / "g" / "scene.json").read_text())["guide"]["c"] == 0.5
+    code, err = run_cli([*common, f"--out={tmp_path / 'bad'}", f"--guide-psi={tmp_path / 'missing.npy'}"], capsys)
+    assert code == 2 and err.count("\n") == 1 and "--guide-psi" in err
