@@ -13,6 +13,11 @@ code generation is ~2.7x faster than plain `njit` for these loops even on one th
 on ONE thread unless `set_threads(n)` says otherwise: the dataset builder runs one scene per
 process, and threads inside each process would oversubscribe the cores (measured: a 2-thread
 kernel beside another busy process ran ~10x slower).
+
+Strict IEEE, no fast-math: LLVM's 'reassoc'/'contract' flags would let sums be reordered and
+multiply-adds fused differently per CPU (SIMD width, FMA), so one seed could give different
+bytes on different machines. Measured at 384^2 on the 2-core VM: fast-math (minus nnan/ninf)
+saved ~8% of advection + forces + projection (7.6 vs 8.3 ms per step).
 """
 
 from __future__ import annotations
@@ -22,10 +27,6 @@ import numpy as np
 
 
 _THREADS = [1]  # threads for the parallel kernels; see set_threads
-# LLVM fast-math flags minus 'nnan'/'ninf': NaN must stay NaN so `step` can detect divergence
-# and `_clamp` can keep NaN positions in bounds (~10% faster advection than strict IEEE). Not
-# used for the projection's divergence/gradient.
-FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
 def set_threads(n: int) -> None:
@@ -40,13 +41,13 @@ def use_threads() -> None:
     numba.set_num_threads(_THREADS[0])
 
 
-@numba.njit(inline="always", fastmath=FASTMATH)
+@numba.njit(inline="always")
 def _clamp(a, lo, hi):
     """Clamp to [lo, hi]; NaN maps to lo, so a NaN position never indexes out of bounds."""
     return a if (a >= lo and a <= hi) else (hi if a > hi else lo)
 
 
-@numba.njit(inline="always", fastmath=FASTMATH)
+@numba.njit(inline="always")
 def _bilinear(f, gx, gy):
     """Bilinear sample of f at grid coordinates (gx, gy), clamped to the grid (edge repeats)."""
     h, w = f.shape
@@ -63,13 +64,13 @@ def _bilinear(f, gx, gy):
     return a + fy * (b - a)
 
 
-@numba.njit(inline="always", fastmath=FASTMATH)
+@numba.njit(inline="always")
 def _velocity(u, v, x, y):
     """MAC velocity at (x, y) (u at offset (0, 0.5), v at (0.5, 0))."""
     return _bilinear(u, x, y - 0.5), _bilinear(v, x - 0.5, y)
 
 
-@numba.njit(inline="always", fastmath=FASTMATH)
+@numba.njit(inline="always")
 def _trace(u, v, x, y, vx, vy, dt, w, h):
     """RK2 midpoint trace over -dt from (x, y) with start velocity (vx, vy), clamped to the box."""
     xm = _clamp(x - 0.5 * dt * vx, 0.0, w)
@@ -78,7 +79,7 @@ def _trace(u, v, x, y, vx, vy, dt, w, h):
     return _clamp(x - dt * um, 0.0, w), _clamp(y - dt * vm, 0.0, h)
 
 
-@numba.njit(parallel=True, cache=True, fastmath=FASTMATH)
+@numba.njit(parallel=True, cache=True)
 def _advect_velocity(u, v, dt, u_out, v_out):
     h = u.shape[0]
     w = v.shape[1]
@@ -96,7 +97,7 @@ def _advect_velocity(u, v, dt, u_out, v_out):
             v_out[j, i] = _bilinear(v, bx - 0.5, by)
 
 
-@numba.njit(parallel=True, cache=True, fastmath=FASTMATH)
+@numba.njit(parallel=True, cache=True)
 def _maccormack(f, u, v, dt, forward, lo, hi, out):
     h, w = f.shape
     for j in numba.prange(h):
@@ -146,7 +147,7 @@ def advect_maccormack_fast(f: np.ndarray, u: np.ndarray, v: np.ndarray, dt: floa
     return out
 
 
-@numba.njit(parallel=True, cache=True, fastmath=FASTMATH)
+@numba.njit(parallel=True, cache=True)
 def _vorticity_force(u, v, eps, fx, fy, omega):
     """Vorticity confinement at cell centres, as `forces.vorticity_confinement` before face averaging."""
     h = u.shape[0]
@@ -185,7 +186,7 @@ def _vorticity_force(u, v, eps, fx, fy, omega):
             fy[j, i] = -eps * (gx / norm) * omega[j, i]
 
 
-@numba.njit(parallel=True, cache=True, fastmath=FASTMATH)
+@numba.njit(parallel=True, cache=True)
 def _apply_forces(u, v, rho, static_u, static_v, cx, cy, buoy, wdx, wdy, dt, keep, has_static, has_vc):
     h = u.shape[0]
     w = v.shape[1]
@@ -256,7 +257,7 @@ def add_forces_fast(
     )
 
 
-@numba.njit(parallel=True, cache=True)  # strict IEEE: the projection is exact to round-off
+@numba.njit(parallel=True, cache=True)
 def _divergence(u, v, out):
     h, w = out.shape
     for j in numba.prange(h):
@@ -264,7 +265,7 @@ def _divergence(u, v, out):
             out[j, i] = (u[j, i + 1] - u[j, i]) + (v[j + 1, i] - v[j, i])
 
 
-@numba.njit(parallel=True, cache=True)  # strict IEEE: the projection is exact to round-off
+@numba.njit(parallel=True, cache=True)
 def _subtract_gradient(u, v, p):
     h, w = p.shape
     for j in numba.prange(h):
