@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import re
 from pathlib import Path
 
@@ -82,8 +83,8 @@ def resolve_config(args: argparse.Namespace):
     if args.size is not None:
         overrides.setdefault("height", args.size)
         overrides.setdefault("width", args.size)
-    if "dt" in overrides and not overrides["dt"] > 0:
-        raise CLIError(f"--dt: expected a time step > 0, got {overrides['dt']}")
+    if "dt" in overrides and not (math.isfinite(overrides["dt"]) and overrides["dt"] > 0):
+        raise CLIError(f"--dt: expected a finite time step > 0, got {overrides['dt']}")
     try:
         return preset_config(args.preset, **overrides)
     except ConfigError as err:
@@ -98,7 +99,9 @@ def run(args: argparse.Namespace) -> int:
     shard = parse_shard(args.shard)
     if args.workers < 1:
         raise CLIError(f"--workers: expected an integer >= 1, got {args.workers}")
-    out = Path(args.out) if args.out else Path("data") / cfg.preset
+    if args.out == "":
+        raise CLIError("--out: expected a directory path, got ''")
+    out = Path(args.out) if args.out is not None else Path("data") / cfg.preset
     try:
         result = build_dataset(
             cfg, out, workers=args.workers, shard=shard, progress=not args.quiet, verify=args.verify
@@ -107,6 +110,10 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(f"--out: {err}") from None
     except RuntimeError as err:  # a scene failed (e.g. the simulator detected NaN); the message names it
         raise CLIError(f"simulation failed: {err}") from None
+    except MemoryError:
+        raise CLIError(
+            f"--size: a {cfg.height}x{cfg.width} scene of {cfg.clip_end} frames does not fit in memory"
+        ) from None
     print(
         f"{out}: built {result.built} scene(s), {result.skipped} already done; "
         f"{result.complete}/{result.total} complete; manifest {out / 'manifest.jsonl'}"

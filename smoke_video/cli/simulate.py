@@ -43,6 +43,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def _check_args(args: argparse.Namespace) -> tuple[int, int]:
+    """(height, width) after checking every argument; the first bad one is a CLIError naming its flag."""
+    import math
+
     from smoke_video.sim.params import FAMILIES
 
     height = args.height if args.height is not None else args.size
@@ -58,14 +61,18 @@ def _check_args(args: argparse.Namespace) -> tuple[int, int]:
             raise CLIError(f"{flag}: expected an integer >= 1, got {value}")
     if args.sketch_k < 1:
         raise CLIError(f"--sketch-k: expected an integer >= 1, got {args.sketch_k}")
-    if args.dt is not None and not args.dt > 0:
-        raise CLIError(f"--dt: expected a time step > 0, got {args.dt}")
+    if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
+        raise CLIError(f"--dt: expected a finite time step > 0, got {args.dt}")
     if args.family != "random" and args.family not in FAMILIES:
         raise CLIError(f"--family: expected 'random' or one of {FAMILIES}, got {args.family!r}")
     if args.seed < 0:
         raise CLIError(f"--seed: expected an integer >= 0, got {args.seed}")
-    if not args.guide_c >= 0:
-        raise CLIError(f"--guide-c: expected a number >= 0, got {args.guide_c}")
+    if not (math.isfinite(args.guide_c) and args.guide_c >= 0):
+        raise CLIError(f"--guide-c: expected a finite number >= 0, got {args.guide_c}")
+    if not math.isfinite(args.guide_alpha):
+        raise CLIError(f"--guide-alpha: expected a finite number, got {args.guide_alpha}")
+    if not args.out:
+        raise CLIError(f"--out: expected a directory path, got {args.out!r}")
     return height, width
 
 
@@ -84,7 +91,7 @@ def _load_guide(args: argparse.Namespace, height: int, width: int):
             with data:
                 data = data["psi"]
         psi = np.asarray(data)
-    except (OSError, KeyError, ValueError) as err:
+    except (OSError, KeyError, ValueError, EOFError) as err:  # EOFError: an empty file
         raise CLIError(
             f"--guide-psi: expected a .npy array or a .npz with key 'psi', got {str(path)!r} ({err})"
         ) from None
@@ -145,10 +152,13 @@ def run(args: argparse.Namespace) -> int:
     setup = scene_setup(args.seed, height, width, None if args.family == "random" else args.family, args.dt)
     n = args.frames
     keys = ("density", "u", "v", "psi")
-    fields = {k: np.empty((n, height, width), np.float32) for k in keys}  # (F, H, W) each, image layout
-    rgb = np.empty((n, height, width, 3), np.uint8)
-    sketch = np.empty((n, height, width), np.uint8)
-    masked = np.empty((n, height, width), np.uint8)
+    try:
+        fields = {k: np.empty((n, height, width), np.float32) for k in keys}  # (F, H, W) each, image layout
+        rgb = np.empty((n, height, width, 3), np.uint8)
+        sketch = np.empty((n, height, width), np.uint8)
+        masked = np.empty((n, height, width), np.uint8)
+    except MemoryError:
+        raise CLIError(f"--size/--frames: {n} frames at {height}x{width} do not fit in memory") from None
     look = DatasetConfig()  # the dataset's sketch and mask settings, so the preview matches the data
     derive = FrameDeriver(
         setup.render, height, width, args.sketch_k, look.sketch_step, look.mask_threshold, look.mask_dilation

@@ -92,6 +92,15 @@ def test_simulate_with_a_scene_seed_replays_that_dataset_scene(tmp_path, capsys)
         (["simulate", "--dt=-1"], "--dt"),
         (["simulate", "--frames=0"], "--frames"),
         (["simulate", "--family=storm"], "--family"),
+        (["build-dataset", "--shard=1/0"], "--shard"),
+        (["build-dataset", "--shard=-1/2"], "--shard"),
+        (["build-dataset", "--workers=-1"], "--workers"),
+        (["build-dataset", "--size=3.5"], "--size"),
+        (["build-dataset", "--dt=inf"], "--dt"),
+        (["simulate", "--size=abc"], "--size"),
+        (["simulate", "--dt=inf"], "--dt"),
+        (["simulate", "--guide-c=inf"], "--guide-c"),
+        (["simulate", "--guide-alpha=nan"], "--guide-alpha"),
     ],
 )
 def test_bad_arguments_give_one_line_naming_the_argument(argv, flag, tmp_path, capsys):
@@ -110,14 +119,34 @@ def test_unwritable_out_is_one_line_error(command, tmp_path, capsys):
     assert code == 2 and len(err.strip().splitlines()) == 1 and "--out" in err
 
 
-def test_console_script_prints_no_traceback(tmp_path):
+@pytest.mark.parametrize("command", ["build-dataset", "simulate"])
+def test_empty_out_and_unallocatable_size_are_one_line_errors(command, tmp_path, capsys):
+    extra = ["--n-scenes=1", "--quiet"] if command == "build-dataset" else ["--frames=2", "--quiet"]
+    code, err = run_cli([command, "--out=", *extra], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "--out" in err
+    # 10^7 x 10^7 cells exceed any address space, so the allocation fails on every machine
+    code, err = run_cli([command, f"--out={tmp_path / 'big'}", "--size=10000000", *extra], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "--size" in err and "memory" in err
+
+
+@pytest.mark.parametrize(
+    "argv, flag",
+    [
+        (["build-dataset", "--size=0"], "--size"),
+        (["build-dataset", "--dt=-1"], "--dt"),
+        (["build-dataset", "--preset=huge"], "--preset"),
+        (["build-dataset", "--shard=3/2"], "--shard"),
+        (["simulate", "--size=0"], "--size"),
+        (["simulate", "--dt=-1"], "--dt"),
+    ],
+)
+def test_console_script_prints_no_traceback(argv, flag, tmp_path):
     code = "import sys; from smoke_video.cli.main import main; sys.exit(main(sys.argv[1:]))"
     proc = subprocess.run(
-        [sys.executable, "-c", code, "build-dataset", "--shard=3/2", f"--out={tmp_path}"],
-        capture_output=True,
-        text=True,
+        [sys.executable, "-c", code, *argv, f"--out={tmp_path / 'x'}"], capture_output=True, text=True
     )
-    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "--shard" in proc.stderr
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and flag in proc.stderr
+    assert "Traceback" not in proc.stderr and not (tmp_path / "x").exists()
 
 
 def test_simulate_guided_by_a_psi_file(tmp_path, capsys):
@@ -139,4 +168,7 @@ def test_simulate_guided_by_a_psi_file(tmp_path, capsys):
     assert circulation("g") > 0 and circulation("g") > 5 * abs(circulation("free"))
     assert json.loads((tmp_path / "g" / "scene.json").read_text())["guide"]["c"] == 0.5
     code, err = run_cli([*common, f"--out={tmp_path / 'bad'}", f"--guide-psi={tmp_path / 'missing.npy'}"], capsys)
+    assert code == 2 and err.count("\n") == 1 and "--guide-psi" in err
+    (tmp_path / "empty.npy").write_bytes(b"")
+    code, err = run_cli([*common, f"--out={tmp_path / 'bad'}", f"--guide-psi={tmp_path / 'empty.npy'}"], capsys)
     assert code == 2 and err.count("\n") == 1 and "--guide-psi" in err
