@@ -46,7 +46,7 @@ class CustomPipelineFolderMixin:
         atomic_write_text(os.path.join(save_directory, f"{shim_name}.py"), shim)
 
     @classmethod
-    def load_config(cls, *args, **kwargs):
+    def load_config(cls, *args, **kwargs) -> dict | tuple:
         loaded = super().load_config(*args, **kwargs)
         config = loaded[0] if isinstance(loaded, tuple) else loaded
         class_name = config.get("_class_name")

@@ -22,6 +22,7 @@ from transformers import CLIPTextModel, CLIPTokenizer
 from smoke_video.models.motion_control_adapter import MotionControlAdapter
 from smoke_video.models.unet_motion_control import UNetMotionControlModel
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
+from smoke_video.pipelines.pipeline_sketch_ldm import scale_latents, unscale_latents
 from smoke_video.pipelines.video_input import resize_images, rgb_to_tensor
 
 
@@ -121,6 +122,7 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     def num_timesteps(self) -> int:
         return self._num_timesteps
 
+    # Adapted from diffusers.pipelines.animatediff.pipeline_animatediff.AnimateDiffPipeline.check_inputs
     def check_inputs(
         self,
         prompt: str | list[str],
@@ -151,6 +153,9 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             raise ValueError(f"num_frames: expected an integer in [1, {max_frames}], got {num_frames!r}")
         if not isinstance(num_inference_steps, int) or num_inference_steps < 1:
             raise ValueError(f"num_inference_steps: expected an integer >= 1, got {num_inference_steps!r}")
+        # Only the VAE constrains the size: `UNetMotionModel.forward` passes the skip sizes to its upsamplers when
+        # the latent is not a multiple of 2**num_upsamplers, and the OMCM's stages round up (ceil) exactly like
+        # the U-Net's stride-2 downsamplers, so e.g. 40x40 (latent 5x5) runs; tested.
         s = self.vae_scale_factor
         if height < s or width < s or height % s or width % s:
             raise ValueError(
@@ -225,8 +230,7 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         image = resize_images(image, height, width).expand(batch_size, -1, -1, -1)  # (B, 3, H, W)
         image = (2.0 * image - 1.0).to(device=device, dtype=self.vae.dtype)
         latents = self.vae.encode(image).latent_dist.mode()  # the mean: a deterministic condition
-        shift = getattr(self.vae.config, "shift_factor", None) or 0.0
-        return ((latents - shift) * self.vae.config.scaling_factor).to(dtype)
+        return scale_latents(self.vae, latents).to(dtype)
 
     def prepare_psi_images(
         self, psi_images: Any, batch_size: int, num_frames: int, height: int, width: int, device: torch.device
@@ -248,6 +252,7 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         images = resize_images(images, height, width)
         return images.expand(batch_size, -1, -1, -1, -1).to(device=device, dtype=self.motion_control_adapter.dtype)
 
+    # Adapted from diffusers.pipelines.animatediff.pipeline_animatediff.AnimateDiffPipeline.prepare_latents
     def prepare_latents(
         self,
         batch_size: int,
@@ -282,8 +287,7 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     # Adapted from diffusers.pipelines.animatediff.AnimateDiffPipeline.decode_latents
     def decode_latents(self, latents: torch.Tensor, decode_chunk_size: int = 16) -> torch.Tensor:
         """Latents `(B, C, F, h, w)` -> video `(B, 3, F, H, W)` in [-1, 1], decoded `decode_chunk_size` frames at once."""
-        shift = getattr(self.vae.config, "shift_factor", None) or 0.0
-        latents = latents / self.vae.config.scaling_factor + shift
+        latents = unscale_latents(self.vae, latents)
         batch, channels, frames, height, width = latents.shape
         latents = latents.permute(0, 2, 1, 3, 4).reshape(batch * frames, channels, height, width)  # (B * F, C, h, w)
         chunks = [
@@ -293,6 +297,8 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         video = torch.cat(chunks)  # (B * F, 3, H, W)
         return video.reshape(batch, frames, *video.shape[1:]).permute(0, 2, 1, 3, 4).float()  # (B, 3, F, H, W)
 
+    # Adapted from diffusers.pipelines.animatediff.pipeline_animatediff.AnimateDiffPipeline.__call__ (+ first frame,
+    # + OMCM features; no IP-adapter, FreeInit or free noise)
     @torch.no_grad()
     def __call__(
         self,

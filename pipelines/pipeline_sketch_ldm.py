@@ -54,13 +54,13 @@ class SketchToStreamPipelineOutput(BaseOutput):
 
 def scale_latents(vae: AutoencoderKL, latents: torch.Tensor) -> torch.Tensor:
     """Raw VAE latents -> the diffusion model's scale: (z - shift) * scaling_factor."""
-    shift = vae.config.shift_factor or 0.0
+    shift = getattr(vae.config, "shift_factor", None) or 0.0  # absent from older configs
     return (latents - shift) * vae.config.scaling_factor
 
 
 def unscale_latents(vae: AutoencoderKL, latents: torch.Tensor) -> torch.Tensor:
     """Inverse of `scale_latents`."""
-    shift = vae.config.shift_factor or 0.0
+    shift = getattr(vae.config, "shift_factor", None) or 0.0
     return latents / vae.config.scaling_factor + shift
 
 
@@ -146,6 +146,7 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
         pixels = (sketch * 2.0 - 1.0).to(device=self._execution_device, dtype=self.cond_vae.dtype)
         return scale_latents(self.cond_vae, self.cond_vae.encode(pixels).latent_dist.mode())
 
+    # Adapted from diffusers.pipelines.stable_diffusion.StableDiffusionPipeline.prepare_latents
     def prepare_latents(
         self,
         batch_size: int,
@@ -201,6 +202,8 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
     def num_timesteps(self) -> int:
         return self._num_timesteps
 
+    # Adapted from diffusers.pipelines.stable_diffusion.StableDiffusionPipeline.__call__ (condition concatenated
+    # to the latent instead of cross-attention text; no guidance)
     @torch.no_grad()
     def __call__(
         self,

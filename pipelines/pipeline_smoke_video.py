@@ -13,6 +13,7 @@ erased - in training, the part the smoke has not reached yet in the chosen first
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -185,7 +186,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         """(height, width) of the video U-Net's configured sample size, in pixels."""
         size = self.unet.config.sample_size or 64
         h, w = (size, size) if isinstance(size, int) else tuple(size)
-        factor = 2 ** (len(self.vae.config.block_out_channels) - 1)
+        factor = self.video_pipeline.vae_scale_factor
         return h * factor, w * factor
 
     # ---- the call ----------------------------------------------------------------------------------------------
@@ -212,8 +213,11 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             raise ValueError(f"num_frames: expected an integer >= 1, got {num_frames!r}")
         if output_type not in OUTPUT_TYPES:
             raise ValueError(f"output_type: expected one of {OUTPUT_TYPES}, got {output_type!r}")
-        multiple = max(self.stream_pipeline.size_multiple, self.first_frame_pipeline.size_multiple)
-        multiple = max(multiple, 2 ** (len(self.vae.config.block_out_channels) - 1))
+        multiple = math.lcm(
+            self.stream_pipeline.size_multiple,
+            self.first_frame_pipeline.size_multiple,
+            self.video_pipeline.vae_scale_factor,  # the video U-Net takes any latent size (see its check_inputs)
+        )
         if height % multiple or width % multiple:
             raise ValueError(
                 f"height/width: expected multiples of {multiple} (VAE x U-Net downsampling), got {height}x{width}"

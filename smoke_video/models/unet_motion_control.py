@@ -9,7 +9,11 @@ Method: dissertation §7.1.3 (eq. 7.1): ε_θ(z_t, t, E_text(y), E(s), τ_omcm(�
   model's `forward` stages for the duration of one call; no diffusers code is copied or patched. The residual
   is `motion_scale * feature`, applied only to samples whose timestep is `>= motion_control_timestep_threshold`
   (MotionCtrl: 700 of 1000); below it the model is exactly the base `UNetMotionModel`. The staged residuals make
-  one instance non-reentrant: do not run the same model object from two threads at once.
+  one instance non-reentrant: a second forward that starts while one is running (another thread, or a call from
+  inside a hook) raises `RuntimeError` instead of mixing residuals; use one model copy per thread. The hook is on
+  the motion module, which diffusers does not gradient-checkpoint (only resnets), and it is registered by
+  `__init__`, so `from_pretrained`, `copy.deepcopy`, `enable_forward_chunking` and gradient checkpointing keep
+  it (tests/models/test_motion_control_unet.py).
 * First-frame conditioning, PIA-style (Zhang et al. 2024): the U-Net input is the noisy latent `(B, C, F, h, w)`
   concatenated along channels with a mask channel (1 on frame 0, 0 elsewhere) and the clean first-frame latent
   repeated on every frame: `in_channels = 2 * out_channels + 1`, the layout of PIA's 9-channel `conv_in`, so a
@@ -187,12 +191,15 @@ class UNetMotionControlModel(UNetMotionModel):
             projection_class_embeddings_input_dim=projection_class_embeddings_input_dim,
             time_cond_proj_dim=time_cond_proj_dim,
         )
-        # Residuals staged by `forward` for its own duration; one entry per down block (None = nothing to add).
+        # Residuals staged by `forward` for its own duration, one entry per down block (None = nothing to add);
+        # the list itself is None outside `forward`.
         self._motion_control_residuals: list[torch.Tensor | None] | None = None
         for index, down_block in enumerate(self.down_blocks):
             down_block.motion_modules[-1].register_forward_hook(functools.partial(self._add_residual_hook, index))
 
-    def _add_residual_hook(self, index: int, module: torch.nn.Module, args: tuple, output: torch.Tensor):
+    def _add_residual_hook(
+        self, index: int, module: torch.nn.Module, args: tuple, output: torch.Tensor
+    ) -> torch.Tensor | None:
         """MotionCtrl fusion: h <- h + r_i on the last motion module's output, i.e. before down block i's downsampler."""
         if self._motion_control_residuals is None or self._motion_control_residuals[index] is None:
             return None
@@ -330,7 +337,12 @@ class UNetMotionControlModel(UNetMotionModel):
         residuals = self._stage_residuals(
             motion_control_features, timesteps, batch, num_frames, (height, width), motion_scale, threshold
         )
-        self._motion_control_residuals = residuals
+        if self._motion_control_residuals is not None:  # another call (thread or nested) is inside this model
+            raise RuntimeError(
+                "UNetMotionControlModel: expected one forward at a time per instance (staged OMCM residuals), got a "
+                "re-entrant call; use one model copy per thread"
+            )
+        self._motion_control_residuals = [None] * len(self.down_blocks) if residuals is None else residuals
         try:
             return super().forward(sample, timestep, encoder_hidden_states, return_dict=return_dict, **kwargs)
         finally:

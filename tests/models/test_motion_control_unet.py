@@ -1,5 +1,7 @@
 """UNetMotionControlModel: composition, OMCM injection point, timestep gate, first frame, save/load, freezing."""
 
+import copy
+
 import pytest
 import torch
 from diffusers import MotionAdapter, UNet2DConditionModel, UNetMotionModel
@@ -144,6 +146,62 @@ def test_forward_backward_trains_only_motion_control_weights(features):
     with_motion = unet.freeze_for_motion_control_training(train_motion_modules=True)
     motion_params = {id(p) for n, p in unet.named_parameters() if "motion_modules" in n}
     assert {id(p) for p in with_motion} == motion_params | {id(unet.conv_in.weight), id(unet.conv_in.bias)}
+
+
+def _adapter_grads(unet, checkpointing: bool) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    torch.manual_seed(0)
+    adapter = MotionControlAdapter(**tiny_config())
+    unet.enable_gradient_checkpointing() if checkpointing else unet.disable_gradient_checkpointing()
+    sample, text, first = _inputs()
+    psi = torch.rand(B, 3, F, 8 * H, 8 * W, generator=torch.Generator().manual_seed(3))
+    pred = unet(sample, 900, text, first_frame_latents=first, motion_control_features=adapter(psi)).sample
+    pred.square().mean().backward()
+    return pred.detach(), [p.grad for p in adapter.parameters()]
+
+
+def test_gradient_checkpointing_keeps_the_injection_and_its_gradients():
+    unet = UNetMotionControlModel.from_unet2d(*_parts()).train()
+    pred, grads = _adapter_grads(unet, checkpointing=False)
+    pred_ckpt, grads_ckpt = _adapter_grads(unet, checkpointing=True)
+    assert all(block.gradient_checkpointing for block in unet.down_blocks)
+    torch.testing.assert_close(pred_ckpt, pred)
+    assert all(g is not None and g.abs().sum() > 0 for g in grads_ckpt)
+    for g, g_ckpt in zip(grads, grads_ckpt, strict=True):
+        torch.testing.assert_close(g_ckpt, g)
+
+
+@torch.no_grad()
+def test_forward_chunking_and_deepcopy_keep_the_injection(unet, features):
+    sample, text, first = _inputs()
+    kwargs = {"first_frame_latents": first, "motion_control_features": features}
+    expected = unet(sample, 999, text, **kwargs).sample
+    base = unet(sample, 999, text, first_frame_latents=first).sample
+    twin = copy.deepcopy(unet)  # e.g. an EMA copy: its hooks must read the copy's staged residuals
+    torch.testing.assert_close(twin(sample, 999, text, **kwargs).sample, expected)
+    twin.enable_forward_chunking(chunk_size=1, dim=1)
+    chunked = twin(sample, 999, text, **kwargs).sample
+    torch.testing.assert_close(chunked, expected)
+    assert (chunked - base).abs().max() > 1e-3
+
+
+@torch.no_grad()
+def test_a_reentrant_call_is_refused_not_mixed(unet, features):
+    """Staged residuals belong to one call: a forward started inside another (as a second thread would) raises."""
+    sample, text, first = _inputs()
+
+    def nested_call(module, args, output):
+        unet(sample, 999, text, first_frame_latents=first)
+
+    handle = unet.down_blocks[0].register_forward_hook(nested_call)
+    try:
+        with pytest.raises(RuntimeError, match="re-entrant"):
+            unet(sample, 999, text, first_frame_latents=first)  # no features: still one call at a time
+    finally:
+        handle.remove()
+    torch.testing.assert_close(
+        unet(sample, 999, text, first_frame_latents=first, motion_control_features=features).sample,
+        unet(sample, 999, text, first_frame_latents=first, motion_control_features=features).sample,
+    )
 
 
 @torch.no_grad()

@@ -124,6 +124,15 @@ def test_inputs_of_another_size_are_resized(pipe):
     assert video.shape == (1, F, 3, S, S)
 
 
+def test_latent_size_need_not_be_a_multiple_of_the_unet_downsampling(pipe):
+    """40 px -> 5x5 latents, odd for the U-Net's stride-2 downsampler: the OMCM features still line up."""
+    inputs = _inputs(first_frame=torch.rand(1, 3, 40, 40), psi_images=torch.rand(1, 3, F, 40, 40))
+    video = pipe(**inputs).frames
+    assert video.shape == (1, F, 3, 40, 40) and bool(torch.isfinite(video).all())
+    without = pipe(**{**inputs, "generator": torch.Generator().manual_seed(0), "motion_scale": 0.0}).frames
+    assert (video - without).abs().max() > 1e-4  # the features were added, not skipped
+
+
 def test_guidance_and_negative_prompt_matter(pipe, baseline):
     guided = baseline
     assert (guided - _frames(pipe, guidance_scale=1.0)).abs().max() > 1e-3
