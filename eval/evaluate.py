@@ -41,6 +41,16 @@ class EvalConfig:
     seed: int = 0  # seed of the bootstrap generator
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)  # optical flow and smoke mask settings
 
+    def __post_init__(self) -> None:
+        bad = [m for m in self.metrics if m not in ALL_METRICS]
+        if bad or not self.metrics:
+            raise ValueError(f"EvalConfig: expected metrics from {ALL_METRICS}, got {self.metrics}")
+        if self.resize not in RESIZE_POLICIES or self.frames not in FRAME_POLICIES:
+            raise ValueError(
+                f"EvalConfig: expected resize in {RESIZE_POLICIES} and frames in {FRAME_POLICIES}, "
+                f"got {self.resize!r} and {self.frames!r}"
+            )
+
 
 @dataclass
 class Backbones:
@@ -53,6 +63,8 @@ def metric_labels(backbones: Backbones) -> dict[str, str]:
     labels = {"psnr": "PSNR", "ssim": "SSIM"}
     if backbones.i3d is not None:
         tags = ["random-I3D"] if backbones.i3d.is_random else []
+        if backbones.i3d.feature != "logits":  # the FVD literature's features are the 400 logits
+            tags.append(backbones.i3d.feature)
         if backbones.i3d.resolution != FVD_RESOLUTION:
             tags.append(f"{backbones.i3d.resolution}px")
         labels["fvd"] = "FVD" + (f"[{','.join(tags)}]" if tags else "")
@@ -269,7 +281,7 @@ def summarize(
     dim = next((len(f[0]) for f in pred_feats.values() if f), 0)
     if "fvd" in config.metrics and names and len(names) < dim:
         notes.append(
-            f"FVD from {len(names)} videos per set (< feature dim {dim}): covariances are rank-deficient, values are biased upward and noisy"
+            f"{labels['fvd']} from {len(names)} videos per set (< feature dim {dim}): covariances are rank-deficient, values are biased upward and noisy"
         )
     if (
         backbones.i3d is not None
@@ -278,7 +290,7 @@ def summarize(
         and backbones.lpips.is_random
     ):
         notes.append(
-            "random-init backbones: labelled numbers are for testing and timing only, not comparable to published FVD/LPIPS"
+            "random-init backbones: the numbers labelled random-... are for testing and timing only, not comparable to published values"
         )
     return {
         "labels": labels,

@@ -2,8 +2,12 @@
 
 Module and parameter names follow pytorch-i3d (`Conv3d_1a_7x7.conv3d.weight`, `Mixed_3b.b1b.bn.running_mean`,
 `logits.conv3d.bias`, ...), the layout of the Kinetics-400 state dicts used in the FVD literature;
-TorchScript detectors (e.g. StyleGAN-V's `i3d_torchscript.pt`) load through `torch.jit.load`.
-FVD preprocessing (Unterthiner et al. 2018): the first 16 frames, each resized to 224x224, RGB in [-1, 1].
+TorchScript detectors (e.g. StyleGAN-V's `i3d_torchscript.pt`, a port of the TF-hub model of the
+FVD paper) load through `torch.jit.load` and are called with `rescale=False, resize=False,
+return_features=True` (their 400-d pre-softmax logits, as StyleGAN-V does) when their forward takes
+those arguments. FVD preprocessing as in the reference code (Unterthiner et al. 2018,
+`frechet_video_distance.preprocess`): the first 16 frames, each resized to 224x224 with plain
+bilinear interpolation (no anti-aliasing, no crop: non-square frames are squashed), RGB in [-1, 1].
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from smoke_video.eval.weights import WeightsSource, check_keys, read_state_dict
+from smoke_video.eval.weights import I3D_SPEC, WeightsSource, check_keys, read_state_dict
 
 
 FVD_RESOLUTION = 224  # frames are resized to this square size
@@ -155,6 +159,16 @@ def is_torchscript(path: str | os.PathLike) -> bool:
         return any("/code/" in name or name.startswith("code/") for name in zf.namelist())
 
 
+STYLEGAN_V_DETECTOR_KWARGS = {"rescale": False, "resize": False, "return_features": True}
+
+
+def detector_kwargs(module: nn.Module) -> dict[str, bool]:
+    """StyleGAN-V's call arguments if the TorchScript forward accepts all of them, else none (a plain `forward(x)`)."""
+    schema = getattr(module.forward, "schema", None)
+    names = {a.name for a in schema.arguments} if schema is not None else set()
+    return dict(STYLEGAN_V_DETECTOR_KWARGS) if names >= set(STYLEGAN_V_DETECTOR_KWARGS) else {}
+
+
 def file_digest(path: str | os.PathLike) -> str:
     """sha256 of a file's bytes (hex)."""
     h = hashlib.sha256()
@@ -201,6 +215,7 @@ class I3DFeatureExtractor:
             )
         self.model = model.to(device).eval()
         self.source, self.torchscript, self.feature = source, torchscript, feature
+        self.detector_kwargs = detector_kwargs(model) if torchscript else {}
         self.resolution, self.clip_len, self.device = resolution, clip_len, device
         self.identity = f"{identity}|{feature}|res{resolution}|clip{clip_len}"
 
@@ -226,23 +241,26 @@ class I3DFeatureExtractor:
     def random(cls, seed: int = 0, **kwargs) -> I3DFeatureExtractor:
         """Full-size InceptionI3d with random weights: for tests and timing only, never a real FVD."""
         model = InceptionI3d().init_random(torch.Generator().manual_seed(seed))
-        return cls(
-            model, WeightsSource("I3D (Kinetics-400)", None, "random-init"), f"i3d-random-init:seed{seed}", **kwargs
-        )
+        return cls(model, I3D_SPEC.random_init(), f"i3d-random-init:seed{seed}", **kwargs)
+
+    @classmethod
+    def from_source(cls, source: WeightsSource, seed: int = 0, **kwargs) -> I3DFeatureExtractor:
+        """`load(source)`, or `random(seed)` when the source is the random-init stand-in."""
+        return cls.random(seed=seed, **kwargs) if source.is_random else cls.load(source, **kwargs)
 
     @property
     def is_random(self) -> bool:
         return self.source.is_random
 
     def preprocess(self, video: torch.Tensor) -> torch.Tensor:
-        """(F, 3, H, W) in [0, 1] -> (1, 3, clip_len, R, R) in [-1, 1]: first clip_len frames, bilinear resize."""
+        """(F, 3, H, W) in [0, 1] -> (1, 3, clip_len, R, R) in [-1, 1]: first clip_len frames, plain bilinear resize (as TF's)."""
         if video.ndim != 4 or video.shape[1] != 3:
             raise ValueError(f"I3D: expected a video (F, 3, H, W), got shape {tuple(video.shape)}")
         if video.shape[0] < self.clip_len:
             raise ValueError(f"I3D: FVD needs at least {self.clip_len} frames per video, got {video.shape[0]}")
         clip = video[: self.clip_len].float()
         clip = F.interpolate(
-            clip, size=(self.resolution, self.resolution), mode="bilinear", align_corners=False, antialias=True
+            clip, size=(self.resolution, self.resolution), mode="bilinear", align_corners=False, antialias=False
         )
         return (clip * 2.0 - 1.0).permute(1, 0, 2, 3).unsqueeze(0)  # (1, 3, T, R, R)
 
@@ -251,10 +269,7 @@ class I3DFeatureExtractor:
         """Feature vector (D,) of one video."""
         x = self.preprocess(video).to(self.device)
         if self.torchscript:
-            try:
-                out = self.model(x, rescale=False, resize=False, return_features=True)
-            except (RuntimeError, TypeError):
-                out = self.model(x)
+            out = self.model(x, **self.detector_kwargs)
         else:
             out = self.model(x) if self.feature == "logits" else self.model.pool(x)
         return out.reshape(-1).double().cpu().numpy()

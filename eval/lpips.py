@@ -12,7 +12,7 @@ import os
 import torch
 from torch import nn
 
-from smoke_video.eval.weights import WeightsSource, check_keys, read_state_dict
+from smoke_video.eval.weights import ALEXNET_SPEC, LPIPS_SPEC, WeightsSource, check_keys, read_state_dict
 
 
 ALEXNET_CHANNELS = (64, 192, 384, 256, 256)  # channels of relu1..relu5
@@ -94,11 +94,13 @@ class LPIPSAlex(nn.Module):
         self.eval().requires_grad_(False)
 
     @classmethod
-    def from_files(cls, alexnet: WeightsSource, lin: WeightsSource) -> LPIPSAlex:
-        """Load torchvision AlexNet weights (classifier.* ignored) and LPIPS v0.1 alex.pth linear layers."""
-        model = cls()
-        model.load_alexnet(alexnet.path)
-        model.load_lin(lin.path)
+    def from_sources(cls, alexnet: WeightsSource, lin: WeightsSource, generator: torch.Generator) -> LPIPSAlex:
+        """Torchvision AlexNet (classifier.* ignored) + LPIPS v0.1 alex.pth from files; a random-init source stays random."""
+        model = cls.random(generator)
+        if not alexnet.is_random:
+            model.load_alexnet(alexnet.path)
+        if not lin.is_random:
+            model.load_lin(lin.path)
         model.sources = (alexnet, lin)
         return model
 
@@ -115,10 +117,7 @@ class LPIPSAlex(nn.Module):
             for lin, c in zip(model.lins, ALEXNET_CHANNELS):
                 w = lin.model[1].weight
                 w.copy_(torch.rand(w.shape, generator=generator) / c)
-        model.sources = (
-            WeightsSource("AlexNet (ImageNet)", None, "random-init"),
-            WeightsSource("LPIPS v0.1 linear layers (alex)", None, "random-init"),
-        )
+        model.sources = (ALEXNET_SPEC.random_init(), LPIPS_SPEC.random_init())
         return model
 
     @property

@@ -71,78 +71,72 @@ def lpips_package_weights() -> Path | None:
     return None
 
 
-def _resolve(
-    backbone: str,
-    flag: str,
-    explicit: str | os.PathLike | None,
-    env: str,
-    candidates: list[tuple[Path | None, str]],
-    how: str,
-) -> WeightsSource:
-    looked: list[str] = []
+@dataclass(frozen=True)
+class WeightsSpec:
+    backbone: str  # human-readable network name, e.g. "I3D (Kinetics-400)"
+    flag: str  # CLI flag that names the file explicitly
+    env: str  # environment variable that names the file
+    hub_files: tuple[str, ...] = ()  # file names looked for in the torch hub cache, in order
+    lpips_package: bool = False  # also look for the installed `lpips` package's weights/v0.1/alex.pth
+
+    def random_init(self) -> WeightsSource:
+        """The source recorded for a random-init stand-in of this backbone (tests and timing only)."""
+        return WeightsSource(self.backbone, None, "random-init")
+
+
+I3D_SPEC = WeightsSpec("I3D (Kinetics-400)", "--i3d-weights", I3D_ENV, hub_files=I3D_HUB_FILES)
+ALEXNET_SPEC = WeightsSpec("AlexNet (ImageNet)", "--alexnet-weights", ALEXNET_ENV, hub_files=(ALEXNET_HUB_FILE,))
+LPIPS_SPEC = WeightsSpec("LPIPS v0.1 linear layers (alex)", "--lpips-weights", LPIPS_ENV, lpips_package=True)
+
+
+def resolve_weights(spec: WeightsSpec, explicit: str | os.PathLike | None = None) -> WeightsSource:
+    """The file for `spec`: the explicit path (flag), then $env, then the hub cache / lpips package; else MissingWeightsError."""
     if explicit:
         path = Path(explicit).expanduser()
         if path.is_file():
-            return WeightsSource(backbone, path, "flag")
-        raise MissingWeightsError(f"{backbone} weights: {flag} {path} is not a file")
-    value = os.environ.get(env)
+            return WeightsSource(spec.backbone, path, "flag")
+        raise MissingWeightsError(f"{spec.backbone} weights: {spec.flag} {path} is not a file")
+    looked: list[str] = []
+    value = os.environ.get(spec.env)
     if value:
         path = Path(value).expanduser()
         if path.is_file():
-            return WeightsSource(backbone, path, f"env {env}")
-        looked.append(f"${env}={path} (not a file)")
+            return WeightsSource(spec.backbone, path, f"env {spec.env}")
+        looked.append(f"${spec.env}={path} (not a file)")
     else:
-        looked.append(f"${env} (unset)")
+        looked.append(f"${spec.env} (unset)")
+    hub = torch_hub_checkpoints_dir()
+    candidates: list[tuple[Path | None, str]] = [(hub / name, "torch hub cache") for name in spec.hub_files]
+    hints = [f"place {' or '.join(spec.hub_files)} in {hub}"] if spec.hub_files else []
+    if spec.lpips_package:
+        candidates.append((lpips_package_weights(), "lpips package weights/v0.1/alex.pth"))
+        hints.append("`pip install --no-deps lpips` (only its alex.pth is read; lpips itself is never imported)")
     for path, origin in candidates:
         if path is None:
             looked.append(origin + " (not installed)")
-            continue
-        if path.is_file():
-            return WeightsSource(backbone, path, origin)
-        looked.append(str(path))
+        elif path.is_file():
+            return WeightsSource(spec.backbone, path, origin)
+        else:
+            looked.append(str(path))
     raise MissingWeightsError(
-        f"{backbone} weights not found; looked for: {', '.join(looked)}; provide them with {flag} PATH, "
-        f"${env}, or {how}"
+        f"{spec.backbone} weights not found; looked for: {', '.join(looked)}; provide them with {spec.flag} PATH, "
+        f"${spec.env}, or {' or '.join(hints)}"
     )
 
 
 def resolve_i3d_weights(explicit: str | os.PathLike | None = None) -> WeightsSource:
     """Kinetics-400 I3D weights for FVD: --i3d-weights, $SMOKE_VIDEO_I3D_WEIGHTS, or the torch hub cache."""
-    hub = torch_hub_checkpoints_dir()
-    return _resolve(
-        "I3D (Kinetics-400)",
-        "--i3d-weights",
-        explicit,
-        I3D_ENV,
-        [(hub / name, "torch hub cache") for name in I3D_HUB_FILES],
-        f"place one of {', '.join(I3D_HUB_FILES)} in {hub}",
-    )
+    return resolve_weights(I3D_SPEC, explicit)
 
 
 def resolve_alexnet_weights(explicit: str | os.PathLike | None = None) -> WeightsSource:
     """ImageNet AlexNet weights for LPIPS: --alexnet-weights, $SMOKE_VIDEO_ALEXNET_WEIGHTS, or the torch hub cache."""
-    hub = torch_hub_checkpoints_dir()
-    return _resolve(
-        "AlexNet (ImageNet)",
-        "--alexnet-weights",
-        explicit,
-        ALEXNET_ENV,
-        [(hub / ALEXNET_HUB_FILE, "torch hub cache")],
-        f"place torchvision's {ALEXNET_HUB_FILE} in {hub}",
-    )
+    return resolve_weights(ALEXNET_SPEC, explicit)
 
 
 def resolve_lpips_weights(explicit: str | os.PathLike | None = None) -> WeightsSource:
     """LPIPS v0.1 linear layers (alex.pth): --lpips-weights, $SMOKE_VIDEO_LPIPS_WEIGHTS, or the installed lpips package."""
-    pkg = lpips_package_weights()
-    return _resolve(
-        "LPIPS v0.1 linear layers (alex)",
-        "--lpips-weights",
-        explicit,
-        LPIPS_ENV,
-        [(pkg, "lpips package weights/v0.1/alex.pth")],
-        "`pip install --no-deps lpips` (only its alex.pth is read; lpips itself is never imported)",
-    )
+    return resolve_weights(LPIPS_SPEC, explicit)
 
 
 def read_state_dict(path: str | os.PathLike) -> dict:

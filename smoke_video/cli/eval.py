@@ -57,18 +57,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         action="store_true",
         help="use labelled random-init networks where weights are missing (testing only)",
     )
-    parser.add_argument(
-        "--resize",
-        choices=("none", "ref"),
-        default="none",
-        help="'ref': resize predictions to the reference size (default: sizes must match)",
-    )
-    parser.add_argument(
-        "--frames",
-        choices=("strict", "truncate"),
-        default="strict",
-        help="'truncate': cut both to the shorter length (default: lengths must match)",
-    )
+    for flag, choices, help_text in (
+        ("--resize", ("none", "ref"), "'ref': resize predictions to the reference size (default: sizes must match)"),
+        (
+            "--frames",
+            ("strict", "truncate"),
+            "'truncate': cut both to the shorter length (default: lengths must match)",
+        ),
+    ):
+        parser.add_argument(flag, choices=choices, default=choices[0], help=help_text)
     parser.add_argument(
         "--fvd-bootstrap",
         type=int,
@@ -80,7 +77,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "--fvd-features",
         choices=("logits", "pool"),
         default="logits",
-        help="I3D features: 400 logits (FVD standard) or 1024 pool",
+        help="I3D features: 400 logits (FVD standard) or 1024 pool (labelled FVD[pool])",
     )
     parser.add_argument(
         "--fvd-resolution",
@@ -120,7 +117,7 @@ def parse_preds(values: list[str]) -> dict[str, Path]:
     return preds
 
 
-def load_backbones(args, metrics: tuple[str, ...]):
+def load_backbones(args: argparse.Namespace, metrics: tuple[str, ...]):
     """Resolve and load I3D / LPIPS once; one CLIError naming every missing file unless random backbones are allowed."""
     import torch
 
@@ -128,27 +125,24 @@ def load_backbones(args, metrics: tuple[str, ...]):
     from smoke_video.eval.i3d import I3DFeatureExtractor
     from smoke_video.eval.lpips import LPIPSAlex
     from smoke_video.eval.weights import (
+        ALEXNET_SPEC,
+        I3D_SPEC,
+        LPIPS_SPEC,
         CheckpointKeyError,
         MissingWeightsError,
-        WeightsSource,
-        resolve_alexnet_weights,
-        resolve_i3d_weights,
-        resolve_lpips_weights,
+        resolve_weights,
     )
 
-    missing: list[str] = []
-
-    def resolve(fn, explicit, backbone):
+    wanted = {I3D_SPEC: args.i3d_weights} if "fvd" in metrics else {}
+    if "lpips" in metrics:
+        wanted.update({ALEXNET_SPEC: args.alexnet_weights, LPIPS_SPEC: args.lpips_weights})
+    sources, missing = {}, []
+    for spec, explicit in wanted.items():
         try:
-            return fn(explicit)
+            sources[spec] = resolve_weights(spec, explicit)
         except MissingWeightsError as err:
             missing.append(str(err))
-            return WeightsSource(backbone, None, "random-init")
-
-    i3d_src = resolve(resolve_i3d_weights, args.i3d_weights, "I3D (Kinetics-400)") if "fvd" in metrics else None
-    if "lpips" in metrics:
-        alex_src = resolve(resolve_alexnet_weights, args.alexnet_weights, "AlexNet (ImageNet)")
-        lin_src = resolve(resolve_lpips_weights, args.lpips_weights, "LPIPS v0.1 linear layers (alex)")
+            sources[spec] = spec.random_init()
     if missing and not args.allow_random_backbones:
         raise CLIError(
             "missing backbone weights: "
@@ -156,21 +150,18 @@ def load_backbones(args, metrics: tuple[str, ...]):
             + " | (or leave those metrics out with --metrics, or pass --allow-random-backbones for labelled test-only numbers)"
         )
     backbones = Backbones()
-    kwargs = {"feature": args.fvd_features, "resolution": args.fvd_resolution, "device": args.device}
     try:
-        if i3d_src is not None:
-            backbones.i3d = (
-                I3DFeatureExtractor.random(seed=args.seed, **kwargs)
-                if i3d_src.is_random
-                else I3DFeatureExtractor.load(i3d_src, **kwargs)
+        if I3D_SPEC in sources:
+            backbones.i3d = I3DFeatureExtractor.from_source(
+                sources[I3D_SPEC],
+                seed=args.seed,
+                feature=args.fvd_features,
+                resolution=args.fvd_resolution,
+                device=args.device,
             )
-        if "lpips" in metrics:
-            lpips = LPIPSAlex.random(torch.Generator().manual_seed(args.seed))
-            if not alex_src.is_random:
-                lpips.load_alexnet(alex_src.path)
-            if not lin_src.is_random:
-                lpips.load_lin(lin_src.path)
-            lpips.sources = (alex_src, lin_src)
+        if LPIPS_SPEC in sources:
+            generator = torch.Generator().manual_seed(args.seed)
+            lpips = LPIPSAlex.from_sources(sources[ALEXNET_SPEC], sources[LPIPS_SPEC], generator)
             backbones.lpips = lpips.to(args.device)
     except (CheckpointKeyError, ValueError) as err:
         raise CLIError(str(err)) from err

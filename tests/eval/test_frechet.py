@@ -3,7 +3,13 @@
 import numpy as np
 import pytest
 
-from smoke_video.eval.frechet import frechet_distance, frechet_distance_from_features, frechet_distance_lowrank
+from smoke_video.eval.frechet import (
+    IMAG_ATOL,
+    SQRTM_EPS,
+    frechet_distance,
+    frechet_distance_from_features,
+    frechet_distance_lowrank,
+)
 from smoke_video.eval.fvd import fvd_with_bootstrap
 
 
@@ -71,3 +77,27 @@ def test_bad_shapes():
         frechet_distance(np.zeros(2), np.eye(3), np.zeros(2), np.eye(2))
     with pytest.raises(ValueError, match="N >= 2"):
         frechet_distance_from_features(np.zeros((1, 3)), np.zeros((4, 3)))
+
+
+def test_sqrtm_safeguards(monkeypatch):
+    import scipy.linalg
+
+    real_sqrtm = scipy.linalg.sqrtm
+    s1, s2 = np.diag([1.0, 4.0]), np.diag([9.0, 1.0])
+    closed_form = float(np.sum((np.sqrt([1.0, 4.0]) - np.sqrt([9.0, 1.0])) ** 2))
+    calls = []
+
+    def not_finite_once(m, *args, **kwargs):
+        calls.append(np.array(m))
+        return np.full_like(m, np.inf) if len(calls) == 1 else real_sqrtm(m)
+
+    monkeypatch.setattr(scipy.linalg, "sqrtm", not_finite_once)
+    assert frechet_distance(np.zeros(2), s1, np.zeros(2), s2) == pytest.approx(closed_form, abs=1e-5)
+    eps = np.eye(2) * SQRTM_EPS  # the retry adds eps*I to both covariances
+    assert len(calls) == 2 and np.allclose(calls[1], (s1 + eps) @ (s2 + eps), rtol=0, atol=1e-12)
+
+    monkeypatch.setattr(scipy.linalg, "sqrtm", lambda m, *a, **k: real_sqrtm(m) + 0.5 * IMAG_ATOL * 1j)
+    assert frechet_distance(np.zeros(2), s1, np.zeros(2), s2) == pytest.approx(closed_form, rel=1e-10)  # round-off
+    monkeypatch.setattr(scipy.linalg, "sqrtm", lambda m, *a, **k: real_sqrtm(m) + 2.0 * IMAG_ATOL * 1j)
+    with pytest.raises(ValueError, match="imaginary component"):
+        frechet_distance(np.zeros(2), s1, np.zeros(2), s2)

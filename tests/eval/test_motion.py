@@ -100,3 +100,48 @@ def test_flicker():
         np.uint8
     )  # steady brightening: no high-frequency flicker
     assert flicker_metrics(ramp, mask)["flicker_total_hf"] == pytest.approx(0.0, abs=1e-12)
+
+
+def _textured_disc(rng: np.random.Generator, radius: float) -> np.ndarray:
+    """Smooth-noise texture inside a disc at the image centre, black outside: (N, N) float32."""
+    yy, xx = np.mgrid[0:N, 0:N].astype(np.float32)
+    noise = cv2.GaussianBlur(rng.random((N, N)).astype(np.float32), (0, 0), 1.5)
+    disc = ((yy - N / 2 + 0.5) ** 2 + (xx - N / 2 + 0.5) ** 2 < radius**2).astype(np.float32)
+    return np.clip(disc * (0.35 + 1.3 * (noise - noise.mean()) / noise.std() * 0.2), 0, 1)
+
+
+def _rgb(frames: list[np.ndarray]) -> np.ndarray:
+    return np.repeat(np.stack(frames)[..., None], 3, axis=-1)  # (F, H, W, 3)
+
+
+def test_motion_axes_and_signs_translation():
+    """Smoke moving right on screen is u > 0 (psi = -row, image layout); moving up is v > 0 (psi = -col)."""
+    img = _textured_disc(np.random.default_rng(3), 0.25 * N)
+    row, col = np.mgrid[0:N, 0:N].astype(np.float32)
+    # (dx, drow) px/frame, the psi of that motion, and the psi of the same speed along the other axis
+    for shift, psi, swapped in (((1.0, 0.0), -row, -col), ((0.0, -1.0), -col, -row)):  # right, then up
+        frames = [
+            cv2.warpAffine(img, np.float32([[1, 0, t * shift[0]], [0, 1, t * shift[1]]]), (N, N)) for t in range(8)
+        ]
+        video = _rgb(frames)
+        true = video_physics(video, psi[None])
+        assert true["motion_cosine"] > 0.9 and true["motion_scale"] == pytest.approx(1.0, rel=0.2)
+        assert video_physics(video, -psi[None])["motion_cosine"] < -0.9  # sign flip
+        assert abs(video_physics(video, swapped[None])["motion_cosine"]) < 0.2  # axis swap
+
+
+def test_motion_axes_and_signs_rotation():
+    """Counter-clockwise rotation on screen (cv2 angle > 0) is psi = -omega r^2 / 2 with y up."""
+    img = _textured_disc(np.random.default_rng(4), 0.4 * N)
+    omega_deg = 3.0
+    centre = (N / 2 - 0.5, N / 2 - 0.5)
+    frames = [cv2.warpAffine(img, cv2.getRotationMatrix2D(centre, omega_deg * t, 1.0), (N, N)) for t in range(8)]
+    video = _rgb(frames)
+    row, col = np.mgrid[0:N, 0:N].astype(np.float32)
+    psi_ccw = -0.5 * np.deg2rad(omega_deg) * ((row - centre[1]) ** 2 + (col - centre[0]) ** 2)
+    ccw = video_physics(video, psi_ccw[None])
+    assert ccw["motion_cosine"] > 0.8 and ccw["motion_scale"] == pytest.approx(1.0, rel=0.25)
+    assert video_physics(video, -psi_ccw[None])["motion_cosine"] < -0.8  # clockwise
+    # a flipped vertical flow component turns the rotation into a shear: no agreement either way
+    mirrored = -0.5 * np.deg2rad(omega_deg) * ((row - centre[1]) ** 2 - (col - centre[0]) ** 2)
+    assert abs(video_physics(video, mirrored[None])["motion_cosine"]) < 0.3
