@@ -64,8 +64,8 @@ def u_at_v_faces(u: np.ndarray) -> np.ndarray:
     return 0.25 * (u[:-1, :-1] + u[:-1, 1:] + u[1:, :-1] + u[1:, 1:])
 
 
-def bilinear(f: np.ndarray, x: np.ndarray, y: np.ndarray, offset: tuple[float, float]) -> np.ndarray:
-    """Bilinear interpolation of a grid field at positions (x, y); samples beyond the grid clamp to its edge."""
+def _stencil(f: np.ndarray, x: np.ndarray, y: np.ndarray, offset: tuple[float, float]):
+    """The 4 bilinear stencil values of f at (x, y) and the fractional offsets (fx, fy); edges clamp."""
     h, w = f.shape
     gx = np.clip(x - offset[0], 0.0, w - 1)
     gy = np.clip(y - offset[1], 0.0, h - 1)
@@ -77,7 +77,12 @@ def bilinear(f: np.ndarray, x: np.ndarray, y: np.ndarray, offset: tuple[float, f
     dj = (j0 < h - 1) * w
     idx = j0 * w + i0
     flat = f.ravel()
-    f00, f01, f10, f11 = flat[idx], flat[idx + di], flat[idx + dj], flat[idx + dj + di]
+    return flat[idx], flat[idx + di], flat[idx + dj], flat[idx + dj + di], fx, fy
+
+
+def bilinear(f: np.ndarray, x: np.ndarray, y: np.ndarray, offset: tuple[float, float]) -> np.ndarray:
+    """Bilinear interpolation of a grid field at positions (x, y); samples beyond the grid clamp to its edge."""
+    f00, f01, f10, f11, fx, fy = _stencil(f, x, y, offset)
     a = f00 + fx * (f01 - f00)
     b = f10 + fx * (f11 - f10)
     return a + fy * (b - a)
@@ -87,18 +92,7 @@ def bilinear_with_bounds(
     f: np.ndarray, x: np.ndarray, y: np.ndarray, offset: tuple[float, float]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`bilinear` plus the min and max of the 4 stencil values (for the Selle et al. 2008 limiter)."""
-    h, w = f.shape
-    gx = np.clip(x - offset[0], 0.0, w - 1)
-    gy = np.clip(y - offset[1], 0.0, h - 1)
-    i0 = gx.astype(np.intp)
-    j0 = gy.astype(np.intp)
-    fx = (gx - i0).astype(f.dtype, copy=False)
-    fy = (gy - j0).astype(f.dtype, copy=False)
-    di = (i0 < w - 1).astype(np.intp)  # 0 on the last column: the stencil repeats its edge (fx = 0 there)
-    dj = (j0 < h - 1) * w
-    idx = j0 * w + i0
-    flat = f.ravel()
-    f00, f01, f10, f11 = flat[idx], flat[idx + di], flat[idx + dj], flat[idx + dj + di]
+    f00, f01, f10, f11, fx, fy = _stencil(f, x, y, offset)
     a = f00 + fx * (f01 - f00)
     b = f10 + fx * (f11 - f10)
     lo = np.minimum(np.minimum(f00, f01), np.minimum(f10, f11))

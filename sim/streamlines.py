@@ -34,6 +34,8 @@ import numpy as np
 @numba.njit(inline="always")
 def _tangent(fu, fv, x, y):
     """Bilinear flow (fu, fv) at pixel position (x, y) (clamped): unit tangent and speed."""
+    # Its own bilinear stencil rather than `kernels._bilinear`: numba's disk cache (cache=True) does
+    # not notice changes to functions inlined from another file, so sharing would risk stale code.
     h, w = fu.shape
     x = min(max(x, 0.0), w - 1.0)
     y = min(max(y, 0.0), h - 1.0)
