@@ -27,7 +27,11 @@ from {module} import {cls}  # noqa: F401
 
 
 class CustomPipelineFolderMixin:
-    """Mixin for a `DiffusionPipeline` subclass: `save_pretrained` adds the shim; `load_config` undoes the pair."""
+    """Mixin for a `DiffusionPipeline` subclass: `save_pretrained` adds the shim; `load_config` undoes the pair.
+
+    `diffusers.DiffusionPipeline.from_pretrained(folder)` then needs `trust_remote_code=True` (diffusers 0.43 has no
+    other route to a class outside its package); without it diffusers raises a `ValueError` naming the shim file.
+    """
 
     def save_pretrained(
         self, save_directory: str | os.PathLike, *args, is_main_process: bool = True, **kwargs

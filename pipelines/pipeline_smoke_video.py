@@ -75,6 +75,10 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     generator); `frame_cond_vae`, `frame_vae`, `frame_unet`, `frame_scheduler` (the first-frame generator);
     `vae`, `text_encoder`, `tokenizer`, `unet` ([`UNetMotionControlModel`]), `motion_control_adapter`,
     `scheduler` (the video model, as in [`MotionControlVideoPipeline`]).
+
+    `save_pretrained` folders load with `SmokeVideoPipeline.from_pretrained(path)`, or with
+    `diffusers.DiffusionPipeline.from_pretrained(path, trust_remote_code=True)`: diffusers finds a class outside its
+    own package only through the folder's code file (`pipeline_folder`), and refuses to run it without the flag.
     """
 
     model_cpu_offload_seq = (

@@ -142,6 +142,8 @@ def test_save_pretrained_round_trips(pipe, reference, tmp_path):
     assert index["unet"][0].startswith("smoke_video.") and index["motion_control_adapter"][0].startswith(
         "smoke_video."
     )
+    with pytest.raises(ValueError, match=r"pipeline_smoke_video\.py[\s\S]*trust_remote_code=True"):
+        DiffusionPipeline.from_pretrained(tmp_path)  # diffusers runs the folder's import shim only with the flag
     for loaded in (
         SmokeVideoPipeline.from_pretrained(tmp_path),
         DiffusionPipeline.from_pretrained(tmp_path, trust_remote_code=True),
@@ -232,6 +234,7 @@ def test_bad_configs(config, message):
         (([sketch(), sketch()], ["a"]), {}, "expected 2 prompts"),
         ((sketch(), "smoke"), {"num_frames": 0}, "num_frames"),
         ((sketch(), "smoke"), {"height": 36}, "multiples of"),
+        ((sketch(), "smoke"), {"height": 40}, "multiples of 16"),  # fine for the VAEs (8), not for the LDM U-Nets
         ((sketch(), "smoke"), {"output_type": "gif"}, "output_type"),
         ((sketch(), "smoke"), {"first_frame_sketch": sketch(), "erase_mask": sketch()}, "at most one"),
         ((sketch(), "smoke"), {"erase_mask": np.full((40, 60), 255, np.uint8)}, "all erased"),
