@@ -13,7 +13,8 @@ Method: dissertation §7.1.3 (eq. 7.1): ε_θ(z_t, t, E_text(y), E(s), τ_omcm(�
   inside a hook) raises `RuntimeError` instead of mixing residuals; use one model copy per thread. The hook is on
   the motion module, which diffusers does not gradient-checkpoint (only resnets), and it is registered by
   `__init__`, so `from_pretrained`, `copy.deepcopy`, `enable_forward_chunking` and gradient checkpointing keep
-  it (tests/models/test_motion_control_unet.py).
+  it (tests/models/test_motion_control_unet.py); `torch.compile(model, fullgraph=True)` traces it (checked by hand
+  with the "aot_eager" backend: outputs equal eager's; too slow for a unit test).
 * First-frame conditioning, PIA-style (Zhang et al. 2024): the U-Net input is the noisy latent `(B, C, F, h, w)`
   concatenated along channels with a mask channel (1 on frame 0, 0 elsewhere) and the clean first-frame latent
   repeated on every frame: `in_channels = 2 * out_channels + 1`, the layout of PIA's 9-channel `conv_in`, so a
@@ -284,7 +285,7 @@ class UNetMotionControlModel(UNetMotionModel):
                 raise ValueError(f"motion_control_features[{i}]: expected shape {expected}, got {tuple(feat.shape)}")
             height, width = (height + 1) // 2, (width + 1) // 2  # Downsample2D: stride 2, padding 1
         gate = timesteps.reshape(-1).expand(batch) >= threshold  # (B,)
-        if not bool(gate.any()):
+        if not torch.compiler.is_compiling() and not bool(gate.any()):  # eager: skip the adds (compiled: add zeros)
             return None
         weight = motion_scale * gate.to(features[0].dtype).repeat_interleave(num_frames)  # (B * F,)
         return [feat * weight.view(-1, 1, 1, 1) for feat in features]
