@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import DTypeLike
 
 
 def taylor_green_psi(n: int, amp: float) -> np.ndarray:
@@ -11,7 +12,7 @@ def taylor_green_psi(n: int, amp: float) -> np.ndarray:
     return (amp * n / np.pi) * np.sin(np.pi * x[:, None] / n) * np.sin(np.pi * x[None, :] / n)
 
 
-def taylor_green_faces(n: int, amp: float, dtype=np.float32) -> tuple[np.ndarray, np.ndarray]:
+def taylor_green_faces(n: int, amp: float, dtype: DTypeLike = np.float32) -> tuple[np.ndarray, np.ndarray]:
     """The Taylor-Green vortex sampled point-wise at the MAC faces (not discretely divergence-free)."""
     xu, yu = np.arange(n + 1)[None, :], (np.arange(n) + 0.5)[:, None]
     u = amp * np.sin(np.pi * xu / n) * np.cos(np.pi * yu / n)
@@ -20,7 +21,9 @@ def taylor_green_faces(n: int, amp: float, dtype=np.float32) -> tuple[np.ndarray
     return u.astype(dtype), v.astype(dtype)
 
 
-def random_velocity(rng: np.random.Generator, h: int, w: int, dtype=np.float32) -> tuple[np.ndarray, np.ndarray]:
+def random_velocity(
+    rng: np.random.Generator, h: int, w: int, dtype: DTypeLike = np.float32
+) -> tuple[np.ndarray, np.ndarray]:
     """White-noise MAC velocity with zero wall faces."""
     u = rng.standard_normal((h, w + 1)).astype(dtype)
     v = rng.standard_normal((h + 1, w)).astype(dtype)

@@ -8,6 +8,7 @@ cell-centred fields (0.5, 0.5), nodes (0, 0).
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import DTypeLike
 
 
 U_OFFSET = (0.0, 0.5)
@@ -105,7 +106,9 @@ def sample_velocity(u: np.ndarray, v: np.ndarray, x: np.ndarray, y: np.ndarray) 
     return bilinear(u, x, y, U_OFFSET), bilinear(v, x, y, V_OFFSET)
 
 
-def face_positions(height: int, width: int, offset: tuple[float, float], dtype) -> tuple[np.ndarray, np.ndarray]:
+def face_positions(
+    height: int, width: int, offset: tuple[float, float], dtype: DTypeLike
+) -> tuple[np.ndarray, np.ndarray]:
     """Positions (x, y) of every sample of a grid of shape (height, width) with the given offset."""
     xs = (np.arange(width) + offset[0]).astype(dtype)
     ys = (np.arange(height) + offset[1]).astype(dtype)

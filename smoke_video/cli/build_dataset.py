@@ -7,8 +7,13 @@ import dataclasses
 import math
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from smoke_video.cli.errors import CLIError
+
+
+if TYPE_CHECKING:
+    from smoke_video.sim.dataset_config import DatasetConfig
 
 
 def _config_fields() -> list[dataclasses.Field]:
@@ -35,6 +40,7 @@ def _flag(name: str) -> str:
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register `build-dataset`, its options and one option per DatasetConfig field."""
     from smoke_video.sim.dataset_config import PRESETS
 
     parser = subparsers.add_parser(
@@ -72,7 +78,7 @@ def parse_shard(text: str) -> tuple[int, int]:
     return int(match[1]), int(match[2])
 
 
-def resolve_config(args: argparse.Namespace):
+def resolve_config(args: argparse.Namespace) -> DatasetConfig:
     """The preset with the command line's overrides, as a validated DatasetConfig."""
     from smoke_video.sim.dataset_config import PRESETS, ConfigError, preset_config
 
@@ -93,6 +99,7 @@ def resolve_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    """Build (or resume) the dataset the arguments describe; 0 on success."""
     from smoke_video.sim.dataset_build import OutputError, build_dataset
 
     cfg = resolve_config(args)

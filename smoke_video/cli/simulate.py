@@ -4,11 +4,17 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from smoke_video.cli.errors import CLIError
 
 
+if TYPE_CHECKING:  # numpy is imported inside the functions: no work at CLI start-up
+    import numpy as np
+
+
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register `simulate` and its options."""
     parser = subparsers.add_parser(
         "simulate",
         help="simulate one scene and write a preview video and its fields",
@@ -111,7 +117,7 @@ def _prepare_out(path: Path) -> None:
         raise CLIError(f"--out: expected a writable directory, got {str(path)!r} ({err.strerror or err})") from None
 
 
-def write_preview(path: Path, rgb, psi_rgb, sketch, fps: int) -> None:
+def write_preview(path: Path, rgb: np.ndarray, psi_rgb: np.ndarray, sketch: np.ndarray, fps: int) -> None:
     """Atomically write the side-by-side preview (F, H, 3W, 3) as H.264 mp4 (sides padded to even for yuv420p)."""
     import imageio.v2 as imageio
     import numpy as np
@@ -133,6 +139,7 @@ def write_preview(path: Path, rgb, psi_rgb, sketch, fps: int) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Simulate one scene and write preview.mp4, fields.npz and scene.json; 0 on success."""
     import dataclasses
 
     import numpy as np
