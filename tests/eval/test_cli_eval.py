@@ -2,6 +2,8 @@
 
 import csv
 import json
+import re
+from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
@@ -9,8 +11,10 @@ import pytest
 import torch
 
 from smoke_video.cli.main import main
-from smoke_video.eval.i3d import InceptionI3d
-from smoke_video.eval.lpips import ALEXNET_CHANNELS, AlexNetFeatures
+from smoke_video.eval.evaluate import Backbones, metric_labels
+from smoke_video.eval.i3d import I3DFeatureExtractor, InceptionI3d
+from smoke_video.eval.lpips import ALEXNET_CHANNELS, AlexNetFeatures, LPIPSAlex
+from smoke_video.eval.weights import I3D_SPEC, LPIPS_SPEC, WeightsSource
 
 
 NAMES = ("v0", "v1", "v2")
@@ -62,6 +66,29 @@ def _args(d, *extra, preds=("ours", "animatediff")):
 
 
 RANDOM = ("--allow-random-backbones", "--fvd-resolution", "32", "--fvd-bootstrap", "5")
+METRIC_NAME = re.compile(r"\b(FVD|LPIPS)\b(\[[^\]]*\])?")
+
+
+def _names_labelling_values(out_dir, captured) -> list[str]:
+    """Every FVD/LPIPS name that labels a value in any output: CSV columns, JSON keys, markdown table
+    cells and `name:` prefixes of bullets, stdout and stderr lines."""
+    places = open(out_dir / "per_video.csv").readline().strip().split(",")
+
+    def keys(obj):
+        if isinstance(obj, dict):
+            for k, v in obj.items():
+                yield k
+                yield from keys(v)
+        elif isinstance(obj, list):
+            for v in obj:
+                yield from keys(v)
+
+    summary = json.loads((out_dir / "summary.json").read_text())
+    places += list(keys(summary)) + list(summary["labels"].values())
+    for line in (out_dir / "tables.md").read_text().splitlines():
+        places += line.split("|") if line.startswith("|") else [line.partition(":")[0]]
+    places += [line.partition(":")[0] for line in (captured.out + captured.err).splitlines()]
+    return [m.group(0) for p in places for m in METRIC_NAME.finditer(p)]
 
 
 def test_end_to_end_with_labelled_random_backbones(dirs, capsys):
@@ -86,9 +113,15 @@ def test_end_to_end_with_labelled_random_backbones(dirs, capsys):
     assert f"| Method | {lp} std | PSNR std | SSIM std |" in md
     assert "| ours |" in md and "| animatediff |" in md and "| FVD↓" not in md
     for block in md.split("\n\n"):  # every markdown table is rectangular
-        rows = [line for line in block.splitlines() if line.startswith("|")]
-        assert len({line.count("|") for line in rows}) <= 1, block
-    assert "random-init" in capsys.readouterr().err
+        table = [line for line in block.splitlines() if line.startswith("|")]
+        assert len({line.count("|") for line in table}) <= 1, block
+    captured = capsys.readouterr()
+    assert "random-init" in captured.err
+    names = _names_labelling_values(dirs["out"], captured)
+    assert fvd in names and lp in names and all("[random-" in n for n in names), names  # never the bare names
+    psnr = [float(r["PSNR"]) for r in rows if r["method"] == "ours"]
+    assert ours["PSNR"]["std"] == pytest.approx(np.std(psnr, ddof=1), abs=1e-3)  # sample std (CSV has 6 digits)
+    assert ours["PSNR"]["mean"] == pytest.approx(np.mean(psnr), abs=1e-3)
 
     # a rerun with a new method reuses the cached reference features; identical videos give the identities
     assert main(_args(dirs, *RANDOM, "--metrics", "fvd,lpips,psnr,ssim", "--pred", f"copy={dirs['ref']}")) == 0
@@ -177,3 +210,18 @@ def test_weights_from_files_are_labelled_as_the_real_metric(dirs, tmp_path, monk
     assert "| Method | FVD[32px]↓ | LPIPS↓ |" in (dirs["out"] / "tables.md").read_text()
     assert str(tmp_path / "i3d.pt") in summary["weights"]["FVD[32px]"][0]
     assert "env SMOKE_VIDEO_LPIPS_WEIGHTS" in summary["weights"]["LPIPS"][1]
+
+
+def test_metric_labels_name_every_departure_from_the_standard():
+    real = WeightsSource("I3D (Kinetics-400)", Path("i3d.pt"), "flag")
+
+    def fvd_label(source, **kwargs):
+        return metric_labels(Backbones(i3d=I3DFeatureExtractor(torch.nn.Identity(), source, "x", **kwargs)))["fvd"]
+
+    assert fvd_label(real) == "FVD"
+    assert fvd_label(real, feature="pool") == "FVD[pool]"
+    assert fvd_label(real, resolution=112) == "FVD[112px]"
+    assert fvd_label(I3D_SPEC.random_init(), feature="pool", resolution=64) == "FVD[random-I3D,pool,64px]"
+    lpips = LPIPSAlex()
+    lpips.sources = (WeightsSource("AlexNet (ImageNet)", Path("alex.pth"), "flag"), LPIPS_SPEC.random_init())
+    assert metric_labels(Backbones(lpips=lpips))["lpips"] == "LPIPS[random-lin]"

@@ -80,11 +80,46 @@ def test_torchscript_detector(tmp_path):
     )  # 0.75 -> 0.5 in [-1, 1]
 
 
+class _PlainDetector(torch.nn.Module):
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x.mean(dim=(2, 3, 4))  # (B, 3)
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_torchscript_call_arguments(tmp_path):
+    """StyleGAN-V's (rescale, resize, return_features) only where the detector's forward takes them."""
+    torch.jit.script(_TinyDetector()).save(str(tmp_path / "stylegan_v.pt"))
+    torch.jit.script(_PlainDetector()).save(str(tmp_path / "plain.pt"))
+    stylegan_v = I3DFeatureExtractor.load(_src(tmp_path / "stylegan_v.pt"), resolution=32)
+    plain = I3DFeatureExtractor.load(_src(tmp_path / "plain.pt"), resolution=32)
+    assert stylegan_v.detector_kwargs == {"rescale": False, "resize": False, "return_features": True}
+    assert plain.detector_kwargs == {} and plain(torch.full((16, 3, 8, 8), 1.0)).tolist() == [1.0, 1.0, 1.0]
+
+
 def test_preprocessing():
-    ext = I3DFeatureExtractor.random(resolution=224)
-    video = torch.rand(20, 3, 50, 70)
+    """FVD reference preprocessing at the standard 224 px: first 16 frames, plain bilinear resize, [-1, 1]."""
+    ext = I3DFeatureExtractor(torch.nn.Identity(), _src(None), "x")  # preprocessing only, no network
+    g = torch.Generator().manual_seed(0)
+    video = torch.rand(18, 3, 448, 448, generator=g)  # (F, 3, H, W)
     clip = ext.preprocess(video)
-    assert clip.shape == (1, 3, 16, 224, 224)  # first 16 frames, square 224, (B, C, T, H, W)
-    assert clip.min() >= -1.0 and clip.max() <= 1.0 and clip.min() < -0.5
+    assert clip.shape == (1, 3, 16, 224, 224)  # (B, C, T, H, W)
+    # halving with half-pixel bilinear sampling (TF resize_bilinear / F.interpolate without anti-aliasing) is
+    # the mean of each 2x2 block; an anti-aliased resize would blur over a wider window
+    block_mean = video[:16].reshape(16, 3, 224, 2, 224, 2).mean(dim=(3, 5))  # (T, 3, 224, 224)
+    torch.testing.assert_close(clip[0], (2.0 * block_mean - 1.0).permute(1, 0, 2, 3), rtol=0, atol=1e-5)
+    squashed = ext.preprocess(torch.ones(16, 3, 50, 70))
+    assert squashed.shape == (1, 3, 16, 224, 224) and torch.all(squashed == 1.0)  # non-square: squashed, no crop
     with pytest.raises(ValueError, match="at least 16 frames"):
         ext.preprocess(torch.rand(15, 3, 32, 32))
+
+
+def test_standard_input_reaches_the_2x7x7_pool(random_i3d):
+    """At 224 px x 16 frames Mixed_5c is (2, 7, 7), exactly the original average pool: one 400-d logit vector."""
+    shapes = []
+    hook = random_i3d.Mixed_5c.register_forward_hook(lambda m, i, o: shapes.append(tuple(o.shape)))
+    try:
+        ext = I3DFeatureExtractor(random_i3d, _src(None), "x")
+        feats = ext(torch.rand(16, 3, 64, 64, generator=torch.Generator().manual_seed(3)))
+    finally:
+        hook.remove()
+    assert shapes == [(1, 1024, 2, 7, 7)] and feats.shape == (400,) and feats.std() > 0

@@ -4,6 +4,7 @@ import sys
 
 import pytest
 import torch
+import torch.nn.functional as F
 
 from smoke_video.eval.lpips import (
     ALEXNET_CHANNELS,
@@ -116,3 +117,34 @@ def test_weights_are_found_in_hub_cache_and_lpips_package(tmp_path, monkeypatch)
     assert "lpips" not in sys.modules
     with pytest.raises(MissingWeightsError, match="is not a file"):
         resolve_lpips_weights(tmp_path / "nope.pth")
+
+
+def _reference_lpips(model: LPIPSAlex, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """LPIPS(net='alex', version='0.1') of Zhang et al. 2018 written out op by op with the model's weights."""
+    shift = torch.tensor([-0.030, -0.088, -0.188]).view(1, 3, 1, 1)  # ScalingLayer of the LPIPS code
+    scale = torch.tensor([0.458, 0.448, 0.450]).view(1, 3, 1, 1)
+    conv = [m for m in model.net.features if isinstance(m, torch.nn.Conv2d)]
+
+    def relus(x):  # torchvision AlexNet relu1..relu5
+        x = (2.0 * x - 1.0 - shift) / scale  # [0, 1] -> [-1, 1] -> ScalingLayer
+        r1 = F.relu(F.conv2d(x, conv[0].weight, conv[0].bias, stride=4, padding=2))
+        r2 = F.relu(F.conv2d(F.max_pool2d(r1, 3, 2), conv[1].weight, conv[1].bias, padding=2))
+        r3 = F.relu(F.conv2d(F.max_pool2d(r2, 3, 2), conv[2].weight, conv[2].bias, padding=1))
+        r4 = F.relu(F.conv2d(r3, conv[3].weight, conv[3].bias, padding=1))
+        r5 = F.relu(F.conv2d(r4, conv[4].weight, conv[4].bias, padding=1))
+        return [f / (torch.sqrt(torch.sum(f**2, dim=1, keepdim=True)) + 1e-10) for f in (r1, r2, r3, r4, r5)]
+
+    total = torch.zeros(len(a))
+    for k, (f0, f1) in enumerate(zip(relus(a), relus(b))):
+        total += F.conv2d((f0 - f1) ** 2, model.lins[k].model[1].weight).mean(dim=(1, 2, 3))  # 1x1 lin, spatial mean
+    return total
+
+
+def test_lpips_matches_the_reference_computation():
+    g = torch.Generator().manual_seed(3)
+    model = LPIPSAlex.random(g)
+    a, b = torch.rand(2, 3, 64, 80, generator=g), torch.rand(2, 3, 64, 80, generator=g)
+    b[1] = (a[1] + 0.05 * torch.randn(3, 64, 80, generator=g)).clamp(0, 1)  # a near pair and a far pair
+    expected = _reference_lpips(model, a, b)
+    torch.testing.assert_close(model.distance(a, b, chunk=1), expected, rtol=1e-5, atol=1e-7)
+    assert expected[1] < expected[0]
