@@ -67,3 +67,20 @@ def test_kernels_give_identical_results_on_one_and_two_threads():
     assert np.array_equal(one.u, two.u) and np.array_equal(one.density, two.density)
     with pytest.raises(ValueError, match="set_threads"):
         set_threads(0)
+
+
+def test_no_kernel_uses_fast_math():
+    # fast-math ('contract', 'reassoc') lets LLVM fuse multiply-adds and reorder sums per CPU, so one
+    # seed could give different bytes on different machines (sim/kernels.py docstring)
+    import numba
+
+    from smoke_video.sim import kernels, streamlines
+
+    dispatchers = [
+        obj
+        for mod in (kernels, streamlines)
+        for obj in vars(mod).values()
+        if isinstance(obj, numba.core.registry.CPUDispatcher)
+    ]
+    assert len(dispatchers) >= 10
+    assert [d.__name__ for d in dispatchers if d.targetoptions.get("fastmath")] == []
