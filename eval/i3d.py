@@ -60,8 +60,8 @@ class Unit3D(nn.Module):
         self,
         cin: int,
         cout: int,
-        kernel=(1, 1, 1),
-        stride=(1, 1, 1),
+        kernel: tuple[int, int, int] = (1, 1, 1),
+        stride: tuple[int, int, int] = (1, 1, 1),
         bn: bool = True,
         relu: bool = True,
         bias: bool = False,
@@ -81,7 +81,7 @@ class Unit3D(nn.Module):
 class MaxPool3dSame(nn.Module):
     """Max pooling with TF 'SAME' (zero) padding; inputs are post-ReLU so zeros never win wrongly."""
 
-    def __init__(self, kernel, stride) -> None:
+    def __init__(self, kernel: tuple[int, int, int], stride: tuple[int, int, int]) -> None:
         super().__init__()
         self.kernel, self.stride = tuple(kernel), tuple(stride)
 
@@ -133,6 +133,7 @@ class InceptionI3d(nn.Module):
         return F.avg_pool3d(x, kernel, stride=1)  # (B, 1024, t, h, w)
 
     def pool(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, 3, T, H, W) -> (B, 1024) average-pooled Mixed_5c features."""
         return self.trunk(x).mean(dim=(2, 3, 4))  # (B, 1024)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -5,8 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from smoke_video.cli.errors import CLIError
+
+
+if TYPE_CHECKING:
+    from smoke_video.eval.evaluate import Backbones
 
 
 EPILOG = """\
@@ -18,7 +23,7 @@ SMOKE_VIDEO_LPIPS_WEIGHTS, SMOKE_VIDEO_ALEXNET_WEIGHTS, TORCH_HOME (hub cache).
 """
 
 
-def add_parser(subparsers) -> argparse.ArgumentParser:
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "eval",
         help="evaluate generated videos against references (FVD, LPIPS, PSNR, SSIM, physics)",
@@ -117,7 +122,7 @@ def parse_preds(values: list[str]) -> dict[str, Path]:
     return preds
 
 
-def load_backbones(args: argparse.Namespace, metrics: tuple[str, ...]):
+def load_backbones(args: argparse.Namespace, metrics: tuple[str, ...]) -> Backbones:
     """Resolve and load I3D / LPIPS once; one CLIError naming every missing file unless random backbones are allowed."""
     import torch
 
