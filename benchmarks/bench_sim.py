@@ -17,6 +17,7 @@ import os
 import platform
 import statistics
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -30,7 +31,7 @@ from smoke_video.sim.step import step, substeps
 from smoke_video.sim.streamlines import streamline_sketch
 
 
-def timed(fn, repeats: int) -> tuple[float, float]:
+def timed(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
     """(median wall, median CPU) seconds of `fn()` over `repeats` calls after one warm-up call.
 
     Our simulator is single-threaded, so its CPU time is what a call costs on an idle core even
