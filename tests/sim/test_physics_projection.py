@@ -12,7 +12,7 @@ from smoke_video.sim.step import SceneFields, step
 from smoke_video.sim.stream_function import velocity_from_stream
 
 
-@pytest.mark.parametrize("shape", [(32, 32), (24, 40), (64, 64)])
+@pytest.mark.parametrize("shape", [(32, 32), (24, 40), (64, 64), (384, 384)])
 def test_random_field_ends_divergence_free_direct(shape):
     u, v = random_velocity(np.random.default_rng(0), *shape)
     assert relative_divergence(u, v) > 0.1
