@@ -128,57 +128,71 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
+class _Clip(NamedTuple):
+    """The stored products of one scene's clip, before they are written."""
+
+    psi: np.ndarray  # (F, H, W) psi / scale, cfg.psi_dtype
+    scales: np.ndarray  # (F,) float32 max |psi| per frame
+    pngs: tuple[list[bytes], list[bytes], list[bytes]]  # rgb, sketch, masked sketch PNGs per frame
+    drift: DriftMeter  # the clip's motion statistics (for the prompt)
+    params: SimParams  # the scene's parameters with the sources resolved (explicit discs)
+
+
+def _derive_clip(cfg: DatasetConfig, setup: SceneSetup, watch: Stopwatch) -> _Clip:
+    """Simulate up to clip_end and derive psi, render, sketch and masked sketch for the stored frames."""
+    from smoke_video.sim.derive_frame import FrameDeriver
+    from smoke_video.sim.simulate import run_frames, warm_up
+
+    n, h, w = cfg.clip_length, cfg.height, cfg.width
+    psi = np.empty((n, h, w), dtype=cfg.psi_dtype)  # (F, H, W), psi / scale
+    scales = np.empty(n, dtype=np.float32)  # (F,)
+    pngs: tuple[list[bytes], list[bytes], list[bytes]] = ([], [], [])
+    derive = FrameDeriver(setup.render, h, w, cfg.sketch_k, cfg.sketch_step, cfg.mask_threshold, cfg.mask_dilation)
+    drift = DriftMeter()
+    watch.lap("setup")
+    state, params, fields = warm_up(setup.params, setup.sim_rng)
+    # Frames after the clip are not simulated: nothing of them is stored.
+    states = run_frames(state, params, fields, cfg.clip_end, cfg.steps_per_frame)
+    for frame, state in enumerate(states):
+        watch.lap("simulate")
+        if frame < cfg.clip_start:
+            continue
+        f = frame - cfg.clip_start
+        frame_out = derive(state, watch.lap)
+        fields = frame_out.fields
+        scales[f] = psi_scale(fields.psi)
+        psi[f] = fields.psi / scales[f]
+        drift.add(fields.density, fields.u, fields.v)
+        for out, image in zip(pngs, (frame_out.rgb, frame_out.sketch, frame_out.masked_sketch)):
+            out.append(sf.encode_png(image, cfg.png_level))
+        watch.lap("png")
+    return _Clip(psi, scales, pngs, drift, params)
+
+
 def build_scene(cfg: DatasetConfig, root: Path, index: int) -> tuple[dict[str, Any], Stopwatch]:
     """Simulate scene `index`, write its files and (last) its scene.json; returns (metadata, time per stage)."""
-    from smoke_video.sim.derive_frame import FrameDeriver
-    from smoke_video.sim.simulate import simulate
-
     watch = Stopwatch()
     seed = scene_seed(cfg.seed, index)
     setup = scene_setup(seed, cfg.height, cfg.width, None if cfg.family == "random" else cfg.family, cfg.dt or None)
     scene_dir = root / "scenes" / sf.scene_name(index)
     scene_dir.mkdir(parents=True, exist_ok=True)
     sf.remove_stale_temporaries(scene_dir, sf.SCENE_FILES)
-
     n, h, w = cfg.clip_length, cfg.height, cfg.width
-    psi = np.empty((n, h, w), dtype=cfg.psi_dtype)  # (F, H, W), psi / scale
-    scales = np.empty(n, dtype=np.float32)  # (F,)
-    rgb_png: list[bytes] = []
-    sketch_png: list[bytes] = []
-    masked_png: list[bytes] = []
-    derive = FrameDeriver(setup.render, h, w, cfg.sketch_k, cfg.sketch_step, cfg.mask_threshold, cfg.mask_dilation)
-    drift = DriftMeter()
-    watch.lap("setup")
-    # Frames after the clip are not simulated: nothing of them is stored.
-    states = simulate(setup.params, setup.sim_rng, cfg.clip_end, steps_per_frame=cfg.steps_per_frame)
     try:
-        for frame, state in enumerate(states):
-            watch.lap("simulate")
-            if frame < cfg.clip_start:
-                continue
-            f = frame - cfg.clip_start
-            frame_out = derive(state, watch.lap)
-            fields = frame_out.fields
-            scales[f] = psi_scale(fields.psi)
-            psi[f] = fields.psi / scales[f]
-            drift.add(fields.density, fields.u, fields.v)
-            rgb_png.append(sf.encode_png(frame_out.rgb, cfg.png_level))
-            sketch_png.append(sf.encode_png(frame_out.sketch, cfg.png_level))
-            masked_png.append(sf.encode_png(frame_out.masked_sketch, cfg.png_level))
-            watch.lap("png")
+        clip = _derive_clip(cfg, setup, watch)
     except (FloatingPointError, ArithmeticError, RuntimeError, ValueError) as err:
         raise RuntimeError(f"scene {index} (seed {seed}): {err}") from err
-    if len(rgb_png) != n:
+    if len(clip.pngs[0]) != n:
         raise RuntimeError(
-            f"scene {index} (seed {seed}): expected {n} stored frames, the simulator gave {len(rgb_png)}"
+            f"scene {index} (seed {seed}): expected {n} stored frames, the simulator gave {len(clip.pngs[0])}"
         )
 
-    for name, pngs in zip(sf.IMAGE_ARCHIVES, (rgb_png, sketch_png, masked_png)):
+    for name, pngs in zip(sf.IMAGE_ARCHIVES, clip.pngs):
         sf.write_png_zip(scene_dir / name, pngs)
-    sf.write_npy(scene_dir / "psi.npy", psi)
-    sf.write_npy(scene_dir / "psi_scale.npy", scales)
+    sf.write_npy(scene_dir / "psi.npy", clip.psi)
+    sf.write_npy(scene_dir / "psi_scale.npy", clip.scales)
 
-    motion = drift.summary(setup.params.family)
+    motion = clip.drift.summary(setup.params.family)
     pairs = np.sort(setup.pair_rng.choice(n, size=cfg.pairs_per_scene, replace=False))
     meta = {
         "format_version": sf.FORMAT_VERSION,
@@ -193,8 +207,8 @@ def build_scene(cfg: DatasetConfig, root: Path, index: int) -> tuple[dict[str, A
         "first_sim_frame": cfg.clip_start,
         "video_fps": cfg.video_fps,
         "pair_frames": pairs.tolist(),
-        "psi_abs_max": float(scales.max()),
-        "sim_params": setup.params.to_dict(),
+        "psi_abs_max": float(clip.scales.max()),
+        "sim_params": clip.params.to_dict(),  # sources resolved: SimParams.from_dict replays the scene
         "render_params": dataclasses.asdict(setup.render),
         "motion": dataclasses.asdict(motion),
         "files": {name: sf.file_record(scene_dir / name) for name in (*sf.IMAGE_ARCHIVES, *sf.ARRAY_FILES)},

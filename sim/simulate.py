@@ -62,6 +62,25 @@ def warm_up(
     return state, params, fields
 
 
+def run_frames(
+    state: SmokeState,
+    params: SimParams,
+    fields: SceneFields,
+    n_frames: int,
+    steps_per_frame: int = 1,
+    guide: GuideField | None = None,
+) -> Iterator[SmokeState]:
+    """Yield `n_frames` states from a warmed-up scene (`warm_up`'s output), one every `steps_per_frame` steps."""
+    if not isinstance(n_frames, int) or n_frames < 0:
+        raise ValueError(f"simulate: expected n_frames >= 0, got {n_frames!r}")
+    if not isinstance(steps_per_frame, int) or steps_per_frame < 1:
+        raise ValueError(f"simulate: expected steps_per_frame >= 1, got {steps_per_frame!r}")
+    for _ in range(n_frames):
+        for _ in range(steps_per_frame):
+            state = step(state, params, params.dt, fields, guide)
+        yield state
+
+
 def simulate(
     params: SimParams,
     rng: np.random.Generator,
@@ -77,16 +96,11 @@ def simulate(
     (needs projection="cg"); `guide` steers the flow (eq. 5.11-5.12). Same params and rng
     state give bit-identical states.
 
-    To record where the sources went: `resolved = warm_up(params, rng)[1]` (rng is only used
-    for the placement), then `simulate(resolved, rng2, ...)` yields exactly the frames that
-    `simulate(params, rng, ...)` would (the warm-up is deterministic).
+    To record where the sources went, call `warm_up` and `run_frames` yourself: `warm_up`
+    returns the params with the sources resolved (rng is only used for the placement), and
+    `simulate(resolved, any_rng, ...)` yields exactly the frames of `simulate(params, rng, ...)`.
     """
     if not isinstance(n_frames, int) or n_frames < 0:
         raise ValueError(f"simulate: expected n_frames >= 0, got {n_frames!r}")
-    if not isinstance(steps_per_frame, int) or steps_per_frame < 1:
-        raise ValueError(f"simulate: expected steps_per_frame >= 1, got {steps_per_frame!r}")
     state, params, fields = warm_up(params, rng, obstacle, guide)
-    for _ in range(n_frames):
-        for _ in range(steps_per_frame):
-            state = step(state, params, params.dt, fields, guide)
-        yield state
+    yield from run_frames(state, params, fields, n_frames, steps_per_frame, guide)

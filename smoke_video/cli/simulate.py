@@ -151,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
     from smoke_video.sim.dataset_config import DatasetConfig
     from smoke_video.sim.derive_frame import FrameDeriver
     from smoke_video.sim.prompt import DriftMeter, make_prompt
-    from smoke_video.sim.simulate import simulate
+    from smoke_video.sim.simulate import run_frames, warm_up
 
     height, width = _check_args(args)
     out = Path(args.out)
@@ -171,8 +171,9 @@ def run(args: argparse.Namespace) -> int:
         setup.render, height, width, args.sketch_k, look.sketch_step, look.mask_threshold, look.mask_dilation
     )
     guide = _load_guide(args, height, width)
-    states = simulate(setup.params, setup.sim_rng, n, steps_per_frame=args.steps_per_frame, guide=guide)
     try:
+        state, params, scene = warm_up(setup.params, setup.sim_rng, guide=guide)  # params: sources resolved
+        states = run_frames(state, params, scene, n, args.steps_per_frame, guide)
         for f, state in enumerate(tqdm(states, total=n, desc="frames", unit="frame", disable=args.quiet)):
             frame_out = derive(state)
             for k in keys:
@@ -190,7 +191,7 @@ def run(args: argparse.Namespace) -> int:
     meta = {
         "seed": args.seed,
         "prompt": make_prompt(setup.render, motion),
-        "sim_params": setup.params.to_dict(),
+        "sim_params": params.to_dict(),
         "render_params": dataclasses.asdict(setup.render),
         "frames": n,
         "steps_per_frame": args.steps_per_frame,

@@ -38,6 +38,7 @@ def test_simulate_writes_preview_and_fields(tmp_path, capsys):
         assert psi_panel.std() > 1.0  # the psi colormap is not blank
     meta = json.loads((out / "scene.json").read_text())
     assert meta["seed"] == 1 and "smoke" in meta["prompt"]
+    assert len(meta["sim_params"]["sources"]) == meta["sim_params"]["n_sources"]  # placed discs recorded
     first = (out / "fields.npz").read_bytes()
     assert main(["simulate", "--size=16", "--frames=6", "--seed=1", f"--out={out}", "--quiet"]) == 0
     assert (out / "fields.npz").read_bytes() == first  # deterministic, no zip timestamps

@@ -108,6 +108,21 @@ def test_stored_fields_match_a_rerun_of_the_scene(reference):
     assert np.all(masked <= sketch) and masked.sum() < sketch.sum()
 
 
+def test_stored_parameters_replay_the_scene_without_its_seed(reference):
+    from smoke_video.sim.frame import frame_fields
+    from smoke_video.sim.params import SimParams
+    from smoke_video.sim.simulate import simulate
+
+    meta = json.loads((reference / "scenes/s00003/scene.json").read_text())
+    params = SimParams.from_dict(meta["sim_params"])
+    assert params.sources is not None and len(params.sources) == params.n_sources  # where the discs went
+    states = list(simulate(params, np.random.default_rng(12345), CFG.clip_end))  # rng unused: sources given
+    d = reference / "scenes/s00003"
+    psi = np.load(d / "psi.npy")[-1].astype(np.float32) * np.load(d / "psi_scale.npy")[-1]
+    expected = frame_fields(states[-1]).psi
+    np.testing.assert_allclose(psi, expected, atol=1e-3 * np.abs(expected).max())
+
+
 def test_resume_after_partial_state_rebuilds_exactly(reference, tmp_path):
     shutil.copytree(reference, tmp_path, dirs_exist_ok=True)
     (tmp_path / "scenes/s00001/scene.json").unlink()  # killed before its last write
