@@ -6,7 +6,6 @@ Modelled on diffusers' `AnimateDiffPipeline`. `SmokeVideoPipeline` composes this
 
 from __future__ import annotations
 
-import inspect
 import os
 from collections.abc import Callable
 from typing import Any
@@ -21,8 +20,8 @@ from transformers import CLIPTextModel, CLIPTokenizer
 
 from smoke_video.models.motion_control_adapter import MotionControlAdapter
 from smoke_video.models.unet_motion_control import UNetMotionControlModel
+from smoke_video.pipelines.latents import extra_step_kwargs, scale_latents, unscale_latents
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
-from smoke_video.pipelines.pipeline_sketch_ldm import scale_latents, unscale_latents
 from smoke_video.pipelines.video_input import resize_images, rgb_to_tensor
 
 
@@ -275,15 +274,6 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             latents = latents.to(device=device, dtype=dtype)
         return latents * self.scheduler.init_noise_sigma
 
-    # Copied from diffusers.pipelines.stable_diffusion.StableDiffusionPipeline.prepare_extra_step_kwargs
-    def prepare_extra_step_kwargs(self, generator, eta):
-        extra_step_kwargs = {}
-        if "eta" in set(inspect.signature(self.scheduler.step).parameters.keys()):
-            extra_step_kwargs["eta"] = eta
-        if "generator" in set(inspect.signature(self.scheduler.step).parameters.keys()):
-            extra_step_kwargs["generator"] = generator
-        return extra_step_kwargs
-
     # Adapted from diffusers.pipelines.animatediff.AnimateDiffPipeline.decode_latents
     def decode_latents(self, latents: torch.Tensor, decode_chunk_size: int = 16) -> torch.Tensor:
         """Latents `(B, C, F, h, w)` -> video `(B, 3, F, H, W)` in [-1, 1], decoded `decode_chunk_size` frames at once."""
@@ -388,7 +378,7 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         latents = self.prepare_latents(
             batch_size, num_frames, height, width, prompt_embeds.dtype, device, generator, latents
         )
-        extra_step_kwargs = self.prepare_extra_step_kwargs(generator, eta)
+        step_kwargs = extra_step_kwargs(self.scheduler, generator, eta)
 
         # 7. Denoising loop.
         num_warmup_steps = len(timesteps) - num_inference_steps * self.scheduler.order
@@ -408,7 +398,7 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                 if self.do_classifier_free_guidance:
                     noise_uncond, noise_text = noise_pred.chunk(2)
                     noise_pred = noise_uncond + guidance_scale * (noise_text - noise_uncond)
-                latents = self.scheduler.step(noise_pred, t, latents, **extra_step_kwargs).prev_sample
+                latents = self.scheduler.step(noise_pred, t, latents, **step_kwargs).prev_sample
 
                 if callback_on_step_end is not None:
                     available = {"latents": latents, "prompt_embeds": prompt_embeds}

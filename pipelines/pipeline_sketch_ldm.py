@@ -10,7 +10,6 @@ and its rainbow image; `SketchToFirstFramePipeline` returns the first smoke fram
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -25,6 +24,7 @@ from diffusers.utils.torch_utils import randn_tensor
 
 from smoke_video.models.conditional_ldm_loss import concat_condition
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
+from smoke_video.pipelines.latents import extra_step_kwargs, scale_latents, unscale_latents
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.sketch_input import SketchInput, load_sketch
 from smoke_video.psi_image import psi_to_rgb
@@ -50,18 +50,6 @@ class SketchToStreamPipelineOutput(BaseOutput):
 
     psi: np.ndarray | torch.Tensor
     psi_image: list[PIL.Image.Image] | np.ndarray | torch.Tensor | None
-
-
-def scale_latents(vae: AutoencoderKL, latents: torch.Tensor) -> torch.Tensor:
-    """Raw VAE latents -> the diffusion model's scale: (z - shift) * scaling_factor."""
-    shift = getattr(vae.config, "shift_factor", None) or 0.0  # absent from older configs
-    return (latents - shift) * vae.config.scaling_factor
-
-
-def unscale_latents(vae: AutoencoderKL, latents: torch.Tensor) -> torch.Tensor:
-    """Inverse of `scale_latents`."""
-    shift = getattr(vae.config, "shift_factor", None) or 0.0
-    return latents / vae.config.scaling_factor + shift
 
 
 class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
@@ -141,7 +129,7 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
                 f"{width // self.vae_scale_factor}), got {tuple(latents.shape)}"
             )
 
-    def encode_condition(self, sketch: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    def encode_condition(self, sketch: torch.Tensor) -> torch.Tensor:
         """Sketch (B, 1, H, W) in [0, 1] -> scaled condition latent (B, Cc, h, w), the posterior mode."""
         pixels = (sketch * 2.0 - 1.0).to(device=self._execution_device, dtype=self.cond_vae.dtype)
         return scale_latents(self.cond_vae, self.cond_vae.encode(pixels).latent_dist.mode())
@@ -173,17 +161,6 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
         else:
             latents = latents.to(device=device, dtype=dtype)
         return latents * self.scheduler.init_noise_sigma
-
-    # Copied from diffusers.pipelines.animatediff.pipeline_animatediff.AnimateDiffPipeline.prepare_extra_step_kwargs
-    def prepare_extra_step_kwargs(self, generator, eta):
-        accepts_eta = "eta" in set(inspect.signature(self.scheduler.step).parameters.keys())
-        extra_step_kwargs = {}
-        if accepts_eta:
-            extra_step_kwargs["eta"] = eta
-        accepts_generator = "generator" in set(inspect.signature(self.scheduler.step).parameters.keys())
-        if accepts_generator:
-            extra_step_kwargs["generator"] = generator
-        return extra_step_kwargs
 
     def decode_latents(self, latents: torch.Tensor) -> torch.Tensor:
         """Scaled latents (B, C, h, w) -> decoded sample (B, C_out, H, W), nominally in [-1, 1]."""
@@ -240,7 +217,7 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
         # 2. Normalise the sketch and encode it
         condition = load_sketch(sketch, height, width)  # (B, 1, H, W)
         batch_size = condition.shape[0]
-        cond_latents = self.encode_condition(condition, generator)  # (B, Cc, h, w)
+        cond_latents = self.encode_condition(condition)  # (B, Cc, h, w)
 
         # 3. Timesteps
         self.scheduler.set_timesteps(num_inference_steps, device=device)
@@ -249,14 +226,14 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
 
         # 4. Initial latents
         latents = self.prepare_latents(batch_size, height, width, cond_latents.dtype, device, generator, latents)
-        extra_step_kwargs = self.prepare_extra_step_kwargs(generator, eta)
+        step_kwargs = extra_step_kwargs(self.scheduler, generator, eta)
 
         # 5. Denoising loop
         with self.progress_bar(total=num_inference_steps) as progress_bar:
             for i, t in enumerate(timesteps):
                 model_input = concat_condition(self.scheduler.scale_model_input(latents, t), cond_latents)
                 model_output = self.unet(model_input.to(self.unet.dtype), t).sample
-                latents = self.scheduler.step(model_output, t, latents, **extra_step_kwargs).prev_sample
+                latents = self.scheduler.step(model_output, t, latents, **step_kwargs).prev_sample
                 if callback_on_step_end is not None:
                     step_tensors = {"latents": latents, "cond_latents": cond_latents}
                     callback_kwargs = {k: step_tensors[k] for k in callback_on_step_end_tensor_inputs}

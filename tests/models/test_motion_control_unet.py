@@ -152,8 +152,10 @@ def _adapter_grads(unet, checkpointing: bool) -> tuple[torch.Tensor, list[torch.
     torch.manual_seed(0)
     adapter = MotionControlAdapter(**tiny_config())
     unet.enable_gradient_checkpointing() if checkpointing else unet.disable_gradient_checkpointing()
-    sample, text, first = _inputs()
-    psi = torch.rand(B, 3, F, 8 * H, 8 * W, generator=torch.Generator().manual_seed(3))
+    g = torch.Generator().manual_seed(3)
+    b, f, h, w = 1, 2, 4, 4  # smaller than B, F, H, W: two backward passes
+    sample, text, first = torch.randn(b, 4, f, h, w, generator=g), torch.randn(b * f, 5, 32, generator=g), None
+    psi = torch.rand(b, 3, f, 8 * h, 8 * w, generator=g)
     pred = unet(sample, 900, text, first_frame_latents=first, motion_control_features=adapter(psi)).sample
     pred.square().mean().backward()
     return pred.detach(), [p.grad for p in adapter.parameters()]
@@ -174,14 +176,11 @@ def test_gradient_checkpointing_keeps_the_injection_and_its_gradients():
 def test_forward_chunking_and_deepcopy_keep_the_injection(unet, features):
     sample, text, first = _inputs()
     kwargs = {"first_frame_latents": first, "motion_control_features": features}
-    expected = unet(sample, 999, text, **kwargs).sample
-    base = unet(sample, 999, text, first_frame_latents=first).sample
+    expected = unet(sample, 999, text, **kwargs).sample  # differs from the featureless output (tested above)
     twin = copy.deepcopy(unet)  # e.g. an EMA copy: its hooks must read the copy's staged residuals
     torch.testing.assert_close(twin(sample, 999, text, **kwargs).sample, expected)
     twin.enable_forward_chunking(chunk_size=1, dim=1)
-    chunked = twin(sample, 999, text, **kwargs).sample
-    torch.testing.assert_close(chunked, expected)
-    assert (chunked - base).abs().max() > 1e-3
+    torch.testing.assert_close(twin(sample, 999, text, **kwargs).sample, expected)
 
 
 @torch.no_grad()

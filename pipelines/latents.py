@@ -1,0 +1,36 @@
+"""Helpers shared by our latent diffusion pipelines: the VAE latent scale and the scheduler step's extra kwargs."""
+
+from __future__ import annotations
+
+import inspect
+
+import torch
+from diffusers import AutoencoderKL
+from diffusers.schedulers.scheduling_utils import SchedulerMixin
+
+
+def scale_latents(vae: AutoencoderKL, latents: torch.Tensor) -> torch.Tensor:
+    """Raw VAE latents -> the diffusion model's scale: (z - shift) * scaling_factor (Rombach et al. 2022)."""
+    shift = getattr(vae.config, "shift_factor", None) or 0.0  # absent from older configs
+    return (latents - shift) * vae.config.scaling_factor
+
+
+def unscale_latents(vae: AutoencoderKL, latents: torch.Tensor) -> torch.Tensor:
+    """Inverse of `scale_latents`: z / scaling_factor + shift."""
+    shift = getattr(vae.config, "shift_factor", None) or 0.0
+    return latents / vae.config.scaling_factor + shift
+
+
+# Adapted from diffusers.pipelines.stable_diffusion.StableDiffusionPipeline.prepare_extra_step_kwargs (a function
+# of the scheduler instead of a method, so that every pipeline here shares one copy).
+def extra_step_kwargs(
+    scheduler: SchedulerMixin, generator: torch.Generator | list[torch.Generator] | None, eta: float
+) -> dict:
+    """`eta` (DDIM's η) and `generator` for `scheduler.step`, each only if that scheduler's `step` accepts it."""
+    accepted = set(inspect.signature(scheduler.step).parameters)
+    kwargs: dict = {}
+    if "eta" in accepted:
+        kwargs["eta"] = eta
+    if "generator" in accepted:
+        kwargs["generator"] = generator
+    return kwargs
