@@ -213,8 +213,9 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                 raise ValueError(f"prompt: expected {batch_size} prompts (one per sketch), got {len(prompt)}")
         elif not isinstance(prompt, str):
             raise ValueError(f"prompt: expected a string or a list of strings, got {type(prompt).__name__}")
-        if not isinstance(num_frames, int) or num_frames < 1:
-            raise ValueError(f"num_frames: expected an integer >= 1, got {num_frames!r}")
+        max_frames = self.unet.config.motion_max_seq_length  # checked here too, before the two LDMs run
+        if not isinstance(num_frames, int) or not 1 <= num_frames <= max_frames:
+            raise ValueError(f"num_frames: expected an integer in [1, {max_frames}], got {num_frames!r}")
         if output_type not in OUTPUT_TYPES:
             raise ValueError(f"output_type: expected one of {OUTPUT_TYPES}, got {output_type!r}")
         multiple = math.lcm(

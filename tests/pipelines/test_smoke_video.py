@@ -232,7 +232,8 @@ def test_bad_configs(config, message):
     [
         ((sketch(), ["a", "b"]), {}, "expected 1 prompts"),
         (([sketch(), sketch()], ["a"]), {}, "expected 2 prompts"),
-        ((sketch(), "smoke"), {"num_frames": 0}, "num_frames"),
+        ((sketch(), "smoke"), {"num_frames": 0}, r"num_frames: expected an integer in \[1, 32\], got 0"),
+        ((sketch(), "smoke"), {"num_frames": 33}, r"num_frames: expected an integer in \[1, 32\], got 33"),
         ((sketch(), "smoke"), {"height": 36}, "multiples of"),
         ((sketch(), "smoke"), {"height": 40}, "multiples of 16"),  # fine for the VAEs (8), not for the LDM U-Nets
         ((sketch(), "smoke"), {"output_type": "gif"}, "output_type"),
