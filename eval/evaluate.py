@@ -148,6 +148,14 @@ def apply_policies(pred: np.ndarray, ref: np.ndarray, config: EvalConfig) -> tup
     return pred, ref
 
 
+def _psi_for(path: Path | None, n_frames: int, config: EvalConfig) -> np.ndarray | None:
+    """ψ of a video (None without one); under `--frames truncate` a per-frame ψ is cut to the video's length too."""
+    if path is None:
+        return None
+    psi = read_psi(path)
+    return psi[:n_frames] if config.frames == "truncate" and psi.shape[0] > n_frames else psi
+
+
 def _chw(video: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(video)).permute(0, 3, 1, 2)  # (F, H, W, 3) -> (F, 3, H, W)
 
@@ -201,10 +209,9 @@ def evaluate(
     bar = tqdm(total=len(names) * (len(pred_sets) + 1), desc="eval", unit="video", disable=not progress)
     if "physics" in want:
         for n in names:
-            psi = read_psi(psi_files[n]) if n in psi_files else None
-            result.rows.append(
-                {"method": REFERENCE, "video": n, **video_physics(read_video(ref[n].path), psi, config.physics)}
-            )
+            video = read_video(ref[n].path)
+            psi = _psi_for(psi_files.get(n), video.shape[0], config)
+            result.rows.append({"method": REFERENCE, "video": n, **video_physics(video, psi, config.physics)})
             bar.update(1)
     else:
         bar.update(len(names))
@@ -220,7 +227,7 @@ def evaluate(
             if "lpips" in want:
                 row[labels["lpips"]] = float(backbones.lpips.distance(p, r).mean())
             if "physics" in want:
-                psi = read_psi(psi_files[n]) if n in psi_files else None
+                psi = _psi_for(psi_files.get(n), pred.shape[0], config)
                 row.update(video_physics(pred, psi, config.physics))
             if "fvd" in want:
                 pred_feats[method].append(_i3d_features(backbones.i3d, pred, content_digest(entries[n].path), cache))

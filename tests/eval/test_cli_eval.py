@@ -157,6 +157,13 @@ def test_shape_mismatch_is_one_error_unless_a_policy_allows_it(dirs, capsys):
     assert main(_args(dirs, "--metrics", "psnr,ssim", "--frames", "truncate", "--resize", "ref")) == 0
     summary = json.loads((dirs["out"] / "summary.json").read_text())
     assert summary["methods"]["animatediff"]["PSNR"]["n"] == 3
+    # truncation also cuts a per-frame psi (16 frames) to a shorter prediction (14 frames)
+    np.savez(dirs["ours"] / "v2.npz", video=_video(rng, frames=FRAMES - 2))
+    np.save(dirs["psi"] / "v2.npy", rng.standard_normal((FRAMES, 24, 24)).astype(np.float32))
+    policies = ("--frames", "truncate", "--resize", "ref", "--psi", str(dirs["psi"]))
+    assert main(_args(dirs, "--metrics", "physics", *policies)) == 0
+    with open(dirs["out"] / "per_video.csv") as fh:
+        assert all(r["motion_cosine"] for r in csv.DictReader(fh))
 
 
 def test_missing_weights_message(dirs, capsys):
