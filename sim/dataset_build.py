@@ -147,7 +147,9 @@ def _derive_clip(cfg: DatasetConfig, setup: SceneSetup, watch: Stopwatch) -> _Cl
     psi = np.empty((n, h, w), dtype=cfg.psi_dtype)  # (F, H, W), psi / scale
     scales = np.empty(n, dtype=np.float32)  # (F,)
     pngs: tuple[list[bytes], list[bytes], list[bytes]] = ([], [], [])
-    derive = FrameDeriver(setup.render, h, w, cfg.sketch_k, cfg.sketch_step, cfg.mask_threshold, cfg.mask_dilation)
+    derive = FrameDeriver(
+        setup.render, h, w, cfg.sketch_k, cfg.sketch_step, cfg.sketch_separation, cfg.mask_threshold, cfg.mask_dilation
+    )
     drift = DriftMeter()
     watch.lap("setup")
     state, params, fields = warm_up(setup.params, setup.sim_rng)

@@ -44,6 +44,7 @@ class DatasetConfig:
     pairs_per_scene: int = 8  # sketch / first-frame pairs drawn (without replacement) from each clip
     sketch_k: int = 200  # streamline seeds at the k fastest cells (Alg. 4.2, Sec. 7.1.2)
     sketch_step: float = 1.0 / 96  # streamline RK4 step as a fraction of the shorter side (4 px at 384)
+    sketch_separation: float = 1.0 / 32  # min gap between strokes, fraction of the shorter side (0 = Alg. 4.2 as is)
     mask_threshold: float = 0.1  # masked sketch keeps strokes where the render's smoke opacity exceeds this
     mask_dilation: float = 0.02  # ... after dilating that mask by this fraction of the shorter image side
     psi_dtype: str = "float16"  # storage dtype of psi / psi_scale ("float16" or "float32")
@@ -60,7 +61,8 @@ class DatasetConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < low:
                 raise ConfigError(name, f"expected an integer >= {low}, got {value!r}")
-        for name in ("dt", "sketch_step", "mask_threshold", "mask_dilation", "val_fraction", "test_fraction"):
+        floats = ("dt", "sketch_step", "sketch_separation", "mask_threshold", "mask_dilation")
+        for name in (*floats, "val_fraction", "test_fraction"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise ConfigError(name, f"expected a finite number >= 0, got {value!r}")

@@ -39,6 +39,7 @@ class FrameDeriver:
         width: int,
         sketch_k: int,
         sketch_step: float,
+        sketch_separation: float,
         mask_threshold: float,
         mask_dilation: float,
     ) -> None:
@@ -46,6 +47,7 @@ class FrameDeriver:
         self.size = (height, width)
         self.sketch_k = sketch_k
         self.step = sketch_step * min(height, width)  # fraction of the shorter side -> pixels
+        self.separation = sketch_separation  # fraction of the shorter side, as streamline_sketch takes it
         self.mask_threshold = mask_threshold
         self.radius = dilation_radius(height, width, mask_dilation)
         self.background = background_image(render, height, width)
@@ -55,7 +57,9 @@ class FrameDeriver:
         lap = lap or (lambda stage: None)
         fields = frame_fields(state)  # image layout; solves for psi
         lap("psi")
-        sketch = streamline_sketch(fields.u, fields.v, out_size=self.size, k=self.sketch_k, step=self.step)
+        sketch = streamline_sketch(
+            fields.u, fields.v, out_size=self.size, k=self.sketch_k, step=self.step, separation=self.separation
+        )
         lap("sketch")
         alpha = smoke_alpha(fields.density, self.render.gain)  # (H, W) opacity: the render and the mask
         rgb = composite(alpha, self.render, self.background)

@@ -168,7 +168,14 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(f"--size/--frames: {n} frames at {height}x{width} do not fit in memory") from None
     look = DatasetConfig()  # the dataset's sketch and mask settings, so the preview matches the data
     derive = FrameDeriver(
-        setup.render, height, width, args.sketch_k, look.sketch_step, look.mask_threshold, look.mask_dilation
+        setup.render,
+        height,
+        width,
+        args.sketch_k,
+        look.sketch_step,
+        look.sketch_separation,
+        look.mask_threshold,
+        look.mask_dilation,
     )
     guide = _load_guide(args, height, width)
     try:

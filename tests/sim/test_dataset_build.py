@@ -108,6 +108,20 @@ def test_stored_fields_match_a_rerun_of_the_scene(reference):
     assert np.all(masked <= sketch) and masked.sum() < sketch.sum()
 
 
+def test_sketch_separation_is_a_config_field(reference, tmp_path):
+    cfg = CFG.replace(n_scenes=1, sketch_separation=0.0)  # Alg. 4.2 as written: every seed traced to the end
+    build_dataset(cfg, tmp_path, progress=False)
+    assert json.loads((tmp_path / "config.json").read_text())["sketch_separation"] == 0.0
+
+    def ink(root):
+        archive = sf.PngArchive(root / "scenes/s00000/sketch.zip", rgb=False)
+        return np.mean([(archive.frame(f) > 127).mean() for f in range(CFG.clip_length)])
+
+    assert ink(tmp_path) > 1.3 * ink(reference)
+    with pytest.raises(ConfigError, match="sketch_separation"):
+        CFG.replace(sketch_separation=-0.1)
+
+
 def test_stored_parameters_replay_the_scene_without_its_seed(reference):
     from smoke_video.sim.frame import frame_fields
     from smoke_video.sim.params import SimParams
