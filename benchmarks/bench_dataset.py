@@ -21,6 +21,7 @@ from pathlib import Path
 
 
 def main() -> None:
+    """Build a shard of the paper preset, extrapolate to the full preset, print a BENCHMARKS.md block."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=4, help="scenes in the measured slice (default 4)")
     parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")

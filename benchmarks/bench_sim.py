@@ -134,6 +134,7 @@ def bench_phiflow(n: int, steps: int) -> tuple[float, float] | None:
 
 
 def main() -> None:
+    """Time our simulator (and PhiFlow when importable) at each size; print the BENCHMARKS.md table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[128, 256, 384])
     ap.add_argument("--repeats", type=int, default=30)
