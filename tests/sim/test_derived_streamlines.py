@@ -109,3 +109,25 @@ def test_closed_orbits_stop_instead_of_winding_again():
     assert 25 < radius < 30
     arc = np.linalg.norm(np.diff(line, axis=0), axis=1).sum()
     assert arc < 1.2 * 2 * np.pi * radius  # about one turn, not 10_000 px of overdrawn circle
+
+
+def test_converging_strokes_stop_before_they_touch():
+    # flow straight towards the centre (a sink: the tracer does not need div = 0): lines seeded
+    # apart on the rim all meet in the middle unless a line stops within d_sep / 2 of another
+    # (Jobard & Lefer 1997); skipping seeds near earlier lines alone does not keep them apart
+    n, sep = 128, 1.0 / 16
+    cols = np.arange(n)[None, :] - (n - 1) / 2
+    up = -(np.arange(n)[:, None] - (n - 1) / 2)
+    u = (-cols * np.ones_like(up)).astype(np.float32)
+    v = (-up * np.ones_like(cols)).astype(np.float32)
+
+    def min_gap(lines):
+        return min(
+            np.linalg.norm(lines[a][:, None] - lines[b][None, :], axis=-1).min()
+            for a in range(len(lines))
+            for b in range(a + 1, len(lines))
+        )
+
+    kept = trace_streamlines(u, v, k=200, step=1.0, separation=sep)
+    assert len(kept) >= 8 and min_gap(kept) > 0.5 * sep * n - 1.5
+    assert min_gap(trace_streamlines(u, v, k=200, step=1.0, separation=0)) < 1.0  # they would meet
