@@ -29,6 +29,7 @@ from smoke_video.eval.weights import I3D_SPEC, WeightsSource, check_keys, read_s
 FVD_RESOLUTION = 224  # frames are resized to this square size
 FVD_CLIP_LEN = 16  # frames per clip
 BN_EPS = 1e-3  # TF-style batch norm epsilon of the original network
+RESIZE_TAG = "bilinear-noaa"  # how frames are resized (plain bilinear, half-pixel centres, no anti-aliasing)
 
 # Inception module branch widths (b0, b1a, b1b, b2a, b2b, b3b), Carreira & Zisserman 2017 / pytorch-i3d.
 MIXED = {
@@ -218,7 +219,8 @@ class I3DFeatureExtractor:
         self.source, self.torchscript, self.feature = source, torchscript, feature
         self.detector_kwargs = detector_kwargs(model) if torchscript else {}
         self.resolution, self.clip_len, self.device = resolution, clip_len, device
-        self.identity = f"{identity}|{feature}|res{resolution}|clip{clip_len}"
+        # the resize method is part of the cache key: features cached by an earlier (anti-aliased) resize are not reused
+        self.identity = f"{identity}|{feature}|res{resolution}|clip{clip_len}|{RESIZE_TAG}"
 
     @classmethod
     def load(cls, source: WeightsSource, **kwargs) -> I3DFeatureExtractor:
