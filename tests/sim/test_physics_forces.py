@@ -56,3 +56,18 @@ def test_vorticity_confinement_keeps_a_vortex_spinning():
     assert energy_after(0.2) > energy_after(0.0)
     fu, fv = vorticity_confinement(u0, v0, 0.2)
     assert fu.shape == (n, n - 1) and fv.shape == (n - 1, n) and np.abs(fu).max() > 0
+
+
+def test_vorticity_confinement_spins_a_vortex_core_up_without_pushing_it_out():
+    # Gaussian psi: a counter-clockwise core (omega > 0 for r < sqrt(40)); N = grad|w| / |grad|w|| points
+    # inwards there, so f = eps (N x w) is tangential and along the rotation (Fedkiw et al. 2001)
+    n = 48
+    x = np.arange(n + 1) - n / 2
+    u, v = velocity_from_stream(np.exp(-(x[None, :] ** 2 + x[:, None] ** 2) / 40.0).astype(np.float32))
+    fu, fv = vorticity_confinement(u, v, 0.2)
+    xu, yu = np.meshgrid(np.arange(1, n) - n / 2, np.arange(n) + 0.5 - n / 2)  # interior u faces (H, W-1)
+    xv, yv = np.meshgrid(np.arange(n) + 0.5 - n / 2, np.arange(1, n) - n / 2)  # interior v faces (H-1, W)
+    cu, cv = np.hypot(xu, yu) < 4, np.hypot(xv, yv) < 4
+    tangential = (-yu * fu)[cu].sum() + (xv * fv)[cv].sum()
+    radial = (xu * fu)[cu].sum() + (yv * fv)[cv].sum()
+    assert tangential > 0.5 and abs(radial) < 1e-3 * tangential
