@@ -137,12 +137,14 @@ def test_name_mismatch_is_one_error(dirs, capsys):
     (dirs["ours"] / "v2.npz").unlink()
     np.savez(dirs["ours"] / "extra.npz", video=_video(np.random.default_rng(1)))
     (dirs["animatediff"] / "v0.npz").unlink()
+    (dirs["psi"] / "v1.npy").unlink()
     assert main(_args(dirs, "--metrics", "psnr", "--psi", str(dirs["psi"]))) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert "--pred ours: missing 1 video(s) present in --ref: v2" in err
     assert "--pred ours: 1 video(s) not in --ref: extra" in err
     assert "--pred animatediff: missing 1 video(s) present in --ref: v0" in err
+    assert f"--psi {dirs['psi']}: no psi (.npy/.npz) for: v1" in err
     assert not (dirs["out"] / "summary.json").exists()
 
 
