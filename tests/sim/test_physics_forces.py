@@ -71,3 +71,32 @@ def test_vorticity_confinement_spins_a_vortex_core_up_without_pushing_it_out():
     tangential = (-yu * fu)[cu].sum() + (xv * fv)[cv].sum()
     radial = (xu * fu)[cu].sum() + (yv * fv)[cv].sum()
     assert tangential > 0.5 and abs(radial) < 1e-3 * tangential
+
+
+def test_density_weighted_wind_carries_the_smoke_along_its_direction():
+    from smoke_video.sim.simulate import simulate
+
+    n = 32
+    x = np.arange(n) + 0.5
+
+    def centroid(angle):
+        params = SimParams(
+            height=n,
+            width=n,
+            buoyancy=0.0,
+            vorticity_eps=0.0,
+            wind_angle=angle,
+            wind_strength=0.02,
+            wind_offset=10.0,  # the jet band lies far outside the box: only the density-weighted part acts
+            wind_density_weight=5.0,
+            warmup_steps=5,
+            sources=((16.0, 16.0, 3.0),),
+            source_rate=0.2,
+        )
+        d = list(simulate(params, np.random.default_rng(0), 25))[-1].density  # y-up (H, W)
+        return (d.sum(0) * x).sum() / d.sum(), (d.sum(1) * x).sum() / d.sum()
+
+    right, left, up = centroid(0.0), centroid(math.pi), centroid(math.pi / 2)
+    assert right[0] > 20 and abs(right[1] - 16) < 1
+    assert left[0] < 12 and abs(left[1] - 16) < 1
+    assert up[1] > 20 and abs(up[0] - 16) < 1
