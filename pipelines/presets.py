@@ -28,7 +28,7 @@ from typing import Any
 
 import diffusers
 import torch
-from diffusers import AutoencoderKL, DDIMScheduler, MotionAdapter, UNet2DConditionModel, UNet2DModel
+from diffusers import AutoencoderKL, DDIMScheduler, UNet2DModel
 from diffusers.schedulers.scheduling_utils import SchedulerMixin
 from transformers import CLIPTextConfig, CLIPTextModel
 
@@ -234,14 +234,8 @@ def _ldm_unet_model(config: dict, vae: dict, cond_vae: dict) -> UNet2DModel:
 def _video_unet(config: dict, seed: int) -> UNetMotionControlModel:
     """Image U-Net + AnimateDiff motion adapter -> `UNetMotionControlModel`, first-frame channels random too."""
     config = dict(config)
-    torch.manual_seed(seed)
-    unet2d = UNet2DConditionModel(**config.pop("unet2d"))
-    torch.manual_seed(seed)
-    motion_adapter = MotionAdapter(**config.pop("motion_adapter"))
-    unet = UNetMotionControlModel.from_unet2d(unet2d, motion_adapter, **config)
-    torch.manual_seed(seed)
-    video_components.randomize_condition_channels(unet)  # zero at conversion; random like every other weight
-    return unet
+    unet2d_config, motion_adapter_config = config.pop("unet2d"), config.pop("motion_adapter")
+    return video_components.build_video_unet(unet2d_config, motion_adapter_config, seed, **config)[0]
 
 
 def build_components(config: dict, seed: int = 0) -> dict[str, Any]:

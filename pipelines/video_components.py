@@ -61,16 +61,29 @@ def tiny_scheduler() -> DDIMScheduler:
     )
 
 
+def build_video_unet(
+    unet2d_config: dict, motion_adapter_config: dict, seed: int, **unet_kwargs
+) -> tuple[UNetMotionControlModel, UNet2DConditionModel, MotionAdapter]:
+    """Random image U-Net + AnimateDiff adapter (seeded) -> `UNetMotionControlModel` with random condition channels.
+
+    `unet_kwargs` go to `UNetMotionControlModel.from_unet2d`; the two base models are returned too.
+    """
+    torch.manual_seed(seed)
+    unet2d = UNet2DConditionModel(**unet2d_config)
+    torch.manual_seed(seed)
+    motion_adapter = MotionAdapter(**motion_adapter_config)
+    unet = UNetMotionControlModel.from_unet2d(unet2d, motion_adapter, **unet_kwargs)
+    torch.manual_seed(seed)
+    randomize_condition_channels(unet)  # zero at conversion; random like every other weight
+    return unet, unet2d, motion_adapter
+
+
 def tiny_video_components(seed: int = 0) -> dict:
     """All `MotionControlVideoPipeline` components plus `unet2d` and `motion_adapter` (pop them before building)."""
     tokenizer = build_offline_clip_tokenizer()
-    torch.manual_seed(seed)
-    unet2d = UNet2DConditionModel(**unet_motion_control.tiny_unet2d_config())
-    torch.manual_seed(seed)
-    motion_adapter = MotionAdapter(**unet_motion_control.tiny_motion_adapter_config())
-    unet = UNetMotionControlModel.from_unet2d(unet2d, motion_adapter)
-    torch.manual_seed(seed)
-    randomize_condition_channels(unet)
+    unet, unet2d, motion_adapter = build_video_unet(
+        unet_motion_control.tiny_unet2d_config(), unet_motion_control.tiny_motion_adapter_config(), seed
+    )
     torch.manual_seed(seed)
     adapter = MotionControlAdapter(**motion_control_adapter.tiny_config())
     torch.manual_seed(seed)
