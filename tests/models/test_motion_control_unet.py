@@ -65,9 +65,26 @@ def test_conversion_reproduces_animatediff_until_trained():
     assert not ours.conv_in.weight[:, 4:].any()
 
 
+def _attention_last_unet() -> UNetMotionControlModel:
+    """The tiny layout with the block types swapped: a `DownBlockMotion` (no attention) that has a downsampler."""
+    config = {
+        **tiny_unet2d_config(),
+        "down_block_types": ["DownBlock2D", "CrossAttnDownBlock2D"],
+        "up_block_types": ["CrossAttnUpBlock2D", "UpBlock2D"],
+    }
+    torch.manual_seed(0)
+    unet2d = UNet2DConditionModel(**config)
+    torch.manual_seed(0)
+    model = UNetMotionControlModel.from_unet2d(unet2d, MotionAdapter(**tiny_motion_adapter_config()))
+    assert type(model.down_blocks[0]).__name__ == "DownBlockMotion" and model.down_blocks[0].downsamplers
+    return model.eval()
+
+
+@pytest.mark.parametrize("layout", ["attention_first", "attention_last"])
 @torch.no_grad()
-def test_feature_is_added_right_before_each_downsampler(unet, features):
+def test_feature_is_added_right_before_each_downsampler(unet, features, layout):
     """Down block i's downsampler (or, for the last block, the mid block) sees raw_i + s * f_i exactly."""
+    unet = unet if layout == "attention_first" else _attention_last_unet()
     sample, text, first = _inputs()
     raw, fused = {}, {}
     handles = []
