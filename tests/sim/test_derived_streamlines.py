@@ -130,4 +130,4 @@ def test_converging_strokes_stop_before_they_touch():
 
     kept = trace_streamlines(u, v, k=200, step=1.0, separation=sep)
     assert len(kept) >= 8 and min_gap(kept) > 0.5 * sep * n - 1.5
-    assert min_gap(trace_streamlines(u, v, k=200, step=1.0, separation=0)) < 1.0  # they would meet
+    assert min_gap(trace_streamlines(u, v, k=20, step=1.0, separation=0)) < 1.0  # they would meet
