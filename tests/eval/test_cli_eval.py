@@ -184,6 +184,12 @@ def test_missing_weights_message(dirs, capsys):
     ):
         assert needle in err
     assert not dirs["out"].exists()
+    # a checkpoint in the wrong key layout is one clear line too
+    torch.save({"branch0.weight": torch.zeros(1)}, dirs["out"].parent / "wrong.pt")
+    assert main(_args(dirs, "--metrics", "fvd", "--i3d-weights", str(dirs["out"].parent / "wrong.pt"))) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "not a InceptionI3d (pytorch-i3d layout) checkpoint" in err
+    assert "missing keys: Conv3d_1a_7x7" in err and "unexpected keys: branch0.weight" in err
     # the weight-free metrics still run
     assert main(_args(dirs, "--metrics", "psnr,ssim,physics")) == 0
     assert set(json.loads((dirs["out"] / "summary.json").read_text())["labels"]) == {"psnr", "ssim"}
