@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from smoke_video.cli.errors import CLIError
+from smoke_video.cli.output_dir import prepare_output_dir
 
 
 if TYPE_CHECKING:  # numpy is imported inside the functions: no work at CLI start-up
@@ -77,8 +78,6 @@ def _check_args(args: argparse.Namespace) -> tuple[int, int]:
         raise CLIError(f"--guide-c: expected a finite number >= 0, got {args.guide_c}")
     if not math.isfinite(args.guide_alpha):
         raise CLIError(f"--guide-alpha: expected a finite number, got {args.guide_alpha}")
-    if not args.out:
-        raise CLIError(f"--out: expected a directory path, got {args.out!r}")
     return height, width
 
 
@@ -107,35 +106,14 @@ def _load_guide(args: argparse.Namespace, height: int, width: int):
         raise CLIError(f"--guide-psi: {err}") from None
 
 
-def _prepare_out(path: Path) -> None:
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".write-probe"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as err:
-        raise CLIError(f"--out: expected a writable directory, got {str(path)!r} ({err.strerror or err})") from None
-
-
 def write_preview(path: Path, rgb: np.ndarray, psi_rgb: np.ndarray, sketch: np.ndarray, fps: int) -> None:
-    """Atomically write the side-by-side preview (F, H, 3W, 3) as H.264 mp4 (sides padded to even for yuv420p)."""
-    import imageio.v2 as imageio
+    """Atomically write the side-by-side preview (F, H, 3W, 3): smoke | psi colormap | sketch, as H.264 mp4."""
     import numpy as np
 
-    from smoke_video.atomic import atomic_path
+    from smoke_video.video_file import write_mp4
 
     panel = np.concatenate([rgb, psi_rgb, np.repeat(sketch[..., None], 3, axis=-1)], axis=2)  # (F, H, 3W, 3)
-    f, h, w, _ = panel.shape
-    panel = np.pad(panel, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
-    with atomic_path(path) as tmp:
-        writer = imageio.get_writer(
-            tmp, fps=fps, codec="libx264", pixelformat="yuv420p", macro_block_size=1, ffmpeg_log_level="error"
-        )
-        try:
-            for frame in panel:
-                writer.append_data(frame)
-        finally:
-            writer.close()
+    write_mp4(path, panel, fps)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -154,8 +132,7 @@ def run(args: argparse.Namespace) -> int:
     from smoke_video.sim.simulate import run_frames, warm_up
 
     height, width = _check_args(args)
-    out = Path(args.out)
-    _prepare_out(out)
+    out = prepare_output_dir(args.out)
     setup = scene_setup(args.seed, height, width, None if args.family == "random" else args.family, args.dt)
     n = args.frames
     keys = ("density", "u", "v", "psi")
