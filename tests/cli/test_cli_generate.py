@@ -1,0 +1,99 @@
+"""`smoke-video generate` end to end with tiny random pipelines, its outputs, and its one-line errors."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from smoke_video.cli.main import main
+
+
+def run_cli(argv, capsys) -> tuple[int, str]:
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    return code, capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def sketch_files(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("inputs")
+    sketch = np.full((48, 80), 255, np.uint8)  # black strokes on white, another aspect than the pipeline's
+    cv2.polylines(sketch, [np.array([[4, 40], [30, 10], [60, 30], [76, 6]], np.int32)], False, 0, 2, cv2.LINE_AA)
+    cv2.imwrite(str(folder / "sketch.png"), sketch)
+    erase = np.zeros_like(sketch)
+    erase[:, 40:] = 255
+    cv2.imwrite(str(folder / "erase.png"), erase)
+    return folder
+
+
+FAST = ["--num-frames=4", "--steps=2", "--prompt=thick white smoke, black background"]
+
+
+def test_generate_writes_video_and_intermediates(sketch_files, tmp_path, capsys):
+    import imageio.v3 as iio
+
+    out = tmp_path / "gen"
+    argv = ["generate", f"--sketch={sketch_files / 'sketch.png'}", f"--erase-mask={sketch_files / 'erase.png'}"]
+    assert main([*argv, *FAST, f"--out={out}"]) == 0
+    assert "random weights" in capsys.readouterr().out  # a preset is never passed off as a trained model
+    video = iio.imread(out / "video.mp4")
+    assert video.shape[0] == 4 and video.shape[-1] == 3
+    psi = np.load(out / "psi.npy")
+    assert psi.ndim == 2 and psi.dtype == np.float32 and np.isfinite(psi).all()
+    masked = cv2.imread(str(out / "masked_sketch.png"), cv2.IMREAD_GRAYSCALE)
+    assert masked.shape == psi.shape
+    assert cv2.imread(str(out / "psi.png")).shape == (*psi.shape, 3)
+    assert json.loads((out / "generate.json").read_text())["trained_weights"] is False
+    again = tmp_path / "again"
+    assert main([*argv, *FAST, f"--out={again}"]) == 0
+    assert np.array_equal(np.load(again / "psi.npy"), psi)  # same seed, same result
+    assert main([*argv, *FAST, f"--out={tmp_path / 'seed1'}", "--seed=1"]) == 0
+    assert not np.array_equal(np.load(tmp_path / "seed1" / "psi.npy"), psi)
+
+
+def test_generate_from_a_saved_pipeline_and_psi_drives_simulate(sketch_files, tmp_path, capsys):
+    from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
+
+    SmokeVideoPipeline.from_config("tiny", seed=3).save_pretrained(tmp_path / "pipe")
+    out = tmp_path / "gen"
+    argv = ["generate", f"--sketch={sketch_files / 'sketch.png'}", f"--pipeline={tmp_path / 'pipe'}", *FAST]
+    assert main([*argv, f"--out={out}"]) == 0
+    assert json.loads((out / "generate.json").read_text())["trained_weights"] is True
+    assert "random weights" not in capsys.readouterr().out
+    # the generated psi can guide a physical simulation (Dissertation eq. 5.11-5.12)
+    sim = ["simulate", "--size=16", "--frames=3", f"--guide-psi={out / 'psi.npy'}", f"--out={tmp_path / 'sim'}"]
+    assert main([*sim, "--quiet"]) == 0
+
+
+@pytest.mark.parametrize(
+    "extra, flag",
+    [
+        (["--num-frames=0"], "--num-frames"),
+        (["--steps=0"], "--steps"),
+        (["--guidance-scale=nan"], "--guidance-scale"),
+        (["--seed=-1"], "--seed"),
+        (["--pipeline=no-such-preset"], "--pipeline"),
+        (["--erase-mask=/nonexistent.png"], "--erase-mask"),
+        (["--out="], "--out"),
+        (["--num-frames=64"], "num_frames"),  # the pipeline's own limit, passed on as one line
+    ],
+)
+def test_bad_arguments_are_one_line(sketch_files, tmp_path, capsys, extra, flag):
+    argv = ["generate", f"--sketch={sketch_files / 'sketch.png'}", "--prompt=smoke", "--steps=1", *extra]
+    if not any(a.startswith("--out") for a in extra):
+        argv.append(f"--out={tmp_path / 'o'}")
+    code, err = run_cli(argv, capsys)
+    assert code == 2 and err.count("\n") == 1 and flag in err and "Traceback" not in err
+
+
+def test_missing_sketch_and_pipeline_folder_without_index(tmp_path, capsys):
+    code, err = run_cli(["generate", "--sketch=/nonexistent.png", "--prompt=smoke"], capsys)
+    assert code == 2 and "--sketch" in err
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "s.png").write_bytes(cv2.imencode(".png", np.zeros((8, 8), np.uint8))[1].tobytes())
+    argv = ["generate", f"--sketch={tmp_path / 's.png'}", "--prompt=smoke", f"--pipeline={tmp_path / 'empty'}"]
+    code, err = run_cli(argv, capsys)
+    assert code == 2 and "model_index.json" in err
