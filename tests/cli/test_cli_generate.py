@@ -9,14 +9,6 @@ import pytest
 from smoke_video.cli.main import main
 
 
-def run_cli(argv, capsys) -> tuple[int, str]:
-    try:
-        code = main(argv)
-    except SystemExit as exc:
-        code = exc.code
-    return code, capsys.readouterr().err
-
-
 @pytest.fixture(scope="module")
 def sketch_files(tmp_path_factory):
     folder = tmp_path_factory.mktemp("inputs")
@@ -81,19 +73,19 @@ def test_generate_from_a_saved_pipeline_and_psi_drives_simulate(sketch_files, tm
         (["--num-frames=64"], "num_frames"),  # the pipeline's own limit, passed on as one line
     ],
 )
-def test_bad_arguments_are_one_line(sketch_files, tmp_path, capsys, extra, flag):
+def test_bad_arguments_are_one_line(sketch_files, tmp_path, capsys, extra, flag, run_cli):
     argv = ["generate", f"--sketch={sketch_files / 'sketch.png'}", "--prompt=smoke", "--steps=1", *extra]
     if not any(a.startswith("--out") for a in extra):
         argv.append(f"--out={tmp_path / 'o'}")
-    code, err = run_cli(argv, capsys)
+    code, err = run_cli(argv)
     assert code == 2 and err.count("\n") == 1 and flag in err and "Traceback" not in err
 
 
-def test_missing_sketch_and_pipeline_folder_without_index(tmp_path, capsys):
-    code, err = run_cli(["generate", "--sketch=/nonexistent.png", "--prompt=smoke"], capsys)
+def test_missing_sketch_and_pipeline_folder_without_index(tmp_path, capsys, run_cli):
+    code, err = run_cli(["generate", "--sketch=/nonexistent.png", "--prompt=smoke"])
     assert code == 2 and "--sketch" in err
     (tmp_path / "empty").mkdir()
     (tmp_path / "s.png").write_bytes(cv2.imencode(".png", np.zeros((8, 8), np.uint8))[1].tobytes())
     argv = ["generate", f"--sketch={tmp_path / 's.png'}", "--prompt=smoke", f"--pipeline={tmp_path / 'empty'}"]
-    code, err = run_cli(argv, capsys)
+    code, err = run_cli(argv)
     assert code == 2 and "model_index.json" in err

@@ -14,15 +14,6 @@ SMALL = ["--size=16", "--n-scenes=2", "--n-frames=10", "--clip-start=2", "--clip
 SMALL += ["--pairs-per-scene=2", "--quiet"]
 
 
-def run_cli(argv, capsys) -> tuple[int, str]:
-    """Exit code and stderr of one in-process CLI call (argparse errors raise SystemExit)."""
-    try:
-        code = main(argv)
-    except SystemExit as exc:
-        code = exc.code
-    return code, capsys.readouterr().err
-
-
 def test_simulate_writes_preview_and_fields(tmp_path, capsys):
     import imageio.v3 as iio
 
@@ -44,7 +35,7 @@ def test_simulate_writes_preview_and_fields(tmp_path, capsys):
     assert (out / "fields.npz").read_bytes() == first  # deterministic, no zip timestamps
 
 
-def test_build_dataset_command_and_rerun(tmp_path, capsys):
+def test_build_dataset_command_and_rerun(tmp_path, capsys, run_cli):
     out = tmp_path / "data"
     assert main(["build-dataset", f"--out={out}", "--workers=2", *SMALL]) == 0
     assert "built 2 scene(s)" in capsys.readouterr().out
@@ -53,7 +44,7 @@ def test_build_dataset_command_and_rerun(tmp_path, capsys):
     assert (cfg["height"], cfg["width"], cfg["n_scenes"], cfg["preset"]) == (16, 16, 2, "tiny")
     assert main(["build-dataset", f"--out={out}", *SMALL]) == 0
     assert "built 0 scene(s), 2 already done" in capsys.readouterr().out
-    code, err = run_cli(["build-dataset", f"--out={out}", *SMALL, "--seed=5"], capsys)
+    code, err = run_cli(["build-dataset", f"--out={out}", *SMALL, "--seed=5"])
     assert code == 2 and "--out" in err and "seed" in err
 
 
@@ -104,29 +95,29 @@ def test_simulate_with_a_scene_seed_replays_that_dataset_scene(tmp_path, capsys)
         (["simulate", "--guide-alpha=nan"], "--guide-alpha"),
     ],
 )
-def test_bad_arguments_give_one_line_naming_the_argument(argv, flag, tmp_path, capsys):
-    code, err = run_cli([*argv, f"--out={tmp_path / 'x'}"], capsys)
+def test_bad_arguments_give_one_line_naming_the_argument(argv, flag, tmp_path, capsys, run_cli):
+    code, err = run_cli([*argv, f"--out={tmp_path / 'x'}"])
     assert code == 2
     assert len(err.strip().splitlines()) == 1 and flag in err and "Traceback" not in err
     assert not (tmp_path / "x").exists()  # nothing written for a bad command
 
 
 @pytest.mark.parametrize("command", ["build-dataset", "simulate"])
-def test_unwritable_out_is_one_line_error(command, tmp_path, capsys):
+def test_unwritable_out_is_one_line_error(command, tmp_path, capsys, run_cli):
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")
     extra = SMALL if command == "build-dataset" else ["--size=16", "--frames=2", "--quiet"]
-    code, err = run_cli([command, f"--out={blocker / 'sub'}", *extra], capsys)
+    code, err = run_cli([command, f"--out={blocker / 'sub'}", *extra])
     assert code == 2 and len(err.strip().splitlines()) == 1 and "--out" in err
 
 
 @pytest.mark.parametrize("command", ["build-dataset", "simulate"])
-def test_empty_out_and_unallocatable_size_are_one_line_errors(command, tmp_path, capsys):
+def test_empty_out_and_unallocatable_size_are_one_line_errors(command, tmp_path, capsys, run_cli):
     extra = ["--n-scenes=1", "--quiet"] if command == "build-dataset" else ["--frames=2", "--quiet"]
-    code, err = run_cli([command, "--out=", *extra], capsys)
+    code, err = run_cli([command, "--out=", *extra])
     assert code == 2 and len(err.strip().splitlines()) == 1 and "--out" in err
     # 10^7 x 10^7 cells exceed any address space, so the allocation fails on every machine
-    code, err = run_cli([command, f"--out={tmp_path / 'big'}", "--size=10000000", *extra], capsys)
+    code, err = run_cli([command, f"--out={tmp_path / 'big'}", "--size=10000000", *extra])
     assert code == 2 and len(err.strip().splitlines()) == 1 and "--size" in err and "memory" in err
 
 
@@ -150,7 +141,7 @@ def test_console_script_prints_no_traceback(argv, flag, tmp_path):
     assert "Traceback" not in proc.stderr and not (tmp_path / "x").exists()
 
 
-def test_simulate_guided_by_a_psi_file(tmp_path, capsys):
+def test_simulate_guided_by_a_psi_file(tmp_path, capsys, run_cli):
     # a counter-clockwise vortex psi = -(x^2 + y^2) (y up): the guided flow must turn that way
     n = 24
     rows, cols = np.mgrid[0:n, 0:n] - (n - 1) / 2
@@ -168,8 +159,8 @@ def test_simulate_guided_by_a_psi_file(tmp_path, capsys):
 
     assert circulation("g") > 0 and circulation("g") > 5 * abs(circulation("free"))
     assert json.loads((tmp_path / "g" / "scene.json").read_text())["guide"]["c"] == 0.5
-    code, err = run_cli([*common, f"--out={tmp_path / 'bad'}", f"--guide-psi={tmp_path / 'missing.npy'}"], capsys)
+    code, err = run_cli([*common, f"--out={tmp_path / 'bad'}", f"--guide-psi={tmp_path / 'missing.npy'}"])
     assert code == 2 and err.count("\n") == 1 and "--guide-psi" in err
     (tmp_path / "empty.npy").write_bytes(b"")
-    code, err = run_cli([*common, f"--out={tmp_path / 'bad'}", f"--guide-psi={tmp_path / 'empty.npy'}"], capsys)
+    code, err = run_cli([*common, f"--out={tmp_path / 'bad'}", f"--guide-psi={tmp_path / 'empty.npy'}"])
     assert code == 2 and err.count("\n") == 1 and "--guide-psi" in err
