@@ -34,3 +34,26 @@ def extra_step_kwargs(
     if "generator" in accepted:
         kwargs["generator"] = generator
     return kwargs
+
+
+def initial_noise(
+    shape: tuple[int, ...],
+    scheduler: SchedulerMixin,
+    generator: torch.Generator | list[torch.Generator] | None,
+    latents: torch.Tensor | None,
+    dtype: torch.dtype,
+    device: torch.device,
+) -> torch.Tensor:
+    """Starting latents of `shape`: `randn_tensor(generator=...)` or the given `latents`, times `init_noise_sigma`."""
+    from diffusers.utils.torch_utils import randn_tensor
+
+    batch_size = shape[0]
+    if isinstance(generator, list) and len(generator) != batch_size:
+        raise ValueError(f"generator: expected {batch_size} generators (one per sample), got {len(generator)}")
+    if latents is None:
+        latents = randn_tensor(shape, generator=generator, device=device, dtype=dtype)
+    elif latents.shape[0] != batch_size:
+        raise ValueError(f"latents: expected a batch of {batch_size}, got {latents.shape[0]}")
+    else:
+        latents = latents.to(device=device, dtype=dtype)
+    return latents * scheduler.init_noise_sigma

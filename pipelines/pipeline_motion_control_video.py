@@ -14,13 +14,12 @@ import torch
 from diffusers import AutoencoderKL, DiffusionPipeline, MotionAdapter, UNet2DConditionModel
 from diffusers.pipelines.animatediff.pipeline_output import AnimateDiffPipelineOutput
 from diffusers.schedulers import DDIMScheduler, KarrasDiffusionSchedulers
-from diffusers.utils.torch_utils import randn_tensor
 from diffusers.video_processor import VideoProcessor
 from transformers import CLIPTextModel, CLIPTokenizer
 
 from smoke_video.models.motion_control_adapter import MotionControlAdapter
 from smoke_video.models.unet_motion_control import UNetMotionControlModel
-from smoke_video.pipelines.latents import extra_step_kwargs, scale_latents, unscale_latents
+from smoke_video.pipelines.latents import extra_step_kwargs, initial_noise, scale_latents, unscale_latents
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.video_input import resize_images, rgb_to_tensor
 
@@ -264,15 +263,9 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         latents: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Initial noise `(B, C, F, h, w)` from `generator`, scaled by the scheduler's `init_noise_sigma`."""
-        if isinstance(generator, list) and len(generator) != batch_size:
-            raise ValueError(f"generator: expected {batch_size} generators (one per prompt), got {len(generator)}")
         s = self.vae_scale_factor
         shape = (batch_size, self.unet.config.out_channels, num_frames, height // s, width // s)
-        if latents is None:
-            latents = randn_tensor(shape, generator=generator, device=device, dtype=dtype)
-        else:
-            latents = latents.to(device=device, dtype=dtype)
-        return latents * self.scheduler.init_noise_sigma
+        return initial_noise(shape, self.scheduler, generator, latents, dtype, device)
 
     # Adapted from diffusers.pipelines.animatediff.AnimateDiffPipeline.decode_latents
     def decode_latents(self, latents: torch.Tensor, decode_chunk_size: int = 16) -> torch.Tensor:

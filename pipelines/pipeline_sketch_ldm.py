@@ -20,11 +20,10 @@ from diffusers import AutoencoderKL, DiffusionPipeline, UNet2DModel
 from diffusers.image_processor import VaeImageProcessor
 from diffusers.schedulers.scheduling_utils import SchedulerMixin
 from diffusers.utils import BaseOutput
-from diffusers.utils.torch_utils import randn_tensor
 
 from smoke_video.models.conditional_ldm_loss import concat_condition
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
-from smoke_video.pipelines.latents import extra_step_kwargs, scale_latents, unscale_latents
+from smoke_video.pipelines.latents import extra_step_kwargs, initial_noise, scale_latents, unscale_latents
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.sketch_input import SketchInput, load_sketch
 from smoke_video.psi_image import psi_to_rgb
@@ -152,15 +151,7 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
             height // self.vae_scale_factor,
             width // self.vae_scale_factor,
         )
-        if isinstance(generator, list) and len(generator) != batch_size:
-            raise ValueError(f"expected {batch_size} generators (one per sketch), got {len(generator)}")
-        if latents is None:
-            latents = randn_tensor(shape, generator=generator, device=device, dtype=dtype)
-        elif latents.shape[0] != batch_size:
-            raise ValueError(f"expected latents for {batch_size} sketches, got batch {latents.shape[0]}")
-        else:
-            latents = latents.to(device=device, dtype=dtype)
-        return latents * self.scheduler.init_noise_sigma
+        return initial_noise(shape, self.scheduler, generator, latents, dtype, device)
 
     def decode_latents(self, latents: torch.Tensor) -> torch.Tensor:
         """Scaled latents (B, C, h, w) -> decoded sample (B, C_out, H, W), nominally in [-1, 1]."""
