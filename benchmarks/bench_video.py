@@ -52,11 +52,11 @@ def bench_tiny(steps: int, repeats: int) -> None:
     """One 16-frame 64x64 video, ours vs AnimateDiffPipeline, interleaved runs, median time."""
     from diffusers import AnimateDiffPipeline
 
+    from smoke_video.pipelines.components import build_stage_components, build_video_base
     from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
-    from smoke_video.pipelines.video_components import tiny_video_components
 
-    parts = tiny_video_components(seed=0)
-    unet2d, motion_adapter = parts.pop("unet2d"), parts.pop("motion_adapter")
+    parts = build_stage_components("video", "tiny", seed=0)
+    unet2d, motion_adapter = build_video_base("tiny", seed=0)  # the same base weights as parts["unet"]
     ours = MotionControlVideoPipeline(**parts)
     reference = AnimateDiffPipeline(
         vae=parts["vae"],
@@ -104,6 +104,9 @@ def bench_sd15(frames: int, size: int) -> None:
 
     from smoke_video.models import motion_control_adapter as omcm
     from smoke_video.models import unet_motion_control as video
+    from smoke_video.pipelines.presets import sd15_config
+
+    config = sd15_config()
 
     available = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     need = 10 * 2**30  # 5.6 GB fp32 weights + activations at 384x384x17: peak RSS measured 7.9 GiB here
@@ -111,11 +114,11 @@ def bench_sd15(frames: int, size: int) -> None:
         print(f"SD1.5-sized step skipped: {available / 2**30:.1f} GiB RAM free, about {need / 2**30:.0f} GiB needed")
         return
     with init_empty_weights():  # only the configs are used
-        unet2d = UNet2DConditionModel(**video.sd15_unet2d_config())
-        motion_adapter = MotionAdapter(**video.sd15_motion_adapter_config())
+        unet2d = UNet2DConditionModel(**config["unet"]["unet2d"])
+        motion_adapter = MotionAdapter(**config["unet"]["motion_adapter"])
     torch.manual_seed(0)
     unet = video.UNetMotionControlModel.from_unet2d(unet2d, motion_adapter, load_weights=False).eval()
-    adapter = omcm.MotionControlAdapter(**omcm.sd15_config()).eval()
+    adapter = omcm.MotionControlAdapter(**config["motion_control_adapter"]).eval()
     params = sum(p.numel() for p in unet.parameters()) + sum(p.numel() for p in adapter.parameters())
     g = torch.Generator().manual_seed(0)
     h = size // 8

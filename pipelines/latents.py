@@ -1,4 +1,5 @@
-"""Helpers shared by our latent diffusion pipelines: the VAE latent scale and the scheduler step's extra kwargs."""
+"""Latent conventions shared by our latent diffusion pipelines and their training: the VAE latent scale, the
+condition concatenation, the scheduler step's extra kwargs and the initial noise."""
 
 from __future__ import annotations
 
@@ -19,6 +20,20 @@ def unscale_latents(vae: AutoencoderKL, latents: torch.Tensor) -> torch.Tensor:
     """Inverse of `scale_latents`: z / scaling_factor + shift."""
     shift = getattr(vae.config, "shift_factor", None) or 0.0
     return latents / vae.config.scaling_factor + shift
+
+
+def concat_condition(noisy_latents: torch.Tensor, cond_latents: torch.Tensor) -> torch.Tensor:
+    """Concatenate the condition latent to the noisy latent along channels: (B, C, h, w) + (B, Cc, h, w).
+
+    The input convention of the condition-concatenated LDM U-Nets (sketch -> ψ, masked sketch -> first frame),
+    the same at inference and in training.
+    """
+    if noisy_latents.shape[0] != cond_latents.shape[0] or noisy_latents.shape[2:] != cond_latents.shape[2:]:
+        raise ValueError(
+            "concat_condition: expected latents and condition latents with the same batch and spatial size, "
+            f"got {tuple(noisy_latents.shape)} and {tuple(cond_latents.shape)}"
+        )
+    return torch.cat([noisy_latents, cond_latents.to(noisy_latents.dtype)], dim=1)  # (B, C + Cc, h, w)
 
 
 # Adapted from diffusers.pipelines.stable_diffusion.StableDiffusionPipeline.prepare_extra_step_kwargs (a function

@@ -18,9 +18,10 @@ from diffusers.video_processor import VideoProcessor
 from transformers import CLIPTextModel, CLIPTokenizer
 
 from smoke_video.models.motion_control_adapter import MotionControlAdapter
-from smoke_video.models.unet_motion_control import UNetMotionControlModel
+from smoke_video.models.unet_motion_control import MOTION_CONTROL_TIMESTEP_THRESHOLD, UNetMotionControlModel
 from smoke_video.pipelines.latents import extra_step_kwargs, initial_noise, scale_latents, unscale_latents
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
+from smoke_video.pipelines.presets import ANIMATEDIFF_DDIM_SETTINGS
 from smoke_video.pipelines.video_input import resize_images, rgb_to_tensor
 
 
@@ -66,7 +67,7 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         motion_control_adapter_path: str | os.PathLike | None = None,
         omcm_config: dict | None = None,
         first_frame_conditioning: bool = True,
-        motion_control_timestep_threshold: int = 700,
+        motion_control_timestep_threshold: int = MOTION_CONTROL_TIMESTEP_THRESHOLD,
         torch_dtype: torch.dtype | None = None,
     ) -> "MotionControlVideoPipeline":
         """Build on a local SD1.5-layout folder (unet/vae/text_encoder/tokenizer/scheduler) + AnimateDiff adapter folder.
@@ -87,14 +88,7 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         text_encoder = CLIPTextModel.from_pretrained(sd_path, subfolder="text_encoder", torch_dtype=torch_dtype)
         tokenizer = CLIPTokenizer.from_pretrained(sd_path, subfolder="tokenizer")
         # AnimateDiff's recommended sampler settings on SD1.5's training schedule.
-        scheduler = DDIMScheduler.from_pretrained(
-            sd_path,
-            subfolder="scheduler",
-            beta_schedule="linear",
-            clip_sample=False,
-            timestep_spacing="linspace",
-            steps_offset=1,
-        )
+        scheduler = DDIMScheduler.from_pretrained(sd_path, subfolder="scheduler", **ANIMATEDIFF_DDIM_SETTINGS)
         if motion_control_adapter_path is not None:
             adapter = MotionControlAdapter.from_pretrained(motion_control_adapter_path, torch_dtype=torch_dtype)
         else:
@@ -315,7 +309,7 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                 F = 1 is broadcast over all frames. Resized to (height, width).
             height, width: output size; default the first frame's size. Multiples of the VAE's scale factor.
             motion_scale: OMCM feature multiplier (0 disables motion control).
-            motion_control_timestep_threshold: features apply for t >= this (default: the U-Net's config, 700).
+            motion_control_timestep_threshold: features apply for t >= this (default: the U-Net's config).
             The other arguments follow `AnimateDiffPipeline`.
         """
         # 0. Default size: the first frame's.

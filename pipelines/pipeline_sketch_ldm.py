@@ -21,9 +21,14 @@ from diffusers.image_processor import VaeImageProcessor
 from diffusers.schedulers.scheduling_utils import SchedulerMixin
 from diffusers.utils import BaseOutput
 
-from smoke_video.models.conditional_ldm_loss import concat_condition
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
-from smoke_video.pipelines.latents import extra_step_kwargs, initial_noise, scale_latents, unscale_latents
+from smoke_video.pipelines.latents import (
+    concat_condition,
+    extra_step_kwargs,
+    initial_noise,
+    scale_latents,
+    unscale_latents,
+)
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.sketch_input import SketchInput, load_sketch
 from smoke_video.psi_image import psi_to_rgb

@@ -6,16 +6,17 @@ sketch -> erase part -> masked sketch -> [masked sketch->first frame LDM] ─> f
 prompt + first frame + ψ image -> [AnimateDiff video U-Net + OMCM] -> frames
 
 The components of the three stages are registered flat (prefixes `psi_`, `frame_`, and the video model's SD
-names), like diffusers' combined Kandinsky pipelines; the stage pipelines are views built from them on use, so
-a replaced component is always the one that runs. The masked sketch (Sec. 7.1.2) is the sketch with a region
+names, the table `presets.STAGES`), like diffusers' combined Kandinsky pipelines; the stage pipelines are views
+on them built once, and rebuilt when a component is replaced, so a replaced component is always the one that runs. The masked sketch (Sec. 7.1.2) is the sketch with a region
 erased - in training, the part the smoke has not reached yet in the chosen first frame.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,11 +32,20 @@ from smoke_video.models.motion_control_adapter import MotionControlAdapter
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.models.unet_motion_control import UNetMotionControlModel
 from smoke_video.pipelines import presets
+from smoke_video.pipelines.components import build_stage_components
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.pipelines.pipeline_sketch_ldm import OUTPUT_TYPES, SketchToFirstFramePipeline, SketchToStreamPipeline
 from smoke_video.pipelines.sketch_input import MIN_STROKE_CONTRAST, SketchInput, image_sizes, load_mask, load_sketch
 from smoke_video.pipelines.style import LoRAStyleStep
+
+
+_STAGE_PIPELINES: dict[str, type[DiffusionPipeline]] = {
+    "stream": SketchToStreamPipeline,
+    "first_frame": SketchToFirstFramePipeline,
+    "video": MotionControlVideoPipeline,
+}  # the classes of `presets.STAGES`
+_STAGE_OF_COMPONENT = {key: stage for stage, spec in presets.STAGES.items() for key in spec.component_keys}
 
 
 @dataclass
@@ -102,6 +112,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         unet: UNetMotionControlModel,
         motion_control_adapter: MotionControlAdapter,
         scheduler: SchedulerMixin,
+        preset_config: dict | None = None,
     ):
         super().__init__()
         self.register_modules(
@@ -120,32 +131,59 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             motion_control_adapter=motion_control_adapter,
             scheduler=scheduler,
         )
+        self.register_to_config(preset_config=preset_config)  # the resolved preset it was built from, or None
+        # The stage views, built once like diffusers' combined Kandinsky pipelines (`prior_pipe`, `decoder_pipe`).
+        self._stage_pipelines = {stage: self._build_stage(stage) for stage in presets.STAGES}
 
     # ---- construction ----------------------------------------------------------------------------------------
 
     @classmethod
-    def from_config(cls, config: str | os.PathLike | dict = "tiny", seed: int = 0) -> "SmokeVideoPipeline":
+    def from_preset(cls, config: str | os.PathLike | dict = "tiny", seed: int | None = None) -> "SmokeVideoPipeline":
         """Random-weight pipeline from a preset name ("tiny", "sd15"), a dict or a JSON/YAML path (see `presets`).
 
         A dict's `"pretrained"` entry loads whole stages from local folders instead: `{"stream": folder of a saved
         SketchToStreamPipeline, "first_frame": ... SketchToFirstFramePipeline, "video": ... MotionControlVideoPipeline}`.
-        `seed` fixes the random weights.
+        `seed` (default: the config's `"seed"`, else 0) fixes the random weights. The resolved config, seed
+        included, is recorded as `pipe.config.preset_config` (and saved in `model_index.json`), so
+        `SmokeVideoPipeline.from_config(pipe.config)` builds the same pipeline again.
         """
         resolved = presets.resolve_config(config)
-        pretrained = resolved.pop("pretrained", {})
-        components = presets.build_components(resolved, seed=seed)
-        loaders = {
-            "stream": (SketchToStreamPipeline, "psi_"),
-            "first_frame": (SketchToFirstFramePipeline, "frame_"),
-            "video": (MotionControlVideoPipeline, ""),
-        }
-        for stage, folder in pretrained.items():
-            stage_cls, prefix = loaders[stage]
-            if not os.path.isdir(folder):
-                raise ValueError(f"config['pretrained'][{stage!r}]: expected a local pipeline folder, got {folder!r}")
-            stage_pipe = stage_cls.from_pretrained(folder, local_files_only=True)
-            components.update({prefix + name: module for name, module in stage_pipe.components.items()})
-        return cls(**components)
+        if seed is not None:
+            resolved = presets.resolve_config({**resolved, "seed": seed})  # validated like the config's own
+        resolved.setdefault("seed", 0)
+        pretrained = resolved.get("pretrained", {})
+        components: dict[str, Any] = {}
+        for stage, spec in presets.STAGES.items():
+            if stage in pretrained:
+                folder = pretrained[stage]
+                if not os.path.isdir(folder):
+                    raise ValueError(
+                        f"config['pretrained'][{stage!r}]: expected a local pipeline folder, got {folder!r}"
+                    )
+                parts = _STAGE_PIPELINES[stage].from_pretrained(folder, local_files_only=True).components
+            else:
+                parts = build_stage_components(stage, resolved)
+            components.update({spec.prefix + key: parts[key] for key in spec.keys})
+        return cls(**components, preset_config=resolved)
+
+    @classmethod
+    def from_config(
+        cls, config: str | os.PathLike | Mapping = "tiny", seed: int | None = None, **kwargs
+    ) -> "SmokeVideoPipeline":
+        """`ConfigMixin.from_config` for this pipeline: a pipeline's own `config` (or `model_index.json` contents)
+        builds the pipeline its `preset_config` records; a preset name, dict or path is `from_preset(config, seed)`.
+        """
+        if kwargs:
+            raise ValueError(f"SmokeVideoPipeline.from_config: expected only config and seed, got {sorted(kwargs)}")
+        if isinstance(config, Mapping) and ("preset_config" in config or "_class_name" in config):  # pipe.config
+            recorded = config.get("preset_config")
+            if recorded is None:
+                raise ValueError(
+                    "config: expected a pipeline config that records its preset_config (pipelines built by "
+                    "from_preset do), got one without (e.g. from from_pipelines); use from_preset or from_pipelines"
+                )
+            return cls.from_preset(copy.deepcopy(dict(recorded)), seed=seed)
+        return cls.from_preset(config, seed=seed)
 
     @classmethod
     def from_pipelines(
@@ -155,35 +193,45 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         video: MotionControlVideoPipeline,
     ) -> "SmokeVideoPipeline":
         """Compose three stage pipelines (e.g. each loaded from its own local folder, or `MotionControlVideoPipeline.from_sd15`)."""
-        components = {"psi_" + k: v for k, v in stream.components.items()}
-        components.update({"frame_" + k: v for k, v in first_frame.components.items()})
-        components.update(video.components)
+        components: dict[str, Any] = {}
+        for stage, pipe in (("stream", stream), ("first_frame", first_frame), ("video", video)):
+            spec = presets.STAGES[stage]
+            components.update({spec.prefix + key: pipe.components[key] for key in spec.keys})
         return cls(**components)
+
+    def _build_stage(self, stage: str) -> DiffusionPipeline:
+        """The stage pipeline on this pipeline's components (the same objects: no copy)."""
+        spec = presets.STAGES[stage]
+        pipe = _STAGE_PIPELINES[stage](**{key: getattr(self, spec.prefix + key) for key in spec.keys})
+        pipe.set_progress_bar_config(**getattr(self, "_progress_bar_config", {}))
+        return pipe
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        super().__setattr__(name, value)
+        stages = self.__dict__.get("_stage_pipelines")
+        if stages is not None and name in _STAGE_OF_COMPONENT:  # a replaced component: rebuild its stage's view
+            stage = _STAGE_OF_COMPONENT[name]
+            stages[stage] = self._build_stage(stage)
+
+    def set_progress_bar_config(self, **kwargs) -> None:
+        super().set_progress_bar_config(**kwargs)
+        for pipe in self._stage_pipelines.values():
+            pipe.set_progress_bar_config(**kwargs)
 
     @property
     def stream_pipeline(self) -> SketchToStreamPipeline:
-        """The sketch -> ψ stage, built from this pipeline's `psi_*` components."""
-        return self._stage(SketchToStreamPipeline(self.psi_cond_vae, self.psi_vae, self.psi_unet, self.psi_scheduler))
+        """The sketch -> ψ stage on this pipeline's `psi_*` components (built once, rebuilt when one is replaced)."""
+        return self._stage_pipelines["stream"]
 
     @property
     def first_frame_pipeline(self) -> SketchToFirstFramePipeline:
-        """The masked sketch -> first frame stage, built from the `frame_*` components."""
-        return self._stage(
-            SketchToFirstFramePipeline(self.frame_cond_vae, self.frame_vae, self.frame_unet, self.frame_scheduler)
-        )
+        """The masked sketch -> first frame stage on the `frame_*` components."""
+        return self._stage_pipelines["first_frame"]
 
     @property
     def video_pipeline(self) -> MotionControlVideoPipeline:
-        """The prompt + first frame + ψ -> video stage, built from the video components."""
-        return self._stage(
-            MotionControlVideoPipeline(
-                self.vae, self.text_encoder, self.tokenizer, self.unet, self.motion_control_adapter, self.scheduler
-            )
-        )
-
-    def _stage(self, pipe: DiffusionPipeline) -> DiffusionPipeline:
-        pipe.set_progress_bar_config(**getattr(self, "_progress_bar_config", {}))
-        return pipe
+        """The prompt + first frame + ψ -> video stage on the video components."""
+        return self._stage_pipelines["video"]
 
     @property
     def default_size(self) -> tuple[int, int]:

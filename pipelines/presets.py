@@ -1,22 +1,26 @@
-"""`SmokeVideoPipeline` component configs: the "tiny" and "sd15" presets, user overrides, and random-weight builds.
+"""`SmokeVideoPipeline` configuration in one place: the stages, the "tiny" and "sd15" presets, user overrides.
 
-A config is a JSON-able dict with one entry per pipeline component (the keys of `COMPONENT_KEYS`), each the
-keyword arguments of that component's class:
+Plain data, no torch: the command line lists the preset names without loading diffusers, and
+`smoke_video.pipelines.components` builds random-weight models from what is resolved here.
 
-- `psi_cond_vae`, `frame_cond_vae`: `AutoencoderKL` for sketches / masked sketches (1 channel);
-- `psi_vae`: `StreamFunctionAutoencoderKL` for ψ (1 signed channel, `psi_scale` in its config);
-- `frame_vae`: `AutoencoderKL` for smoke frames (3 channels), the first-frame LDM's target;
-- `psi_unet`, `frame_unet`: `UNet2DModel`; `in_channels` / `out_channels` default to what the VAEs imply;
-- `*_scheduler`, `scheduler`: a diffusers scheduler config; `"_class_name"` picks the class (default DDIM);
-- `vae`, `text_encoder` (a `CLIPTextConfig`), `tokenizer` (`{"model_max_length": n}`: the offline tokenizer);
-- `unet`: `{"unet2d": UNet2DConditionModel kwargs, "motion_adapter": MotionAdapter kwargs,
-  "first_frame_conditioning": bool, "motion_control_timestep_threshold": int}` -> `UNetMotionControlModel`;
-- `motion_control_adapter`: `MotionControlAdapter` kwargs.
+A config is a JSON-able dict with one entry per pipeline component (the keys of `COMPONENT_KEYS`, stage by stage
+as `STAGES` lists them), each the keyword arguments of that component's class:
 
-The video model's numbers come from the video engineer's model modules (`tiny_*_config`, `sd15_*_config`).
-A user config is a preset name, a dict, or a JSON/YAML path; a dict may name a `"preset"` to start from and
-override any component's keys (one level deep), and may name `"pretrained"` local folders to load whole stages
-from (see `SmokeVideoPipeline.from_config`).
+- stage "stream" (prefix `psi_`): `psi_cond_vae` (`AutoencoderKL`, 1-channel sketches), `psi_vae`
+  (`StreamFunctionAutoencoderKL`, signed ψ, `psi_scale` in its config), `psi_unet` (`UNet2DModel`;
+  `in_channels` / `out_channels` default to what the VAEs imply), `psi_scheduler`;
+- stage "first_frame" (prefix `frame_`): `frame_cond_vae` (masked sketches), `frame_vae` (3-channel smoke
+  frames), `frame_unet`, `frame_scheduler`, laid out like the stream stage;
+- stage "video" (no prefix, the SD names): `vae`, `text_encoder` (a `CLIPTextConfig`; `vocab_size` None = the
+  tokenizer's size), `tokenizer` (`{"model_max_length": n}`: the offline tokenizer), `unet` (`{"unet2d":
+  UNet2DConditionModel kwargs, "motion_adapter": MotionAdapter kwargs, "first_frame_conditioning": bool,
+  "condition_channels_init": "random" | "zeros", and optionally "motion_control_timestep_threshold"}` ->
+  `UNetMotionControlModel`), `motion_control_adapter` (`MotionControlAdapter` kwargs), `scheduler`.
+
+Schedulers are diffusers scheduler configs; `"_class_name"` picks the class (default DDIM). A user config is a
+preset name, a dict, or a JSON/YAML path; a dict may name a `"preset"` to start from and override any
+component's keys (one level deep), may name `"pretrained"` local stage folders to load whole stages from, and a
+`"seed"` for the random weights (see `SmokeVideoPipeline.from_preset`).
 """
 
 from __future__ import annotations
@@ -24,50 +28,50 @@ from __future__ import annotations
 import copy
 import json
 import os
+from dataclasses import dataclass
 from typing import Any
 
-import diffusers
-import torch
-from diffusers import AutoencoderKL, DDIMScheduler, UNet2DModel
-from diffusers.schedulers.scheduling_utils import SchedulerMixin
-from transformers import CLIPTextConfig, CLIPTextModel
-
-from smoke_video.models import motion_control_adapter as omcm
-from smoke_video.models import unet_motion_control as video_unet
-from smoke_video.models.motion_control_adapter import MotionControlAdapter
-from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
-from smoke_video.models.unet_motion_control import UNetMotionControlModel
-from smoke_video.pipelines import video_components
-from smoke_video.text import build_offline_clip_tokenizer
+import yaml
 
 
-COMPONENT_KEYS = (
-    "psi_cond_vae",
-    "psi_vae",
-    "psi_unet",
-    "psi_scheduler",
-    "frame_cond_vae",
-    "frame_vae",
-    "frame_unet",
-    "frame_scheduler",
-    "vae",
-    "text_encoder",
-    "tokenizer",
-    "unet",
-    "motion_control_adapter",
-    "scheduler",
-)
-META_KEYS = ("preset", "pretrained")
-PRETRAINED_STAGES = ("stream", "first_frame", "video")
+@dataclass(frozen=True)
+class Stage:
+    """One stage of `SmokeVideoPipeline`: its stage pipeline's component names and their prefix in the combined one."""
+
+    prefix: str  # combined-pipeline name = prefix + stage-pipeline name (Kandinsky's combined pipelines do the same)
+    keys: tuple[str, ...]  # the stage pipeline's components, its `__init__` keywords in order
+
+    @property
+    def component_keys(self) -> tuple[str, ...]:
+        """The stage's component names in `SmokeVideoPipeline`."""
+        return tuple(self.prefix + key for key in self.keys)
 
 
-def _scheduler_config() -> dict:
-    """The video pipeline's DDIM settings (AnimateDiff's; "linspace" starts near t = 999), used by every stage."""
-    scheduler = video_components.tiny_scheduler()
-    return {
-        "_class_name": type(scheduler).__name__,
-        **{k: v for k, v in scheduler.config.items() if not k.startswith("_")},
-    }
+_LDM_KEYS = ("cond_vae", "vae", "unet", "scheduler")  # SketchConditionedLDMPipeline
+STAGES: dict[str, Stage] = {
+    "stream": Stage("psi_", _LDM_KEYS),  # SketchToStreamPipeline: sketch -> ψ
+    "first_frame": Stage("frame_", _LDM_KEYS),  # SketchToFirstFramePipeline: masked sketch -> first frame
+    "video": Stage("", ("vae", "text_encoder", "tokenizer", "unet", "motion_control_adapter", "scheduler")),
+}
+COMPONENT_KEYS: tuple[str, ...] = tuple(key for stage in STAGES.values() for key in stage.component_keys)
+META_KEYS = ("preset", "pretrained", "seed")
+
+# AnimateDiff's DDIM settings on SD1.5's training schedule; "linspace" spacing starts near t = 999, above the
+# motion-control threshold. Every stage of the presets samples with them; `from_sd15` applies the last four to
+# a real SD1.5 scheduler config.
+SD_BETAS = {"beta_start": 0.00085, "beta_end": 0.012}
+ANIMATEDIFF_DDIM_SETTINGS = {
+    "beta_schedule": "linear",
+    "clip_sample": False,
+    "timestep_spacing": "linspace",
+    "steps_offset": 1,
+}
+CONDITION_CHANNELS_INIT = ("random", "zeros")
+
+
+def animatediff_ddim() -> dict:
+    """The scheduler entry of every preset stage: DDIM with AnimateDiff's settings."""
+    return {"_class_name": "DDIMScheduler", **SD_BETAS, **ANIMATEDIFF_DDIM_SETTINGS}
 
 
 def _vae(in_channels: int, block_out_channels: list[int], norm_num_groups: int, sample_size: int) -> dict:
@@ -78,7 +82,7 @@ def _vae(in_channels: int, block_out_channels: list[int], norm_num_groups: int, 
         "out_channels": in_channels,
         "down_block_types": ["DownEncoderBlock2D"] * n,
         "up_block_types": ["UpDecoderBlock2D"] * n,
-        "block_out_channels": block_out_channels,
+        "block_out_channels": list(block_out_channels),
         "layers_per_block": 1 if norm_num_groups < 32 else 2,
         "latent_channels": 4,
         "norm_num_groups": norm_num_groups,
@@ -91,7 +95,7 @@ def _ldm_unet(block_out_channels: list[int], norm_num_groups: int, sample_size: 
     n = len(block_out_channels)
     return {
         "sample_size": sample_size,
-        "block_out_channels": block_out_channels,
+        "block_out_channels": list(block_out_channels),
         "down_block_types": ["DownBlock2D"] + ["AttnDownBlock2D"] * (n - 1),
         "up_block_types": ["AttnUpBlock2D"] * (n - 1) + ["UpBlock2D"],
         "layers_per_block": layers,
@@ -100,45 +104,82 @@ def _ldm_unet(block_out_channels: list[int], norm_num_groups: int, sample_size: 
     }
 
 
+def _sketch_ldm(vae: dict, unet: dict, target_channels: int) -> tuple[dict, dict, dict, dict]:
+    """(cond_vae, vae, unet, scheduler) of a sketch-conditioned LDM stage: 1-channel condition, `target_channels` out."""
+    return _vae(1, **vae), _vae(target_channels, **vae), copy.deepcopy(unet), animatediff_ddim()
+
+
+def _stage_entries(stage: str, values: tuple) -> dict:
+    return dict(zip(STAGES[stage].component_keys, values))
+
+
+def _with_psi_scale(entries: dict) -> dict:
+    entries["psi_vae"] = {**entries["psi_vae"], "psi_scale": 1.0}  # physical |ψ| that maps to 1 (set by training)
+    return entries
+
+
 def tiny_config() -> dict:
     """Tiny random components (64x64 frames, 8x8 latents) for tests and CPU smoke runs."""
-    vae_channels, groups = [8, 8, 8, 8], 2  # VAE scale factor 8, as the OMCM's downscale_factor expects
+    vae = {"block_out_channels": [8, 8, 8, 8], "norm_num_groups": 2, "sample_size": 64}  # scale factor 8, like SD
+    ldm_unet = _ldm_unet([8, 16], 2, 8, 1, 4)
+    unet2d_channels = [16, 32]
     return {
-        "psi_cond_vae": _vae(1, vae_channels, groups, 64),
-        "psi_vae": {**_vae(1, vae_channels, groups, 64), "psi_scale": 1.0},
-        "psi_unet": _ldm_unet([8, 16], groups, 8, 1, 4),
-        "psi_scheduler": _scheduler_config(),
-        "frame_cond_vae": _vae(1, vae_channels, groups, 64),
-        "frame_vae": _vae(3, vae_channels, groups, 64),
-        "frame_unet": _ldm_unet([8, 16], groups, 8, 1, 4),
-        "frame_scheduler": _scheduler_config(),
-        "vae": video_components.tiny_vae_config(),
-        "text_encoder": video_components.tiny_text_encoder_config(len(build_offline_clip_tokenizer())),
+        **_with_psi_scale(_stage_entries("stream", _sketch_ldm(vae, ldm_unet, 1))),
+        **_stage_entries("first_frame", _sketch_ldm(vae, ldm_unet, 3)),
+        "vae": _vae(3, **vae),
+        "text_encoder": {
+            "vocab_size": None,  # the offline tokenizer's size
+            "hidden_size": 32,  # = the U-Net's cross_attention_dim
+            "intermediate_size": 37,
+            "num_hidden_layers": 2,
+            "num_attention_heads": 4,
+            "max_position_embeddings": 77,
+            "layer_norm_eps": 1e-5,
+        },
         "tokenizer": {"model_max_length": 77},
         "unet": {
-            "unet2d": video_unet.tiny_unet2d_config(),
-            "motion_adapter": video_unet.tiny_motion_adapter_config(),
+            "unet2d": {
+                "sample_size": 8,
+                "in_channels": 4,
+                "out_channels": 4,
+                "down_block_types": ["CrossAttnDownBlock2D", "DownBlock2D"],
+                "up_block_types": ["UpBlock2D", "CrossAttnUpBlock2D"],
+                "block_out_channels": unet2d_channels,
+                "layers_per_block": 2,
+                "cross_attention_dim": 32,
+                "attention_head_dim": 2,
+                "norm_num_groups": 2,
+            },
+            "motion_adapter": {
+                "block_out_channels": unet2d_channels,
+                "motion_layers_per_block": 2,
+                "motion_norm_num_groups": 2,
+                "motion_num_attention_heads": 2,
+                "motion_max_seq_length": 32,
+                "use_motion_mid_block": True,
+            },
             "first_frame_conditioning": True,
-            "motion_control_timestep_threshold": 700,
+            "condition_channels_init": "random",  # random weights everywhere (zeros: starts as plain AnimateDiff)
         },
-        "motion_control_adapter": omcm.tiny_config(),
-        "scheduler": _scheduler_config(),
+        "motion_control_adapter": {
+            "in_channels": 3,
+            "channels": unet2d_channels,
+            "num_res_blocks": 1,
+            "downscale_factor": 8,
+        },
+        "scheduler": animatediff_ddim(),
     }
 
 
 def sd15_config() -> dict:
     """Stable Diffusion 1.5-sized architecture (random weights): SD VAE, CLIP ViT-L/14 text encoder, SD U-Net."""
-    sd_vae = [128, 256, 512, 512]
+    vae = {"block_out_channels": [128, 256, 512, 512], "norm_num_groups": 32, "sample_size": 384}
+    ldm_unet = _ldm_unet([224, 448, 672, 896], 32, 48, 2, 32)
+    unet2d_channels = [320, 640, 1280, 1280]
     return {
-        "psi_cond_vae": _vae(1, sd_vae, 32, 384),
-        "psi_vae": {**_vae(1, sd_vae, 32, 384), "psi_scale": 1.0},
-        "psi_unet": _ldm_unet([224, 448, 672, 896], 32, 48, 2, 32),
-        "psi_scheduler": _scheduler_config(),
-        "frame_cond_vae": _vae(1, sd_vae, 32, 384),
-        "frame_vae": _vae(3, sd_vae, 32, 384),
-        "frame_unet": _ldm_unet([224, 448, 672, 896], 32, 48, 2, 32),
-        "frame_scheduler": _scheduler_config(),
-        "vae": _vae(3, sd_vae, 32, 512),
+        **_with_psi_scale(_stage_entries("stream", _sketch_ldm(vae, ldm_unet, 1))),
+        **_stage_entries("first_frame", _sketch_ldm(vae, ldm_unet, 3)),
+        "vae": _vae(3, **{**vae, "sample_size": 512}),
         "text_encoder": {
             "vocab_size": 49408,
             "hidden_size": 768,
@@ -151,13 +192,36 @@ def sd15_config() -> dict:
         },
         "tokenizer": {"model_max_length": 77},
         "unet": {
-            "unet2d": video_unet.sd15_unet2d_config(),
-            "motion_adapter": video_unet.sd15_motion_adapter_config(),
+            "unet2d": {  # Stable Diffusion 1.5's UNet2DConditionModel (architecture only)
+                "sample_size": 64,
+                "in_channels": 4,
+                "out_channels": 4,
+                "down_block_types": ["CrossAttnDownBlock2D"] * 3 + ["DownBlock2D"],
+                "up_block_types": ["UpBlock2D"] + ["CrossAttnUpBlock2D"] * 3,
+                "block_out_channels": unet2d_channels,
+                "layers_per_block": 2,
+                "cross_attention_dim": 768,
+                "attention_head_dim": 8,
+                "norm_num_groups": 32,
+            },
+            "motion_adapter": {  # AnimateDiff v1.5-v2
+                "block_out_channels": unet2d_channels,
+                "motion_layers_per_block": 2,
+                "motion_norm_num_groups": 32,
+                "motion_num_attention_heads": 8,
+                "motion_max_seq_length": 32,
+                "use_motion_mid_block": True,
+            },
             "first_frame_conditioning": True,
-            "motion_control_timestep_threshold": 700,
+            "condition_channels_init": "random",
         },
-        "motion_control_adapter": omcm.sd15_config(),
-        "scheduler": _scheduler_config(),
+        "motion_control_adapter": {
+            "in_channels": 3,
+            "channels": unet2d_channels,
+            "num_res_blocks": 2,
+            "downscale_factor": 8,
+        },
+        "scheduler": animatediff_ddim(),
     }
 
 
@@ -170,8 +234,6 @@ def _read_config_file(path: str | os.PathLike) -> dict:
         raise ValueError(f"config: expected a preset name {sorted(PRESETS)}, a dict or a JSON/YAML file, got {path!r}")
     with open(path, encoding="utf-8") as f:
         if path.endswith((".yaml", ".yml")):
-            import yaml
-
             loaded = yaml.safe_load(f)
         elif path.endswith(".json"):
             loaded = json.load(f)
@@ -183,97 +245,52 @@ def _read_config_file(path: str | os.PathLike) -> dict:
 
 
 def resolve_config(config: str | os.PathLike | dict) -> dict:
-    """Preset name / dict / JSON-YAML path -> a full config dict (preset, then one-level overrides)."""
+    """Preset name / dict / JSON-YAML path -> a full config: `"preset"`, every component, `"pretrained"` if given.
+
+    The result resolves to itself again, so it can be stored (a pipeline records it) and rebuilt from.
+    """
     if isinstance(config, str) and config in PRESETS:
-        return PRESETS[config]()
+        return {"preset": config, **copy.deepcopy(PRESETS[config]())}
     if isinstance(config, (str, os.PathLike)):
         config = _read_config_file(config)
     if not isinstance(config, dict):
         raise ValueError(f"config: expected a preset name, a dict or a path, got {type(config).__name__}")
-    config = copy.deepcopy(config)
+    config = copy.deepcopy(dict(config))
     unknown = sorted(set(config) - set(COMPONENT_KEYS) - set(META_KEYS))
     if unknown:
         raise ValueError(f"config: expected keys from {list(COMPONENT_KEYS) + list(META_KEYS)}, got unknown {unknown}")
     preset = config.pop("preset", "tiny")
     if preset not in PRESETS:
         raise ValueError(f"config['preset']: expected one of {sorted(PRESETS)}, got {preset!r}")
-    resolved = PRESETS[preset]()
+    resolved = {"preset": preset, **copy.deepcopy(PRESETS[preset]())}
     pretrained = config.pop("pretrained", None) or {}
-    bad_stages = sorted(set(pretrained) - set(PRETRAINED_STAGES))
+    if not isinstance(pretrained, dict):
+        raise ValueError(f"config['pretrained']: expected a dict of stage -> folder, got {type(pretrained).__name__}")
+    bad_stages = sorted(set(pretrained) - set(STAGES))
     if bad_stages:
-        raise ValueError(f"config['pretrained']: expected stages from {list(PRETRAINED_STAGES)}, got {bad_stages}")
+        raise ValueError(f"config['pretrained']: expected stages from {list(STAGES)}, got {bad_stages}")
+    seed = config.pop("seed", None)
+    if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or seed < 0):
+        raise ValueError(f"config['seed']: expected an integer >= 0, got {seed!r}")
     for key, override in config.items():
         if not isinstance(override, dict):
             raise ValueError(f"config[{key!r}]: expected a dict of keyword arguments, got {type(override).__name__}")
         resolved[key].update(override)
+    init = resolved["unet"].get("condition_channels_init", "random")
+    if init not in CONDITION_CHANNELS_INIT:
+        raise ValueError(
+            f"config['unet']['condition_channels_init']: expected one of {CONDITION_CHANNELS_INIT}, got {init!r}"
+        )
     if pretrained:
         resolved["pretrained"] = dict(pretrained)
+    if seed is not None:
+        resolved["seed"] = seed
     return resolved
 
 
-def build_scheduler(config: dict) -> SchedulerMixin:
-    """A diffusers scheduler from its config; `_class_name` (default "DDIMScheduler") names the class."""
-    config = dict(config)
-    name = config.pop("_class_name", DDIMScheduler.__name__)
-    cls = getattr(diffusers, name, None)
-    if not (isinstance(cls, type) and issubclass(cls, SchedulerMixin)):
-        raise ValueError(f"scheduler _class_name: expected a diffusers scheduler class, got {name!r}")
-    return cls.from_config(config)
-
-
-def _ldm_unet_model(config: dict, vae: dict, cond_vae: dict) -> UNet2DModel:
-    """The condition-concatenated U-Net: in = target + condition latent channels, out = target latent channels."""
-    config = {
-        "in_channels": vae["latent_channels"] + cond_vae["latent_channels"],
-        "out_channels": vae["latent_channels"],
-        **config,
-    }
-    return UNet2DModel(**config)
-
-
-def _video_unet(config: dict, seed: int) -> UNetMotionControlModel:
-    """Image U-Net + AnimateDiff motion adapter -> `UNetMotionControlModel`, first-frame channels random too."""
-    config = dict(config)
-    unet2d_config, motion_adapter_config = config.pop("unet2d"), config.pop("motion_adapter")
-    return video_components.build_video_unet(unet2d_config, motion_adapter_config, seed, **config)[0]
-
-
-def build_components(config: dict, seed: int = 0) -> dict[str, Any]:
-    """Random-weight components (the `SmokeVideoPipeline.__init__` keywords) from a resolved config.
-
-    Like diffusers' `get_dummy_components`: `torch.manual_seed(seed)` before each model, inside
-    `torch.random.fork_rng()` so the caller's global RNG state is left as it was.
-    """
-    tokenizer = build_offline_clip_tokenizer(**config["tokenizer"])
-    text_config = dict(config["text_encoder"])
-    if text_config.get("vocab_size", 0) < len(tokenizer):
-        raise ValueError(
-            f"text_encoder.vocab_size: expected >= the tokenizer's {len(tokenizer)} tokens, got {text_config.get('vocab_size')}"
-        )
-    ids = {
-        "bos_token_id": tokenizer.bos_token_id,
-        "eos_token_id": tokenizer.eos_token_id,
-        "pad_token_id": tokenizer.pad_token_id,
-    }
-    text_config.update(ids)  # CLIP pools at the eos token: ids must be the tokenizer's
-    builders = {
-        "psi_cond_vae": lambda: AutoencoderKL(**config["psi_cond_vae"]),
-        "psi_vae": lambda: StreamFunctionAutoencoderKL(**config["psi_vae"]),
-        "psi_unet": lambda: _ldm_unet_model(config["psi_unet"], config["psi_vae"], config["psi_cond_vae"]),
-        "frame_cond_vae": lambda: AutoencoderKL(**config["frame_cond_vae"]),
-        "frame_vae": lambda: AutoencoderKL(**config["frame_vae"]),
-        "frame_unet": lambda: _ldm_unet_model(config["frame_unet"], config["frame_vae"], config["frame_cond_vae"]),
-        "vae": lambda: AutoencoderKL(**config["vae"]),
-        "text_encoder": lambda: CLIPTextModel(CLIPTextConfig(**text_config)),
-        "unet": lambda: _video_unet(config["unet"], seed),
-        "motion_control_adapter": lambda: MotionControlAdapter(**config["motion_control_adapter"]),
-    }
-    components: dict[str, Any] = {}
-    with torch.random.fork_rng(devices=[]):
-        for name, build in builders.items():
-            torch.manual_seed(seed)
-            components[name] = build()
-    components["tokenizer"] = tokenizer
-    for name in ("psi_scheduler", "frame_scheduler", "scheduler"):
-        components[name] = build_scheduler(config[name])
-    return {key: components[key] for key in COMPONENT_KEYS}
+def stage_config(stage: str, config: dict) -> dict[str, Any]:
+    """A resolved config's entries of one stage, under the stage pipeline's names (e.g. `psi_vae` -> `vae`)."""
+    if stage not in STAGES:
+        raise ValueError(f"stage: expected one of {list(STAGES)}, got {stage!r}")
+    spec = STAGES[stage]
+    return {key: config[spec.prefix + key] for key in spec.keys}

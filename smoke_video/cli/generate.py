@@ -13,9 +13,7 @@ from pathlib import Path
 
 from smoke_video.cli.errors import CLIError
 from smoke_video.cli.output_dir import prepare_output_dir
-
-
-PRESETS = ("tiny", "sd15")
+from smoke_video.pipelines.presets import PRESETS  # plain data: no torch at start-up
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -34,7 +32,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--pipeline",
         default="tiny",
         help="a folder written by SmokeVideoPipeline.save_pretrained (trained weights), or a preset name "
-        f"{PRESETS} / a JSON or YAML config: random weights, for trying the tool out (default: tiny)",
+        f"{sorted(PRESETS)} / a JSON or YAML config: random weights, for trying the tool out (default: tiny)",
     )
     parser.add_argument("--erase-mask", default=None, help="image: white = part of the sketch hidden from frame 0")
     parser.add_argument("--negative-prompt", default=None, help="negative prompt for classifier-free guidance")
@@ -78,10 +76,12 @@ def _load_pipeline(spec: str):
                 )
             return SmokeVideoPipeline.from_pretrained(path), True
         if spec in PRESETS or path.is_file():
-            return SmokeVideoPipeline.from_config(spec), False
+            return SmokeVideoPipeline.from_preset(spec), False
     except (OSError, ValueError, KeyError) as err:
         raise CLIError(f"--pipeline: could not load {spec!r}: {err}") from None
-    raise CLIError(f"--pipeline: expected a saved pipeline folder, a preset {PRESETS} or a config file, got {spec!r}")
+    raise CLIError(
+        f"--pipeline: expected a saved pipeline folder, a preset {sorted(PRESETS)} or a config file, got {spec!r}"
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -14,15 +14,7 @@ from diffusers import UNet2DModel
 from diffusers.schedulers.scheduling_utils import SchedulerMixin
 from diffusers.utils.torch_utils import randn_tensor
 
-
-def concat_condition(noisy_latents: torch.Tensor, cond_latents: torch.Tensor) -> torch.Tensor:
-    """Concatenate the condition latent to the noisy latent along channels: (B, C, h, w) + (B, Cc, h, w)."""
-    if noisy_latents.shape[0] != cond_latents.shape[0] or noisy_latents.shape[2:] != cond_latents.shape[2:]:
-        raise ValueError(
-            "concat_condition: expected latents and condition latents with the same batch and spatial size, "
-            f"got {tuple(noisy_latents.shape)} and {tuple(cond_latents.shape)}"
-        )
-    return torch.cat([noisy_latents, cond_latents.to(noisy_latents.dtype)], dim=1)  # (B, C + Cc, h, w)
+from smoke_video.pipelines.latents import concat_condition
 
 
 def conditional_ldm_loss(

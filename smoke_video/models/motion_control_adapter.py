@@ -13,9 +13,6 @@ H and W are image pixels (not latents) and must be divisible by `downscale_facto
 Initialisation: T2I-Adapter's default (no zero-initialised output projections), as in MotionCtrl, whose OMCM is
 trained from scratch. A freshly built adapter therefore already changes the U-Net's prediction; a converted
 real-weights model starts from the base model only once the adapter is trained or `motion_scale=0`.
-
-Canonical configs for the presets live here (`tiny_config()`, `sd15_config()`) so that
-`SmokeVideoPipeline.from_config` imports them instead of duplicating numbers.
 """
 
 from __future__ import annotations
@@ -24,16 +21,6 @@ import torch
 from diffusers import ModelMixin  # noqa: F401 (diffusers' pipeline loader looks ModelMixin up in this module)
 from diffusers.configuration_utils import register_to_config
 from diffusers.models.adapter import T2IAdapter
-
-
-def tiny_config() -> dict:
-    """OMCM config matching `unet_motion_control.tiny_unet2d_config()` and a VAE of scale factor 8."""
-    return {"in_channels": 3, "channels": [16, 32], "num_res_blocks": 1, "downscale_factor": 8}
-
-
-def sd15_config() -> dict:
-    """OMCM config matching the SD1.5 U-Net (block_out_channels 320/640/1280/1280, VAE scale factor 8)."""
-    return {"in_channels": 3, "channels": [320, 640, 1280, 1280], "num_res_blocks": 2, "downscale_factor": 8}
 
 
 class MotionControlAdapter(T2IAdapter):

@@ -34,60 +34,9 @@ from diffusers.models import MotionAdapter, UNet2DConditionModel
 from diffusers.models.unets.unet_motion_model import UNetMotionModel, UNetMotionOutput
 
 
-def tiny_unet2d_config() -> dict:
-    """A tiny SD-layout image U-Net (2 down blocks, 16/32 channels) for tests and CPU smoke runs."""
-    return {
-        "sample_size": 8,
-        "in_channels": 4,
-        "out_channels": 4,
-        "down_block_types": ["CrossAttnDownBlock2D", "DownBlock2D"],
-        "up_block_types": ["UpBlock2D", "CrossAttnUpBlock2D"],
-        "block_out_channels": [16, 32],
-        "layers_per_block": 2,
-        "cross_attention_dim": 32,
-        "attention_head_dim": 2,
-        "norm_num_groups": 2,
-    }
-
-
-def tiny_motion_adapter_config() -> dict:
-    """A tiny AnimateDiff `MotionAdapter` matching `tiny_unet2d_config()`."""
-    return {
-        "block_out_channels": [16, 32],
-        "motion_layers_per_block": 2,
-        "motion_norm_num_groups": 2,
-        "motion_num_attention_heads": 2,
-        "motion_max_seq_length": 32,
-        "use_motion_mid_block": True,
-    }
-
-
-def sd15_unet2d_config() -> dict:
-    """Stable Diffusion 1.5's `UNet2DConditionModel` config (architecture only)."""
-    return {
-        "sample_size": 64,
-        "in_channels": 4,
-        "out_channels": 4,
-        "down_block_types": ["CrossAttnDownBlock2D", "CrossAttnDownBlock2D", "CrossAttnDownBlock2D", "DownBlock2D"],
-        "up_block_types": ["UpBlock2D", "CrossAttnUpBlock2D", "CrossAttnUpBlock2D", "CrossAttnUpBlock2D"],
-        "block_out_channels": [320, 640, 1280, 1280],
-        "layers_per_block": 2,
-        "cross_attention_dim": 768,
-        "attention_head_dim": 8,
-        "norm_num_groups": 32,
-    }
-
-
-def sd15_motion_adapter_config() -> dict:
-    """AnimateDiff v1.5-v2 `MotionAdapter` config (architecture only)."""
-    return {
-        "block_out_channels": [320, 640, 1280, 1280],
-        "motion_layers_per_block": 2,
-        "motion_norm_num_groups": 32,
-        "motion_num_attention_heads": 8,
-        "motion_max_seq_length": 32,
-        "use_motion_mid_block": True,
-    }
+# MotionCtrl's threshold (of 1000 training steps): the OMCM features apply for t >= it at inference, and training
+# biases its timesteps toward [it, 1000).
+MOTION_CONTROL_TIMESTEP_THRESHOLD = 700
 
 
 class UNetMotionControlModel(UNetMotionModel):
@@ -150,7 +99,7 @@ class UNetMotionControlModel(UNetMotionModel):
         projection_class_embeddings_input_dim: int | None = None,
         time_cond_proj_dim: int | None = None,
         first_frame_conditioning: bool = True,
-        motion_control_timestep_threshold: int = 700,
+        motion_control_timestep_threshold: int = MOTION_CONTROL_TIMESTEP_THRESHOLD,
     ):
         expected_in = 2 * out_channels + 1 if first_frame_conditioning else out_channels
         if in_channels != expected_in:
@@ -213,7 +162,7 @@ class UNetMotionControlModel(UNetMotionModel):
         motion_adapter: MotionAdapter | None = None,
         load_weights: bool = True,
         first_frame_conditioning: bool = True,
-        motion_control_timestep_threshold: int = 700,
+        motion_control_timestep_threshold: int = MOTION_CONTROL_TIMESTEP_THRESHOLD,
     ) -> "UNetMotionControlModel":
         """Compose image U-Net + AnimateDiff motion modules (upstream `from_unet2d`), then widen `conv_in` with zeros.
 

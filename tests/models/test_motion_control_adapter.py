@@ -4,7 +4,16 @@ import pytest
 import torch
 from diffusers import T2IAdapter
 
-from smoke_video.models.motion_control_adapter import MotionControlAdapter, sd15_config, tiny_config
+from smoke_video.models.motion_control_adapter import MotionControlAdapter
+from smoke_video.pipelines import presets
+
+
+def tiny_config() -> dict:
+    return presets.tiny_config()["motion_control_adapter"]
+
+
+def sd15_config() -> dict:
+    return presets.sd15_config()["motion_control_adapter"]
 
 
 def _adapter() -> MotionControlAdapter:

@@ -6,13 +6,22 @@ import pytest
 import torch
 from diffusers import MotionAdapter, UNet2DConditionModel, UNetMotionModel
 
-from smoke_video.models.motion_control_adapter import MotionControlAdapter, tiny_config
-from smoke_video.models.unet_motion_control import (
-    UNetMotionControlModel,
-    tiny_motion_adapter_config,
-    tiny_unet2d_config,
-)
-from smoke_video.pipelines.video_components import randomize_condition_channels
+from smoke_video.models.motion_control_adapter import MotionControlAdapter
+from smoke_video.models.unet_motion_control import UNetMotionControlModel
+from smoke_video.pipelines import presets
+from smoke_video.pipelines.components import init_condition_channels
+
+
+def tiny_config() -> dict:
+    return presets.tiny_config()["motion_control_adapter"]
+
+
+def tiny_unet2d_config() -> dict:
+    return presets.tiny_config()["unet"]["unet2d"]
+
+
+def tiny_motion_adapter_config() -> dict:
+    return presets.tiny_config()["unet"]["motion_adapter"]
 
 
 B, F, H, W = 2, 3, 8, 8  # latent batch, frames, height, width (images are 8x larger)
@@ -29,8 +38,7 @@ def _parts():
 @pytest.fixture(scope="module")
 def unet() -> UNetMotionControlModel:
     model = UNetMotionControlModel.from_unet2d(*_parts())
-    torch.manual_seed(0)
-    randomize_condition_channels(model)
+    init_condition_channels(model, "random", seed=0)
     return model.eval()
 
 

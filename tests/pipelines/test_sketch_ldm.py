@@ -6,8 +6,9 @@ import pytest
 import torch
 from diffusers import AutoencoderKL, DDIMScheduler, DDPMScheduler, DiffusionPipeline, UNet2DModel
 
-from smoke_video.models.conditional_ldm_loss import concat_condition, conditional_ldm_loss
+from smoke_video.models.conditional_ldm_loss import conditional_ldm_loss
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
+from smoke_video.pipelines.latents import concat_condition
 from smoke_video.pipelines.pipeline_sketch_ldm import (
     SketchConditionedLDMPipeline,
     SketchToFirstFramePipeline,

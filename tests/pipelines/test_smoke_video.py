@@ -10,6 +10,7 @@ import yaml
 from diffusers import DiffusionPipeline, MotionAdapter, UNet2DConditionModel
 
 from smoke_video.pipelines import presets
+from smoke_video.pipelines.components import build_components
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.pipelines.pipeline_sketch_ldm import SketchToStreamPipeline
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
@@ -182,7 +183,7 @@ def test_from_config_loads_pretrained_stage_folders_and_from_pipelines(pipe, tmp
 
 def test_real_weight_layout_folders_plug_in(pipe, tmp_path):
     """SD1.5-layout + AnimateDiff folders -> `from_sd15` video stage; saved LDM stages -> `from_pretrained`."""
-    parts = presets.build_components(presets.resolve_config("tiny"), seed=5)
+    parts = build_components("tiny", seed=5)
     sd = tmp_path / "sd15"
     unet2d_config = presets.resolve_config("tiny")["unet"]["unet2d"]
     torch.manual_seed(5)

@@ -8,15 +8,16 @@ from diffusers import DDIMScheduler, PNDMScheduler
 
 from smoke_video.models.motion_control_adapter import MotionControlAdapter
 from smoke_video.models.unet_motion_control import UNetMotionControlModel
+from smoke_video.pipelines.components import build_stage_components, build_video_base
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
-from smoke_video.pipelines.video_components import tiny_video_components
 
 
 @pytest.fixture(scope="module")
 def folders(tmp_path_factory):
     """An SD1.5-layout folder (unet/vae/text_encoder/tokenizer/scheduler) and an AnimateDiff adapter folder."""
     root = tmp_path_factory.mktemp("weights")
-    parts = tiny_video_components(seed=3)
+    unet2d, motion_adapter = build_video_base("tiny", seed=3)
+    parts = {**build_stage_components("video", "tiny", seed=3), "unet2d": unet2d, "motion_adapter": motion_adapter}
     sd = root / "sd15"
     parts["unet2d"].save_pretrained(sd / "unet")
     parts["vae"].save_pretrained(sd / "vae")

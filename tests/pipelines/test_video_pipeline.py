@@ -6,8 +6,8 @@ import pytest
 import torch
 from diffusers import AnimateDiffPipeline, DiffusionPipeline
 
+from smoke_video.pipelines.components import build_stage_components, build_video_base
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
-from smoke_video.pipelines.video_components import tiny_video_components
 from smoke_video.psi_image import psi_to_rgb
 
 
@@ -16,7 +16,8 @@ F, S = 4, 32  # frames, image size (latents 4x4)
 
 @pytest.fixture(scope="module")
 def components() -> dict:
-    return tiny_video_components(seed=0)
+    unet2d, motion_adapter = build_video_base("tiny", seed=0)
+    return {**build_stage_components("video", "tiny", seed=0), "unet2d": unet2d, "motion_adapter": motion_adapter}
 
 
 @pytest.fixture(scope="module")
