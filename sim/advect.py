@@ -69,3 +69,17 @@ def advect_maccormack(f: np.ndarray, u: np.ndarray, v: np.ndarray, dt: float) ->
     back = bilinear(forward, fx, fy, CENTRE_OFFSET)
     corrected = forward + 0.5 * (f - back)
     return np.clip(corrected, lo, hi)
+
+
+def restore_mass(f: np.ndarray, mass: float) -> np.ndarray:
+    """f scaled so that its sum is `mass` (float64 sum): undoes the mass an advection step gained or lost.
+
+    MacCormack with the min/max clamp and the wall-clamped backtrace is not conservative (a clip
+    gains up to ~25 % at 64^2 without this); a global rescale restores the mass exactly while
+    keeping f >= 0 and the shape of the field (Dissertation Sec. 3.2 leaves conservation open).
+    A field with no mass, or a target <= 0, is returned unchanged.
+    """
+    current = float(f.sum(dtype=np.float64))
+    if not (current > 0.0 and mass > 0.0):
+        return f
+    return f * f.dtype.type(mass / current)

@@ -80,12 +80,19 @@ def scene_seed(root_seed: int, index: int) -> int:
     return int((int(state[0]) << 31) ^ int(state[1]))
 
 
-def scene_setup(seed: int, height: int, width: int, family: str | None = None, dt: float | None = None) -> SceneSetup:
+def scene_setup(
+    seed: int,
+    height: int,
+    width: int,
+    family: str | None = None,
+    dt: float | None = None,
+    physics: str = "learnable",
+) -> SceneSetup:
     """Scene parameters, render look and random streams of one seed (`smoke-video simulate --seed` uses the same)."""
     from smoke_video.sim.scene import random_scene_params
 
     params_ss, render_ss, sim_ss, pair_ss = np.random.SeedSequence(seed).spawn(4)
-    params = random_scene_params(np.random.default_rng(params_ss), height, width, family=family)
+    params = random_scene_params(np.random.default_rng(params_ss), height, width, family=family, physics=physics)
     if dt:
         params = params.replace(dt=float(dt))
     render = random_render_params(np.random.default_rng(render_ss))
@@ -136,46 +143,61 @@ class _Clip(NamedTuple):
     pngs: tuple[list[bytes], list[bytes], list[bytes]]  # rgb, sketch, masked sketch PNGs per frame
     drift: DriftMeter  # the clip's motion statistics (for the prompt)
     params: SimParams  # the scene's parameters with the sources resolved (explicit discs)
+    render: RenderParams  # the scene's look with the gain fitted to the clip
 
 
 def _derive_clip(cfg: DatasetConfig, setup: SceneSetup, watch: Stopwatch) -> _Clip:
-    """Simulate up to clip_end and derive psi, render, sketch and masked sketch for the stored frames."""
+    """Simulate up to clip_end, derive psi and sketch per stored frame, fit the render's gain, render and mask."""
     from smoke_video.sim.derive_frame import FrameDeriver
+    from smoke_video.sim.render import THICKNESS_OPACITY, background_image, fit_gain
     from smoke_video.sim.simulate import run_frames, warm_up
 
     n, h, w = cfg.clip_length, cfg.height, cfg.width
     psi = np.empty((n, h, w), dtype=cfg.psi_dtype)  # (F, H, W), psi / scale
     scales = np.empty(n, dtype=np.float32)  # (F,)
-    pngs: tuple[list[bytes], list[bytes], list[bytes]] = ([], [], [])
+    density = np.empty((n, h, w), dtype=np.float32)  # (F, H, W) image layout, rendered after the clip
+    sketch = np.empty((n, h, w), dtype=np.uint8)  # (F, H, W)
     derive = FrameDeriver(
-        setup.render, h, w, cfg.sketch_k, cfg.sketch_step, cfg.sketch_separation, cfg.mask_threshold, cfg.mask_dilation
+        h, w, cfg.sketch_k, cfg.sketch_step, cfg.sketch_separation, cfg.mask_threshold, cfg.mask_dilation
     )
     drift = DriftMeter()
     watch.lap("setup")
     state, params, fields = warm_up(setup.params, setup.sim_rng)
     # Frames after the clip are not simulated: nothing of them is stored.
     states = run_frames(state, params, fields, cfg.clip_end, cfg.steps_per_frame)
+    stored = 0
     for frame, state in enumerate(states):
         watch.lap("simulate")
         if frame < cfg.clip_start:
             continue
         f = frame - cfg.clip_start
-        frame_out = derive(state, watch.lap)
-        fields = frame_out.fields
-        scales[f] = psi_scale(fields.psi)
-        psi[f] = fields.psi / scales[f]
-        drift.add(fields.density, fields.u, fields.v)
-        for out, image in zip(pngs, (frame_out.rgb, frame_out.sketch, frame_out.masked_sketch)):
+        frame_fields, sketch[f] = derive.flow(state, watch.lap)
+        scales[f] = psi_scale(frame_fields.psi)
+        psi[f] = frame_fields.psi / scales[f]
+        density[f] = frame_fields.density
+        drift.add(frame_fields.density, frame_fields.u, frame_fields.v)
+        stored += 1
+    render = setup.render
+    gain = fit_gain(density[:stored], THICKNESS_OPACITY[render.thickness])
+    if np.isfinite(gain):  # no smoke at all: keep the drawn gain
+        render = dataclasses.replace(render, gain=round(gain, 6))
+    background = background_image(render, h, w)
+    pngs: tuple[list[bytes], list[bytes], list[bytes]] = ([], [], [])
+    for f in range(stored):
+        _, rgb, masked = derive.picture(density[f], sketch[f], render, background)
+        watch.lap("render+mask")
+        for out, image in zip(pngs, (rgb, sketch[f], masked)):
             out.append(sf.encode_png(image, cfg.png_level))
         watch.lap("png")
-    return _Clip(psi, scales, pngs, drift, params)
+    return _Clip(psi, scales, pngs, drift, params, render)
 
 
 def build_scene(cfg: DatasetConfig, root: Path, index: int) -> tuple[dict[str, Any], Stopwatch]:
     """Simulate scene `index`, write its files and (last) its scene.json; returns (metadata, time per stage)."""
     watch = Stopwatch()
     seed = scene_seed(cfg.seed, index)
-    setup = scene_setup(seed, cfg.height, cfg.width, None if cfg.family == "random" else cfg.family, cfg.dt or None)
+    family = None if cfg.family == "random" else cfg.family
+    setup = scene_setup(seed, cfg.height, cfg.width, family, cfg.dt or None, cfg.physics)
     scene_dir = root / "scenes" / sf.scene_name(index)
     scene_dir.mkdir(parents=True, exist_ok=True)
     sf.remove_stale_temporaries(scene_dir, sf.SCENE_FILES)
@@ -202,7 +224,7 @@ def build_scene(cfg: DatasetConfig, root: Path, index: int) -> tuple[dict[str, A
         "index": index,
         "seed": seed,
         "split": scene_split(cfg, index),
-        "prompt": make_prompt(setup.render, motion),
+        "prompt": make_prompt(clip.render, motion),
         "height": h,
         "width": w,
         "n_frames": n,
@@ -211,7 +233,7 @@ def build_scene(cfg: DatasetConfig, root: Path, index: int) -> tuple[dict[str, A
         "pair_frames": pairs.tolist(),
         "psi_abs_max": float(clip.scales.max()),
         "sim_params": clip.params.to_dict(),  # sources resolved: SimParams.from_dict replays the scene
-        "render_params": dataclasses.asdict(setup.render),
+        "render_params": dataclasses.asdict(clip.render),
         "motion": dataclasses.asdict(motion),
         "files": {name: sf.file_record(scene_dir / name) for name in (*sf.IMAGE_ARCHIVES, *sf.ARRAY_FILES)},
     }

@@ -38,6 +38,7 @@ class DatasetConfig:
     steps_per_frame: int = 1  # solver steps per output frame
     dt: float = 0.0  # time step for every scene (> 0); 0 = keep the scene generator's dt
     family: str = "random"  # forcing family: "random" (drawn per scene) or one of smoke_video.sim.params.FAMILIES
+    physics: str = "learnable"  # scene style (smoke_video.sim.scene.PHYSICS): "learnable" or "paper-literal" (Sec. 7.1.1 as written)
     video_fps: int = 8  # frame rate of the stored clip (frames per second of the video)
     sample_frames: int = 17  # frames per video training sample
     sample_fps: int = 8  # frame rate of a training sample; stride = video_fps / sample_fps stored frames
@@ -72,6 +73,8 @@ class DatasetConfig:
             raise ConfigError("png_level", f"expected 0..9, got {self.png_level}")
         if self.family != "random" and self.family not in FAMILIES:
             raise ConfigError("family", f"expected 'random' or one of {FAMILIES}, got {self.family!r}")
+        if self.physics not in ("learnable", "paper-literal"):
+            raise ConfigError("physics", f"expected 'learnable' or 'paper-literal', got {self.physics!r}")
         if self.psi_dtype not in ("float16", "float32"):
             raise ConfigError("psi_dtype", f"expected 'float16' or 'float32', got {self.psi_dtype!r}")
         if not self.clip_start < self.clip_end <= self.n_frames:

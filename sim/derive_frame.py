@@ -30,11 +30,15 @@ class DerivedFrame:
 
 
 class FrameDeriver:
-    """Derives a scene's per-frame products with fixed look and sketch settings (background drawn once)."""
+    """Derives a scene's per-frame products with fixed sketch and mask settings.
+
+    In two stages, because the render's gain is fitted to the whole clip (`render.fit_gain`):
+    `flow(state)` gives the fields and the sketch of each frame while the scene runs, and
+    `picture(...)` renders a frame and its masked sketch once the look is known.
+    """
 
     def __init__(
         self,
-        render: RenderParams,
         height: int,
         width: int,
         sketch_k: int,
@@ -43,17 +47,15 @@ class FrameDeriver:
         mask_threshold: float,
         mask_dilation: float,
     ) -> None:
-        self.render = render
         self.size = (height, width)
         self.sketch_k = sketch_k
         self.step = sketch_step * min(height, width)  # fraction of the shorter side -> pixels
         self.separation = sketch_separation  # fraction of the shorter side, as streamline_sketch takes it
         self.mask_threshold = mask_threshold
         self.radius = dilation_radius(height, width, mask_dilation)
-        self.background = background_image(render, height, width)
 
-    def __call__(self, state: SmokeState, lap: Callable[[str], None] | None = None) -> DerivedFrame:
-        """Products of `state`; `lap(stage)` (e.g. `Stopwatch.lap`) is called after psi, sketch and render+mask."""
+    def flow(self, state: SmokeState, lap: Callable[[str], None] | None = None) -> tuple[FrameFields, np.ndarray]:
+        """Fields (image layout) and uint8 streamline sketch (H, W) of `state`; `lap` after psi and sketch."""
         lap = lap or (lambda stage: None)
         fields = frame_fields(state)  # image layout; solves for psi
         lap("psi")
@@ -61,8 +63,20 @@ class FrameDeriver:
             fields.u, fields.v, out_size=self.size, k=self.sketch_k, step=self.step, separation=self.separation
         )
         lap("sketch")
-        alpha = smoke_alpha(fields.density, self.render.gain)  # (H, W) opacity: the render and the mask
-        rgb = composite(alpha, self.render, self.background)
+        return fields, sketch
+
+    def picture(
+        self, density: np.ndarray, sketch: np.ndarray, render: RenderParams, background: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(alpha float32 (H, W), rgb uint8 (H, W, 3), masked sketch uint8 (H, W)) of an image-layout density."""
+        bg = background_image(render, *self.size) if background is None else background
+        alpha = smoke_alpha(density, render.gain)  # (H, W) opacity: the render and the mask
+        rgb = composite(alpha, render, bg)
         masked = masked_sketch(sketch, alpha, threshold=self.mask_threshold, radius=self.radius)
-        lap("render+mask")
+        return alpha, rgb, masked
+
+    def __call__(self, state: SmokeState, render: RenderParams) -> DerivedFrame:
+        """All products of `state` rendered with a known look (both stages at once)."""
+        fields, sketch = self.flow(state)
+        alpha, rgb, masked = self.picture(fields.density, sketch, render)
         return DerivedFrame(fields, alpha, rgb, sketch, masked)

@@ -44,9 +44,12 @@ class SimParams:
     noise_seed: int = 0  # seed of the Perlin gradient lattice (the field is a function of the params)
     vorticity_eps: float = 0.1  # vorticity confinement strength eps_vc (eq. 3.13), 0 = off
     velocity_damping: float = 0.0  # linear drag per unit time (u *= 1 - damping*dt); bounds the speed of forced flow
+    density_dissipation: float = 0.0  # smoke decay per unit time (rho *= 1 - dissipation*dt after advection), 0 = off
+    conserve_mass: bool = True  # rescale density after advection so advection neither gains nor loses mass
     sources: tuple[tuple[float, float, float], ...] | None = None  # discs (x, y, r) in cells, y-up; None = auto
     n_sources: int = 1  # number of discs placed automatically when `sources` is None
     source_radius: float = 0.04  # auto-placed disc radius as a fraction of min(height, width)
+    source_max_height: float = 1.0  # auto-placed disc centres lie at y <= this fraction of the height (1 = anywhere)
     source_rate: float = 0.1  # density added per unit time inside a disc (rho += rate * dt)
     warmup_steps: int = 40  # force-field warm-up steps before sources are placed (where |u| is high)
     cfl: float = (
@@ -69,7 +72,7 @@ class SimParams:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"SimParams.{name}: expected a finite number > 0, got {value!r}")
         finite = ("buoyancy", "wind_angle", "wind_strength", "wind_offset", "wind_density_weight")
-        finite += ("noise_strength", "vorticity_eps", "velocity_damping", "source_rate")
+        finite += ("noise_strength", "vorticity_eps", "velocity_damping", "source_rate", "density_dissipation")
         for name in finite:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
@@ -78,6 +81,16 @@ class SimParams:
             raise ValueError(
                 f"SimParams.velocity_damping: expected 0 <= damping*dt < 1, got {self.velocity_damping!r}"
             )
+        if self.density_dissipation < 0 or self.density_dissipation * self.dt >= 1:
+            raise ValueError(
+                f"SimParams.density_dissipation: expected 0 <= dissipation*dt < 1, got {self.density_dissipation!r}"
+            )
+        if not (isinstance(self.source_max_height, (int, float)) and 0 < self.source_max_height <= 1):
+            raise ValueError(
+                f"SimParams.source_max_height: expected a number in (0, 1], got {self.source_max_height!r}"
+            )
+        if not isinstance(self.conserve_mass, bool):
+            raise ValueError(f"SimParams.conserve_mass: expected a bool, got {self.conserve_mass!r}")
         for name in ("noise_octaves", "max_substeps", "cg_max_iter", "n_sources"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < (0 if name == "n_sources" else 1):

@@ -2,7 +2,9 @@
 
 The smoke is composited with Beer-Lambert opacity, alpha = 1 - exp(-gain * density): thin
 smoke is translucent, thick smoke saturates to the smoke colour. Colours carry names so that
-the text prompt (`smoke_video.sim.prompt`) can describe exactly what the render shows.
+the text prompt (`smoke_video.sim.prompt`) can describe exactly what the render shows. The
+thickness word is drawn first and the gain is then fitted to the clip (`fit_gain`), so that the
+render's measured opacity (`smoke_opacity`) is the word's target whatever the clip's densities.
 """
 
 from __future__ import annotations
@@ -36,6 +38,9 @@ BACKGROUNDS: dict[str, tuple[tuple[float, float, float], tuple[float, float, flo
     "dark blue to black": ((0.08, 0.12, 0.36), (0.0, 0.0, 0.0)),
 }
 
+# Thickness words -> target smoke opacity of the render (`smoke_opacity`); `fit_gain` hits the target.
+THICKNESS_OPACITY: dict[str, float] = {"thin": 0.3, "soft": 0.55, "thick": 0.8}
+
 # Minimum Euclidean RGB distance between smoke and (either end of) the background, so smoke stays visible.
 MIN_CONTRAST = 0.45
 
@@ -47,8 +52,11 @@ class RenderParams:
     smoke_colour: str  # key of SMOKE_COLOURS
     background: str  # key of BACKGROUNDS
     gain: float  # opacity gain: alpha = 1 - exp(-gain * density); larger = thicker-looking smoke
+    thickness: str = "soft"  # key of THICKNESS_OPACITY: the look `fit_gain` fits the gain to
 
     def __post_init__(self) -> None:
+        if self.thickness not in THICKNESS_OPACITY:
+            raise ValueError(f"thickness: expected one of {sorted(THICKNESS_OPACITY)}, got {self.thickness!r}")
         if self.smoke_colour not in SMOKE_COLOURS:
             raise ValueError(f"smoke_colour: expected one of {sorted(SMOKE_COLOURS)}, got {self.smoke_colour!r}")
         if self.background not in BACKGROUNDS:
@@ -65,13 +73,53 @@ def contrast(smoke_colour: str, background: str) -> float:
 
 
 def random_render_params(rng: np.random.Generator, gain_range: tuple[float, float] = (1.5, 8.0)) -> RenderParams:
-    """Draw a background, a smoke colour that contrasts with it, and a log-uniform opacity gain."""
+    """Draw a background, a smoke colour that contrasts with it, a log-uniform opacity gain and a thickness word.
+
+    The drawn gain is the look of a scene without a clip to fit to; a dataset scene replaces it
+    by `fit_gain` for its thickness word.
+    """
     background = str(rng.choice(sorted(BACKGROUNDS)))
     colours = [c for c in sorted(SMOKE_COLOURS) if contrast(c, background) >= MIN_CONTRAST]
     smoke = str(rng.choice(colours))
     lo, hi = gain_range
     gain = float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
-    return RenderParams(smoke_colour=smoke, background=background, gain=round(gain, 4))
+    thickness = str(rng.choice(sorted(THICKNESS_OPACITY)))
+    return RenderParams(smoke_colour=smoke, background=background, gain=round(gain, 4), thickness=thickness)
+
+
+def smoke_opacity(alpha: np.ndarray) -> float:
+    """How opaque the smoke looks where it is: the opacity-weighted mean opacity sum(a^2) / sum(a) (0 without smoke).
+
+    Threshold-free and measurable on the render alone (alpha from the RGB, smoke colour and
+    background); 1 = solid colour, small = translucent veils.
+    """
+    a = np.asarray(alpha, dtype=np.float64)
+    total = float(a.sum())
+    return float((a * a).sum()) / total if total > 0 else 0.0
+
+
+def fit_gain(density: np.ndarray, target: float, max_values: int = 1 << 18) -> float:
+    """The gain g with smoke_opacity(1 - exp(-g * density)) = target, by bisection on log g (density (..., H, W)).
+
+    `density` may be a whole clip; it is subsampled (frames, then rows and columns) to at most
+    about `max_values` values. Returns NaN when there is no smoke.
+    """
+    rho = np.maximum(np.asarray(density, dtype=np.float32), 0.0)
+    rho = rho.reshape(-1, *rho.shape[-2:])  # (F, H, W)
+    step_f = max(1, rho.shape[0] // 16)
+    rho = rho[::step_f]
+    step_xy = max(1, int(np.ceil(np.sqrt(rho.size / max_values))))
+    rho = rho[:, ::step_xy, ::step_xy][rho[:, ::step_xy, ::step_xy] > 0].astype(np.float64)
+    if rho.size == 0:
+        return float("nan")
+    lo, hi = np.log(1e-4), np.log(1e6)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if smoke_opacity(-np.expm1(-np.exp(mid) * rho)) < target:
+            lo = mid
+        else:
+            hi = mid
+    return float(np.exp(0.5 * (lo + hi)))
 
 
 def background_image(params: RenderParams, height: int, width: int) -> np.ndarray:

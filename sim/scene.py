@@ -9,8 +9,24 @@ import numpy as np
 from smoke_video.sim.params import FAMILIES, SimParams
 
 
+# Scene styles: "learnable" (the default: size-independent confinement, decaying smoke, sources
+# below the lid) and "paper-literal" (Sec. 7.1.1 as written: confinement strength fixed in cells,
+# no smoke decay, sources anywhere the flow is fast). See README, "Dataset content".
+PHYSICS = ("learnable", "paper-literal")
+# Confinement strengths are drawn for this grid size and scaled by min(H, W) / VORTICITY_REFERENCE_SIZE.
+VORTICITY_REFERENCE_SIZE = 384
+# "learnable": smoke decay per unit time (lifetime 1/rate: 60-120 steps) and the highest source centre.
+DISSIPATION_RANGE = (1.0 / 100.0, 1.0 / 50.0)
+SOURCE_MAX_HEIGHT = 0.5
+
+
 def random_scene_params(
-    rng: np.random.Generator, height: int, width: int, family: str | None = None, **overrides
+    rng: np.random.Generator,
+    height: int,
+    width: int,
+    family: str | None = None,
+    physics: str = "learnable",
+    **overrides,
 ) -> SimParams:
     """Draw one scene's SimParams; `family` None picks "wind" or "noise" at random.
 
@@ -19,11 +35,20 @@ def random_scene_params(
     so that a scene looks alike at 64^2 and 384^2 (speeds ~ 0.5 % of the box per unit time).
     Sources are left for `simulate` to place where |u| is high after the warm-up. `overrides`
     replace any drawn field.
+
+    `physics` "learnable" also scales vorticity confinement with the grid (its force eps * omega
+    is in cells / time^2 like the others; unscaled, it is 6x stronger relative to them at 64^2
+    than at 384^2 and fills the 64^2 flow with grid-scale vortices), lets the smoke decay with a
+    lifetime of 60-120 steps and keeps sources in the lower 60 % of the box, so that clips show
+    moving smoke rather than a layer under the lid. "paper-literal" draws the same numbers and
+    keeps Sec. 7.1.1's choices: confinement unscaled, no decay, sources anywhere.
     """
     if family is None:
         family = FAMILIES[int(rng.integers(len(FAMILIES)))]
     if family not in FAMILIES:
         raise ValueError(f"random_scene_params: expected family in {FAMILIES} or None, got {family!r}")
+    if physics not in PHYSICS:
+        raise ValueError(f"random_scene_params: expected physics in {PHYSICS}, got {physics!r}")
     s = min(height, width) / 128.0  # force scale: accelerations in cells/time^2 grow with the grid
     damping = float(rng.uniform(0.015, 0.03))
     common = {
@@ -60,5 +85,13 @@ def random_scene_params(
             noise_octaves=int(rng.integers(1, 4)),
             noise_seed=int(rng.integers(2**31 - 1)),
             **common,
+        )
+    dissipation = float(rng.uniform(*DISSIPATION_RANGE))  # drawn last: the other draws match "paper-literal"
+    if physics == "learnable":
+        vc_scale = min(height, width) / VORTICITY_REFERENCE_SIZE
+        params = params.replace(
+            vorticity_eps=params.vorticity_eps * vc_scale,
+            density_dissipation=dissipation,
+            source_max_height=SOURCE_MAX_HEIGHT,
         )
     return params.replace(**overrides) if overrides else params

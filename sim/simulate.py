@@ -53,7 +53,9 @@ def warm_up(
     if sources is None:
         uc, vc = centred_velocity(state.u, state.v)
         radius = params.source_radius * min(params.height, params.width)
-        sources = place_sources(np.hypot(uc, vc), rng, params.n_sources, radius, solid)
+        sources = place_sources(
+            np.hypot(uc, vc), rng, params.n_sources, radius, solid, max_height=params.source_max_height
+        )
         params = params.replace(sources=sources)
     emission = disc_coverage(params.height, params.width, sources)
     if solid is not None:

@@ -21,6 +21,11 @@ def emit(density: np.ndarray, coverage: np.ndarray, rate: float, dt: float) -> n
     return density + (rate * dt) * coverage.astype(density.dtype, copy=False)
 
 
+def dissipate(density: np.ndarray, rate: float, dt: float) -> np.ndarray:
+    """Smoke decay rho *= 1 - rate * dt (a sink everywhere, as in Mantaflow/PhiFlow's density dissipation)."""
+    return density * density.dtype.type(1.0 - rate * dt)
+
+
 def place_sources(
     speed: np.ndarray,
     rng: np.random.Generator,
@@ -28,8 +33,12 @@ def place_sources(
     radius: float,
     solid: np.ndarray | None = None,
     top_fraction: float = 0.05,
+    max_height: float = 1.0,
 ) -> tuple[tuple[float, float, float], ...]:
     """Pick `n` disc centres among the fastest `top_fraction` of cells (speed (H, W), y-up), discs kept inside the box.
+
+    Only cells with centre y <= `max_height` * H are admissible (1 = anywhere), so that a source
+    is not placed right under the lid, where buoyant smoke has nowhere to go.
 
     Centres are drawn at random from the candidate cells, each at least 2r from the others when
     possible; with no motion at all (speed == 0) every admissible cell is a candidate. Centres
@@ -39,6 +48,7 @@ def place_sources(
     margin = min(int(np.ceil(radius)), (min(h, w) - 1) // 2)  # on tiny grids the disc may touch a wall
     ok = np.zeros((h, w), bool)
     ok[margin : h - margin, margin : w - margin] = True
+    ok[np.arange(h) + 0.5 > max_height * h] = False
     if solid is not None:
         ok &= ~solid
     if not ok.any():

@@ -7,13 +7,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smoke_video.sim.advect import advect_maccormack, advect_velocity
+from smoke_video.sim.advect import advect_maccormack, advect_velocity, restore_mass
 from smoke_video.sim.forces import buoyancy_force, density_wind_force, vorticity_confinement
 from smoke_video.sim.guide import GuideField, guide_force
 from smoke_video.sim.kernels import add_forces_fast, advect_maccormack_fast, advect_velocity_fast
 from smoke_video.sim.params import SimParams
 from smoke_video.sim.project import close_solid_faces, project_cg, project_direct_inplace
-from smoke_video.sim.sources import emit
+from smoke_video.sim.sources import dissipate, emit
 from smoke_video.sim.state import SmokeState
 
 
@@ -48,6 +48,17 @@ def _check_finite(state: SmokeState, params: SimParams, step_number: int) -> Non
             )
 
 
+def _transport_density(density, u, v, dt, params: SimParams, advect) -> np.ndarray:
+    """MacCormack advection of the density, its mass restored (`conserve_mass`), then dissipation."""
+    mass = float(density.sum(dtype=np.float64)) if params.conserve_mass else 0.0
+    density = advect(density, u, v, dt)
+    if params.conserve_mass:
+        density = restore_mass(density, mass)
+    if params.density_dissipation != 0.0:
+        density = dissipate(density, params.density_dissipation, dt)
+    return density
+
+
 def substep(
     state: SmokeState, params: SimParams, dt: float, fields: SceneFields, guide: GuideField | None
 ) -> SmokeState:
@@ -74,7 +85,7 @@ def substep(
         project_direct_inplace(u, v)
     else:
         u, v, _ = project_cg(u, v, fields.solid, params.cg_tol, params.cg_max_iter)
-    density = advect_maccormack_fast(density, u, v, dt)
+    density = _transport_density(density, u, v, dt, params, advect_maccormack_fast)
     if fields.solid is not None:
         density = np.where(fields.solid, 0.0, density).astype(density.dtype)
     return SmokeState(u=u, v=v, density=density, time=state.time + dt, step_index=state.step_index)
@@ -113,7 +124,7 @@ def reference_substep(
         u, v, _ = project_cg(u, v, fields.solid, params.cg_tol, params.cg_max_iter)
     else:
         u, v = project_cg(u, v, None, params.cg_tol, params.cg_max_iter)[:2]
-    density = advect_maccormack(density, u, v, dt)
+    density = _transport_density(density, u, v, dt, params, advect_maccormack)
     if fields.solid is not None:
         density = np.where(fields.solid, 0.0, density).astype(density.dtype)
     return SmokeState(u=u, v=v, density=density, time=state.time + dt, step_index=state.step_index)

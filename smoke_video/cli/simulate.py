@@ -32,6 +32,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--steps-per-frame", type=int, default=1, help="solver steps per frame (default: 1)")
     parser.add_argument("--dt", type=float, default=None, help="time step (default: the scene generator's)")
     parser.add_argument("--family", default="random", help="forcing family: random, wind or noise (default: random)")
+    parser.add_argument(
+        "--physics",
+        default="learnable",
+        choices=("learnable", "paper-literal"),
+        help="scene style, as build-dataset's --physics (default: learnable)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="scene seed (default: 0)")
     parser.add_argument("--fps", type=int, default=24, help="preview frame rate (default: 24)")
     parser.add_argument("--sketch-k", type=int, default=200, help="streamline seeds (default: 200)")
@@ -129,11 +135,13 @@ def run(args: argparse.Namespace) -> int:
     from smoke_video.sim.dataset_config import DatasetConfig
     from smoke_video.sim.derive_frame import FrameDeriver
     from smoke_video.sim.prompt import DriftMeter, make_prompt
+    from smoke_video.sim.render import THICKNESS_OPACITY, background_image, fit_gain
     from smoke_video.sim.simulate import run_frames, warm_up
 
     height, width = _check_args(args)
     out = prepare_output_dir(args.out)
-    setup = scene_setup(args.seed, height, width, None if args.family == "random" else args.family, args.dt)
+    family = None if args.family == "random" else args.family
+    setup = scene_setup(args.seed, height, width, family, args.dt, args.physics)
     n = args.frames
     keys = ("density", "u", "v", "psi")
     try:
@@ -145,26 +153,25 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(f"--size/--frames: {n} frames at {height}x{width} do not fit in memory") from None
     look = DatasetConfig()  # the dataset's sketch and mask settings, so the preview matches the data
     derive = FrameDeriver(
-        setup.render,
-        height,
-        width,
-        args.sketch_k,
-        look.sketch_step,
-        look.sketch_separation,
-        look.mask_threshold,
-        look.mask_dilation,
+        height, width, args.sketch_k, look.sketch_step, look.sketch_separation, look.mask_threshold, look.mask_dilation
     )
     guide = _load_guide(args, height, width)
     try:
         state, params, scene = warm_up(setup.params, setup.sim_rng, guide=guide)  # params: sources resolved
         states = run_frames(state, params, scene, n, args.steps_per_frame, guide)
         for f, state in enumerate(tqdm(states, total=n, desc="frames", unit="frame", disable=args.quiet)):
-            frame_out = derive(state)
+            frame_fields, sketch[f] = derive.flow(state)
             for k in keys:
-                fields[k][f] = getattr(frame_out.fields, k)
-            rgb[f], sketch[f], masked[f] = frame_out.rgb, frame_out.sketch, frame_out.masked_sketch
+                fields[k][f] = getattr(frame_fields, k)
     except (RuntimeError, ArithmeticError, ValueError) as err:
         raise CLIError(f"simulation failed (seed {args.seed}): {err}") from None
+    render = setup.render  # the gain fitted to the clip, as build-dataset does
+    gain = fit_gain(fields["density"], THICKNESS_OPACITY[render.thickness])
+    if np.isfinite(gain):
+        render = dataclasses.replace(render, gain=round(gain, 6))
+    background = background_image(render, height, width)
+    for f in range(n):
+        _, rgb[f], masked[f] = derive.picture(fields["density"][f], sketch[f], render, background)
 
     drift = DriftMeter()
     drift.add(fields["density"], fields["u"], fields["v"])
@@ -174,9 +181,9 @@ def run(args: argparse.Namespace) -> int:
     sf.write_npz(out / "fields.npz", {**fields, "rgb": rgb, "sketch": sketch, "masked_sketch": masked})
     meta = {
         "seed": args.seed,
-        "prompt": make_prompt(setup.render, motion),
+        "prompt": make_prompt(render, motion),
         "sim_params": params.to_dict(),
-        "render_params": dataclasses.asdict(setup.render),
+        "render_params": dataclasses.asdict(render),
         "frames": n,
         "steps_per_frame": args.steps_per_frame,
         "psi_vmax": vmax,

@@ -88,7 +88,7 @@ def test_another_seed_gives_other_scenes(reference, tmp_path):
 
 def test_stored_fields_match_a_rerun_of_the_scene(reference):
     from smoke_video.sim.frame import frame_fields
-    from smoke_video.sim.render import render_smoke
+    from smoke_video.sim.render import RenderParams, render_smoke
     from smoke_video.sim.simulate import simulate
     from smoke_video.sim.streamlines import streamline_sketch
 
@@ -100,7 +100,13 @@ def test_stored_fields_match_a_rerun_of_the_scene(reference):
     psi = np.load(d / "psi.npy")[5].astype(np.float32) * np.load(d / "psi_scale.npy")[5]
     np.testing.assert_allclose(psi, fields.psi, atol=1e-3 * np.abs(fields.psi).max())
     rgb = sf.PngArchive(d / "rgb.zip", rgb=True).frame(5)
-    np.testing.assert_array_equal(rgb, render_smoke(fields.density, setup.render))
+    look = RenderParams(**meta["render_params"])  # the drawn look with the gain fitted to the clip
+    assert (look.smoke_colour, look.background, look.thickness) == (
+        setup.render.smoke_colour,
+        setup.render.background,
+        setup.render.thickness,
+    )
+    np.testing.assert_array_equal(rgb, render_smoke(fields.density, look))
     sketch = sf.PngArchive(d / "sketch.zip", rgb=False).frame(5)
     step = CFG.sketch_step * 32
     np.testing.assert_array_equal(sketch, streamline_sketch(fields.u, fields.v, out_size=(32, 32), step=step))

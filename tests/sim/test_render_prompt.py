@@ -1,18 +1,27 @@
-"""Render, prompt and masked sketch on synthetic arrays."""
+"""Render, prompt and masked sketch on synthetic arrays; prompt words against renders of built scenes."""
+
+import json
 
 import numpy as np
 import pytest
 
+from smoke_video.sim import scene_files as sf
+from smoke_video.sim.dataset_build import build_dataset
+from smoke_video.sim.dataset_config import preset_config
 from smoke_video.sim.masked_sketch import dilation_radius, masked_sketch, smoke_mask
-from smoke_video.sim.prompt import MotionSummary, direction_word, make_prompt, thickness_word
+from smoke_video.sim.prompt import MotionSummary, coherence, direction_word, make_prompt, motion_verb
 from smoke_video.sim.render import (
     BACKGROUNDS,
     MIN_CONTRAST,
     SMOKE_COLOURS,
+    THICKNESS_OPACITY,
     RenderParams,
     contrast,
+    fit_gain,
     random_render_params,
     render_smoke,
+    smoke_alpha,
+    smoke_opacity,
 )
 
 
@@ -63,12 +72,13 @@ def test_prompt_names_what_the_render_shows(seed):
     params = random_render_params(np.random.default_rng(seed))
     img = render_smoke(_blob(value=50.0), params)
     prompt = make_prompt(params, MotionSummary("wind", 1.0, 0.0, 1.0))
+    assert prompt.startswith(params.thickness)
     assert f" {_nearest(img[8, 8], SMOKE_COLOURS)} smoke" in f" {prompt}"
     assert prompt.endswith(f"{_nearest(img[31, 0], {k: v[1] for k, v in BACKGROUNDS.items()})} background")
 
 
 def test_prompt_motion_words():
-    params = RenderParams("white", "black", gain=6.0)
+    params = RenderParams("white", "black", gain=6.0, thickness="thick")
     words = {
         (1.0, 0.0): "rightward",
         (0.0, 1.0): "upward",
@@ -76,14 +86,61 @@ def test_prompt_motion_words():
         (0.0, -1.0): "down",
     }
     for (u, v), word in words.items():
-        assert direction_word(MotionSummary("wind", u, v, 1.5)) == word
-    assert direction_word(MotionSummary("wind", 0.01, 0.0, 1.0)) is None  # drift << speed: no direction
-    wind = make_prompt(params, MotionSummary("wind", 1.0, 1.0, 2.0))
-    noise = make_prompt(params, MotionSummary("noise", 1.0, 1.0, 2.0))
-    assert wind == "thick white smoke drifting up and right, blowing in strong wind, black background"
-    assert noise != wind and "turbulent" in noise
-    assert "calm" in make_prompt(params, MotionSummary("noise", 0.0, 0.0, 0.0))
-    assert (thickness_word(1.6), thickness_word(3.0), thickness_word(7.9)) == ("thin", "soft", "thick")
+        assert direction_word(MotionSummary("wind", u, v, 1.01 * np.hypot(u, v))) == word
+    assert direction_word(MotionSummary("wind", 0.4, 0.0, 1.0)) is None  # drift < half the speed: no direction
+    near_boundary = np.radians(22.5 - 5.0)  # 5 degrees from the rightward / up-and-right boundary
+    assert direction_word(MotionSummary("wind", np.cos(near_boundary), np.sin(near_boundary), 1.0)) is None
+    inside = np.radians(45.0 - 14.0)
+    assert direction_word(MotionSummary("wind", np.cos(inside), np.sin(inside), 1.0)) == "up and right"
+    drifting = make_prompt(params, MotionSummary("wind", 1.0, 1.0, 1.45))
+    assert drifting == "thick white smoke drifting up and right, black background"
+    assert make_prompt(params, MotionSummary("noise", 0.0, 0.0, 0.0)) == "thick white smoke swirling, black background"
+    assert motion_verb(MotionSummary("noise", 0.8, 0.0, 1.0)) == "flowing"  # between the verbs' ranges
+    assert motion_verb(MotionSummary("noise", 0.7, 0.0, 1.0)) == "swirling"
+    assert coherence(MotionSummary("wind", 3.0, 4.0, 5.0)) == 1.0
+
+
+def test_fit_gain_hits_the_opacity_target():
+    rng = np.random.default_rng(0)
+    density = rng.gamma(0.5, 2.0, size=(10, 24, 24)).astype(np.float32) * (rng.random((10, 24, 24)) < 0.3)
+    for target in THICKNESS_OPACITY.values():
+        gain = fit_gain(density, target)
+        assert smoke_opacity(smoke_alpha(density, gain)) == pytest.approx(target, abs=2e-3)
+    assert np.isnan(fit_gain(np.zeros((4, 8, 8)), 0.5))
+
+
+def _alpha_from_render(rgb: np.ndarray, render: dict) -> np.ndarray:
+    """Opacity recovered from a render (F, H, W, 3) uint8, its smoke colour and its solid background."""
+    smoke = np.asarray(SMOKE_COLOURS[render["smoke_colour"]])
+    bg = np.asarray(BACKGROUNDS[render["background"]][0])
+    c = int(np.argmax(np.abs(smoke - bg)))  # the channel with the most contrast
+    bg_u8 = np.floor(255.0 * bg[c] + 0.5)  # the background as rendered (no smoke: exactly alpha 0)
+    return np.clip((rgb[..., c] - bg_u8) / (255.0 * (smoke[c] - bg[c])), 0.0, 1.0)
+
+
+def test_prompt_thickness_and_colour_words_follow_the_rendered_scenes(tmp_path):
+    cfg = preset_config("tiny", height=32, width=32, n_scenes=12, n_frames=40, clip_start=20, clip_end=40, seed=3)
+    build_dataset(cfg, tmp_path, progress=False)
+    opacity: dict[str, list[float]] = {word: [] for word in THICKNESS_OPACITY}
+    for line in (tmp_path / "manifest.jsonl").read_text().splitlines():
+        scene = json.loads(line)
+        meta = json.loads((tmp_path / "scenes" / scene["scene"] / "scene.json").read_text())
+        render = meta["render_params"]
+        if BACKGROUNDS[render["background"]][0] != BACKGROUNDS[render["background"]][1]:
+            continue  # gradient background: the recovery above assumes a solid one
+        archive = sf.PngArchive(tmp_path / "scenes" / scene["scene"] / "rgb.zip", rgb=True)
+        rgb = np.stack([archive.frame(k) for k in range(len(archive))])  # (F, H, W, 3)
+        archive.close()
+        words = scene["prompt"].split()
+        opacity[words[0]].append(smoke_opacity(_alpha_from_render(rgb, render)))
+        assert words[1] == render["smoke_colour"] and words[0] == render["thickness"]
+        assert scene["prompt"].endswith(f"{render['background']} background")
+        corner = rgb[:, 0, 0].astype(float) / 255.0  # the background shows where there is no smoke
+        assert _nearest(corner.min(axis=0) * 255.0, {k: v[0] for k, v in BACKGROUNDS.items()}) == render["background"]
+    measured = {word: values for word, values in opacity.items() if values}
+    assert len(measured) >= 2, measured
+    for word, values in measured.items():  # each word's renders sit within 0.05 of its target: gaps >= 0.15
+        assert np.max(np.abs(np.asarray(values) - THICKNESS_OPACITY[word])) < 0.05, (word, values)
 
 
 def test_prompt_words_are_in_the_offline_tokenizer_vocabulary():
