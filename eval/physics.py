@@ -1,4 +1,9 @@
-"""Physics checks of a generated smoke video: divergence of its measured flow, flicker, and motion adherence to ψ."""
+"""Physics checks of a generated smoke video: motion adherence to ψ, transport along ψ, temporal roughness.
+
+Every metric ranks a simulated clip better than noise, shuffled frames and a frozen frame
+(tests/eval/test_physics_ranking.py): metrics that only measure "how little changes" are
+normalised by the video's own change, and "no motion" gets the metric's worst value.
+"""
 
 from __future__ import annotations
 
@@ -16,53 +21,98 @@ class PhysicsConfig:
     min_speed_frac: float = 0.01  # cosine only where |ψ flow| > this fraction of its maximum
 
 
-def flow_divergence(flow: np.ndarray) -> np.ndarray:
-    """Divergence ∂fx/∂col + ∂frow/∂row (T, H, W) of an image-space flow (T, H, W, 2), central differences (1/frame)."""
-    return np.gradient(flow[..., 0], axis=-1) + np.gradient(flow[..., 1], axis=-2)
+def temporal_roughness(series: np.ndarray) -> float:
+    """mean |x[t+1] - 2 x[t] + x[t-1]| / mean |x[t+1] - x[t]| over time (axis 0) and space: 0 for steady change,
+    about 1.7 for independent frames, 2 (the bound) when nothing changes at all (nothing to be smooth about)."""
+    x = np.asarray(series, dtype=np.float64)
+    if x.shape[0] < 3:
+        return float("nan")
+    d1 = float(np.abs(np.diff(x, axis=0)).mean())
+    d2 = float(np.abs(np.diff(x, n=2, axis=0)).mean())
+    return min(d2 / d1, 2.0) if d1 > 0 else 2.0
 
 
-def divergence_metrics(flow: np.ndarray, mask: np.ndarray) -> dict[str, float]:
-    """Mean |div f| in the mask, and its ratio to the mean Frobenius norm of ∇f (0 = incompressible, √2 = pure expansion)."""
-    div = np.abs(flow_divergence(flow))[mask]
-    grads = [np.gradient(flow[..., c], axis=a) for c in (0, 1) for a in (-1, -2)]
-    frob = np.sqrt(sum(g**2 for g in grads))[mask]
-    if div.size == 0:
-        return {"div_abs": float("nan"), "div_ratio": float("nan")}
-    mean_frob = float(frob.mean())
-    return {
-        "div_abs": float(div.mean()),
-        "div_ratio": float(div.mean()) / mean_frob if mean_frob > 0 else float("nan"),
-    }
+def flicker_metrics(gray: np.ndarray) -> dict[str, float]:
+    """Temporal roughness (↓) of every pixel (`flicker_hf`) and of the mean intensity (`flicker_total_hf`).
 
-
-def flicker_metrics(gray: np.ndarray, mask: np.ndarray) -> dict[str, float]:
-    """Frame-to-frame change (luminance in [0, 1]): of background pixels, of the mean intensity, and its second difference."""
+    Both compare the second time difference with the first, so they measure flicker relative to
+    the video's own change: a smoothly moving video scores low, noise or shuffled frames ~1.7,
+    and a frozen video 2 (no motion is not a physical smoke video either).
+    """
     g = gray.astype(np.float64) / 255.0 if gray.dtype == np.uint8 else gray.astype(np.float64)
-    bg = ~mask[:-1] & ~mask[1:]  # (F-1, H, W) background in both frames
-    step = np.abs(g[1:] - g[:-1])
-    flicker_bg = float(step[bg].mean()) if np.any(bg) else float("nan")
-    total = g.mean(axis=(1, 2))  # (F,)
-    d1 = np.abs(np.diff(total))
-    d2 = np.abs(np.diff(total, n=2))
-    return {
-        "flicker_bg": flicker_bg,
-        "flicker_total": float(d1.mean()),
-        "flicker_total_hf": float(d2.mean()) if d2.size else float("nan"),
-    }
+    return {"flicker_hf": temporal_roughness(g), "flicker_total_hf": temporal_roughness(g.mean(axis=(1, 2)))}
+
+
+def _warp_residual(g: np.ndarray, target: np.ndarray, scale: float, mask: np.ndarray, grid) -> float:
+    """sum over pairs of min_a |I[t+1] - a warp_s(I[t])| (L2, inside the mask); warp_s = backward warp by s * target.
+
+    The per-pair gain a (least squares) absorbs uniform fading or brightening, which is not transport.
+    """
+    import cv2
+
+    yy, xx = grid
+    total = 0.0
+    for t in range(g.shape[0] - 1):
+        if scale == 0.0:
+            pred = g[t]
+        else:
+            fx, fy = scale * target[t, ..., 0], scale * target[t, ..., 1]
+            pred = cv2.remap(g[t], xx - fx, yy - fy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        m = mask[t]
+        p, q = pred[m].astype(np.float64), g[t + 1][m].astype(np.float64)
+        pp = float(p @ p)
+        a = float(p @ q) / pp if pp > 0 else 0.0
+        total += float(np.sum((q - a * p) ** 2))
+    return total
+
+
+def transport_residual(
+    gray: np.ndarray, target: np.ndarray, mask: np.ndarray, max_shift: float = 3.0, blur: float = 1.0
+) -> float:
+    """How much of the frame-to-frame change transport along ψ does NOT explain (↓; 1 = no better than no motion).
+
+    Frames are blurred (Gaussian, `blur` px, so interpolation does not smooth noise into a gain)
+    and frame t is carried by s times the flow ψ implies (target (T, H, W, 2), px per unit of ψ's
+    time) with a backward bilinear warp, times a per-pair least-squares gain (fading is not
+    transport). Result: sqrt(min over s of the squared residual against frame t+1 / the same with
+    s = 0) inside the mask (T, H, W), s on a grid of 33 values up to `max_shift` px of largest
+    displacement either way (the frame rate linking ψ's time to frames is unknown). Smoke carried
+    the way ψ says scores well below 1 (simulated 64^2 clips: 0.25-0.6); noise, shuffled frames
+    and a frozen video (nothing to explain: 1) score ~1. Replaces the divergence of the measured
+    optical flow, which ranks smoke wrongly: the apparent motion of a smoke render is
+    compressible (emission, decay, spreading fronts seen as normal flow), measured |div| / |curl|
+    2.3-4.4 for simulated 64^2 clips against 1.0 for noise.
+    """
+    import cv2
+
+    g = gray.astype(np.float32) / 255.0 if gray.dtype == np.uint8 else gray.astype(np.float32)
+    g = np.stack([cv2.GaussianBlur(f, (0, 0), blur) for f in g]) if blur > 0 else g  # (F, H, W)
+    h, w = g.shape[1:]
+    grid = np.mgrid[0:h, 0:w].astype(np.float32)
+    peak = float(np.abs(target).max())
+    still = _warp_residual(g, target, 0.0, mask, grid)
+    if still <= 0 or peak <= 0:
+        return 1.0
+    best = 1.0
+    for s in np.linspace(-max_shift / peak, max_shift / peak, 33):
+        best = min(best, _warp_residual(g, target, float(s), mask, grid) / still)
+    return float(np.sqrt(best))
 
 
 def video_physics(
     video: np.ndarray, psi: np.ndarray | None, config: PhysicsConfig = PhysicsConfig()
 ) -> dict[str, float]:
-    """All physics metrics of one RGB video (F, H, W, 3) in [0, 1]; motion adherence only when ψ (P, h, w) is given."""
+    """All physics metrics of one RGB video (F, H, W, 3) in [0, 1]; motion adherence and transport only with ψ (P, h, w)."""
     if video.ndim != 4 or video.shape[0] < 2:
         raise ValueError(f"video_physics: expected (F >= 2, H, W, 3) frames, got shape {video.shape}")
     gray = to_gray_u8(video)  # (F, H, W)
     mask = smoke_mask(gray, config.mask_threshold)  # (F, H, W)
     flow = optical_flow(gray, config.flow_method)  # (F-1, H, W, 2)
-    out = {**divergence_metrics(flow, mask[:-1]), **flicker_metrics(gray, mask)}
+    out = flicker_metrics(gray)
     out["smoke_fraction"] = float(mask.mean())
     if psi is not None:
         target = psi_flow_for_pairs(psi, video.shape[0], video.shape[1], video.shape[2])
+        pair_mask = mask[:-1] | mask[1:]  # smoke in either frame of a pair
         out.update(motion_adherence(flow, target, mask[:-1], config.min_speed_frac))
+        out["transport_residual"] = transport_residual(gray, target, pair_mask)
     return out

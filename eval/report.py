@@ -13,12 +13,11 @@ from smoke_video.atomic import atomic_write_text
 
 PHYSICS_COLUMNS = (  # (summary key, markdown header)
     ("motion_cosine", "motion cos↑"),
-    ("motion_epe", "motion EPE↓ (px/frame)"),
-    ("div_ratio", "div ratio↓"),
-    ("div_abs", "mean abs div↓ (1/frame)"),
-    ("flicker_bg", "flicker bg↓"),
-    ("flicker_total", "flicker total↓"),
+    ("motion_residual", "motion residual↓"),
+    ("transport_residual", "transport residual↓"),
+    ("flicker_hf", "flicker HF↓"),
     ("flicker_total_hf", "flicker total HF↓"),
+    ("motion_epe", "motion EPE (px/frame, diagnostic)"),
 )
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from smoke_video.eval.motion import psi_flow_for_pairs, resample_flow
-from smoke_video.eval.physics import PhysicsConfig, divergence_metrics, flicker_metrics, flow_divergence, video_physics
+from smoke_video.eval.physics import PhysicsConfig, flicker_metrics, transport_residual, video_physics
 from smoke_video.psi_image import image_flow_from_psi
 
 
@@ -57,6 +57,8 @@ def test_motion_adherence_high_for_true_psi_low_otherwise(scene, method):
     assert backwards["motion_cosine"] < -0.5
     assert good["motion_scale"] > 0 > backwards["motion_scale"]
     assert good["motion_epe"] < wrong["motion_epe"]
+    assert good["motion_residual"] < 0.6 < wrong["motion_residual"] <= 1.0
+    assert good["transport_residual"] < 0.6 < wrong["transport_residual"]
 
 
 def test_psi_resolution_and_time_broadcast(scene):
@@ -78,32 +80,32 @@ def test_psi_resolution_and_time_broadcast(scene):
         psi_flow_for_pairs(np.zeros((1, 32, 16), np.float32), 12, N, N)
 
 
-def test_divergence_of_analytic_flows():
-    yy, xx = np.mgrid[0:32, 0:32].astype(np.float64)
-    expand = np.stack([0.1 * (xx - 16), 0.1 * (yy - 16)], axis=-1)[None]  # div = 0.2 everywhere
-    np.testing.assert_allclose(flow_divergence(expand), 0.2, atol=1e-12)
-    psi = np.sin(xx / 5.0) * np.cos(yy / 7.0)
-    rot = image_flow_from_psi(psi)[None].astype(np.float64)
-    mask = np.zeros((1, 32, 32), bool)
-    mask[:, 4:-4, 4:-4] = True
-    assert divergence_metrics(expand, mask)["div_ratio"] == pytest.approx(np.sqrt(2.0), rel=1e-6)
-    assert divergence_metrics(rot, mask)["div_ratio"] < 0.05
+def test_transport_residual_of_analytic_cases(scene):
+    psi, other, video = scene
+    gray = (video[..., 0] * 255).astype(np.uint8)
+    target = np.repeat(image_flow_from_psi(psi)[None], len(video) - 1, axis=0)  # (F-1, H, W, 2) px/frame
+    mask = (gray[:-1] > 10) | (gray[1:] > 10)  # (F-1, H, W) smoke in either frame
+    assert transport_residual(gray, target, mask) < 0.5  # the video is this flow's transport
+    frozen = np.repeat(gray[:1], len(gray), axis=0)
+    assert transport_residual(frozen, target, mask) == 1.0  # nothing changes: nothing explained
+    wrong = np.repeat(image_flow_from_psi(other)[None], len(video) - 1, axis=0)
+    assert transport_residual(gray, wrong, mask) > 0.8
 
 
 def test_flicker():
     rng = np.random.default_rng(0)
     static = np.repeat((rng.random((1, 32, 32)) * 40).astype(np.uint8), 6, axis=0)
-    mask = np.zeros(static.shape, bool)
-    still = flicker_metrics(static, mask)
-    assert still["flicker_bg"] == 0 and still["flicker_total"] == 0 and still["flicker_total_hf"] == 0
+    still = flicker_metrics(static)
+    assert still["flicker_hf"] == 2.0 and still["flicker_total_hf"] == 2.0  # no change at all: the worst value
     flicker = static.copy()
-    flicker[1::2] += 20  # background brightness toggles every frame
-    f = flicker_metrics(flicker, mask)
-    assert f["flicker_bg"] == pytest.approx(20 / 255) and f["flicker_total"] == pytest.approx(20 / 255)
-    ramp = np.stack([static[0] + 3 * t for t in range(6)]).astype(
-        np.uint8
-    )  # steady brightening: no high-frequency flicker
-    assert flicker_metrics(ramp, mask)["flicker_total_hf"] == pytest.approx(0.0, abs=1e-12)
+    flicker[1::2] += 20  # brightness toggles every frame: the second difference is twice the first
+    f = flicker_metrics(flicker)
+    assert f["flicker_hf"] == pytest.approx(2.0) and f["flicker_total_hf"] == pytest.approx(2.0)
+    ramp = np.stack([static[0] + 3 * t for t in range(6)]).astype(np.uint8)  # steady brightening
+    r = flicker_metrics(ramp)
+    assert r["flicker_hf"] == pytest.approx(0.0, abs=1e-12) and r["flicker_total_hf"] == pytest.approx(0.0, abs=1e-12)
+    noise = flicker_metrics((rng.random((12, 32, 32)) * 255).astype(np.uint8))
+    assert 1.5 < noise["flicker_hf"] < 1.9  # independent frames: sqrt(3) in expectation
 
 
 def _textured_disc(rng: np.random.Generator, radius: float) -> np.ndarray:
