@@ -1,13 +1,21 @@
 """Simulator benchmark: steps/s at several grid sizes, split into advection / forces / projection /
-derived fields (psi + streamline sketch per frame), and PhiFlow 3.4's smoke plume in the same run.
+derived fields (psi + streamline sketch per frame), and a like-for-like comparison with PhiFlow 3.4.
 
     python benchmarks/bench_sim.py                     # 128, 256, 384; PhiFlow if importable
     python benchmarks/bench_sim.py --sizes 64 128 --no-phiflow
 
-PhiFlow is optional (`pip install -e ".[phiflow]"`: phiflow==3.4.0, phiml==1.15.1 — 1.16.x
-overflows for N >= 216); its plume runs in a closed box with Solve('CG', 1e-3, rank_deficiency=0).
-Timings are medians of wall and CPU time of repeated calls on one warmed-up scene with every force on
-(buoyancy, jet, density-weighted wind, Perlin field, vorticity confinement, damping).
+Component table: medians of wall and CPU time of repeated calls on one warmed-up dataset scene
+with every force on (buoyancy, jet, density-weighted wind, Perlin field, vorticity confinement,
+damping, smoke decay, mass restoration).
+
+PhiFlow table (PhiFlow is optional: `pip install -e ".[phiflow]"`: phiflow==3.4.0, phiml==1.15.1 —
+1.16.x overflows for N >= 216): the same plume in both simulators — closed box, a disc inflow of
+0.2 per step at (N/2, 0.1 N) with radius 0.05 N, buoyancy 0.1 per unit density, semi-Lagrangian
+velocity, MacCormack smoke, pressure projection, dt = 1, no substeps — started from rest, both
+warmed up for the same `--warmup` steps, then `--steps` consecutive steps timed (wall and CPU).
+What still differs: PhiFlow projects with Solve('CG', 1e-3, rank_deficiency=0) (a 1e-3 residual),
+ours with an exact DCT solve; ours also runs its NaN checks. A third column times ours on the
+dataset scene (all forces, CFL substeps) after the same warm-up.
 """
 
 from __future__ import annotations
@@ -22,6 +30,7 @@ from collections.abc import Callable
 import numpy as np
 
 from smoke_video.sim.frame import frame_fields
+from smoke_video.sim.grid import centred_velocity
 from smoke_video.sim.kernels import add_forces_fast, advect_maccormack_fast, advect_velocity_fast, set_threads
 from smoke_video.sim.project import project_cg, project_direct
 from smoke_video.sim.scene import random_scene_params
@@ -95,8 +104,65 @@ def bench_ours(n: int, repeats: int, spin_steps: int) -> dict:
     return out
 
 
-def bench_phiflow(n: int, steps: int) -> tuple[float, float] | None:
-    """(wall, CPU) seconds per step of PhiFlow 3.4's smoke plume (NumPy backend) at n x n; None without PhiFlow."""
+def _timed_steps(step_fn, state, steps: int) -> tuple[float, float, object]:
+    """(wall, CPU) seconds per step over `steps` consecutive calls state = step_fn(state), and the last state."""
+    c = time.process_time()
+    t = time.perf_counter()
+    for _ in range(steps):
+        state = step_fn(state)
+    return (time.perf_counter() - t) / steps, (time.process_time() - c) / steps, state
+
+
+def plume_params(n: int):
+    """Our SimParams for PhiFlow's plume: buoyancy only, one disc source, no confinement, drag, decay or substeps."""
+    from smoke_video.sim.params import SimParams
+
+    return SimParams(
+        height=n,
+        width=n,
+        buoyancy=0.1,
+        wind_strength=0.0,
+        wind_density_weight=0.0,
+        vorticity_eps=0.0,
+        velocity_damping=0.0,
+        density_dissipation=0.0,
+        conserve_mass=False,
+        sources=((n / 2, 0.1 * n, 0.05 * n),),
+        source_rate=0.2,
+        warmup_steps=0,
+        max_substeps=1,
+    )
+
+
+def bench_ours_plume(n: int, warmup: int, steps: int) -> tuple[float, float, float]:
+    """(wall, CPU, max |v| after warm-up in cells/step) per step of our simulator on PhiFlow's plume."""
+    params = plume_params(n)
+    state, params, fields = warm_up(params, np.random.default_rng(0))
+    for _ in range(warmup):
+        state = step(state, params, params.dt, fields)
+    vmax = float(np.abs(np.stack(centred_velocity(state.u, state.v))).max())
+    wall, cpu, _ = _timed_steps(lambda s: step(s, params, params.dt, fields), state, steps)
+    return wall, cpu, vmax
+
+
+def bench_ours_dataset_scene(n: int, warmup: int, steps: int) -> tuple[float, float, float]:
+    """(wall, CPU, mean CFL substeps) per step of the dataset's 'noise' scene (all forces) after `warmup` steps."""
+    params = random_scene_params(np.random.default_rng(0), n, n, family="noise", wind_density_weight=1.0)
+    state, params, fields = warm_up(params.replace(warmup_steps=0), np.random.default_rng(1))
+    for _ in range(warmup):
+        state = step(state, params, params.dt, fields)
+    counts = []
+
+    def one(s):
+        counts.append(substeps(s, params, params.dt))
+        return step(s, params, params.dt, fields)
+
+    wall, cpu, _ = _timed_steps(one, state, steps)
+    return wall, cpu, float(np.mean(counts))
+
+
+def bench_phiflow(n: int, warmup: int, steps: int) -> tuple[float, float, float] | None:
+    """(wall, CPU, max |v| after warm-up) per step of PhiFlow 3.4's smoke plume (NumPy backend); None without PhiFlow."""
     try:
         from phi.flow import (
             ZERO_GRADIENT,
@@ -115,31 +181,31 @@ def bench_phiflow(n: int, steps: int) -> tuple[float, float] | None:
     smoke = CenteredGrid(0, ZERO_GRADIENT, x=n, y=n, bounds=bounds)
     velocity = StaggeredGrid(0, 0, x=n, y=n, bounds=bounds)  # zero velocity at the walls: closed box
     inflow = 0.2 * resample(Sphere(x=n / 2, y=0.1 * n, radius=0.05 * n), to=smoke, soft=True)
-    pressure = None
 
-    def plume_step(v, s, p, dt=1.0):
+    def plume_step(state, dt=1.0):
+        v, s, p = state
         s = advect.mac_cormack(s, v, dt) + inflow
         buoyancy = resample(s * (0, 0.1), to=v)
         v = advect.semi_lagrangian(v, v, dt) + buoyancy * dt
         v, p = fluid.make_incompressible(v, (), Solve("CG", 1e-3, rank_deficiency=0, x0=p))
         return v, s, p
 
-    for _ in range(2):
-        velocity, smoke, pressure = plume_step(velocity, smoke, pressure)
-    c = time.process_time()
-    t = time.perf_counter()
-    for _ in range(steps):
-        velocity, smoke, pressure = plume_step(velocity, smoke, pressure)
-    return (time.perf_counter() - t) / steps, (time.process_time() - c) / steps
+    state = (velocity, smoke, None)
+    for _ in range(warmup):
+        state = plume_step(state)
+    vmax = float(np.abs(state[0].at_centers().values.numpy("y,x,vector")).max())  # cell-centred, as ours below
+    wall, cpu, _ = _timed_steps(plume_step, state, steps)
+    return wall, cpu, vmax
 
 
 def main() -> None:
-    """Time our simulator (and PhiFlow when importable) at each size; print the BENCHMARKS.md table."""
+    """Time our simulator (and PhiFlow when importable) at each size; print the BENCHMARKS.md tables."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[128, 256, 384])
     ap.add_argument("--repeats", type=int, default=30)
-    ap.add_argument("--spin-steps", type=int, default=60, help="steps with smoke before timing")
-    ap.add_argument("--phiflow-steps", type=int, default=4)
+    ap.add_argument("--spin-steps", type=int, default=60, help="steps with smoke before the component timings")
+    ap.add_argument("--warmup", type=int, default=30, help="steps from rest before the PhiFlow comparison, both")
+    ap.add_argument("--steps", type=int, default=5, help="timed consecutive steps in the PhiFlow comparison")
     ap.add_argument("--no-phiflow", action="store_true")
     ap.add_argument("--threads", type=int, default=1, help="numba threads for our kernels (dataset workers use 1)")
     args = ap.parse_args()
@@ -147,29 +213,49 @@ def main() -> None:
 
     print(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; "
-        f"load average {os.getloadavg()[0]:.2f} at start; our kernels on {args.threads} thread(s)"
+        f"load average {os.getloadavg()[0]:.2f} at start; our kernels on {args.threads} thread(s); "
+        f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}"
     )
     results = {}
     print(
         "| grid | step ms wall / CPU | steps/s wall / CPU | CFL substeps now / mean | advection ms | forces ms | "
-        "projection ms | derived ms/frame (psi + sketch) | PCG projection + obstacle ms | PhiFlow-CG s/step wall / CPU | "
-        "speed-up wall / CPU |"
+        "projection ms | derived ms/frame (psi + sketch) | PCG projection + obstacle ms |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for n in args.sizes:
         r = bench_ours(n, args.repeats, args.spin_steps)
         results[n] = r
-        phi = None if args.no_phiflow else bench_phiflow(n, args.phiflow_steps)
         wall, cpu = r["step"]
-        phi_txt = "n/a" if phi is None else f"{phi[0]:.3f} / {phi[1]:.3f}"
-        ratio = "n/a" if phi is None else f"{phi[0] / wall:.0f}x / {phi[1] / cpu:.0f}x"
         keys = ("advection", "forces", "projection", "derived", "projection_cg")
         parts = " | ".join(f"{1e3 * r[k][0]:.2f} / {1e3 * r[k][1]:.2f}" for k in keys)
         print(
             f"| {n}^2 | {1e3 * wall:.2f} / {1e3 * cpu:.2f} | {1 / wall:.1f} / {1 / cpu:.1f} | "
-            f"{r['substeps']} / {r['mean_substeps']:.2f} | {parts} | {phi_txt} | {ratio} |",
+            f"{r['substeps']} / {r['mean_substeps']:.2f} | {parts} |",
             flush=True,
         )
+    if not args.no_phiflow:
+        print(
+            f"\nLike for like: the same plume, {args.warmup} warm-up steps from rest, then {args.steps} timed steps "
+            "(seconds per step, wall / CPU)"
+        )
+        print(
+            "| grid | PhiFlow plume | ours, same plume | speed-up wall / CPU | max abs(v) after warm-up PhiFlow / ours "
+            "| ours, dataset scene (all forces) | its CFL substeps | PhiFlow plume / ours all forces, CPU |"
+        )
+        print("|---|---|---|---|---|---|---|---|")
+        for n in args.sizes:
+            phi = bench_phiflow(n, args.warmup, args.steps)
+            if phi is None:
+                print("PhiFlow not importable: like-for-like table skipped")
+                break
+            ours = bench_ours_plume(n, args.warmup, args.steps)
+            full = bench_ours_dataset_scene(n, args.warmup, args.steps)
+            print(
+                f"| {n}^2 | {phi[0]:.4f} / {phi[1]:.4f} | {ours[0]:.4f} / {ours[1]:.4f} | "
+                f"{phi[0] / ours[0]:.0f}x / {phi[1] / ours[1]:.0f}x | {phi[2]:.2f} / {ours[2]:.2f} | "
+                f"{full[0]:.4f} / {full[1]:.4f} | {full[2]:.2f} | {phi[1] / full[1]:.0f}x |",
+                flush=True,
+            )
     print(f"load average {os.getloadavg()[0]:.2f} at end")
     if 384 in results:
         r = results[384]
