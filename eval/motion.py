@@ -132,4 +132,9 @@ def motion_adherence(
     ff = float(np.sum(f * f))
     residual = min(float(np.sqrt(np.sum(err * err) / ff)), 1.0) if ff > 0 else 1.0
     epe = float(np.mean(np.linalg.norm(err, axis=1)))
-    return {"motion_cosine": float(np.mean(cos)), "motion_residual": residual, "motion_epe": epe, "motion_scale": scale}
+    return {
+        "motion_cosine": float(np.mean(cos)),
+        "motion_residual": residual,
+        "motion_epe": epe,
+        "motion_scale": scale,
+    }
