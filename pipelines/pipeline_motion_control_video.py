@@ -126,14 +126,40 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         output_type: str,
         latents: torch.Tensor | None,
         callback_on_step_end_tensor_inputs: list[str],
-    ) -> int:
-        """Validate the call's arguments at the boundary; return the batch size."""
-        if isinstance(prompt, str):
+        prompt_embeds: torch.Tensor | None = None,
+        negative_prompt_embeds: torch.Tensor | None = None,
+    ) -> None:
+        """Validate the call's arguments at the boundary (raise a ValueError saying what was expected and got)."""
+        if (prompt is None) == (prompt_embeds is None):
+            raise ValueError(
+                "prompt / prompt_embeds: expected exactly one of them, got "
+                + ("both" if prompt is not None else "neither")
+            )
+        if prompt_embeds is not None:
+            dim = self.text_encoder.config.hidden_size
+            if (
+                not isinstance(prompt_embeds, torch.Tensor)
+                or prompt_embeds.ndim != 3
+                or prompt_embeds.shape[-1] != dim
+            ):
+                shape = tuple(prompt_embeds.shape) if isinstance(prompt_embeds, torch.Tensor) else prompt_embeds
+                raise ValueError(f"prompt_embeds: expected a (B, L, {dim}) tensor, got {shape!r}")
+            batch_size = prompt_embeds.shape[0]
+        elif isinstance(prompt, str):
             batch_size = 1
         elif isinstance(prompt, (list, tuple)) and prompt and all(isinstance(p, str) for p in prompt):
             batch_size = len(prompt)
         else:
             raise ValueError(f"prompt: expected a string or a non-empty list of strings, got {prompt!r}")
+        if negative_prompt is not None and negative_prompt_embeds is not None:
+            raise ValueError("negative_prompt / negative_prompt_embeds: expected at most one of them, got both")
+        if negative_prompt_embeds is not None and (
+            prompt_embeds is None or tuple(negative_prompt_embeds.shape) != tuple(prompt_embeds.shape)
+        ):
+            expected = "prompt_embeds' shape " + (
+                str(tuple(prompt_embeds.shape)) if prompt_embeds is not None else "(with prompt_embeds)"
+            )
+            raise ValueError(f"negative_prompt_embeds: expected {expected}, got {tuple(negative_prompt_embeds.shape)}")
         if negative_prompt is not None and not isinstance(negative_prompt, str):
             if not isinstance(negative_prompt, (list, tuple)) or len(negative_prompt) != batch_size:
                 raise ValueError(
@@ -171,7 +197,6 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             raise ValueError(
                 f"callback_on_step_end_tensor_inputs: expected a subset of {self._callback_tensor_inputs}, got {unknown}"
             )
-        return batch_size
 
     # Adapted from diffusers.pipelines.stable_diffusion.StableDiffusionPipeline.encode_prompt (no LoRA/TI/clip_skip).
     def encode_prompt(
@@ -180,9 +205,13 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         device: torch.device,
         do_classifier_free_guidance: bool,
         negative_prompt: str | list[str] | None = None,
+        prompt_embeds: torch.Tensor | None = None,
+        negative_prompt_embeds: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """CLIP text embeddings `(B, L, D)` of the prompts and, for guidance, of the negative prompts ("" if none)."""
-        prompts = [prompt] if isinstance(prompt, str) else list(prompt)
+        """CLIP text embeddings `(B, L, D)` of the prompts and, for guidance, of the negative prompts ("" if none).
+
+        Given embeddings are used as they are (moved to `device`), as in diffusers' pipelines.
+        """
 
         def embed(texts: list[str]) -> torch.Tensor:
             tokens = self.tokenizer(
@@ -197,17 +226,21 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             hidden = self.text_encoder(tokens.input_ids.to(device), attention_mask=mask)[0]
             return hidden.to(dtype=self.text_encoder.dtype, device=device)
 
-        prompt_embeds = embed(prompts)
-        negative_embeds = None
-        if do_classifier_free_guidance:
+        if prompt_embeds is None:
+            prompt_embeds = embed([prompt] if isinstance(prompt, str) else list(prompt))
+        prompt_embeds = prompt_embeds.to(dtype=self.text_encoder.dtype, device=device)
+        batch = prompt_embeds.shape[0]
+        if not do_classifier_free_guidance:
+            return prompt_embeds, None
+        if negative_prompt_embeds is None:
             if negative_prompt is None:
-                negatives = [""] * len(prompts)
+                negatives = [""] * batch
             elif isinstance(negative_prompt, str):
-                negatives = [negative_prompt] * len(prompts)
+                negatives = [negative_prompt] * batch
             else:
                 negatives = list(negative_prompt)
-            negative_embeds = embed(negatives)
-        return prompt_embeds, negative_embeds
+            negative_prompt_embeds = embed(negatives)
+        return prompt_embeds, negative_prompt_embeds.to(dtype=self.text_encoder.dtype, device=device)
 
     def encode_first_frame(
         self, first_frame: Any, batch_size: int, height: int, width: int, device: torch.device, dtype: torch.dtype
@@ -227,7 +260,7 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     def prepare_psi_images(
         self, psi_images: Any, batch_size: int, num_frames: int, height: int, width: int, device: torch.device
     ) -> torch.Tensor:
-        """ψ colour map(s) -> `(B, 3, F, H, W)` in [0, 1] with F = `num_frames`, or F = 1 for one image for all frames."""
+        """ψ colour map(s) -> `(B, 3, F, H, W)` in [0, 1] with F = `num_frames`, or `(B, 3, H, W)`: one for all frames."""
         images = rgb_to_tensor(psi_images, "psi_images", sequence_axis="frames")
         if images.ndim == 3:  # (3, H, W): one image for every frame
             images = images[None, :, None]
@@ -241,8 +274,9 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                 f"psi_images: expected (B, 3, F, H, W) with B in {{1, {batch_size}}} and F in {{1, {num_frames}}}, "
                 f"got {tuple(images.shape)}"
             )
-        images = resize_images(images, height, width)
-        return images.expand(batch_size, -1, -1, -1, -1).to(device=device, dtype=self.motion_control_adapter.dtype)
+        images = resize_images(images, height, width).expand(batch_size, -1, -1, -1, -1)
+        images = images[:, :, 0] if frames == 1 else images  # one image for every frame: (B, 3, H, W)
+        return images.to(device=device, dtype=self.motion_control_adapter.dtype)
 
     # Adapted from diffusers.pipelines.animatediff.pipeline_animatediff.AnimateDiffPipeline.prepare_latents
     def prepare_latents(
@@ -279,7 +313,7 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     @torch.no_grad()
     def __call__(
         self,
-        prompt: str | list[str],
+        prompt: str | list[str] | None,
         first_frame: Any,
         psi_images: Any,
         num_frames: int = 16,
@@ -298,6 +332,8 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         decode_chunk_size: int = 16,
         callback_on_step_end: Callable[[DiffusionPipeline, int, int, dict], dict] | None = None,
         callback_on_step_end_tensor_inputs: list[str] = ["latents"],
+        prompt_embeds: torch.Tensor | None = None,
+        negative_prompt_embeds: torch.Tensor | None = None,
     ) -> AnimateDiffPipelineOutput | tuple:
         r"""Generate `num_frames` frames that start from `first_frame` and move as the ψ colour maps say.
 
@@ -310,16 +346,17 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             height, width: output size; default the first frame's size. Multiples of the VAE's scale factor.
             motion_scale: OMCM feature multiplier (0 disables motion control).
             motion_control_timestep_threshold: features apply for t >= this (default: the U-Net's config).
+            prompt_embeds, negative_prompt_embeds: `(B, L, D)` text embeddings instead of `prompt` / `negative_prompt`
+                (pass `prompt=None`), as in `AnimateDiffPipeline`.
             The other arguments follow `AnimateDiffPipeline`.
         """
-        # 0. Default size: the first frame's.
-        if height is None or width is None:
-            frame = rgb_to_tensor(first_frame, "first_frame", sequence_axis="batch")
-            height = frame.shape[-2] if height is None else height
-            width = frame.shape[-1] if width is None else width
+        # 0. The first frame as a tensor (read once); the default size is its size.
+        first_frame = rgb_to_tensor(first_frame, "first_frame", sequence_axis="batch")
+        height = first_frame.shape[-2] if height is None else height
+        width = first_frame.shape[-1] if width is None else width
 
         # 1. Check inputs.
-        batch_size = self.check_inputs(
+        self.check_inputs(
             prompt,
             negative_prompt,
             num_frames,
@@ -329,14 +366,25 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             output_type,
             latents,
             callback_on_step_end_tensor_inputs,
+            prompt_embeds,
+            negative_prompt_embeds,
         )
+        if prompt_embeds is not None:
+            batch_size = prompt_embeds.shape[0]
+        else:
+            batch_size = 1 if isinstance(prompt, str) else len(prompt)
         self._guidance_scale = guidance_scale
         device = self._execution_device
         copies = 2 if self.do_classifier_free_guidance else 1
 
         # 2. Encode the prompt (negative first, as in diffusers), one copy per frame.
         prompt_embeds, negative_prompt_embeds = self.encode_prompt(
-            prompt, device, self.do_classifier_free_guidance, negative_prompt
+            prompt,
+            device,
+            self.do_classifier_free_guidance,
+            negative_prompt,
+            prompt_embeds=prompt_embeds,
+            negative_prompt_embeds=negative_prompt_embeds,
         )
         if self.do_classifier_free_guidance:
             prompt_embeds = torch.cat([negative_prompt_embeds, prompt_embeds])  # (2B, L, D)
@@ -350,10 +398,8 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
 
         # 4. ψ colour maps -> OMCM features, once per video (they do not depend on t).
         psi = self.prepare_psi_images(psi_images, batch_size, num_frames, height, width, device)
-        if psi.shape[2] == 1:  # one image for all frames: encode it once, repeat its features
-            features = self.motion_control_adapter(psi[:, :, 0], num_frames=num_frames)  # each (B * F, C_i, h_i, w_i)
-        else:
-            features = self.motion_control_adapter(psi)  # each (B * F, C_i, h_i, w_i)
+        # A (B, 3, H, W) image for all frames is encoded once and its features repeated (see the adapter).
+        features = self.motion_control_adapter(psi, num_frames=num_frames)  # each (B * F, C_i, h_i, w_i)
         features = [torch.cat([f] * copies).to(prompt_embeds.dtype) for f in features]
 
         # 5. Timesteps.

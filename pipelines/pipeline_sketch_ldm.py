@@ -31,7 +31,7 @@ from smoke_video.pipelines.latents import (
 )
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.sketch_input import SketchInput, load_sketch
-from smoke_video.psi_image import psi_to_rgb
+from smoke_video.psi_image_torch import psi_to_rgb
 
 
 OUTPUT_TYPES = ("pil", "np", "pt", "latent")
@@ -46,14 +46,16 @@ class SketchConditionedLDMPipelineOutput(BaseOutput):
 
 @dataclass
 class SketchToStreamPipelineOutput(BaseOutput):
-    """psi: physical ψ, (B, H, W) array ("pil"/"np"), (B, 1, H, W) tensor ("pt") or the latents ("latent").
+    """psi: physical ψ, (B, H, W) array ("pil"/"np") or (B, 1, H, W) tensor ("pt"); None for "latent".
 
     psi_image: its rainbow colormap (red = +, blue = -, per-sample max |ψ|) as PIL images, a (B, H, W, 3)
     float array in [0, 1], or a (B, 3, H, W) tensor in [0, 1]; None for "latent".
+    latents: the denoised ψ latents (B, C, h, w) for "latent", else None.
     """
 
-    psi: np.ndarray | torch.Tensor
+    psi: np.ndarray | torch.Tensor | None
     psi_image: list[PIL.Image.Image] | np.ndarray | torch.Tensor | None
+    latents: torch.Tensor | None = None
 
 
 class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
@@ -95,8 +97,32 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
         output_type: str,
         latents: torch.Tensor | None,
         callback_on_step_end_tensor_inputs: list[str],
+        sketch: object = None,
+        cond_latents: torch.Tensor | None = None,
     ) -> None:
         """Raise a ValueError saying what was expected and what came in."""
+        if (sketch is None) == (cond_latents is None):
+            raise ValueError(
+                "sketch / cond_latents: expected exactly one of them, got "
+                + ("both" if sketch is not None else "neither")
+            )
+        if cond_latents is not None:
+            expected_cond = (
+                self.cond_vae.config.latent_channels,
+                height // self.vae_scale_factor,
+                width // self.vae_scale_factor,
+            )
+            if (
+                not isinstance(cond_latents, torch.Tensor)
+                or cond_latents.ndim != 4
+                or tuple(cond_latents.shape[1:]) != expected_cond
+            ):
+                shape = (
+                    tuple(cond_latents.shape)
+                    if isinstance(cond_latents, torch.Tensor)
+                    else type(cond_latents).__name__
+                )
+                raise ValueError(f"cond_latents: expected (B, {', '.join(map(str, expected_cond))}), got {shape}")
         m = self.size_multiple
         if not (isinstance(height, int) and isinstance(width, int) and height > 0 and width > 0):
             raise ValueError(f"expected positive integer height and width, got {height!r} x {width!r}")
@@ -180,7 +206,7 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
     @torch.no_grad()
     def __call__(
         self,
-        sketch: SketchInput | list[SketchInput],
+        sketch: SketchInput | list[SketchInput] | None = None,
         height: int | None = None,
         width: int | None = None,
         num_inference_steps: int = 50,
@@ -191,12 +217,15 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
         return_dict: bool = True,
         callback_on_step_end: Callable[[DiffusionPipeline, int, int, dict], dict] | None = None,
         callback_on_step_end_tensor_inputs: list[str] = ["latents"],  # noqa: B006 (diffusers' signature)
-    ):
+        cond_latents: torch.Tensor | None = None,
+    ) -> SketchConditionedLDMPipelineOutput | SketchToStreamPipelineOutput | tuple:
         r"""Generate one target per sketch.
 
         Args:
             sketch: path, PIL image, array or tensor, or a list (see `smoke_video.pipelines.sketch_input`).
-            height, width: output size in pixels; default the U-Net's configured size.
+            cond_latents: instead of `sketch`, an already-encoded condition `(B, Cc, h, w)` (`encode_condition` of a
+                normalised sketch), as diffusers pipelines take `prompt_embeds`: no sketch rules run again.
+            height, width: output size in pixels; default the condition latents' size, else the U-Net's.
             num_inference_steps: denoising steps. eta: DDIM η (ignored by other schedulers).
             generator: a `torch.Generator` (or one per sketch) for reproducible sampling.
             latents: initial noise (B, C, h, w) instead of sampling it.
@@ -205,15 +234,27 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
         """
         # 1. Check inputs
         default_h, default_w = self.default_size
+        if isinstance(cond_latents, torch.Tensor) and cond_latents.ndim == 4:
+            default_h, default_w = (n * self.vae_scale_factor for n in cond_latents.shape[-2:])
         height = default_h if height is None else height
         width = default_w if width is None else width
-        self.check_inputs(height, width, num_inference_steps, output_type, latents, callback_on_step_end_tensor_inputs)
+        self.check_inputs(
+            height,
+            width,
+            num_inference_steps,
+            output_type,
+            latents,
+            callback_on_step_end_tensor_inputs,
+            sketch=sketch,
+            cond_latents=cond_latents,
+        )
         device = self._execution_device
 
-        # 2. Normalise the sketch and encode it
-        condition = load_sketch(sketch, height, width)  # (B, 1, H, W)
-        batch_size = condition.shape[0]
-        cond_latents = self.encode_condition(condition)  # (B, Cc, h, w)
+        # 2. Normalise the sketch and encode it (unless given encoded)
+        if cond_latents is None:
+            cond_latents = self.encode_condition(load_sketch(sketch, height, width))  # (B, Cc, h, w)
+        cond_latents = cond_latents.to(device)
+        batch_size = cond_latents.shape[0]
 
         # 3. Timesteps
         self.scheduler.set_timesteps(num_inference_steps, device=device)
@@ -258,18 +299,18 @@ class SketchToStreamPipeline(SketchConditionedLDMPipeline):
         super().__init__(cond_vae=cond_vae, vae=vae, unet=unet, scheduler=scheduler)
 
     def postprocess(self, sample: torch.Tensor, output_type: str) -> SketchToStreamPipelineOutput:
-        psi = self.vae.denormalize_psi(sample.float())[:, 0].cpu().numpy()  # (B, H, W), physical units
-        rgb = np.stack([psi_to_rgb(p) for p in psi])  # (B, H, W, 3) uint8
+        psi = self.vae.denormalize_psi(sample.float())  # (B, 1, H, W), physical units
+        rgb = psi_to_rgb(psi)  # (B, 3, H, W) in [0, 1], on psi's device
+        if output_type == "pt":
+            return SketchToStreamPipelineOutput(psi=psi, psi_image=rgb)
+        images = self.image_processor.pt_to_numpy(rgb)  # (B, H, W, 3)
+        psi_np = psi[:, 0].cpu().numpy()  # (B, H, W)
         if output_type == "pil":
-            return SketchToStreamPipelineOutput(psi=psi, psi_image=[PIL.Image.fromarray(im) for im in rgb])
-        if output_type == "np":
-            return SketchToStreamPipelineOutput(psi=psi, psi_image=rgb.astype(np.float32) / 255.0)
-        psi_pt = torch.from_numpy(psi)[:, None]  # (B, 1, H, W)
-        rgb_pt = torch.from_numpy(rgb).permute(0, 3, 1, 2).float() / 255.0  # (B, 3, H, W)
-        return SketchToStreamPipelineOutput(psi=psi_pt, psi_image=rgb_pt)
+            return SketchToStreamPipelineOutput(psi=psi_np, psi_image=self.image_processor.numpy_to_pil(images))
+        return SketchToStreamPipelineOutput(psi=psi_np, psi_image=images)
 
     def latent_output(self, latents: torch.Tensor) -> SketchToStreamPipelineOutput:
-        return SketchToStreamPipelineOutput(psi=latents, psi_image=None)
+        return SketchToStreamPipelineOutput(psi=None, psi_image=None, latents=latents)
 
 
 class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):

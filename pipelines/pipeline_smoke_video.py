@@ -24,6 +24,7 @@ import numpy as np
 import PIL.Image
 import torch
 from diffusers import AutoencoderKL, DiffusionPipeline, UNet2DModel
+from diffusers.image_processor import VaeImageProcessor
 from diffusers.schedulers.scheduling_utils import SchedulerMixin
 from diffusers.utils import BaseOutput
 from transformers import CLIPTextModel, CLIPTokenizer
@@ -36,7 +37,14 @@ from smoke_video.pipelines.components import build_stage_components
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.pipelines.pipeline_sketch_ldm import OUTPUT_TYPES, SketchToFirstFramePipeline, SketchToStreamPipeline
-from smoke_video.pipelines.sketch_input import MIN_STROKE_CONTRAST, SketchInput, image_sizes, load_mask, load_sketch
+from smoke_video.pipelines.sketch_input import (
+    MIN_STROKE_CONTRAST,
+    SketchInput,
+    decode_images,
+    load_sketch,
+    mask_tensor,
+)
+from smoke_video.pipelines.sketch_input import sketch_tensor as normalize_sketches
 from smoke_video.pipelines.style import LoRAStyleStep
 
 
@@ -46,6 +54,9 @@ _STAGE_PIPELINES: dict[str, type[DiffusionPipeline]] = {
     "video": MotionControlVideoPipeline,
 }  # the classes of `presets.STAGES`
 _STAGE_OF_COMPONENT = {key: stage for stage, spec in presets.STAGES.items() for key in spec.component_keys}
+
+
+Images = list[PIL.Image.Image] | np.ndarray | torch.Tensor  # "pil" / "np" / "pt" (and "latent": tensors)
 
 
 @dataclass
@@ -59,23 +70,12 @@ class SmokeVideoPipelineOutput(BaseOutput):
     first_frame: the generated first frame; styled_first_frame: after the style step (None without `style`).
     """
 
-    frames: Any
+    frames: list[list[PIL.Image.Image]] | np.ndarray | torch.Tensor
     psi: np.ndarray | torch.Tensor
-    psi_image: Any
+    psi_image: Images
     masked_sketch: np.ndarray | torch.Tensor
-    first_frame: Any
-    styled_first_frame: Any | None
-
-
-def _images_out(images: torch.Tensor, output_type: str) -> Any:
-    """(B, C, H, W) in [0, 1] -> PIL list ("pil"), (B, H, W, C) array ("np"), or the tensor ("pt"/"latent")."""
-    if output_type in ("pt", "latent"):
-        return images
-    array = images.permute(0, 2, 3, 1).float().cpu().numpy()  # (B, H, W, C)
-    if output_type == "np":
-        return array
-    uint8 = np.round(array * 255.0).astype(np.uint8)
-    return [PIL.Image.fromarray(im[..., 0] if im.shape[-1] == 1 else im) for im in uint8]
+    first_frame: Images
+    styled_first_frame: Images | None
 
 
 class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
@@ -132,6 +132,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             scheduler=scheduler,
         )
         self.register_to_config(preset_config=preset_config)  # the resolved preset it was built from, or None
+        # Intermediate images are in [0, 1] already: no [-1, 1] denormalisation, no resizing.
+        self.image_processor = VaeImageProcessor(do_resize=False, do_normalize=False)
         # The stage views, built once like diffusers' combined Kandinsky pipelines (`prior_pipe`, `decoder_pipe`).
         self._stage_pipelines = {stage: self._build_stage(stage) for stage in presets.STAGES}
 
@@ -281,20 +283,29 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             raise ValueError(f"style: expected a LoRAStyleStep (or a callable) or None, got {type(style).__name__}")
 
     def prepare_masked_sketch(
-        self, raw_sketch: Any, sketch: torch.Tensor, first_frame_sketch: Any, erase_mask: Any, height: int, width: int
+        self,
+        sketch: torch.Tensor,
+        sketch_sizes: list[tuple[int, int]],
+        first_frame_sketch: Any,
+        erase_mask: Any,
+        height: int,
+        width: int,
     ) -> torch.Tensor:
-        """The first-frame condition (B, 1, H, W): `first_frame_sketch`, or the sketch minus `erase_mask`, or the sketch."""
+        """The first-frame condition (B, 1, H, W): `first_frame_sketch`, or the sketch minus `erase_mask`, or the sketch.
+
+        `sketch` is the normalised sketch and `sketch_sizes` the sizes of the user's images before letterboxing.
+        """
         batch = sketch.shape[0]
         if first_frame_sketch is not None:
             masked = load_sketch(first_frame_sketch, height, width, name="first_frame_sketch")
             name = "first_frame_sketch"
         elif erase_mask is not None:
-            mask = load_mask(erase_mask, height, width)  # (B or 1, 1, H, W), 1 = erase
+            mask_images = decode_images(erase_mask, "erase_mask")  # read once: sizes and mask
+            mask = mask_tensor(mask_images, height, width)  # (B or 1, 1, H, W), 1 = erase
             if mask.shape[0] not in (1, batch):
                 raise ValueError(f"erase_mask: expected 1 or {batch} masks (one per sketch), got {mask.shape[0]}")
-            sketch_sizes, mask_sizes = image_sizes(raw_sketch), image_sizes(erase_mask, "erase_mask")
             for i, sketch_size in enumerate(sketch_sizes):  # same size -> both letterbox to the same pixels
-                mask_size = mask_sizes[0 if len(mask_sizes) == 1 else i]
+                mask_size = mask_images[0 if len(mask_images) == 1 else i].shape[:2]
                 if mask_size != sketch_size:
                     raise ValueError(f"erase_mask: expected the sketch's size {sketch_size}, got {mask_size}")
             masked = sketch * (1.0 - mask)
@@ -348,25 +359,27 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             height, width: one size for every stage; default the video U-Net's sample size.
             output_type: "pil", "np", "pt" or "latent" (video latents; intermediates as tensors).
         """
-        # 1. Check inputs and normalise the sketch
+        # 1. Check inputs; read and normalise the sketch once (the stages get encoded conditions)
         default_h, default_w = self.default_size
         height = default_h if height is None else height
         width = default_w if width is None else width
         if not (isinstance(height, int) and isinstance(width, int) and height > 0 and width > 0):
             raise ValueError(f"height/width: expected positive integers, got {height!r} x {width!r}")
-        sketch_tensor = load_sketch(sketch, height, width)  # (B, 1, H, W), strokes 1
+        sketch_images = decode_images(sketch, "sketch")
+        sketch_tensor = normalize_sketches(sketch_images, height, width)  # (B, 1, H, W), strokes 1
         batch_size = sketch_tensor.shape[0]
         self.check_inputs(
             prompt, batch_size, num_frames, height, width, output_type, first_frame_sketch, erase_mask, style
         )
         ldm_steps = sketch_num_inference_steps or num_inference_steps
+        sketch_sizes = [tuple(image.shape[:2]) for image in sketch_images]
         masked_sketch = self.prepare_masked_sketch(
-            sketch, sketch_tensor, first_frame_sketch, erase_mask, height, width
+            sketch_tensor, sketch_sizes, first_frame_sketch, erase_mask, height, width
         )
 
         # 2. Sketch -> ψ and its rainbow image
         stream = self.stream_pipeline(
-            sketch_tensor,
+            cond_latents=self.stream_pipeline.encode_condition(sketch_tensor),
             height=height,
             width=width,
             num_inference_steps=ldm_steps,
@@ -377,7 +390,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
 
         # 3. Masked sketch -> first frame
         first_frame = self.first_frame_pipeline(
-            masked_sketch,
+            cond_latents=self.first_frame_pipeline.encode_condition(masked_sketch),
             height=height,
             width=width,
             num_inference_steps=ldm_steps,
@@ -409,15 +422,16 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             callback_on_step_end_tensor_inputs=callback_on_step_end_tensor_inputs,
         ).frames
 
-        # 6. Intermediates in the requested output type
-        tensors = output_type in ("pt", "latent")
+        # 6. Intermediates in the requested output type ("latent": tensors, like "pt")
+        image_type = "pt" if output_type == "latent" else output_type
+        tensors = image_type == "pt"
         output = SmokeVideoPipelineOutput(
             frames=frames,
-            psi=psi if tensors else psi[:, 0].numpy(),
-            psi_image=_images_out(psi_image, output_type),
-            masked_sketch=masked_sketch if tensors else masked_sketch[:, 0].numpy(),
-            first_frame=_images_out(first_frame, output_type),
-            styled_first_frame=None if styled is None else _images_out(styled, output_type),
+            psi=psi if tensors else psi[:, 0].cpu().numpy(),
+            psi_image=self.image_processor.postprocess(psi_image, output_type=image_type),
+            masked_sketch=masked_sketch if tensors else masked_sketch[:, 0].cpu().numpy(),
+            first_frame=self.image_processor.postprocess(first_frame, output_type=image_type),
+            styled_first_frame=None if styled is None else self.image_processor.postprocess(styled, image_type),
         )
         self.maybe_free_model_hooks()
         return output if return_dict else output.to_tuple()

@@ -177,9 +177,37 @@ def _check_size(height: int, width: int, name: str) -> None:
         raise ValueError(f"{name}: expected positive integer height and width, got {height!r} x {width!r}")
 
 
+def decode_images(inputs: SketchInput | Sequence[SketchInput], name: str = "sketch") -> list[np.ndarray]:
+    """Any input (or list) -> one float32 (H, W, C) array in [0, 1] per image (rule 1): files are read once here."""
+    return [array for item in _as_list(inputs, name) for array in _split_images(item, name)]
+
+
 def image_sizes(inputs: SketchInput | Sequence[SketchInput], name: str = "sketch") -> list[tuple[int, int]]:
     """(height, width) of every image in an input (rule 1's layouts), before any resizing."""
-    return [tuple(array.shape[:2]) for item in _as_list(inputs, name) for array in _split_images(item, name)]
+    return [tuple(array.shape[:2]) for array in decode_images(inputs, name)]
+
+
+def sketch_tensor(images: Sequence[np.ndarray], height: int, width: int, name: str = "sketch") -> torch.Tensor:
+    """Decoded images (`decode_images`) -> float32 (B, 1, height, width), strokes 1 on background 0 (rules 2-6)."""
+    _check_size(height, width, name)
+    tensors = []
+    for i, array in enumerate(images):
+        label = name if len(images) == 1 else f"{name}[{i}]"
+        gray = torch.from_numpy(normalize_sketch(array, label))[None, None]  # (1, 1, h, w)
+        tensors.append(letterbox(gray, height, width))
+    return torch.cat(tensors)  # (B, 1, H, W)
+
+
+def mask_tensor(images: Sequence[np.ndarray], height: int, width: int, name: str = "erase_mask") -> torch.Tensor:
+    """Decoded erase masks -> float32 (B, 1, height, width) in {0, 1}, white / 1 = erase, transparent = keep."""
+    _check_size(height, width, name)
+    masks = []
+    for array in images:
+        gray, alpha = _gray_and_alpha(array, name)
+        if alpha is not None:
+            gray = alpha * gray
+        masks.append(torch.from_numpy(gray)[None, None])  # (1, 1, h, w)
+    return torch.cat([(letterbox(m, height, width) > 0.5).float() for m in masks])  # (B, 1, H, W)
 
 
 def load_sketch(
@@ -187,13 +215,7 @@ def load_sketch(
 ) -> torch.Tensor:
     """Any sketch input (or list) -> float32 (B, 1, height, width), strokes 1 on background 0 (module rules 1-6)."""
     _check_size(height, width, name)
-    arrays = [array for item in _as_list(sketch, name) for array in _split_images(item, name)]
-    images = []
-    for i, array in enumerate(arrays):
-        label = name if len(arrays) == 1 else f"{name}[{i}]"
-        gray = torch.from_numpy(normalize_sketch(array, label))[None, None]  # (1, 1, h, w)
-        images.append(letterbox(gray, height, width))
-    return torch.cat(images)  # (B, 1, H, W)
+    return sketch_tensor(decode_images(sketch, name), height, width, name)
 
 
 def load_mask(
@@ -201,11 +223,4 @@ def load_mask(
 ) -> torch.Tensor:
     """An erase mask (white / 1 = erase) -> float32 (B, 1, height, width) in {0, 1}; transparent = keep."""
     _check_size(height, width, name)
-    masks = []
-    for item in _as_list(mask, name):
-        for array in _split_images(item, name):
-            gray, alpha = _gray_and_alpha(array, name)
-            if alpha is not None:
-                gray = alpha * gray
-            masks.append(torch.from_numpy(gray)[None, None])  # (1, 1, h, w)
-    return torch.cat([(letterbox(m, height, width) > 0.5).float() for m in masks])  # (B, 1, H, W)
+    return mask_tensor(decode_images(mask, name), height, width, name)

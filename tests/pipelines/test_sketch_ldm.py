@@ -163,7 +163,8 @@ def test_stream_pipeline_end_to_end_all_output_types():
     pil = pipe(sketch(), num_inference_steps=2, generator=gen(), output_type="pil")
     assert isinstance(pil.psi_image[0], PIL.Image.Image) and pil.psi_image[0].mode == "RGB"
     latent = pipe(sketch(), num_inference_steps=2, generator=gen(), output_type="latent")
-    assert latent.psi.shape == (1, 2, 8, 8) and latent.psi_image is None
+    # ψ is physical; latents go to their own field (issue 7: psi no longer holds latents)
+    assert latent.latents.shape == (1, 2, 8, 8) and latent.psi is None and latent.psi_image is None
 
 
 def test_stream_pipeline_returns_physical_psi():
@@ -210,7 +211,7 @@ def test_callback_and_latents_and_other_scheduler():
         return {"latents": tensors["latents"] * 0.0}
 
     out = pipe(sketch(), num_inference_steps=2, generator=gen(), output_type="latent", callback_on_step_end=callback)
-    assert len(seen) == 2 and seen[0] > seen[1] and float(out.psi.abs().max()) == 0.0
+    assert len(seen) == 2 and seen[0] > seen[1] and float(out.latents.abs().max()) == 0.0
     latents = torch.randn(1, 2, 8, 8, generator=gen(3))
     a = pipe(sketch(), num_inference_steps=2, latents=latents, output_type="pt").psi
     b = pipe(sketch(), num_inference_steps=2, latents=latents, output_type="pt").psi
