@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
+from tqdm.auto import tqdm
 
 from smoke_video.eval.feature_cache import FeatureCache
 from smoke_video.eval.fvd import fvd_with_bootstrap
@@ -195,8 +196,6 @@ def evaluate(
     progress: bool = True,
 ) -> EvalResult:
     """Per-video PSNR/SSIM/LPIPS/physics and per-method FVD of every prediction set against the reference set."""
-    from tqdm.auto import tqdm
-
     names, ref, pred_sets, psi_files = match_sets(ref_dir, preds, psi_dir, config.metrics)
     check_shapes(names, ref, pred_sets, config)
     labels = {k: v for k, v in metric_labels(backbones).items() if k in config.metrics}

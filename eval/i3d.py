@@ -12,7 +12,6 @@ bilinear interpolation (no anti-aliasing, no crop: non-square frames are squashe
 
 from __future__ import annotations
 
-import hashlib
 import os
 import warnings
 import zipfile
@@ -23,6 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from smoke_video.checksum import sha256_file
 from smoke_video.eval.weights import I3D_SPEC, WeightsSource, check_keys, read_state_dict
 
 
@@ -171,15 +171,6 @@ def detector_kwargs(module: nn.Module) -> dict[str, bool]:
     return dict(STYLEGAN_V_DETECTOR_KWARGS) if names >= set(STYLEGAN_V_DETECTOR_KWARGS) else {}
 
 
-def file_digest(path: str | os.PathLike) -> str:
-    """sha256 of a file's bytes (hex)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def load_i3d_state_dict(path: str | os.PathLike) -> InceptionI3d:
     """InceptionI3d from a pytorch-i3d-layout state dict (safetensors or weights-only torch file)."""
     state = read_state_dict(path)
@@ -226,7 +217,7 @@ class I3DFeatureExtractor:
     def load(cls, source: WeightsSource, **kwargs) -> I3DFeatureExtractor:
         """From a state dict (safetensors / weights-only torch) or a TorchScript file."""
         path = Path(source.path)
-        digest = file_digest(path)[:16]
+        digest = sha256_file(path)[:16]
         if is_torchscript(path):
             with warnings.catch_warnings():  # torch.jit is deprecated, but published FVD detectors are TorchScript
                 warnings.simplefilter("ignore", DeprecationWarning)

@@ -11,6 +11,7 @@ rate that links ψ's time unit to frames is not known to the metric).
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from smoke_video.psi_image import image_flow_from_psi
@@ -27,8 +28,6 @@ def to_gray_u8(video: np.ndarray) -> np.ndarray:
 
 def optical_flow(gray: np.ndarray, method: str = "dis") -> np.ndarray:
     """Dense flow (F-1, H, W, 2) = (dx, drow) from frame t to t+1 of a uint8 video (F, H, W)."""
-    import cv2
-
     if method not in FLOW_METHODS:
         raise ValueError(f"optical_flow: expected method in {FLOW_METHODS}, got {method!r}")
     if gray.ndim != 3 or gray.dtype != np.uint8 or gray.shape[0] < 2:
@@ -54,8 +53,6 @@ def smoke_mask(gray: np.ndarray, threshold: float = 0.1) -> np.ndarray:
 
 def resample_psi(psi: np.ndarray, height: int, width: int) -> np.ndarray:
     """ψ (P, h, w) bilinearly resized to (P, H, W), values scaled by k² (k = H/h): flow in new pixels is k times larger."""
-    import cv2
-
     p, h, w = psi.shape
     if (h, w) == (height, width):
         return psi.astype(np.float32)
@@ -70,8 +67,6 @@ def resample_psi(psi: np.ndarray, height: int, width: int) -> np.ndarray:
 
 def resample_flow(flow: np.ndarray, height: int, width: int) -> np.ndarray:
     """Flow (P, h, w, 2) in pixels bilinearly resized to (P, H, W, 2), values scaled by k = H/h (pixels get smaller)."""
-    import cv2
-
     p, h, w, _ = flow.shape
     if (h, w) == (height, width):
         return flow.astype(np.float32)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from smoke_video.eval.motion import motion_adherence, optical_flow, psi_flow_for_pairs, smoke_mask, to_gray_u8
@@ -48,8 +49,6 @@ def _warp_residual(g: np.ndarray, target: np.ndarray, scale: float, mask: np.nda
 
     The per-pair gain a (least squares) absorbs uniform fading or brightening, which is not transport.
     """
-    import cv2
-
     yy, xx = grid
     total = 0.0
     for t in range(g.shape[0] - 1):
@@ -83,8 +82,6 @@ def transport_residual(
     compressible (emission, decay, spreading fronts seen as normal flow), measured |div| / |curl|
     2.3-4.4 for simulated 64^2 clips against 1.0 for noise.
     """
-    import cv2
-
     g = gray.astype(np.float32) / 255.0 if gray.dtype == np.uint8 else gray.astype(np.float32)
     g = np.stack([cv2.GaussianBlur(f, (0, 0), blur) for f in g]) if blur > 0 else g  # (F, H, W)
     h, w = g.shape[1:]

@@ -10,6 +10,7 @@ PSNR of a frame with MSE below `PSNR_MSE_FLOOR` (identical up to rounding) is ca
 from __future__ import annotations
 
 import torch
+from torchmetrics.functional.image import structural_similarity_index_measure
 
 
 DATA_RANGE = 1.0  # frames are compared in [0, 1]
@@ -36,8 +37,6 @@ def psnr_per_frame(pred: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
 
 def ssim_per_frame(pred: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
     """SSIM (Wang et al. 2004; Gaussian 11x11, sigma 1.5, data range 1) of each frame of (F, C, H, W) videos; returns (F,)."""
-    from torchmetrics.functional.image import structural_similarity_index_measure
-
     _check_pair(pred, ref, "ssim_per_frame")
     if min(pred.shape[-2:]) < SSIM_WINDOW:
         raise ValueError(f"ssim_per_frame: expected frames of at least {SSIM_WINDOW} px, got {tuple(pred.shape[-2:])}")

@@ -6,13 +6,16 @@ Every reader returns float32 RGB frames (F, H, W, 3) in [0, 1]. A video's name i
 
 from __future__ import annotations
 
-import hashlib
 import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
+import imageio.v3 as iio
 import numpy as np
+
+from smoke_video.checksum import sha256_named_files
+from smoke_video.image_range import to_unit_range
 
 
 VIDEO_SUFFIXES = (".mp4", ".gif", ".npz", ".npy", ".webm", ".avi", ".mov")
@@ -61,7 +64,7 @@ def list_videos(directory: str | os.PathLike) -> dict[str, VideoEntry]:
 
 
 def to_unit_rgb(array: np.ndarray, source: str) -> np.ndarray:
-    """(F, H, W), (F, H, W, C) or (F, C, H, W) with C in {1, 3, 4}, uint8 or float in [0, 1] -> float32 (F, H, W, 3)."""
+    """(F, H, W), (F, H, W, C) or (F, C, H, W) with C in {1, 3, 4} -> float32 (F, H, W, 3) (`image_range` rule)."""
     a = np.asarray(array)
     if a.ndim == 3:
         a = a[..., None]
@@ -71,18 +74,7 @@ def to_unit_rgb(array: np.ndarray, source: str) -> np.ndarray:
         a = np.moveaxis(a, 1, -1)  # (F, C, H, W) -> (F, H, W, C)
     if a.shape[-1] not in (1, 3, 4):
         raise ValueError(f"{source}: expected 1, 3 or 4 colour channels, got shape {a.shape}")
-    if a.dtype == np.uint8:
-        a = a.astype(np.float32) / 255.0
-    elif a.dtype == np.uint16:
-        a = a.astype(np.float32) / 65535.0
-    elif np.issubdtype(a.dtype, np.floating):
-        a = a.astype(np.float32)
-        lo, hi = (float(a.min()), float(a.max())) if a.size else (0.0, 0.0)
-        if not np.isfinite(lo) or not np.isfinite(hi) or lo < -1e-3 or hi > 1.0 + 1e-3:
-            raise ValueError(f"{source}: expected float frames in [0, 1], got values in [{lo:.4g}, {hi:.4g}]")
-        a = np.clip(a, 0.0, 1.0)
-    else:
-        raise ValueError(f"{source}: expected uint8, uint16 or float frames, got dtype {a.dtype}")
+    a = to_unit_range(a, source)
     if a.shape[-1] == 1:
         a = np.repeat(a, 3, axis=-1)
     return np.ascontiguousarray(a[..., :3])
@@ -101,8 +93,6 @@ def _npz_array(path: Path) -> np.ndarray:
 
 def read_video(path: str | os.PathLike) -> np.ndarray:
     """Frames (F, H, W, 3) float32 in [0, 1] of an mp4/gif/other imageio video, a .npz/.npy array, or a folder of frames."""
-    import imageio.v3 as iio
-
     path = Path(path)
     if path.is_dir():
         files = frame_files(path)
@@ -126,16 +116,9 @@ def read_video(path: str | os.PathLike) -> np.ndarray:
 
 
 def content_digest(path: str | os.PathLike) -> str:
-    """sha256 of a video file's bytes, or of a frame folder's (name, bytes) pairs in order."""
+    """sha256 of a video file's (name, bytes), or of a frame folder's (name, bytes) pairs in order."""
     path = Path(path)
-    h = hashlib.sha256()
-    files = frame_files(path) if path.is_dir() else [path]
-    for f in files:
-        h.update(f.name.encode() + b"\0")
-        with open(f, "rb") as fh:
-            for block in iter(lambda: fh.read(1 << 20), b""):
-                h.update(block)
-    return h.hexdigest()
+    return sha256_named_files(frame_files(path) if path.is_dir() else [path])
 
 
 def read_psi(path: str | os.PathLike) -> np.ndarray:

@@ -12,6 +12,9 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
+from safetensors.torch import load_file
+
 
 I3D_ENV = "SMOKE_VIDEO_I3D_WEIGHTS"
 LPIPS_ENV = "SMOKE_VIDEO_LPIPS_WEIGHTS"
@@ -141,12 +144,8 @@ def resolve_lpips_weights(explicit: str | os.PathLike | None = None) -> WeightsS
 
 def read_state_dict(path: str | os.PathLike) -> dict:
     """Tensors of a .safetensors file or a torch checkpoint read with weights_only=True (a 'state_dict' entry is unwrapped)."""
-    import torch
-
     path = Path(path)
     if path.suffix == ".safetensors":
-        from safetensors.torch import load_file
-
         return dict(load_file(str(path), device="cpu"))
     try:
         obj = torch.load(str(path), map_location="cpu", weights_only=True)

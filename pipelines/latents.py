@@ -8,6 +8,7 @@ import inspect
 import torch
 from diffusers import AutoencoderKL
 from diffusers.schedulers.scheduling_utils import SchedulerMixin
+from diffusers.utils.torch_utils import randn_tensor
 
 
 def scale_latents(vae: AutoencoderKL, latents: torch.Tensor) -> torch.Tensor:
@@ -60,8 +61,6 @@ def initial_noise(
     device: torch.device,
 ) -> torch.Tensor:
     """Starting latents of `shape`: `randn_tensor(generator=...)` or the given `latents`, times `init_noise_sigma`."""
-    from diffusers.utils.torch_utils import randn_tensor
-
     batch_size = shape[0]
     if isinstance(generator, list) and len(generator) != batch_size:
         raise ValueError(f"generator: expected {batch_size} generators (one per sample), got {len(generator)}")

@@ -7,8 +7,8 @@ and applies these rules, in order, to each image:
 1. Type and layout. Paths are opened with PIL. NumPy arrays are (H, W), (H, W, C) or
    (B, H, W, C); tensors are (H, W), (C, H, W) or (B, C, H, W); C is 1 (gray), 3 (RGB) or
    4 (RGBA); a rank-3 array whose last axis is not a channel count is read channels-first.
-   uint8 is divided by 255, uint16 by 65535, bool is 0/1; floats must be finite and in
-   [0, 1] (or in [-1, 1] with negative values, diffusers' image convention, mapped to [0, 1]).
+   Values follow the one rule of `smoke_video.image_range` (uint8 / 255, uint16 / 65535, bool 0/1,
+   floats finite in [0, 1], or diffusers' [-1, 1] mapped to [0, 1]).
 2. Colour -> gray: luma 0.299 R + 0.587 G + 0.114 B.
 3. Alpha: transparent pixels are background. The image is composited onto white when its
    opaque pixels are mostly dark (dark ink), onto black otherwise.
@@ -35,6 +35,8 @@ import PIL.Image
 import torch
 import torch.nn.functional as F
 
+from smoke_video.image_range import to_unit_range
+
 
 SketchInput = str | os.PathLike | PIL.Image.Image | np.ndarray | torch.Tensor
 
@@ -56,27 +58,6 @@ def _pil_to_array(image: PIL.Image.Image) -> np.ndarray:
     return array[..., None] if array.ndim == 2 else array
 
 
-def _to_float(array: np.ndarray, name: str) -> np.ndarray:
-    """Scale an integer/bool/float array to float32 in [0, 1] (rule 1)."""
-    if array.dtype == np.bool_:
-        return array.astype(np.float32)
-    if array.dtype == np.uint8:
-        return array.astype(np.float32) / 255.0
-    if array.dtype == np.uint16:
-        return array.astype(np.float32) / 65535.0
-    if not np.issubdtype(array.dtype, np.floating):
-        raise ValueError(f"{name}: expected dtype uint8, uint16, bool or float, got {array.dtype}")
-    array = array.astype(np.float32)
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name}: expected finite values, got NaN or Inf")
-    low, high = float(array.min()), float(array.max())
-    if low >= 0.0 and high <= 1.0:
-        return array
-    if low >= -1.0 and high <= 1.0:
-        return (array + 1.0) / 2.0
-    raise ValueError(f"{name}: expected float values in [0, 1] (or [-1, 1]), got range [{low:.4g}, {high:.4g}]")
-
-
 def _split_images(sketch: object, name: str) -> list[np.ndarray]:
     """One user input -> a list of float32 (H, W, C) arrays in [0, 1] (rule 1)."""
     if isinstance(sketch, (str, os.PathLike)):
@@ -87,7 +68,7 @@ def _split_images(sketch: object, name: str) -> list[np.ndarray]:
     if isinstance(sketch, PIL.Image.Image):
         return [_pil_to_array(sketch)]
     if isinstance(sketch, torch.Tensor):
-        array = _to_float(sketch.detach().cpu().numpy(), name)
+        array = to_unit_range((sketch.float() if sketch.is_floating_point() else sketch).detach().cpu().numpy(), name)
         if array.ndim == 2:
             return [array[..., None]]
         if array.ndim == 3:
@@ -99,7 +80,7 @@ def _split_images(sketch: object, name: str) -> list[np.ndarray]:
             f"{name}: expected a tensor (H, W), (C, H, W) or (B, C, H, W), got shape {tuple(sketch.shape)}"
         )
     if isinstance(sketch, np.ndarray):
-        array = _to_float(sketch, name)
+        array = to_unit_range(sketch, name)
         if array.ndim == 2:
             return [array[..., None]]
         if array.ndim == 3:

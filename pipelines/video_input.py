@@ -6,8 +6,8 @@ Rules (applied by `rgb_to_tensor`):
 * NumPy arrays are channel-last (the layout of `smoke_video.psi_image.psi_to_rgb`): `(H, W)` gray, `(H, W, 3)`,
   `(F, H, W, 3)` frames, `(B, F, H, W, 3)` batches of frame sequences.
 * torch tensors are channel-first: `(3, H, W)`, `(B, 3, H, W)`, `(B, 3, F, H, W)`.
-* uint8 is divided by 255; float values must be finite and in [0, 1] (diffusers' [-1, 1] convention is accepted
-  when a value is negative and maps to [0, 1]).
+* Values follow the one rule of `smoke_video.image_range` (uint8 / 255, uint16 / 65535, bool 0/1, floats finite in
+  [0, 1], or diffusers' [-1, 1] mapped to [0, 1]).
 
 Every violation raises `ValueError` naming the argument, what was expected and what came in.
 """
@@ -19,24 +19,12 @@ import PIL.Image
 import torch
 import torch.nn.functional as F
 
+from smoke_video.image_range import to_unit_range
+
 
 def _to_unit_range(tensor: torch.Tensor, name: str) -> torch.Tensor:
-    """uint8 -> /255; float -> checked finite and in [0, 1] (or [-1, 1] mapped to [0, 1])."""
-    if tensor.dtype == torch.uint8:
-        return tensor.float() / 255.0
-    if not tensor.is_floating_point():
-        raise ValueError(f"{name}: expected uint8 or float values, got dtype {tensor.dtype}")
-    tensor = tensor.float()
-    if not bool(torch.isfinite(tensor).all()):
-        raise ValueError(f"{name}: expected finite values, got NaN or inf")
-    low, high = float(tensor.min()), float(tensor.max())
-    if low < 0.0:
-        if low < -1.0 or high > 1.0:
-            raise ValueError(f"{name}: expected values in [0, 1] or [-1, 1], got [{low:.3g}, {high:.3g}]")
-        return (tensor + 1.0) / 2.0
-    if high > 1.0:
-        raise ValueError(f"{name}: expected float values in [0, 1] (or uint8), got max {high:.3g}")
-    return tensor
+    """The values rule of `smoke_video.image_range`, on a CPU tensor (float16/bfloat16 read as float32)."""
+    return torch.from_numpy(to_unit_range((tensor.float() if tensor.is_floating_point() else tensor).numpy(), name))
 
 
 def rgb_to_tensor(value: object, name: str, sequence_axis: str = "frames") -> torch.Tensor:

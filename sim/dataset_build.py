@@ -20,45 +20,24 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import cv2
 import numpy as np
+from tqdm.auto import tqdm
 
 from smoke_video.psi_image import psi_scale
 from smoke_video.sim import scene_files as sf
 from smoke_video.sim.dataset_config import DatasetConfig
+from smoke_video.sim.dataset_layout import CONFIG_JSON, MANIFEST, MANIFEST_KEYS
+from smoke_video.sim.derive_frame import FrameDeriver
 from smoke_video.sim.params import SimParams
 from smoke_video.sim.prompt import DriftMeter, make_prompt
-from smoke_video.sim.render import RenderParams, random_render_params
-
-
-MANIFEST = "manifest.jsonl"
-CONFIG_JSON = "config.json"
-SPLITS = ("train", "val", "test")
-# scene.json keys copied into each manifest line (plus `files`, with scene.json's own checksum).
-MANIFEST_KEYS = (
-    "scene",
-    "index",
-    "split",
-    "seed",
-    "prompt",
-    "n_frames",
-    "height",
-    "width",
-    "pair_frames",
-    "psi_abs_max",
-)
+from smoke_video.sim.render import THICKNESS_OPACITY, RenderParams, background_image, fit_gain
+from smoke_video.sim.scene import SceneSetup, scene_setup
+from smoke_video.sim.simulate import run_frames, warm_up
 
 
 class OutputError(ValueError):
     """The output directory cannot take this build (unwritable, or built with another config)."""
-
-
-class SceneSetup(NamedTuple):
-    """Everything one seed determines before simulation; the generators are independent streams."""
-
-    params: SimParams
-    render: RenderParams
-    sim_rng: np.random.Generator
-    pair_rng: np.random.Generator
 
 
 @dataclass(frozen=True)
@@ -78,25 +57,6 @@ def scene_seed(root_seed: int, index: int) -> int:
     """Seed of scene `index`: 63 bits from SeedSequence([root_seed, index]) (independent per scene)."""
     state = np.random.SeedSequence([root_seed, index]).generate_state(2, np.uint32)
     return int((int(state[0]) << 31) ^ int(state[1]))
-
-
-def scene_setup(
-    seed: int,
-    height: int,
-    width: int,
-    family: str | None = None,
-    dt: float | None = None,
-    physics: str = "learnable",
-) -> SceneSetup:
-    """Scene parameters, render look and random streams of one seed (`smoke-video simulate --seed` uses the same)."""
-    from smoke_video.sim.scene import random_scene_params
-
-    params_ss, render_ss, sim_ss, pair_ss = np.random.SeedSequence(seed).spawn(4)
-    params = random_scene_params(np.random.default_rng(params_ss), height, width, family=family, physics=physics)
-    if dt:
-        params = params.replace(dt=float(dt))
-    render = random_render_params(np.random.default_rng(render_ss))
-    return SceneSetup(params, render, np.random.default_rng(sim_ss), np.random.default_rng(pair_ss))
 
 
 def scene_split(cfg: DatasetConfig, index: int) -> str:
@@ -148,10 +108,6 @@ class _Clip(NamedTuple):
 
 def _derive_clip(cfg: DatasetConfig, setup: SceneSetup, watch: Stopwatch) -> _Clip:
     """Simulate up to clip_end, derive psi and sketch per stored frame, fit the render's gain, render and mask."""
-    from smoke_video.sim.derive_frame import FrameDeriver
-    from smoke_video.sim.render import THICKNESS_OPACITY, background_image, fit_gain
-    from smoke_video.sim.simulate import run_frames, warm_up
-
     n, h, w = cfg.clip_length, cfg.height, cfg.width
     psi = np.empty((n, h, w), dtype=cfg.psi_dtype)  # (F, H, W), psi / scale
     scales = np.empty(n, dtype=np.float32)  # (F,)
@@ -285,8 +241,6 @@ def write_manifest(cfg: DatasetConfig, root: Path) -> int:
 
 def _init_worker() -> None:
     """One OpenCV thread per worker process: the parallelism is across scenes."""
-    import cv2
-
     cv2.setNumThreads(1)
 
 
@@ -303,8 +257,6 @@ def build_dataset(
     A scene counts as done when its scene.json lists files of the right sizes; `verify` also
     checks their sha256 (reads everything) and rebuilds scenes that fail.
     """
-    from tqdm.auto import tqdm
-
     i, n = shard
     if not (isinstance(n, int) and n >= 1 and isinstance(i, int) and 0 <= i < n):
         raise ValueError(f"shard: expected (i, n) with 0 <= i < n, got {shard}")

@@ -32,10 +32,11 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from smoke_video.checksum import sha256_file
 from smoke_video.psi_image import psi_to_rgb
 from smoke_video.sim import scene_files as sf
-from smoke_video.sim.dataset_build import CONFIG_JSON, MANIFEST, SPLITS
 from smoke_video.sim.dataset_config import DatasetConfig
+from smoke_video.sim.dataset_layout import CONFIG_JSON, MANIFEST, SPLITS
 
 
 KINDS = ("sketch_to_psi", "masked_sketch_to_frame", "video")
@@ -106,7 +107,7 @@ class SmokeDataset(Dataset):
         for entry in self.scenes:
             for name, record in entry["files"].items():
                 path = self.root / "scenes" / entry["scene"] / name
-                if not path.is_file() or sf.sha256_file(path) != record["sha256"]:
+                if not path.is_file() or sha256_file(path) != record["sha256"]:
                     raise ValueError(f"SmokeDataset: checksum mismatch for {path}")
 
     def __len__(self) -> int:

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
+from smoke_video.psi_image import psi_nodes
 from smoke_video.sim.grid import centres_to_u_faces, centres_to_v_faces
+from smoke_video.sim.stream_function import velocity_from_stream
 
 
 @dataclass(frozen=True)
@@ -71,10 +74,6 @@ def guide_from_psi_image(
     `psi_image.image_velocity_from_psi`), so V_G is exactly divergence-free and, for a psi the
     simulator stored, exactly the stored flow. `mask` is image-layout (height, width).
     """
-    import cv2
-
-    from smoke_video.psi_image import psi_nodes
-    from smoke_video.sim.stream_function import velocity_from_stream
 
     psi = np.asarray(psi, dtype=np.float32)
     if psi.ndim != 2 or min(psi.shape) < 2:

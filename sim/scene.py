@@ -1,12 +1,15 @@
-"""Randomised scene parameters for the dataset's two forcing families (Dissertation Sec. 7.1.1)."""
+"""One scene from one seed: randomised parameters of the two forcing families (Dissertation Sec. 7.1.1), the render
+look and the random streams (`scene_setup`)."""
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 from smoke_video.sim.params import FAMILIES, SimParams
+from smoke_video.sim.render import RenderParams, random_render_params
 
 
 # Scene styles: "learnable" (the default: size-independent confinement, decaying smoke, sources
@@ -95,3 +98,32 @@ def random_scene_params(
             source_max_height=SOURCE_MAX_HEIGHT,
         )
     return params.replace(**overrides) if overrides else params
+
+
+class SceneSetup(NamedTuple):
+    """Everything one seed determines before simulation; the generators are independent streams."""
+
+    params: SimParams
+    render: RenderParams
+    sim_rng: np.random.Generator
+    pair_rng: np.random.Generator
+
+
+def scene_setup(
+    seed: int,
+    height: int,
+    width: int,
+    family: str | None = None,
+    dt: float | None = None,
+    physics: str = "learnable",
+) -> SceneSetup:
+    """Scene parameters, render look and random streams of one seed (`build-dataset` and `simulate --seed` share it).
+
+    `family` None draws it; `dt` None keeps the drawn parameters' time step; `physics` is the scene style.
+    """
+    params_ss, render_ss, sim_ss, pair_ss = np.random.SeedSequence(seed).spawn(4)
+    params = random_scene_params(np.random.default_rng(params_ss), height, width, family=family, physics=physics)
+    if dt is not None:
+        params = params.replace(dt=float(dt))
+    render = random_render_params(np.random.default_rng(render_ss))
+    return SceneSetup(params, render, np.random.default_rng(sim_ss), np.random.default_rng(pair_ss))

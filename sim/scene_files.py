@@ -15,7 +15,6 @@ never leaves a half-written one.
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import zipfile
@@ -27,6 +26,7 @@ import cv2
 import numpy as np
 
 from smoke_video.atomic import atomic_path
+from smoke_video.checksum import sha256_file
 
 
 FORMAT_VERSION = 2  # 2: psi at the pixels' top-left corner nodes (1: averaged to pixel centres)
@@ -108,15 +108,6 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray], compress: bool = True) 
                 info.create_system = 3
                 info.compress_type = method
                 zf.writestr(info, buf.getvalue())
-
-
-def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
-    """Hex sha256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while block := fh.read(chunk):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def file_record(path: Path) -> dict[str, Any]:

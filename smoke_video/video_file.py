@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+import imageio.v2 as imageio
 import numpy as np
 
 from smoke_video.atomic import atomic_path
@@ -11,8 +12,6 @@ from smoke_video.atomic import atomic_path
 
 def write_mp4(path: str | os.PathLike, frames: np.ndarray, fps: int) -> None:
     """Write frames (F, H, W, 3) uint8 to `path`; odd sides are edge-padded to even (yuv420p needs it)."""
-    import imageio.v2 as imageio
-
     frames = np.asarray(frames)
     if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8 or frames.shape[0] < 1:
         raise ValueError(f"write_mp4: expected uint8 frames (F >= 1, H, W, 3), got {frames.dtype} {frames.shape}")

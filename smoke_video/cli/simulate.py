@@ -131,11 +131,11 @@ def run(args: argparse.Namespace) -> int:
 
     from smoke_video.psi_image import psi_scale, psi_to_rgb
     from smoke_video.sim import scene_files as sf
-    from smoke_video.sim.dataset_build import scene_setup
     from smoke_video.sim.dataset_config import DatasetConfig
     from smoke_video.sim.derive_frame import FrameDeriver
     from smoke_video.sim.prompt import DriftMeter, make_prompt
     from smoke_video.sim.render import THICKNESS_OPACITY, background_image, fit_gain
+    from smoke_video.sim.scene import scene_setup
     from smoke_video.sim.simulate import run_frames, warm_up
 
     height, width = _check_args(args)

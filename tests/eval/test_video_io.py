@@ -51,7 +51,9 @@ def test_errors(tmp_path, video):
     with pytest.raises(ValueError, match=r"duplicates: a \(a\.gif, a\.npz\)"):
         list_videos(tmp_path)
     np.save(tmp_path / "bad.npy", np.full((2, 8, 8), 3.0, np.float32))
-    with pytest.raises(ValueError, match=r"expected float frames in \[0, 1\]"):
+    with pytest.raises(
+        ValueError, match=r"expected float values in \[0, 1\] \(or diffusers' \[-1, 1\]\), got range \[3, 3\]"
+    ):
         read_video(tmp_path / "bad.npy")
     np.save(tmp_path / "psi.npy", np.zeros((4,), np.float32))
     with pytest.raises(ValueError, match="stream function"):

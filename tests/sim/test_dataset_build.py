@@ -12,9 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from smoke_video.checksum import sha256_file
 from smoke_video.sim import scene_files as sf
-from smoke_video.sim.dataset_build import OutputError, build_dataset, scene_seed, scene_setup, scene_split
+from smoke_video.sim.dataset_build import OutputError, build_dataset, scene_seed, scene_split
 from smoke_video.sim.dataset_config import ConfigError, DatasetConfig, preset_config
+from smoke_video.sim.scene import scene_setup
 
 
 # 32^2, 6 scenes of 12 stored frames: a build takes about a second.
@@ -66,7 +68,7 @@ def test_layout_and_manifest_checksums(reference):
         scene_dir = reference / "scenes" / entry["scene"]
         assert sorted(entry["files"]) == sorted(sf.SCENE_FILES)
         for name, record in entry["files"].items():
-            assert sf.sha256_file(scene_dir / name) == record["sha256"]
+            assert sha256_file(scene_dir / name) == record["sha256"]
         meta = json.loads((scene_dir / "scene.json").read_text())
         assert meta["seed"] == scene_seed(CFG.seed, entry["index"])
         assert meta["n_frames"] == CFG.clip_length and len(meta["pair_frames"]) == CFG.pairs_per_scene
