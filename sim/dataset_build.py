@@ -152,8 +152,7 @@ def build_scene(cfg: DatasetConfig, root: Path, index: int) -> tuple[dict[str, A
     """Simulate scene `index`, write its files and (last) its scene.json; returns (metadata, time per stage)."""
     watch = Stopwatch()
     seed = scene_seed(cfg.seed, index)
-    family = None if cfg.family == "random" else cfg.family
-    setup = scene_setup(seed, cfg.height, cfg.width, family, cfg.dt or None, cfg.physics)
+    setup = scene_setup(seed, cfg.height, cfg.width, cfg.family, cfg.dt, cfg.physics)
     scene_dir = root / "scenes" / sf.scene_name(index)
     scene_dir.mkdir(parents=True, exist_ok=True)
     sf.remove_stale_temporaries(scene_dir, sf.SCENE_FILES)
@@ -210,9 +209,9 @@ def prepare_output(cfg: DatasetConfig, root: Path) -> None:
     path = root / CONFIG_JSON
     wanted = sf.dumps(cfg.to_dict())
     if path.is_file():
-        try:
-            old = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError):
+        try:  # read through from_dict, so a config.json of the same config in an older spelling still matches
+            old = DatasetConfig.from_dict(json.loads(path.read_text())).to_dict()
+        except (OSError, ValueError, TypeError):  # json.JSONDecodeError and ConfigError are ValueErrors
             old = None
         if old != cfg.to_dict():
             diff = sorted(k for k in cfg.to_dict() if old is None or old.get(k) != cfg.to_dict()[k])

@@ -3,46 +3,19 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import math
 import re
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+from smoke_video.cli import config_flags
 from smoke_video.cli.errors import CLIError
+from smoke_video.sim.dataset_config import PRESETS, ConfigError, DatasetConfig, preset_config
 
 
-if TYPE_CHECKING:
-    from smoke_video.sim.dataset_config import DatasetConfig
-
-
-def _config_fields() -> list[dataclasses.Field]:
-    from smoke_video.sim.dataset_config import DatasetConfig
-
-    return [f for f in dataclasses.fields(DatasetConfig) if f.name != "preset"]
-
-
-def _field_comments() -> dict[str, str]:
-    """Each DatasetConfig field's trailing comment (the documentation lives beside the field)."""
-    import inspect
-
-    from smoke_video.sim.dataset_config import DatasetConfig
-
-    try:
-        source = inspect.getsource(DatasetConfig)
-    except (OSError, TypeError):
-        return {}
-    return dict(re.findall(r"^\s+(\w+): [^=]+= .+?  # (.+)$", source, flags=re.M))
-
-
-def _flag(name: str) -> str:
-    return "--" + name.replace("_", "-")
+EXCLUDE = ("preset",)  # chosen by --preset
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register `build-dataset`, its options and one option per DatasetConfig field."""
-    from smoke_video.sim.dataset_config import PRESETS
-
     parser = subparsers.add_parser(
         "build-dataset",
         help="simulate a dataset preset: frames, psi, sketches, masked sketches, prompts, manifest",
@@ -55,17 +28,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--out", default=None, help="output directory (default: data/PRESET)")
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
     parser.add_argument("--shard", default="0/1", help="build only scenes with index %% N == I, given as I/N")
-    parser.add_argument("--size", type=int, default=None, help="sets both --height and --width")
+    config_flags.add_size_flag(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--verify", action="store_true", help="check the sha256 of finished scenes; rebuild bad ones")
     group = parser.add_argument_group("config overrides (defaults come from the preset; tiny's shown)")
-    comments = _field_comments()
-    for f in _config_fields():
-        kind = {"int": int, "float": float, "str": str}[str(f.type)]
-        text = f"{comments.get(f.name, f.name)} (tiny: {f.default})".replace("%", "%%")
-        group.add_argument(
-            _flag(f.name), type=kind, default=None, metavar=str(f.type).upper(), dest=f"cfg_{f.name}", help=text
-        )
+    config_flags.add_config_flags(group, DatasetConfig, PRESETS["tiny"], exclude=EXCLUDE, label="tiny")
     parser.set_defaults(func=run)
     return parser
 
@@ -80,22 +47,13 @@ def parse_shard(text: str) -> tuple[int, int]:
 
 def resolve_config(args: argparse.Namespace) -> DatasetConfig:
     """The preset with the command line's overrides, as a validated DatasetConfig."""
-    from smoke_video.sim.dataset_config import PRESETS, ConfigError, preset_config
-
     if args.preset not in PRESETS:
         raise CLIError(f"--preset: expected one of {sorted(PRESETS)}, got {args.preset!r}")
-    overrides = {f.name: getattr(args, f"cfg_{f.name}") for f in _config_fields()}
-    overrides = {k: v for k, v in overrides.items() if v is not None}
-    if args.size is not None:
-        overrides.setdefault("height", args.size)
-        overrides.setdefault("width", args.size)
-    if "dt" in overrides and not (math.isfinite(overrides["dt"]) and overrides["dt"] > 0):
-        raise CLIError(f"--dt: expected a finite time step > 0, got {overrides['dt']}")
+    given = config_flags.config_overrides(args, DatasetConfig, exclude=EXCLUDE)
     try:
-        return preset_config(args.preset, **overrides)
+        return preset_config(args.preset, **config_flags.with_size(given, args.size))
     except ConfigError as err:
-        flag = "--size" if err.field in ("height", "width") and args.size is not None else _flag(err.field)
-        raise CLIError(f"{flag}: {err.message}") from None
+        raise config_flags.config_error(err, args.size, given) from None
 
 
 def run(args: argparse.Namespace) -> int:

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from smoke_video.cli import config_flags
 from smoke_video.cli.errors import CLIError
 from smoke_video.cli.output_dir import prepare_output_dir
+from smoke_video.sim.dataset_config import ConfigError, SceneConfig
 
 
 if TYPE_CHECKING:  # numpy is imported inside the functions: no work at CLI start-up
@@ -15,32 +18,22 @@ if TYPE_CHECKING:  # numpy is imported inside the functions: no work at CLI star
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Register `simulate` and its options."""
+    """Register `simulate`: one option per SceneConfig field (as `build-dataset`), plus the preview's own."""
     parser = subparsers.add_parser(
         "simulate",
         help="simulate one scene and write a preview video and its fields",
         description=(
             "Simulate one scene (the same seed -> scene recipe as build-dataset: `--seed` set to a scene's "
-            "seed from its scene.json, with the same size and family, gives that scene's flow). Writes "
+            "seed from its scene.json, with the same scene options, gives that scene's flow). Writes "
             "OUT/preview.mp4 (smoke | psi colormap | sketch side by side), OUT/fields.npz and OUT/scene.json."
         ),
     )
-    parser.add_argument("--size", type=int, default=64, help="grid size in cells, square (default: 64)")
-    parser.add_argument("--height", type=int, default=None, help="grid height (overrides --size)")
-    parser.add_argument("--width", type=int, default=None, help="grid width (overrides --size)")
+    config_flags.add_size_flag(parser)
+    group = parser.add_argument_group("scene options (the dataset's SceneConfig fields)")
+    config_flags.add_config_flags(group, SceneConfig, SceneConfig())
     parser.add_argument("--frames", type=int, default=120, help="output frames (default: 120)")
-    parser.add_argument("--steps-per-frame", type=int, default=1, help="solver steps per frame (default: 1)")
-    parser.add_argument("--dt", type=float, default=None, help="time step (default: the scene generator's)")
-    parser.add_argument("--family", default="random", help="forcing family: random, wind or noise (default: random)")
-    parser.add_argument(
-        "--physics",
-        default="learnable",
-        choices=("learnable", "paper-literal"),
-        help="scene style, as build-dataset's --physics (default: learnable)",
-    )
     parser.add_argument("--seed", type=int, default=0, help="scene seed (default: 0)")
     parser.add_argument("--fps", type=int, default=24, help="preview frame rate (default: 24)")
-    parser.add_argument("--sketch-k", type=int, default=200, help="streamline seeds (default: 200)")
     parser.add_argument(
         "--guide-psi",
         default=None,
@@ -55,36 +48,26 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     return parser
 
 
-def _check_args(args: argparse.Namespace) -> tuple[int, int]:
-    """(height, width) after checking every argument; the first bad one is a CLIError naming its flag."""
-    import math
+def scene_config(args: argparse.Namespace) -> SceneConfig:
+    """The scene options as a validated SceneConfig; a bad value is a CLIError naming its option."""
+    given = config_flags.config_overrides(args, SceneConfig)
+    try:
+        return SceneConfig(**config_flags.with_size(given, args.size))
+    except ConfigError as err:
+        raise config_flags.config_error(err, args.size, given) from None
 
-    from smoke_video.sim.params import FAMILIES
 
-    height = args.height if args.height is not None else args.size
-    width = args.width if args.width is not None else args.size
-    for flag, value in (
-        ("--height" if args.height is not None else "--size", height),
-        ("--width" if args.width is not None else "--size", width),
-    ):
-        if value < 8:
-            raise CLIError(f"{flag}: expected a grid size >= 8, got {value}")
-    for flag, value in (("--frames", args.frames), ("--steps-per-frame", args.steps_per_frame), ("--fps", args.fps)):
+def _check_args(args: argparse.Namespace) -> None:
+    """Check the preview's own options; the first bad one is a CLIError naming its flag."""
+    for flag, value in (("--frames", args.frames), ("--fps", args.fps)):
         if value < 1:
             raise CLIError(f"{flag}: expected an integer >= 1, got {value}")
-    if args.sketch_k < 1:
-        raise CLIError(f"--sketch-k: expected an integer >= 1, got {args.sketch_k}")
-    if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
-        raise CLIError(f"--dt: expected a finite time step > 0, got {args.dt}")
-    if args.family != "random" and args.family not in FAMILIES:
-        raise CLIError(f"--family: expected 'random' or one of {FAMILIES}, got {args.family!r}")
     if args.seed < 0:
         raise CLIError(f"--seed: expected an integer >= 0, got {args.seed}")
     if not (math.isfinite(args.guide_c) and args.guide_c >= 0):
         raise CLIError(f"--guide-c: expected a finite number >= 0, got {args.guide_c}")
     if not math.isfinite(args.guide_alpha):
         raise CLIError(f"--guide-alpha: expected a finite number, got {args.guide_alpha}")
-    return height, width
 
 
 def _load_guide(args: argparse.Namespace, height: int, width: int):
@@ -131,17 +114,17 @@ def run(args: argparse.Namespace) -> int:
 
     from smoke_video.psi_image import psi_scale, psi_to_rgb
     from smoke_video.sim import scene_files as sf
-    from smoke_video.sim.dataset_config import DatasetConfig
     from smoke_video.sim.derive_frame import FrameDeriver
     from smoke_video.sim.prompt import DriftMeter, make_prompt
     from smoke_video.sim.render import THICKNESS_OPACITY, background_image, fit_gain
     from smoke_video.sim.scene import scene_setup
     from smoke_video.sim.simulate import run_frames, warm_up
 
-    height, width = _check_args(args)
+    scene = scene_config(args)
+    _check_args(args)
+    height, width = scene.height, scene.width
     out = prepare_output_dir(args.out)
-    family = None if args.family == "random" else args.family
-    setup = scene_setup(args.seed, height, width, family, args.dt, args.physics)
+    setup = scene_setup(args.seed, height, width, scene.family, scene.dt, scene.physics)
     n = args.frames
     keys = ("density", "u", "v", "psi")
     try:
@@ -151,14 +134,19 @@ def run(args: argparse.Namespace) -> int:
         masked = np.empty((n, height, width), np.uint8)
     except MemoryError:
         raise CLIError(f"--size/--frames: {n} frames at {height}x{width} do not fit in memory") from None
-    look = DatasetConfig()  # the dataset's sketch and mask settings, so the preview matches the data
     derive = FrameDeriver(
-        height, width, args.sketch_k, look.sketch_step, look.sketch_separation, look.mask_threshold, look.mask_dilation
+        height,
+        width,
+        scene.sketch_k,
+        scene.sketch_step,
+        scene.sketch_separation,
+        scene.mask_threshold,
+        scene.mask_dilation,
     )
     guide = _load_guide(args, height, width)
     try:
-        state, params, scene = warm_up(setup.params, setup.sim_rng, guide=guide)  # params: sources resolved
-        states = run_frames(state, params, scene, n, args.steps_per_frame, guide)
+        state, params, forcing = warm_up(setup.params, setup.sim_rng, guide=guide)  # params: sources resolved
+        states = run_frames(state, params, forcing, n, scene.steps_per_frame, guide)
         for f, state in enumerate(tqdm(states, total=n, desc="frames", unit="frame", disable=args.quiet)):
             frame_fields, sketch[f] = derive.flow(state)
             for k in keys:
@@ -185,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
         "sim_params": params.to_dict(),
         "render_params": dataclasses.asdict(render),
         "frames": n,
-        "steps_per_frame": args.steps_per_frame,
+        "steps_per_frame": scene.steps_per_frame,
         "psi_vmax": vmax,
         "guide": None if guide is None else {"psi": str(args.guide_psi), "c": args.guide_c, "alpha": args.guide_alpha},
     }
