@@ -32,15 +32,14 @@ from smoke_video.sim.clip_stats import highband_fraction, smoke_speed, top_band_
 
 def scene_stats(cfg, index: int, sim_overrides: dict | None = None) -> dict[str, np.ndarray]:
     """Per stored frame statistics (F,) of scene `index` of a DatasetConfig (SimParams fields overridden)."""
-    from smoke_video.sim.dataset_build import scene_seed, scene_setup
+    from smoke_video.sim.dataset_build import scene_seed
     from smoke_video.sim.grid import centred_velocity
+    from smoke_video.sim.scene import scene_setup
     from smoke_video.sim.simulate import run_frames, warm_up
     from smoke_video.sim.step import substeps
 
     seed = scene_seed(cfg.seed, index)
-    setup = scene_setup(
-        seed, cfg.height, cfg.width, None if cfg.family == "random" else cfg.family, cfg.dt or None, cfg.physics
-    )
+    setup = scene_setup(seed, cfg.height, cfg.width, cfg.family, cfg.dt, cfg.physics)
     state, params, fields = warm_up(setup.params.replace(**(sim_overrides or {})), setup.sim_rng)
     out: dict[str, list[float]] = {"top": [], "speed": [], "highband": [], "mass": []}
     emitted = 0.0  # emitted minus dissipated mass, substep by substep as `step` does it
@@ -65,7 +64,10 @@ def scene_stats(cfg, index: int, sim_overrides: dict | None = None) -> dict[str,
 
 def main() -> None:
     """Simulate a preset's scenes and print quantiles of the clip statistics across scenes."""
-    from smoke_video.sim.dataset_config import preset_config
+    import dataclasses
+
+    from smoke_video.cli.config_flags import field_type
+    from smoke_video.sim.dataset_config import DatasetConfig, preset_config
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="tiny")
@@ -79,9 +81,10 @@ def main() -> None:
     args = ap.parse_args()
     sim_overrides = {k: json.loads(v) for k, v in (item.split("=", 1) for item in args.sim)}
     overrides = {}
+    fields = {f.name: f for f in dataclasses.fields(DatasetConfig)}
     for item in args.set:
         key, value = item.split("=", 1)
-        overrides[key] = type(getattr(preset_config(args.preset), key))(value)
+        overrides[key] = field_type(fields[key])(value)  # the field's type, also for fields that default to None
     if args.size:
         overrides |= {"height": args.size, "width": args.size}
     cfg = preset_config(args.preset, **overrides)

@@ -24,7 +24,7 @@ def flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def _parse_type(field: dataclasses.Field) -> type:
+def field_type(field: dataclasses.Field) -> type:
     """The option type of an annotation string (`from __future__ import annotations`): "int", "float | None", ..."""
     names = [part.strip() for part in str(field.type).split("|") if part.strip() != "None"]
     if len(names) != 1 or names[0] not in _TYPES:
@@ -45,7 +45,7 @@ def add_config_flags(
 ) -> None:
     """One option per field of dataclass `cls`, its help from `metadata["help"]`, `defaults`' value shown as `label`."""
     for f in config_fields(cls, exclude):
-        kind = _parse_type(f)
+        kind = field_type(f)
         unset = f.metadata.get("cli_unset")
         default = getattr(defaults, f.name)
         shown = unset if default is None and unset else "unset" if default is None else default

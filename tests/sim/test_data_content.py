@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from smoke_video.sim.clip_stats import highband_fraction, smoke_speed, top_band_fraction
-from smoke_video.sim.dataset_build import scene_seed, scene_setup
+from smoke_video.sim.dataset_build import scene_seed
 from smoke_video.sim.grid import centred_velocity
-from smoke_video.sim.scene import SOURCE_MAX_HEIGHT, random_scene_params
+from smoke_video.sim.scene import SOURCE_MAX_HEIGHT, random_scene_params, scene_setup
 from smoke_video.sim.simulate import run_frames, warm_up
 
 
