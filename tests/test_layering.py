@@ -9,8 +9,7 @@ import pytest
 
 
 ROOT = Path(__file__).resolve().parents[1]
-LIBRARY = ("smoke_video", "sim", "pipelines", "eval")  # the CLI (and train/ entry points) may import lazily
-CLI = ROOT / "smoke_video" / "cli"
+LIBRARY = ("smoke_video", "sim", "pipelines", "eval")  # cli/ (and train/ entry points) may import lazily
 
 
 def _function_imports(path: Path) -> list[str]:
@@ -25,7 +24,7 @@ def _function_imports(path: Path) -> list[str]:
 
 
 def test_library_modules_import_only_at_the_top():
-    files = [p for folder in LIBRARY for p in (ROOT / folder).rglob("*.py") if CLI not in p.parents]
+    files = [p for folder in LIBRARY for p in (ROOT / folder).rglob("*.py")]
     assert len(files) > 40
     assert [hit for path in files for hit in _function_imports(path)] == []
 
@@ -41,6 +40,48 @@ def test_light_modules_stay_light(module, absent):
     code = f"import sys, {module}; print([m for m in {absent!r} if m in sys.modules])"
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
     assert out.strip() == "[]"
+
+
+# Layer -> the smoke_video sub-packages it may import. smoke_video/ is the shared core (conventions, models);
+# sim/, pipelines/ and eval/ build on it independently; train/ on those; cli/ on everything.
+LAYERS = {
+    "smoke_video": {"core"},
+    "sim": {"core", "sim"},
+    "pipelines": {"core", "pipelines"},
+    "eval": {"core", "eval"},
+    "train": {"core", "sim", "pipelines", "eval", "train"},
+    "cli": {"core", "sim", "pipelines", "eval", "train", "cli"},
+}
+SUBPACKAGES = ("sim", "pipelines", "eval", "train", "cli")
+# The LDM loss still lives in models/ until the training branch moves it to train/ (issue 7, point 3).
+PENDING_MOVE = {"smoke_video/models/conditional_ldm_loss.py"}
+
+
+def _layer_of(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 and parts[1] in SUBPACKAGES else "core"
+
+
+def test_each_layer_imports_only_the_layers_below():
+    bad = []
+    for folder, allowed in LAYERS.items():
+        for path in (ROOT / folder).rglob("*.py"):
+            if str(path.relative_to(ROOT)) in PENDING_MOVE:
+                continue
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+                names += [node.module] if isinstance(node, ast.ImportFrom) and node.module else []
+                for name in names:
+                    if name.startswith("smoke_video") and _layer_of(name) not in allowed:
+                        bad.append(f"{path.relative_to(ROOT)} imports {name}")
+    assert bad == []
+
+
+def test_the_tree_shows_the_layers():
+    """The shared core (smoke_video/) holds no command line: the CLI is its own top-level folder."""
+    assert not (ROOT / "smoke_video" / "cli").exists() and (ROOT / "cli" / "main.py").is_file()
+    pyproject = (ROOT / "pyproject.toml").read_text(encoding="utf-8")
+    assert '"smoke_video.cli" = "cli"' in pyproject
 
 
 def test_cli_help_imports_no_torch():
