@@ -9,7 +9,12 @@ runs such a file only with `trust_remote_code=True`:
     DiffusionPipeline.from_pretrained(path, trust_remote_code=True)
 
 Our own `from_pretrained` (on the class) needs no flag: `load_config` reads the pair back as the
-plain class name, so diffusers takes the class it was called on.
+plain class name, so diffusers takes the class it was called on. Only pass the flag for folders you saved
+yourself: with it diffusers runs whatever `.py` file the folder names.
+
+Provenance: `save_pretrained` also writes the pipeline's `provenance` record (`smoke_video.provenance`:
+random preset, training run or user folder) and `from_pretrained` reads it back; a local folder without
+one loads as "user-folder".
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from __future__ import annotations
 import json
 import os
 
+from smoke_video import provenance as prov
 from smoke_video.atomic import atomic_write_text
 
 
@@ -31,7 +37,10 @@ class CustomPipelineFolderMixin:
 
     `diffusers.DiffusionPipeline.from_pretrained(folder)` then needs `trust_remote_code=True` (diffusers 0.43 has no
     other route to a class outside its package); without it diffusers raises a `ValueError` naming the shim file.
+    `provenance` says where the weights came from (None: not known, e.g. built from modules directly).
     """
+
+    provenance: prov.Provenance | None = None
 
     def save_pretrained(
         self, save_directory: str | os.PathLike, *args, is_main_process: bool = True, **kwargs
@@ -48,6 +57,16 @@ class CustomPipelineFolderMixin:
         atomic_write_text(index_path, json.dumps(index, indent=2, sort_keys=True) + "\n")
         shim = _SHIM.format(module=module, cls=type(self).__name__)
         atomic_write_text(os.path.join(save_directory, f"{shim_name}.py"), shim)
+        if self.provenance is not None:
+            prov.write(save_directory, self.provenance)
+
+    @classmethod
+    def from_pretrained(cls, pretrained_model_name_or_path: str | os.PathLike, **kwargs):
+        """diffusers' `from_pretrained`, plus the folder's provenance record ("user-folder" if it has none)."""
+        pipe = super().from_pretrained(pretrained_model_name_or_path, **kwargs)
+        if os.path.isdir(pretrained_model_name_or_path):
+            pipe.provenance = prov.of_folder(pretrained_model_name_or_path)
+        return pipe
 
     @classmethod
     def load_config(cls, *args, **kwargs) -> dict | tuple:

@@ -23,6 +23,8 @@ from smoke_video.pipelines.latents import extra_step_kwargs, initial_noise, scal
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.presets import ANIMATEDIFF_DDIM_SETTINGS
 from smoke_video.pipelines.video_input import resize_images, rgb_to_tensor
+from smoke_video.provenance import Provenance
+from smoke_video.text import warn_if_truncated
 
 
 class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
@@ -100,7 +102,14 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             adapter = MotionControlAdapter(**config)
             if torch_dtype is not None:
                 adapter = adapter.to(torch_dtype)
-        return cls(vae, text_encoder, tokenizer, unet, adapter, scheduler)
+        pipe = cls(vae, text_encoder, tokenizer, unet, adapter, scheduler)
+        details = {"path": os.fspath(sd_path), "motion_adapter": os.fspath(motion_adapter_path)}
+        if motion_control_adapter_path is None:
+            details["random_components"] = ["motion_control_adapter"]  # built, not loaded: it needs training
+        else:
+            details["motion_control_adapter"] = os.fspath(motion_control_adapter_path)
+        pipe.provenance = Provenance("user-folder", details)
+        return pipe
 
     @property
     def guidance_scale(self) -> float:
@@ -197,6 +206,7 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             hidden = self.text_encoder(tokens.input_ids.to(device), attention_mask=mask)[0]
             return hidden.to(dtype=self.text_encoder.dtype, device=device)
 
+        warn_if_truncated(self.tokenizer, prompts)
         prompt_embeds = embed(prompts)
         negative_embeds = None
         if do_classifier_free_guidance:
@@ -206,6 +216,7 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                 negatives = [negative_prompt] * len(prompts)
             else:
                 negatives = list(negative_prompt)
+            warn_if_truncated(self.tokenizer, negatives, "negative_prompt")
             negative_embeds = embed(negatives)
         return prompt_embeds, negative_embeds
 

@@ -9,9 +9,10 @@ any CLIP tokenizer.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import warnings
+from collections.abc import Iterable, Sequence
 
-from transformers import CLIPTokenizer
+from transformers import CLIPTokenizer, PreTrainedTokenizerBase
 
 
 # Words the generated dataset prompts and typical user prompts use; each becomes one token.
@@ -80,3 +81,26 @@ def build_offline_clip_tokenizer(words: Iterable[str] = DEFAULT_WORDS, model_max
     for left, right in merges:
         vocab.setdefault(left + right, len(vocab))
     return CLIPTokenizer(vocab=vocab, merges=merges, model_max_length=model_max_length)
+
+
+class PromptTruncatedWarning(UserWarning):
+    """A prompt longer than the text encoder's context was cut (CLIP: 77 tokens including start and end)."""
+
+
+def warn_if_truncated(tokenizer: PreTrainedTokenizerBase, prompts: Sequence[str], name: str = "prompt") -> None:
+    """Warn (PromptTruncatedWarning) for each prompt whose tokens exceed `tokenizer.model_max_length`, quoting the cut."""
+    limit = tokenizer.model_max_length
+    for i, text in enumerate(prompts):
+        ids = tokenizer(text, truncation=False, padding=False, verbose=False)["input_ids"]
+        if len(ids) <= limit:
+            continue
+        kept = ids[: limit - 1]  # the truncated sequence ends with the end token in place of the last kept one
+        cut = tokenizer.decode(ids[limit - 1 : -1], skip_special_tokens=True).strip()
+        label = name if len(prompts) == 1 else f"{name}[{i}]"
+        excerpt = cut if len(cut) <= 60 else cut[:57] + "..."
+        warnings.warn(
+            f"{label}: expected at most {limit} tokens (the text encoder's context), got {len(ids)}; "
+            f"only the first {len(kept) - 1} are used, cut: {excerpt!r}",
+            PromptTruncatedWarning,
+            stacklevel=3,
+        )

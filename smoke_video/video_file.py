@@ -1,29 +1,87 @@
-"""Writing uint8 RGB frames as an H.264 mp4, atomically (imageio + its bundled ffmpeg)."""
+"""Writing uint8 RGB frames as an H.264 mp4, atomically (the ffmpeg binary that imageio-ffmpeg bundles).
+
+ffmpeg runs as a subprocess fed raw frames on stdin; its exit status and the size of what it wrote
+are checked before the file is published, so a full disk or a failed encoder is an `OSError`
+naming the file and ffmpeg's reason, never a 0-byte or truncated video under the final name.
+"""
 
 from __future__ import annotations
 
+import errno
 import os
+import subprocess
+from pathlib import Path
 
 import numpy as np
 
 from smoke_video.atomic import atomic_path
 
 
+CRF = 25  # x264 constant rate factor; imageio's default quality 5 maps to this
+
+
+class VideoWriteError(OSError):
+    """ffmpeg did not produce the video (e.g. the disk is full); `filename` is the target path."""
+
+
+def ffmpeg_exe() -> str:
+    """Path of imageio-ffmpeg's bundled ffmpeg (or $IMAGEIO_FFMPEG_EXE)."""
+    import imageio_ffmpeg
+
+    return imageio_ffmpeg.get_ffmpeg_exe()
+
+
+def encode_mp4(tmp: str | os.PathLike, frames: np.ndarray, fps: int, target: str | os.PathLike) -> None:
+    """Run ffmpeg on even-sized uint8 frames (F, H, W, 3) -> `tmp`; raise VideoWriteError naming `target` on failure."""
+    _, h, w, _ = frames.shape
+    cmd = [
+        ffmpeg_exe(),
+        "-y",
+        "-loglevel",
+        "error",
+        "-f",
+        "rawvideo",
+        "-vcodec",
+        "rawvideo",
+        "-s",
+        f"{w}x{h}",
+        "-pix_fmt",
+        "rgb24",
+        "-r",
+        str(fps),
+        "-i",
+        "-",
+        "-an",
+        "-vcodec",
+        "libx264",
+        "-pix_fmt",
+        "yuv420p",
+        "-crf",
+        str(CRF),
+        "-f",
+        "mp4",
+        os.fspath(tmp),
+    ]
+    try:
+        proc = subprocess.run(cmd, input=np.ascontiguousarray(frames).tobytes(), capture_output=True)
+    except OSError as err:  # ffmpeg missing or not executable
+        raise VideoWriteError(err.errno, f"could not run ffmpeg ({err.strerror})", os.fspath(target)) from None
+    lines = [line for line in proc.stderr.decode("utf-8", "replace").splitlines() if line.strip()]
+    size = Path(tmp).stat().st_size if Path(tmp).exists() else 0
+    if proc.returncode != 0 or size == 0:
+        reason = lines[-1].strip() if lines else f"exit status {proc.returncode}, {size} bytes written"
+        code = errno.ENOSPC if "No space left" in reason else errno.EIO
+        raise VideoWriteError(code, f"ffmpeg failed: {reason}", os.fspath(target))
+
+
 def write_mp4(path: str | os.PathLike, frames: np.ndarray, fps: int) -> None:
     """Write frames (F, H, W, 3) uint8 to `path`; odd sides are edge-padded to even (yuv420p needs it)."""
-    import imageio.v2 as imageio
-
     frames = np.asarray(frames)
     if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8 or frames.shape[0] < 1:
         raise ValueError(f"write_mp4: expected uint8 frames (F >= 1, H, W, 3), got {frames.dtype} {frames.shape}")
+    if not (isinstance(fps, (int, np.integer)) and 1 <= fps <= 1000):
+        raise ValueError(f"write_mp4: expected an integer fps in [1, 1000], got {fps!r}")
     _, h, w, _ = frames.shape
     frames = np.pad(frames, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
     with atomic_path(path) as tmp:
-        writer = imageio.get_writer(
-            tmp, fps=fps, codec="libx264", pixelformat="yuv420p", macro_block_size=1, ffmpeg_log_level="error"
-        )
-        try:
-            for frame in frames:
-                writer.append_data(frame)
-        finally:
-            writer.close()
+        encode_mp4(tmp, frames, int(fps), path)

@@ -10,14 +10,25 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import warnings
 from collections.abc import Sequence
 
 from smoke_video import __version__
+from smoke_video.atomic import describe_os_error
 from smoke_video.cli.errors import CLIError
 
 
 # Module names under smoke_video.cli, in the order `--help` lists them.
 SUBCOMMAND_MODULES: tuple[str, ...] = ("simulate", "build_dataset", "generate", "eval")
+
+
+def _one_line_warning(prefix: str):
+    """A `warnings.showwarning` that prints "PREFIX: warning: message" (no source line)."""
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        print(f"{prefix}: warning: {' '.join(str(message).split())}", file=file or sys.stderr)
+
+    return show
 
 
 class _Parser(argparse.ArgumentParser):
@@ -48,14 +59,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    try:
-        return int(args.func(args) or 0)
-    except CLIError as err:
-        print(f"smoke-video {args.command}: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"smoke-video {args.command}: interrupted", file=sys.stderr)
-        return 130
+    prefix = f"smoke-video {args.command}"
+    with warnings.catch_warnings():
+        warnings.showwarning = _one_line_warning(prefix)
+        try:
+            return int(args.func(args) or 0)
+        except CLIError as err:
+            print(f"{prefix}: error: {err}", file=sys.stderr)
+            return 2
+        except OSError as err:  # a read or write fault (full disk, read-only folder, ...): what failed and why
+            print(f"{prefix}: error: {describe_os_error(err)}", file=sys.stderr)
+            return 2
+        except MemoryError:
+            print(f"{prefix}: error: out of memory (try a smaller size or fewer frames)", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print(f"{prefix}: interrupted", file=sys.stderr)
+            return 130
 
 
 if __name__ == "__main__":

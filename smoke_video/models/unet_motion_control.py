@@ -24,7 +24,9 @@ Method: dissertation §7.1.3 (eq. 7.1): ε_θ(z_t, t, E_text(y), E(s), τ_omcm(�
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import logging
 
 import torch
 from accelerate import init_empty_weights
@@ -37,6 +39,25 @@ from diffusers.models.unets.unet_motion_model import UNetMotionModel, UNetMotion
 # MotionCtrl's threshold (of 1000 training steps): the OMCM features apply for t >= it at inference, and training
 # biases its timesteps toward [it, 1000).
 MOTION_CONTROL_TIMESTEP_THRESHOLD = 700
+
+
+class _EmptyFp32ListFilter(logging.Filter):
+    """Drops diffusers' "modules ... that should be kept in float32: []" warning: `ModelMixin.to` warns on every
+    dtype cast, even when the list is empty (diffusers 0.43), and upstream `from_unet2d` casts once."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "should be kept in float32: []." not in record.getMessage()
+
+
+@contextlib.contextmanager
+def _no_empty_fp32_warning():
+    logger = logging.getLogger("diffusers.models.modeling_utils")
+    quiet = _EmptyFp32ListFilter()
+    logger.addFilter(quiet)
+    try:
+        yield
+    finally:
+        logger.removeFilter(quiet)
 
 
 class UNetMotionControlModel(UNetMotionModel):
@@ -169,11 +190,12 @@ class UNetMotionControlModel(UNetMotionModel):
         With `load_weights=False` only the composed config is used: the upstream model is built on the meta
         device (no memory), and the returned model has fresh random weights.
         """
-        if load_weights:
-            base = UNetMotionModel.from_unet2d(unet, motion_adapter, load_weights=True)
-        else:
-            with init_empty_weights():
-                base = UNetMotionModel.from_unet2d(unet, motion_adapter, load_weights=False)
+        with _no_empty_fp32_warning():
+            if load_weights:
+                base = UNetMotionModel.from_unet2d(unet, motion_adapter, load_weights=True)
+            else:
+                with init_empty_weights():
+                    base = UNetMotionModel.from_unet2d(unet, motion_adapter, load_weights=False)
         latent_channels = base.config.out_channels
         target_in = 2 * latent_channels + 1 if first_frame_conditioning else latent_channels
         config = {k: v for k, v in base.config.items() if not k.startswith("_")}
@@ -193,7 +215,10 @@ class UNetMotionControlModel(UNetMotionModel):
         elif weight.shape[1] > target_in:  # e.g. a PIA adapter without first-frame conditioning: keep latents only
             state["conv_in.weight"] = weight[:, :target_in]
         model.load_state_dict(state)
-        return model if model.dtype == unet.dtype else model.to(unet.dtype)
+        if model.dtype == unet.dtype:
+            return model
+        with _no_empty_fp32_warning():
+            return model.to(unet.dtype)
 
     def freeze_for_motion_control_training(
         self, train_motion_modules: bool = False, train_conv_in: bool = True
