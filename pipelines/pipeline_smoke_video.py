@@ -28,6 +28,7 @@ from diffusers.schedulers.scheduling_utils import SchedulerMixin
 from diffusers.utils import BaseOutput
 from transformers import CLIPTextModel, CLIPTokenizer
 
+from smoke_video import provenance as prov
 from smoke_video.models.motion_control_adapter import MotionControlAdapter
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.models.unet_motion_control import UNetMotionControlModel
@@ -153,6 +154,11 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         resolved.setdefault("seed", 0)
         pretrained = resolved.get("pretrained", {})
         components: dict[str, Any] = {}
+        preset = (
+            config if isinstance(config, str) else os.fspath(config) if isinstance(config, os.PathLike) else "dict"
+        )
+        random = prov.Provenance("random-preset", {"preset": preset, "seed": resolved["seed"]})
+        stages: dict[str, prov.Provenance | None] = {}
         for stage, spec in presets.STAGES.items():
             if stage in pretrained:
                 folder = pretrained[stage]
@@ -160,11 +166,14 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                     raise ValueError(
                         f"config['pretrained'][{stage!r}]: expected a local pipeline folder, got {folder!r}"
                     )
-                parts = _STAGE_PIPELINES[stage].from_pretrained(folder, local_files_only=True).components
+                stage_pipe = _STAGE_PIPELINES[stage].from_pretrained(folder, local_files_only=True)
+                parts, stages[stage] = stage_pipe.components, stage_pipe.provenance
             else:
-                parts = build_stage_components(stage, resolved)
+                parts, stages[stage] = build_stage_components(stage, resolved), random
             components.update({spec.prefix + key: parts[key] for key in spec.keys})
-        return cls(**components, preset_config=resolved)
+        pipe = cls(**components, preset_config=resolved)
+        pipe.provenance = prov.combine(stages) if pretrained else random
+        return pipe
 
     @classmethod
     def from_config(
@@ -197,7 +206,10 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         for stage, pipe in (("stream", stream), ("first_frame", first_frame), ("video", video)):
             spec = presets.STAGES[stage]
             components.update({spec.prefix + key: pipe.components[key] for key in spec.keys})
-        return cls(**components)
+        composed = cls(**components)
+        stages = {"stream": stream.provenance, "first_frame": first_frame.provenance, "video": video.provenance}
+        composed.provenance = prov.combine(stages)
+        return composed
 
     def _build_stage(self, stage: str) -> DiffusionPipeline:
         """The stage pipeline on this pipeline's components (the same objects: no copy)."""

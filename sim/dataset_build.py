@@ -14,6 +14,7 @@ import concurrent.futures as cf
 import dataclasses
 import json
 import multiprocessing
+import os
 import tempfile
 import time
 from dataclasses import dataclass
@@ -252,20 +253,33 @@ def prepare_output(cfg: DatasetConfig, root: Path) -> None:
     except OSError as err:
         raise OutputError(f"expected a writable directory, got {str(root)!r} ({err.strerror or err})") from None
     path = root / CONFIG_JSON
-    wanted = sf.dumps(cfg.to_dict())
+    wanted = cfg.to_dict()
     if path.is_file():
         try:
-            old = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError):
-            old = None
-        if old != cfg.to_dict():
-            diff = sorted(k for k in cfg.to_dict() if old is None or old.get(k) != cfg.to_dict()[k])
+            old = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise OutputError(
+                f"expected a new directory or one built with the same config, got {str(root)!r} whose config.json "
+                f"is unreadable ({err}); move it away (or pick another --out) to build here"
+            ) from None
+        if old != wanted:
             raise OutputError(
                 f"expected a new directory or one built with the same config, got {str(root)!r} whose "
-                f"config.json differs in {diff}"
+                f"config.json differs in {config_diff(old, wanted)}"
             )
     else:
-        sf.write_text(path, wanted)
+        sf.write_text(path, sf.dumps(wanted))
+
+
+def config_diff(old: Any, new: dict[str, Any], limit: int = 8) -> str:
+    """The keys whose values differ, as "key: old -> new" (a missing key shows as <absent>), at most `limit`."""
+    if not isinstance(old, dict):
+        return f"everything: it holds a {type(old).__name__}, not a config"
+    absent = "<absent>"
+    keys = sorted(k for k in {*old, *new} if old.get(k, absent) != new.get(k, absent))
+    parts = [f"{k}: {old.get(k, absent)!r} -> {new.get(k, absent)!r}" for k in keys[:limit]]
+    more = f" and {len(keys) - limit} more" if len(keys) > limit else ""
+    return ", ".join(parts) + more
 
 
 def write_manifest(cfg: DatasetConfig, root: Path) -> int:
@@ -283,10 +297,41 @@ def write_manifest(cfg: DatasetConfig, root: Path) -> int:
     return len(lines)
 
 
-def _init_worker() -> None:
-    """One OpenCV thread per worker process: the parallelism is across scenes."""
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _die_with_parent(parent: int) -> None:
+    """Make this process exit when `parent` does (Linux: PR_SET_PDEATHSIG; elsewhere a watchdog thread)."""
+    import ctypes
+    import os
+    import signal
+    import sys
+    import threading
+
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0
+        except (OSError, AttributeError):
+            armed = False
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os._exit(1)
+    if not armed:
+
+        def watch() -> None:
+            while os.getppid() == parent:
+                time.sleep(0.5)
+            os._exit(1)
+
+        threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
+
+
+def _init_worker(parent: int) -> None:
+    """Worker set-up: die with the parent process (a killed build leaves no orphans); one OpenCV thread."""
     import cv2
 
+    _die_with_parent(parent)
     cv2.setNumThreads(1)
 
 
@@ -329,7 +374,10 @@ def build_dataset(
             done(build_scene(cfg, root, k)[1])
     else:
         ctx = multiprocessing.get_context("spawn")
-        with cf.ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx, initializer=_init_worker) as pool:
+        pool = cf.ProcessPoolExecutor(
+            min(workers, len(todo)), mp_context=ctx, initializer=_init_worker, initargs=(os.getpid(),)
+        )
+        with pool:
             futures = [pool.submit(build_scene, cfg, root, k) for k in todo]
             try:
                 for fut in cf.as_completed(futures):

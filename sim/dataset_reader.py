@@ -40,6 +40,63 @@ from smoke_video.sim.dataset_config import DatasetConfig
 
 KINDS = ("sketch_to_psi", "masked_sketch_to_frame", "video")
 OPEN_SCENES = 32  # scenes whose files a reader keeps open at once (4 handles each)
+# Manifest keys a reader relies on (every manifest line has them, see dataset_build.MANIFEST_KEYS).
+REQUIRED_KEYS = ("scene", "split", "prompt", "n_frames", "height", "width", "pair_frames", "psi_abs_max", "files")
+
+
+class DatasetError(ValueError):
+    """A dataset file is unreadable or inconsistent; the message names the file (and the scene)."""
+
+
+def is_dataset(path: str | Path) -> bool:
+    """True for a directory written by `build_dataset` (it has config.json and manifest.jsonl)."""
+    path = Path(path)
+    return (path / MANIFEST).is_file() and (path / CONFIG_JSON).is_file()
+
+
+def read_config(root: str | Path) -> DatasetConfig:
+    """The dataset's resolved config.json; a corrupt or foreign file is a DatasetError naming it."""
+    path = Path(root) / CONFIG_JSON
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: expected a dataset config (written by build-dataset), got no file") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise DatasetError(f"{path}: expected a DatasetConfig JSON object, got unreadable content ({err})") from None
+    if not isinstance(data, dict):
+        raise DatasetError(f"{path}: expected a DatasetConfig JSON object, got {type(data).__name__}")
+    try:
+        return DatasetConfig.from_dict(data)
+    except (TypeError, ValueError) as err:
+        raise DatasetError(f"{path}: expected a valid DatasetConfig, got {err}") from None
+
+
+def read_manifest(root: str | Path, split: str | None = None) -> list[dict[str, Any]]:
+    """The manifest's scene entries (of `split`, or all); a truncated or corrupt line is a DatasetError naming it."""
+    if split is not None and split not in SPLITS:
+        raise ValueError(f"split: expected one of {SPLITS}, got {split!r}")
+    path = Path(root) / MANIFEST
+    if not path.is_file():
+        raise FileNotFoundError(f"SmokeDataset: expected a built dataset with {MANIFEST} in {str(root)!r}")
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as err:
+        raise DatasetError(f"{path}: expected UTF-8 JSON lines, got unreadable content ({err})") from None
+    entries = []
+    for number, line in enumerate(lines, start=1):
+        try:
+            entry = json.loads(line)
+        except json.JSONDecodeError as err:
+            raise DatasetError(
+                f"{path}: line {number}: expected one JSON object per scene, got invalid or truncated JSON ({err.msg}); "
+                "rerun build-dataset on the folder to rewrite the manifest"
+            ) from None
+        missing = [k for k in REQUIRED_KEYS if not isinstance(entry, dict) or k not in entry]
+        if missing:
+            raise DatasetError(f"{path}: line {number}: expected a scene entry, got one without {missing}")
+        if entry["split"] == split or split is None:
+            entries.append(entry)
+    return entries
 
 
 def _image_tensor(image: np.ndarray) -> torch.Tensor:
@@ -73,12 +130,9 @@ class SmokeDataset(Dataset):
             raise ValueError(f"SmokeDataset: expected kind in {KINDS}, got {kind!r}")
         if split not in SPLITS:
             raise ValueError(f"SmokeDataset: expected split in {SPLITS}, got {split!r}")
-        manifest = self.root / MANIFEST
-        if not manifest.is_file():
-            raise FileNotFoundError(f"SmokeDataset: expected a built dataset with {MANIFEST} in {str(self.root)!r}")
-        self.config = DatasetConfig.from_dict(json.loads((self.root / CONFIG_JSON).read_text()))
+        self.scenes = read_manifest(self.root, split)
+        self.config = read_config(self.root)
         self.kind, self.split = kind, split
-        self.scenes = [e for e in map(json.loads, manifest.read_text().splitlines()) if e["split"] == split]
         if verify:
             self._verify()
         self.sample_frames = sample_frames or self.config.sample_frames
@@ -106,8 +160,10 @@ class SmokeDataset(Dataset):
         for entry in self.scenes:
             for name, record in entry["files"].items():
                 path = self.root / "scenes" / entry["scene"] / name
-                if not path.is_file() or sf.sha256_file(path) != record["sha256"]:
-                    raise ValueError(f"SmokeDataset: checksum mismatch for {path}")
+                if not path.is_file():
+                    raise DatasetError(f"SmokeDataset: {path}: expected the file the manifest lists, got none")
+                if sf.sha256_file(path) != record["sha256"]:
+                    raise DatasetError(f"SmokeDataset: checksum mismatch for {path}")
 
     def __len__(self) -> int:
         return len(self._items)
@@ -126,9 +182,15 @@ class SmokeDataset(Dataset):
                 "rgb": sf.PngArchive(d / "rgb.zip", rgb=True),
                 "sketch": sf.PngArchive(d / "sketch.zip", rgb=False),
                 "masked_sketch": sf.PngArchive(d / "masked_sketch.zip", rgb=False),
-                "psi": np.load(d / "psi.npy", mmap_mode="r"),  # (F, H, W) psi / psi_scale
-                "psi_scale": np.load(d / "psi_scale.npy"),  # (F,)
+                "psi": sf.read_npy(d / "psi.npy", mmap=True),  # (F, H, W) psi / psi_scale
+                "psi_scale": sf.read_npy(d / "psi_scale.npy"),  # (F,)
             }
+            n = self.scenes[s]["n_frames"]
+            for name in ("psi", "psi_scale"):
+                if len(self._open[s][name]) != n:
+                    raise DatasetError(
+                        f"{d / (name + '.npy')}: expected {n} frames (manifest), got {len(self._open[s][name])}"
+                    )
         return self._open[s]
 
     def __getstate__(self) -> dict[str, Any]:  # DataLoader workers open their own files

@@ -19,6 +19,7 @@ import hashlib
 import io
 import json
 import zipfile
+import zlib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -110,6 +111,16 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray], compress: bool = True) 
                 zf.writestr(info, buf.getvalue())
 
 
+def read_npy(path: Path, mmap: bool = False) -> np.ndarray:
+    """One .npy array (memory-mapped with `mmap`); a missing, truncated or pickled file is a ValueError naming it."""
+    try:
+        return np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: expected a .npy array, got no file") from None
+    except (OSError, ValueError, EOFError) as err:
+        raise ValueError(f"{path}: expected a .npy array, got an unreadable file ({err})") from None
+
+
 def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
     """Hex sha256 of a file's bytes."""
     digest = hashlib.sha256()
@@ -177,12 +188,24 @@ class PngArchive:
 
     def _open(self) -> zipfile.ZipFile:
         if self._zip is None:
-            self._zip = zipfile.ZipFile(self.path, "r")
+            try:
+                self._zip = zipfile.ZipFile(self.path, "r")
+            except (OSError, zipfile.BadZipFile) as err:
+                raise ValueError(
+                    f"{self.path}: expected a zip of PNG frames, got an unreadable file ({err})"
+                ) from None
         return self._zip
 
     def frame(self, index: int) -> np.ndarray:
-        """Stored frame `index` as uint8 (H, W, 3) or (H, W)."""
-        return decode_png(self._open().read(member_name(index)), self.rgb)
+        """Stored frame `index` as uint8 (H, W, 3) or (H, W); a damaged archive is a ValueError naming file and member."""
+        name = member_name(index)
+        try:
+            return decode_png(self._open().read(name), self.rgb)
+        except (KeyError, OSError, EOFError, zipfile.BadZipFile, zlib.error, ValueError) as err:
+            if isinstance(err, ValueError) and str(err).startswith(str(self.path)):
+                raise
+            reason = f"no member {name}" if isinstance(err, KeyError) else str(err)
+            raise ValueError(f"{self.path}: frame {index} ({name}): expected a stored PNG, got {reason}") from None
 
     def close(self) -> None:
         """Close the file handle (the next `frame` reopens it)."""

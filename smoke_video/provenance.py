@@ -91,3 +91,19 @@ def read(folder: str | os.PathLike) -> Provenance | None:
 def of_folder(folder: str | os.PathLike) -> Provenance:
     """`read(folder)`, or "user-folder" with the path when the folder carries no record."""
     return read(folder) or Provenance("user-folder", {"path": os.fspath(folder)})
+
+
+def combine(stages: dict[str, Provenance | None]) -> Provenance:
+    """One record for a pipeline composed of stages: random if any stage is, a training run if all are, else a
+    user folder (None = not known, counted as a user folder); the stage records are kept in `details["stages"]`."""
+    sources = {name: record.source if record is not None else "user-folder" for name, record in stages.items()}
+    if any(source == "random-preset" for source in sources.values()):
+        source = "random-preset"
+    elif sources and all(source == "training-run" for source in sources.values()):
+        source = "training-run"
+    else:
+        source = "user-folder"
+    details = {
+        name: record.to_dict() if record is not None else {"source": "unknown"} for name, record in stages.items()
+    }
+    return Provenance(source, {"stages": details})

@@ -31,8 +31,21 @@ def ffmpeg_exe() -> str:
     return imageio_ffmpeg.get_ffmpeg_exe()
 
 
-def encode_mp4(tmp: str | os.PathLike, frames: np.ndarray, fps: int, target: str | os.PathLike) -> None:
-    """Run ffmpeg on even-sized uint8 frames (F, H, W, 3) -> `tmp`; raise VideoWriteError naming `target` on failure."""
+def even_frames(frames: np.ndarray) -> np.ndarray:
+    """Check uint8 frames (F >= 1, H, W, 3) and edge-pad odd sides to even (yuv420p needs it)."""
+    frames = np.asarray(frames)
+    if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8 or frames.shape[0] < 1:
+        raise ValueError(f"write_mp4: expected uint8 frames (F >= 1, H, W, 3), got {frames.dtype} {frames.shape}")
+    _, h, w, _ = frames.shape
+    return np.pad(frames, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+
+
+def encode_mp4(tmp: str | os.PathLike, frames: np.ndarray, fps: int, target: str | os.PathLike | None = None) -> None:
+    """Run ffmpeg on uint8 frames (F, H, W, 3) -> `tmp`; raise VideoWriteError naming `target` (default `tmp`) on failure."""
+    if not (isinstance(fps, (int, np.integer)) and not isinstance(fps, bool) and 1 <= fps <= 1000):
+        raise ValueError(f"write_mp4: expected an integer fps in [1, 1000], got {fps!r}")
+    frames = even_frames(frames)
+    target = os.fspath(tmp if target is None else target)
     _, h, w, _ = frames.shape
     cmd = [
         ffmpeg_exe(),
@@ -48,7 +61,7 @@ def encode_mp4(tmp: str | os.PathLike, frames: np.ndarray, fps: int, target: str
         "-pix_fmt",
         "rgb24",
         "-r",
-        str(fps),
+        str(int(fps)),
         "-i",
         "-",
         "-an",
@@ -65,23 +78,17 @@ def encode_mp4(tmp: str | os.PathLike, frames: np.ndarray, fps: int, target: str
     try:
         proc = subprocess.run(cmd, input=np.ascontiguousarray(frames).tobytes(), capture_output=True)
     except OSError as err:  # ffmpeg missing or not executable
-        raise VideoWriteError(err.errno, f"could not run ffmpeg ({err.strerror})", os.fspath(target)) from None
+        raise VideoWriteError(err.errno, f"could not run ffmpeg ({err.strerror})", target) from None
     lines = [line for line in proc.stderr.decode("utf-8", "replace").splitlines() if line.strip()]
     size = Path(tmp).stat().st_size if Path(tmp).exists() else 0
     if proc.returncode != 0 or size == 0:
         reason = lines[-1].strip() if lines else f"exit status {proc.returncode}, {size} bytes written"
         code = errno.ENOSPC if "No space left" in reason else errno.EIO
-        raise VideoWriteError(code, f"ffmpeg failed: {reason}", os.fspath(target))
+        raise VideoWriteError(code, f"ffmpeg failed: {reason}", target)
 
 
 def write_mp4(path: str | os.PathLike, frames: np.ndarray, fps: int) -> None:
-    """Write frames (F, H, W, 3) uint8 to `path`; odd sides are edge-padded to even (yuv420p needs it)."""
-    frames = np.asarray(frames)
-    if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8 or frames.shape[0] < 1:
-        raise ValueError(f"write_mp4: expected uint8 frames (F >= 1, H, W, 3), got {frames.dtype} {frames.shape}")
-    if not (isinstance(fps, (int, np.integer)) and 1 <= fps <= 1000):
-        raise ValueError(f"write_mp4: expected an integer fps in [1, 1000], got {fps!r}")
-    _, h, w, _ = frames.shape
-    frames = np.pad(frames, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+    """Write frames (F, H, W, 3) uint8 to `path` atomically; odd sides are edge-padded to even."""
+    frames = even_frames(frames)
     with atomic_path(path) as tmp:
-        encode_mp4(tmp, frames, int(fps), path)
+        encode_mp4(tmp, frames, fps, path)

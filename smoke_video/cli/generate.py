@@ -1,7 +1,9 @@
 """`smoke-video generate`: sketch + prompt -> smoke video (mp4) and its intermediates, via `SmokeVideoPipeline`.
 
 File I/O lives here, not in the pipeline: the sketch (and erase mask) are read by the pipeline's input rules,
-and every output is written atomically.
+and the outputs of one video are published together (`smoke_video.atomic.atomic_paths`): all of them or none,
+and none that holds NaN or Inf. `--dataset DIR --split S` generates one video per scene of a built dataset,
+from that scene's sketch, masked sketch and prompt, into OUT/<scene>/ (the names `eval` matches by).
 """
 
 from __future__ import annotations
@@ -9,11 +11,31 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from smoke_video.cli.errors import CLIError
 from smoke_video.cli.output_dir import prepare_output_dir
 from smoke_video.pipelines.presets import PRESETS  # plain data: no torch at start-up
+
+
+OUTPUT_FILES = ("video.mp4", "psi.npy", "psi.png", "masked_sketch.png", "first_frame.png", "generate.json")
+MAX_SEED = 2**63 - 1  # torch.Generator.manual_seed takes 64-bit seeds
+MAX_STEPS = 1000  # DDIM cannot take more steps than the 1000 training timesteps
+MAX_FPS = 1000
+
+
+@dataclass
+class Job:
+    """One video to generate: its inputs and the folder its files go to."""
+
+    name: str  # the output's name (a scene name in --dataset mode)
+    sketch: Any  # path or uint8 array
+    prompt: str
+    first_frame_sketch: Any | None  # masked sketch (dataset mode) or None
+    erase_mask: str | None
+    out: Path
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -23,21 +45,31 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         description=(
             "Sketch + prompt -> OUT/video.mp4, plus the intermediates: OUT/psi.npy (physical stream function, "
             "image layout; usable as `simulate --guide-psi`), OUT/psi.png (its rainbow image, the OMCM input), "
-            "OUT/masked_sketch.png, OUT/first_frame.png and OUT/generate.json (the settings)."
+            "OUT/masked_sketch.png, OUT/first_frame.png and OUT/generate.json (the settings and where the "
+            "weights came from). With --dataset: the same files in OUT/<scene>/ for every scene of --split."
         ),
     )
-    parser.add_argument("--sketch", required=True, help="the streamline sketch: an image, any size and polarity")
-    parser.add_argument("--prompt", required=True, help="text prompt, e.g. 'thick white smoke, black background'")
+    parser.add_argument("--sketch", default=None, help="the streamline sketch: an image, any size and polarity")
+    parser.add_argument("--prompt", default=None, help="text prompt, e.g. 'thick white smoke, black background'")
+    parser.add_argument(
+        "--dataset",
+        default=None,
+        metavar="DIR",
+        help="a built dataset: generate every scene of --split from its own sketch, masked sketch and prompt "
+        "(instead of --sketch/--prompt), into OUT/<scene>/",
+    )
+    parser.add_argument("--split", default="test", help="with --dataset: train, val or test (default: test)")
+    parser.add_argument("--scenes", default=None, help="with --dataset: comma-separated scene names (default: all)")
     parser.add_argument(
         "--pipeline",
         default="tiny",
-        help="a folder written by SmokeVideoPipeline.save_pretrained (trained weights), or a preset name "
+        help="a folder written by SmokeVideoPipeline.save_pretrained, or a preset name "
         f"{sorted(PRESETS)} / a JSON or YAML config: random weights, for trying the tool out (default: tiny)",
     )
     parser.add_argument("--erase-mask", default=None, help="image: white = part of the sketch hidden from frame 0")
     parser.add_argument("--negative-prompt", default=None, help="negative prompt for classifier-free guidance")
     parser.add_argument("--num-frames", type=int, default=16, help="frames (default: 16)")
-    parser.add_argument("--steps", type=int, default=25, help="denoising steps of each stage (default: 25)")
+    parser.add_argument("--steps", type=int, default=25, help=f"denoising steps of each stage, <= {MAX_STEPS} (25)")
     parser.add_argument("--guidance-scale", type=float, default=7.5, help="classifier-free guidance (default: 7.5)")
     parser.add_argument("--motion-scale", type=float, default=1.0, help="OMCM feature scale (default: 1.0)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
@@ -47,25 +79,88 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     return parser
 
 
+def _check_file(flag: str, value: str | None) -> None:
+    if value is None:
+        return
+    path = Path(value)
+    if path.is_dir():
+        raise CLIError(f"{flag}: expected an image file, got {value!r} (a directory)")
+    if not path.is_file():
+        raise CLIError(f"{flag}: expected an image file, got {value!r} (not found)")
+
+
 def _check_args(args: argparse.Namespace) -> None:
-    for flag, value in (("--num-frames", args.num_frames), ("--steps", args.steps), ("--fps", args.fps)):
-        if value < 1:
-            raise CLIError(f"{flag}: expected an integer >= 1, got {value}")
+    for flag, value, high in (
+        ("--num-frames", args.num_frames, None),
+        ("--steps", args.steps, MAX_STEPS),
+        ("--fps", args.fps, MAX_FPS),
+    ):
+        if value < 1 or (high is not None and value > high):
+            wanted = f"an integer in [1, {high}]" if high else "an integer >= 1"
+            raise CLIError(f"{flag}: expected {wanted}, got {value}")
     for flag, value in (("--guidance-scale", args.guidance_scale), ("--motion-scale", args.motion_scale)):
         if not math.isfinite(value):
             raise CLIError(f"{flag}: expected a finite number, got {value}")
-    if args.seed < 0:
-        raise CLIError(f"--seed: expected an integer >= 0, got {args.seed}")
-    for flag, value in (("--sketch", args.sketch), ("--erase-mask", args.erase_mask)):
-        if value is not None and not Path(value).is_file():
-            raise CLIError(f"{flag}: expected an image file, got {value!r} (not found)")
-    if not args.prompt.strip():
-        raise CLIError("--prompt: expected a text prompt, got an empty string")
+    if not 0 <= args.seed <= MAX_SEED:
+        raise CLIError(f"--seed: expected an integer in [0, 2**63 - 1], got {args.seed}")
+    if args.dataset is None:
+        if args.sketch is None or args.prompt is None:
+            given = [flag for flag, value in (("--sketch", args.sketch), ("--prompt", args.prompt)) if value]
+            raise CLIError(f"--sketch/--prompt: expected both (or --dataset DIR), got {given or 'neither'}")
+        _check_file("--sketch", args.sketch)
+        if not args.prompt.strip():
+            raise CLIError("--prompt: expected a text prompt, got an empty string")
+    else:
+        for flag in ("--sketch", "--prompt", "--erase-mask"):
+            if getattr(args, flag[2:].replace("-", "_")) is not None:
+                raise CLIError(f"{flag}: expected no {flag} with --dataset (each scene brings its own), got one")
+    _check_file("--erase-mask", args.erase_mask)
+
+
+def _dataset_jobs(args: argparse.Namespace, out: Path) -> list[Job]:
+    """One job per scene of `--split` (or of `--scenes`): the sketch of its first stored frame, its masked sketch, its prompt."""
+    import numpy as np
+
+    from smoke_video.sim import scene_files as sf
+    from smoke_video.sim.dataset_build import SPLITS
+    from smoke_video.sim.dataset_reader import DatasetError, is_dataset, read_manifest
+
+    root = Path(args.dataset)
+    if not is_dataset(root):
+        raise CLIError(f"--dataset: expected a folder written by build-dataset, got {args.dataset!r}")
+    if args.split not in SPLITS:
+        raise CLIError(f"--split: expected one of {SPLITS}, got {args.split!r}")
+    try:
+        entries = read_manifest(root, args.split)
+    except DatasetError as err:
+        raise CLIError(f"--dataset: {err}") from None
+    if args.scenes is not None:
+        wanted = [s.strip() for s in args.scenes.split(",") if s.strip()]
+        unknown = sorted(set(wanted) - {e["scene"] for e in entries})
+        if unknown or not wanted:
+            raise CLIError(
+                f"--scenes: expected scene names of the {args.split} split, got unknown {unknown or wanted}"
+            )
+        entries = [e for e in entries if e["scene"] in wanted]
+    if not entries:
+        raise CLIError(f"--split: expected at least one complete scene in the {args.split} split, got none")
+    jobs = []
+    for entry in entries:
+        scene_dir = root / "scenes" / entry["scene"]
+        try:
+            sketch = sf.PngArchive(scene_dir / "sketch.zip", rgb=False).frame(0)
+            masked = sf.PngArchive(scene_dir / "masked_sketch.zip", rgb=False).frame(0)
+        except ValueError as err:
+            raise CLIError(f"--dataset: {err}") from None
+        masked = masked if np.any(masked) else None  # no smoke on the strokes yet: the whole sketch conditions
+        jobs.append(Job(entry["scene"], sketch, entry["prompt"], masked, None, out / entry["scene"]))
+    return jobs
 
 
 def _load_pipeline(spec: str):
-    """(pipeline, trained?) from a saved folder, or random weights from a preset / config file."""
+    """The pipeline, with `provenance` set: a saved folder (its record), or random weights from a preset / config."""
     from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
+    from smoke_video.provenance import Provenance
 
     path = Path(spec)
     try:
@@ -74,67 +169,118 @@ def _load_pipeline(spec: str):
                 raise CLIError(
                     f"--pipeline: expected a folder written by save_pretrained, got {spec!r} (no model_index.json)"
                 )
-            return SmokeVideoPipeline.from_pretrained(path), True
+            return SmokeVideoPipeline.from_pretrained(path)
         if spec in PRESETS or path.is_file():
-            return SmokeVideoPipeline.from_preset(spec), False
-    except (OSError, ValueError, KeyError) as err:
-        raise CLIError(f"--pipeline: could not load {spec!r}: {err}") from None
+            pipe = SmokeVideoPipeline.from_preset(spec)
+            if pipe.provenance is None:
+                pipe.provenance = Provenance("random-preset", {"preset": spec, "seed": 0})
+            return pipe
+    except CLIError:
+        raise
+    except Exception as err:  # a broken folder or config (bad bytes, unknown keys, YAML syntax): one line
+        reason = " ".join(str(err).split()) or type(err).__name__
+        raise CLIError(f"--pipeline: could not load {spec!r}: {reason}") from None
     raise CLIError(
         f"--pipeline: expected a saved pipeline folder, a preset {sorted(PRESETS)} or a config file, got {spec!r}"
     )
 
 
-def run(args: argparse.Namespace) -> int:
+def _to_uint8(image):
     import numpy as np
+
+    return np.round(np.clip(np.asarray(image, dtype=np.float32), 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+def _png_bytes(image) -> bytes:
+    import cv2
+
+    image = _to_uint8(image)
+    ok, buf = cv2.imencode(".png", image[..., ::-1] if image.ndim == 3 else image)
+    if not ok:
+        raise CLIError(f"internal: could not encode an image of shape {image.shape} as PNG")
+    return buf.tobytes()
+
+
+def check_finite(result) -> None:
+    """Raise CLIError naming each output that holds NaN or Inf (such an output is never written)."""
+    import numpy as np
+
+    bad = [
+        name
+        for name in ("frames", "psi", "psi_image", "first_frame")
+        if not np.all(np.isfinite(np.asarray(getattr(result, name), dtype=np.float32)))
+    ]
+    if bad:
+        raise CLIError(
+            f"generation produced NaN or Inf in {', '.join(bad)} (e.g. too large a --motion-scale or "
+            "--guidance-scale for these weights); nothing was written"
+        )
+
+
+def publish(job: Job, result, settings: dict, fps: int) -> None:
+    """Write the job's files together: all are published, or none (a full disk leaves no partial set)."""
+    import io
+
+    import numpy as np
+
+    from smoke_video.atomic import atomic_paths
+    from smoke_video.video_file import encode_mp4
+
+    check_finite(result)
+    psi_buf = io.BytesIO()
+    np.save(psi_buf, np.asarray(result.psi[0], dtype=np.float32), allow_pickle=False)  # (H, W) physical psi
+    contents = {
+        "psi.npy": psi_buf.getvalue(),
+        "psi.png": _png_bytes(result.psi_image[0]),
+        "masked_sketch.png": _png_bytes(result.masked_sketch[0]),
+        "first_frame.png": _png_bytes(result.first_frame[0]),
+        "generate.json": (json.dumps(settings, indent=1, sort_keys=True) + "\n").encode(),
+    }
+    job.out.mkdir(parents=True, exist_ok=True)
+    targets = [job.out / name for name in OUTPUT_FILES]
+    with atomic_paths(targets) as temporaries:
+        encode_mp4(temporaries[0], _to_uint8(result.frames[0]), fps, targets[0])  # (F, H, W, 3)
+        for tmp, name in zip(temporaries[1:], OUTPUT_FILES[1:]):
+            tmp.write_bytes(contents[name])
+
+
+def run(args: argparse.Namespace) -> int:
     import torch
 
-    from smoke_video.atomic import atomic_path, atomic_write_text
-    from smoke_video.video_file import write_mp4
-
     _check_args(args)
-    out = prepare_output_dir(args.out)
-    # diffusers' UNetMotionModel.from_unet2d warns about an empty list of fp32 modules on every build; a CLI
-    # user gets our one-line messages, not library chatter (errors still surface as exceptions).
-    from diffusers.utils import logging as diffusers_logging
-
-    diffusers_logging.set_verbosity_error()
-    pipe, trained = _load_pipeline(args.pipeline)
-    if not trained:
+    out = prepare_output_dir(args.out)  # before any work: a bad --out costs nothing
+    if args.dataset is not None:
+        jobs = _dataset_jobs(args, out)
+    else:
+        jobs = [Job("video", args.sketch, args.prompt, None, args.erase_mask, out)]
+    pipe = _load_pipeline(args.pipeline)
+    record = pipe.provenance
+    if record is not None and record.is_random:
         print(f"note: --pipeline {args.pipeline!r} has random weights; the video shows the mechanics, not smoke")
-    try:
-        result = pipe(
-            args.sketch,
-            args.prompt,
-            erase_mask=args.erase_mask,
-            negative_prompt=args.negative_prompt,
-            num_frames=args.num_frames,
-            num_inference_steps=args.steps,
-            guidance_scale=args.guidance_scale,
-            motion_scale=args.motion_scale,
-            generator=torch.Generator().manual_seed(args.seed),
-            output_type="np",
-        )
-    except ValueError as err:  # the pipeline's input checks: what was expected, what came in
-        raise CLIError(str(err)) from None
-
-    def to_uint8(image: np.ndarray) -> np.ndarray:
-        return np.round(np.clip(np.asarray(image, dtype=np.float32), 0.0, 1.0) * 255.0).astype(np.uint8)
-
-    def write_png(name: str, image: np.ndarray) -> None:
-        import cv2
-
-        image = to_uint8(image)
-        with atomic_path(out / name) as tmp:
-            if not cv2.imwrite(str(tmp), image[..., ::-1] if image.ndim == 3 else image):
-                raise CLIError(f"--out: could not write {out / name}")
-
-    write_mp4(out / "video.mp4", to_uint8(result.frames[0]), args.fps)  # (F, H, W, 3)
-    with atomic_path(out / "psi.npy") as tmp:
-        np.save(tmp, np.asarray(result.psi[0], dtype=np.float32))  # (H, W) physical psi, image layout
-    write_png("psi.png", result.psi_image[0])
-    write_png("masked_sketch.png", result.masked_sketch[0])
-    write_png("first_frame.png", result.first_frame[0])
-    settings = {k: v for k, v in vars(args).items() if k != "func"}
-    atomic_write_text(out / "generate.json", json.dumps({**settings, "trained_weights": trained}, indent=1) + "\n")
-    print(f"{out / 'video.mp4'}: {args.num_frames} frames; psi, first frame and settings beside it")
+    for job in jobs:
+        try:
+            result = pipe(
+                job.sketch,
+                job.prompt,
+                first_frame_sketch=job.first_frame_sketch,
+                erase_mask=job.erase_mask,
+                negative_prompt=args.negative_prompt,
+                num_frames=args.num_frames,
+                num_inference_steps=args.steps,
+                guidance_scale=args.guidance_scale,
+                motion_scale=args.motion_scale,
+                generator=torch.Generator().manual_seed(args.seed),
+                output_type="np",
+            )
+        except ValueError as err:  # the pipeline's input checks: what was expected, what came in
+            prefix = f"{job.name}: " if args.dataset is not None else ""
+            raise CLIError(prefix + " ".join(str(err).split())) from None
+        settings = {k: v for k, v in vars(args).items() if k != "func"}
+        if args.dataset is not None:
+            condition = "masked sketch of frame 0" if job.first_frame_sketch is not None else "the whole sketch"
+            settings.update(scene=job.name, prompt=job.prompt, first_frame_condition=condition)
+        settings["weights"] = record.to_dict() if record is not None else {"source": "unknown"}
+        settings["trained_weights"] = record is not None and not record.is_random
+        publish(job, result, settings, args.fps)
+        print(f"{job.out / 'video.mp4'}: {args.num_frames} frames; psi, first frame and settings beside it")
     return 0

@@ -47,13 +47,22 @@ def test_generate_writes_video_and_intermediates(sketch_files, tmp_path, capsys)
 
 
 def test_generate_from_a_saved_pipeline_and_psi_drives_simulate(sketch_files, tmp_path, capsys):
+    from smoke_video import provenance
     from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 
     SmokeVideoPipeline.from_config("tiny", seed=3).save_pretrained(tmp_path / "pipe")
     out = tmp_path / "gen"
     argv = ["generate", f"--sketch={sketch_files / 'sketch.png'}", f"--pipeline={tmp_path / 'pipe'}", *FAST]
     assert main([*argv, f"--out={out}"]) == 0
-    assert json.loads((out / "generate.json").read_text())["trained_weights"] is True
+    settings = json.loads((out / "generate.json").read_text())
+    # saved from a random preset: still random weights, and said so (the record travels with the folder)
+    assert settings["trained_weights"] is False
+    assert settings["weights"] == {"format": 1, "source": "random-preset", "details": {"preset": "tiny", "seed": 3}}
+    assert "random weights" in capsys.readouterr().out
+    provenance.write(tmp_path / "pipe", "training-run", script="train_video.py", step=2)  # as a trainer does
+    assert main([*argv, f"--out={out}"]) == 0
+    settings = json.loads((out / "generate.json").read_text())
+    assert settings["trained_weights"] is True and settings["weights"]["source"] == "training-run"
     assert "random weights" not in capsys.readouterr().out
     # the generated psi can guide a physical simulation (Dissertation eq. 5.11-5.12)
     sim = ["simulate", "--size=16", "--frames=3", f"--guide-psi={out / 'psi.npy'}", f"--out={tmp_path / 'sim'}"]
