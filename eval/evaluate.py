@@ -80,13 +80,17 @@ def match_sets(
     preds: dict[str, str | Path],
     psi_dir: str | Path | None,
     metrics: tuple[str, ...] = ALL_METRICS,
+    split: str | None = None,
 ) -> tuple[list[str], dict[str, VideoEntry], dict[str, dict[str, VideoEntry]], dict[str, Path]]:
-    """Names shared by the reference and every prediction set (and ψ); raises one MatchError listing all mismatches."""
+    """Names shared by the reference and every prediction set (and ψ); raises one MatchError listing all mismatches.
+
+    `split` picks the scenes of any set that is a dataset folder (config.json + manifest.jsonl).
+    """
     problems: list[str] = []
-    ref = list_videos(ref_dir)
+    ref = list_videos(ref_dir, split)
     if not ref:
-        problems.append(f"--ref {ref_dir}: no videos found (mp4, gif, npz, npy, or folders of frames)")
-    pred_sets = {method: list_videos(d) for method, d in preds.items()}
+        problems.append(f"--ref {ref_dir}: no videos found (mp4, gif, npz, npy, zip, folders of frames or scenes)")
+    pred_sets = {method: list_videos(d, split) for method, d in preds.items()}
     for method, entries in pred_sets.items():
         missing = sorted(set(ref) - set(entries))
         extra = sorted(set(entries) - set(ref))
@@ -96,7 +100,7 @@ def match_sets(
             problems.append(f"--pred {method}: {len(extra)} video(s) not in --ref: {', '.join(extra)}")
     psi: dict[str, Path] = {}
     if psi_dir is not None:
-        psi = list_psi(psi_dir)
+        psi = list_psi(psi_dir, split)
         missing = sorted(set(ref) - set(psi))
         if missing:
             problems.append(f"--psi {psi_dir}: no psi (.npy/.npz) for: {', '.join(missing)}")
@@ -193,11 +197,15 @@ def evaluate(
     backbones: Backbones,
     cache: FeatureCache,
     progress: bool = True,
+    split: str | None = None,
 ) -> EvalResult:
-    """Per-video PSNR/SSIM/LPIPS/physics and per-method FVD of every prediction set against the reference set."""
+    """Per-video PSNR/SSIM/LPIPS/physics and per-method FVD of every prediction set against the reference set.
+
+    Any of the folders may be a dataset (its `split` scenes are the videos, named by scene).
+    """
     from tqdm.auto import tqdm
 
-    names, ref, pred_sets, psi_files = match_sets(ref_dir, preds, psi_dir, config.metrics)
+    names, ref, pred_sets, psi_files = match_sets(ref_dir, preds, psi_dir, config.metrics, split)
     check_shapes(names, ref, pred_sets, config)
     labels = {k: v for k, v in metric_labels(backbones).items() if k in config.metrics}
     want = set(config.metrics)

@@ -3,9 +3,10 @@
 Module and parameter names follow pytorch-i3d (`Conv3d_1a_7x7.conv3d.weight`, `Mixed_3b.b1b.bn.running_mean`,
 `logits.conv3d.bias`, ...), the layout of the Kinetics-400 state dicts used in the FVD literature;
 TorchScript detectors (e.g. StyleGAN-V's `i3d_torchscript.pt`, a port of the TF-hub model of the
-FVD paper) load through `torch.jit.load` and are called with `rescale=False, resize=False,
-return_features=True` (their 400-d pre-softmax logits, as StyleGAN-V does) when their forward takes
-those arguments. FVD preprocessing as in the reference code (Unterthiner et al. 2018,
+FVD paper) are executable code, so they load (through `torch.jit.load`) only on an explicit opt-in
+(`allow_torchscript=True`, the CLI's `--i3d-torchscript FILE`); state dicts need none and are preferred.
+They are called with `rescale=False, resize=False, return_features=True` (their 400-d pre-softmax
+logits, as StyleGAN-V does) when their forward takes those arguments. FVD preprocessing as in the reference code (Unterthiner et al. 2018,
 `frechet_video_distance.preprocess`): the first 16 frames, each resized to 224x224 with plain
 bilinear interpolation (no anti-aliasing, no crop: non-square frames are squashed), RGB in [-1, 1].
 """
@@ -153,6 +154,10 @@ class InceptionI3d(nn.Module):
         return self
 
 
+class TorchScriptRefused(ValueError):
+    """A TorchScript detector was found but not opted into (it is code, not just weights)."""
+
+
 def is_torchscript(path: str | os.PathLike) -> bool:
     """True for a TorchScript archive (a zip with a `code/` folder), False for a plain torch.save file."""
     if not zipfile.is_zipfile(path):
@@ -223,9 +228,19 @@ class I3DFeatureExtractor:
         self.identity = f"{identity}|{feature}|res{resolution}|clip{clip_len}|{RESIZE_TAG}"
 
     @classmethod
-    def load(cls, source: WeightsSource, **kwargs) -> I3DFeatureExtractor:
-        """From a state dict (safetensors / weights-only torch) or a TorchScript file."""
+    def load(cls, source: WeightsSource, allow_torchscript: bool = False, **kwargs) -> I3DFeatureExtractor:
+        """From a state dict (safetensors / weights-only torch), or a TorchScript file if `allow_torchscript`.
+
+        A TorchScript file runs its own code when called, so without the opt-in it is a `TorchScriptRefused`
+        error naming the file and the flag, never loaded.
+        """
         path = Path(source.path)
+        if is_torchscript(path) and not allow_torchscript:
+            raise TorchScriptRefused(
+                f"{path}: expected a state dict, got a TorchScript file (executable code, found via {source.origin}); "
+                f"to run it anyway pass --i3d-torchscript {path} (API: allow_torchscript=True), "
+                "or use a pytorch-i3d state dict (.pt/.pth/.safetensors) with --i3d-weights"
+            )
         digest = file_digest(path)[:16]
         if is_torchscript(path):
             with warnings.catch_warnings():  # torch.jit is deprecated, but published FVD detectors are TorchScript
@@ -247,9 +262,13 @@ class I3DFeatureExtractor:
         return cls(model, I3D_SPEC.random_init(), f"i3d-random-init:seed{seed}", **kwargs)
 
     @classmethod
-    def from_source(cls, source: WeightsSource, seed: int = 0, **kwargs) -> I3DFeatureExtractor:
-        """`load(source)`, or `random(seed)` when the source is the random-init stand-in."""
-        return cls.random(seed=seed, **kwargs) if source.is_random else cls.load(source, **kwargs)
+    def from_source(
+        cls, source: WeightsSource, seed: int = 0, allow_torchscript: bool = False, **kwargs
+    ) -> I3DFeatureExtractor:
+        """`load(source, allow_torchscript)`, or `random(seed)` when the source is the random-init stand-in."""
+        if source.is_random:
+            return cls.random(seed=seed, **kwargs)
+        return cls.load(source, allow_torchscript=allow_torchscript, **kwargs)
 
     @property
     def is_random(self) -> bool:

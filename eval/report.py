@@ -8,7 +8,7 @@ import json
 import math
 from pathlib import Path
 
-from smoke_video.atomic import atomic_write_text
+from smoke_video.atomic import atomic_paths
 
 
 PHYSICS_COLUMNS = (  # (summary key, markdown header)
@@ -109,7 +109,12 @@ def write_reports(out_dir: str | Path, rows: list[dict], summary: dict) -> dict[
     """Write per_video.csv, summary.json and tables.md atomically into `out_dir`; returns their paths."""
     out = Path(out_dir)
     paths = {"csv": out / "per_video.csv", "json": out / "summary.json", "markdown": out / "tables.md"}
-    atomic_write_text(paths["csv"], per_video_csv(rows))
-    atomic_write_text(paths["json"], json.dumps(_json_safe(summary), indent=2, allow_nan=False) + "\n")
-    atomic_write_text(paths["markdown"], markdown_tables(summary))
+    texts = {
+        "csv": per_video_csv(rows),
+        "json": json.dumps(_json_safe(summary), indent=2, allow_nan=False) + "\n",
+        "markdown": markdown_tables(summary),
+    }
+    with atomic_paths(list(paths.values())) as temporaries:  # all three reports or none
+        for tmp, key in zip(temporaries, paths):
+            tmp.write_text(texts[key], encoding="utf-8")
     return paths

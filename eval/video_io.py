@@ -1,7 +1,15 @@
-"""Reading videos for evaluation (mp4, gif, .npz/.npy arrays, folders of frames) and matching them by name.
+"""Reading videos for evaluation and matching them by name: video files, frame folders, and our own tools' outputs.
 
-Every reader returns float32 RGB frames (F, H, W, 3) in [0, 1]. A video's name is its file stem
-(or the folder's name for a folder of frames).
+Every reader returns float32 RGB frames (F, H, W, 3) in [0, 1]. An entry of a directory is:
+- a video file (mp4, gif, webm, avi, mov), a `.npz`/`.npy` array (a `.npz` may name it `video`, `frames` or
+  `rgb`, so `simulate`'s fields.npz reads as its smoke frames), or a `.zip` of PNG frames (a dataset's rgb.zip);
+- a folder of frames (png, jpg, ...), named by the folder;
+- a folder written by our tools, named by the folder: a dataset scene (`rgb.zip`: its stored smoke frames),
+  a `generate` output (`video.mp4`), a `simulate` output (`fields.npz`'s `rgb`, else the smoke panel, the left
+  third, of `preview.mp4`).
+A dataset root (config.json + manifest.jsonl) lists the scenes of one split, named by scene (s00042). ψ comes
+from `.npy`/`.npz` files by stem or from the same folders (a scene's psi.npy x psi_scale.npy, a generate
+output's psi.npy, a simulate output's fields.npz `psi`).
 """
 
 from __future__ import annotations
@@ -9,20 +17,22 @@ from __future__ import annotations
 import hashlib
 import os
 import re
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 
-VIDEO_SUFFIXES = (".mp4", ".gif", ".npz", ".npy", ".webm", ".avi", ".mov")
+VIDEO_SUFFIXES = (".mp4", ".gif", ".npz", ".npy", ".webm", ".avi", ".mov", ".zip")
 FRAME_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".webp")
+FOLDER_KINDS = ("scene", "generate", "simulate", "frames")
 
 
 @dataclass(frozen=True)
 class VideoEntry:
     name: str  # match key: file stem or folder name
-    path: Path  # file or folder of frames
+    path: Path  # file or folder
 
 
 def _natural_key(path: Path) -> list:
@@ -36,11 +46,39 @@ def frame_files(folder: Path) -> list[Path]:
     )
 
 
-def list_videos(directory: str | os.PathLike) -> dict[str, VideoEntry]:
-    """Videos in a directory by name; raises ValueError if two entries share a name (e.g. a.mp4 and a.gif)."""
+def folder_kind(folder: Path) -> str | None:
+    """What a folder holds: 'scene' (dataset scene), 'generate' / 'simulate' (those commands' outputs),
+    'frames' (image files), or None."""
+    if not folder.is_dir():
+        return None
+    if (folder / "rgb.zip").is_file() and (folder / "scene.json").is_file():
+        return "scene"
+    if (folder / "video.mp4").is_file() and (folder / "generate.json").is_file():
+        return "generate"
+    if (folder / "scene.json").is_file() and ((folder / "fields.npz").is_file() or (folder / "preview.mp4").is_file()):
+        return "simulate"
+    return "frames" if frame_files(folder) else None
+
+
+def _dataset_entries(directory: Path, split: str | None) -> dict[str, VideoEntry]:
+    from smoke_video.sim.dataset_reader import read_manifest
+
+    if split is None:
+        raise ValueError(f"{directory}: a dataset: expected a split to read (train, val or test), got none")
+    return {
+        e["scene"]: VideoEntry(e["scene"], directory / "scenes" / e["scene"]) for e in read_manifest(directory, split)
+    }
+
+
+def list_videos(directory: str | os.PathLike, split: str | None = None) -> dict[str, VideoEntry]:
+    """Videos in a directory (or the `split` scenes of a dataset) by name; two entries of one name are a ValueError."""
+    from smoke_video.sim.dataset_reader import is_dataset
+
     directory = Path(directory)
     if not directory.is_dir():
         raise FileNotFoundError(f"expected a directory of videos, got {directory} (not a directory)")
+    if is_dataset(directory):
+        return _dataset_entries(directory, split)
     entries: dict[str, VideoEntry] = {}
     clashes: list[str] = []
     for path in sorted(directory.iterdir()):
@@ -48,7 +86,7 @@ def list_videos(directory: str | os.PathLike) -> dict[str, VideoEntry]:
             continue
         if path.is_file() and path.suffix.lower() in VIDEO_SUFFIXES:
             name = path.stem
-        elif path.is_dir() and frame_files(path):
+        elif folder_kind(path) is not None:
             name = path.name
         else:
             continue
@@ -91,45 +129,115 @@ def to_unit_rgb(array: np.ndarray, source: str) -> np.ndarray:
 def _npz_array(path: Path) -> np.ndarray:
     with np.load(path, allow_pickle=False) as data:
         keys = list(data.keys())
-        for key in ("video", "frames", "arr_0"):
+        for key in ("video", "frames", "rgb", "arr_0"):
             if key in data:
                 return data[key]
         if len(keys) == 1:
             return data[keys[0]]
-    raise ValueError(f"{path}: expected an array named 'video' (or a single array), got keys {keys}")
+    raise ValueError(f"{path}: expected an array named 'video' or 'rgb' (or a single array), got keys {keys}")
+
+
+def _png_zip(path: Path) -> np.ndarray:
+    """The frames of a zip of PNGs (a dataset's rgb.zip), in member order, as uint8 RGB (F, H, W, 3)."""
+    import cv2
+
+    with zipfile.ZipFile(path) as zf:
+        names = sorted((n for n in zf.namelist() if n.lower().endswith(".png")), key=lambda n: _natural_key(Path(n)))
+        if not names:
+            raise ValueError(f"{path}: expected a zip of PNG frames, got no .png members")
+        frames = []
+        for name in names:
+            image = cv2.imdecode(np.frombuffer(zf.read(name), np.uint8), cv2.IMREAD_COLOR)
+            if image is None:
+                raise ValueError(f"{path}: member {name}: expected a PNG image, got undecodable bytes")
+            frames.append(image[..., ::-1])
+    shapes = {f.shape for f in frames}
+    if len(shapes) != 1:
+        raise ValueError(f"{path}: expected frames of one size, got sizes {sorted(shapes)}")
+    return np.stack(frames)
+
+
+def preview_panel(frames: np.ndarray, scene_json: Path) -> np.ndarray:
+    """The smoke panel of a `simulate` preview (smoke | psi | sketch side by side): the left third, unpadded."""
+    import json
+
+    height, width = frames.shape[1], frames.shape[2] // 3
+    try:
+        params = json.loads(scene_json.read_text(encoding="utf-8")).get("sim_params", {})
+        height, width = int(params.get("height", height)), int(params.get("width", width))
+    except (OSError, ValueError, AttributeError):
+        pass  # the frame size still gives the panel (odd sides were padded by one pixel)
+    return frames[:, :height, :width]
+
+
+def _read_file(path: Path) -> np.ndarray:
+    import imageio.v3 as iio
+
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
+        return _npz_array(path)
+    if suffix == ".npy":
+        return np.load(path, allow_pickle=False)
+    if suffix == ".zip":
+        return _png_zip(path)
+    if suffix == ".gif":
+        return iio.imread(path, index=None, mode="RGB")
+    frames = iio.imread(path, index=None)
+    if path.name == "preview.mp4" and (path.parent / "scene.json").is_file():
+        frames = preview_panel(np.asarray(frames), path.parent / "scene.json")
+    return frames
+
+
+def video_file(path: str | os.PathLike) -> Path | None:
+    """The one file a folder entry's frames come from (None for a plain file or a folder of frames)."""
+    path = Path(path)
+    kind = folder_kind(path)
+    if kind == "scene":
+        return path / "rgb.zip"
+    if kind == "generate":
+        return path / "video.mp4"
+    if kind == "simulate":
+        return path / "fields.npz" if (path / "fields.npz").is_file() else path / "preview.mp4"
+    return None
 
 
 def read_video(path: str | os.PathLike) -> np.ndarray:
-    """Frames (F, H, W, 3) float32 in [0, 1] of an mp4/gif/other imageio video, a .npz/.npy array, or a folder of frames."""
+    """Frames (F, H, W, 3) float32 in [0, 1] of any entry `list_videos` lists; an unreadable one is a ValueError naming it."""
     import imageio.v3 as iio
 
     path = Path(path)
-    if path.is_dir():
+    source = video_file(path)
+    if path.is_dir() and source is None:
         files = frame_files(path)
         if not files:
             raise ValueError(f"{path}: expected image frames ({', '.join(FRAME_SUFFIXES)}), found none")
-        frames = [to_unit_rgb(iio.imread(f)[None], str(f))[0] for f in files]
+        try:
+            frames = [to_unit_rgb(iio.imread(f)[None], str(f))[0] for f in files]
+        except ValueError:
+            raise
+        except Exception as err:  # a broken image file: name it
+            raise ValueError(f"{path}: expected readable image frames, got {' '.join(str(err).split())}") from None
         shapes = {f.shape for f in frames}
         if len(shapes) != 1:
             raise ValueError(f"{path}: expected frames of one size, got sizes {sorted(s[:2] for s in shapes)}")
         return np.stack(frames)
-    suffix = path.suffix.lower()
-    if suffix == ".npz":
-        return to_unit_rgb(_npz_array(path), str(path))
-    if suffix == ".npy":
-        return to_unit_rgb(np.load(path, allow_pickle=False), str(path))
-    if suffix == ".gif":
-        frames = iio.imread(path, index=None, mode="RGB")
-    else:
-        frames = iio.imread(path, index=None)
-    return to_unit_rgb(frames, str(path))
+    source = source or path
+    try:
+        frames = _read_file(source)
+    except ValueError:
+        raise
+    except Exception as err:  # imageio/ffmpeg/zip/npy readers raise many types: one line naming the file
+        reason = " ".join(str(err).split())[:300] or type(err).__name__
+        raise ValueError(f"{source}: expected a readable video, got an unreadable file ({reason})") from None
+    return to_unit_rgb(frames, str(source))
 
 
 def content_digest(path: str | os.PathLike) -> str:
-    """sha256 of a video file's bytes, or of a frame folder's (name, bytes) pairs in order."""
+    """sha256 of the bytes a video is read from (a frame folder's (name, bytes) pairs in order)."""
     path = Path(path)
     h = hashlib.sha256()
-    files = frame_files(path) if path.is_dir() else [path]
+    source = video_file(path)
+    files = [source] if source is not None else frame_files(path) if path.is_dir() else [path]
     for f in files:
         h.update(f.name.encode() + b"\0")
         with open(f, "rb") as fh:
@@ -138,21 +246,42 @@ def content_digest(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-def read_psi(path: str | os.PathLike) -> np.ndarray:
-    """A stream function (F, H, W) or (H, W) float from .npy or .npz (key 'psi' or a single array), image layout."""
-    path = Path(path)
+def _psi_array(path: Path) -> np.ndarray:
+    kind = folder_kind(path)
+    if kind == "scene":  # stored as psi / scale per frame
+        from smoke_video.sim.scene_files import read_npy
+
+        unit, scale = read_npy(path / "psi.npy"), read_npy(path / "psi_scale.npy")
+        if unit.ndim != 3 or scale.shape != unit.shape[:1]:
+            raise ValueError(
+                f"{path}: expected psi.npy (F, H, W) and psi_scale.npy (F,), got {unit.shape}, {scale.shape}"
+            )
+        return unit.astype(np.float32) * scale.astype(np.float32)[:, None, None]
+    if kind == "generate":
+        return np.load(path / "psi.npy", allow_pickle=False)
+    if kind == "simulate":
+        path = path / "fields.npz"
     if path.suffix.lower() == ".npz":
         with np.load(path, allow_pickle=False) as data:
             keys = list(data.keys())
             if "psi" in data:
-                psi = data["psi"]
-            elif len(keys) == 1:
-                psi = data[keys[0]]
-            else:
-                raise ValueError(f"{path}: expected an array named 'psi' (or a single array), got keys {keys}")
-    else:
-        psi = np.load(path, allow_pickle=False)
-    psi = np.asarray(psi)
+                return data["psi"]
+            if len(keys) == 1:
+                return data[keys[0]]
+            raise ValueError(f"{path}: expected an array named 'psi' (or a single array), got keys {keys}")
+    return np.load(path, allow_pickle=False)
+
+
+def read_psi(path: str | os.PathLike) -> np.ndarray:
+    """A stream function (F, H, W) or (H, W) float (image layout) of any entry `list_psi` lists, as (F, H, W) float32."""
+    path = Path(path)
+    try:
+        psi = np.asarray(_psi_array(path))
+    except ValueError:
+        raise
+    except Exception as err:  # a PNG renamed .npy, a truncated file, ...
+        reason = " ".join(str(err).split())[:300] or type(err).__name__
+        raise ValueError(f"{path}: expected a .npy/.npz stream function, got an unreadable file ({reason})") from None
     if psi.ndim == 2:
         psi = psi[None]
     if psi.ndim != 3 or not np.issubdtype(psi.dtype, np.floating) or not np.all(np.isfinite(psi)):
@@ -162,15 +291,26 @@ def read_psi(path: str | os.PathLike) -> np.ndarray:
     return psi.astype(np.float32)
 
 
-def list_psi(directory: str | os.PathLike) -> dict[str, Path]:
-    """ψ files (.npy/.npz) in a directory, by stem."""
+def list_psi(directory: str | os.PathLike, split: str | None = None) -> dict[str, Path]:
+    """ψ sources in a directory by name: .npy/.npz files by stem, our tools' folders by name; a dataset's split scenes."""
+    from smoke_video.sim.dataset_reader import is_dataset
+
     directory = Path(directory)
     if not directory.is_dir():
         raise FileNotFoundError(f"expected a directory of psi files, got {directory} (not a directory)")
+    if is_dataset(directory):
+        return {name: entry.path for name, entry in _dataset_entries(directory, split).items()}
     out: dict[str, Path] = {}
     for p in sorted(directory.iterdir()):
-        if p.is_file() and p.suffix.lower() in (".npy", ".npz") and not p.name.startswith("."):
-            if p.stem in out:
-                raise ValueError(f"{directory}: expected one psi file per name, got {out[p.stem].name} and {p.name}")
-            out[p.stem] = p
+        if p.name.startswith("."):
+            continue
+        if p.is_file() and p.suffix.lower() in (".npy", ".npz"):
+            name = p.stem
+        elif folder_kind(p) in ("scene", "generate", "simulate"):
+            name = p.name
+        else:
+            continue
+        if name in out:
+            raise ValueError(f"{directory}: expected one psi file per name, got {out[name].name} and {p.name}")
+        out[name] = p
     return out

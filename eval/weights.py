@@ -3,6 +3,7 @@
 Search order for each backbone: the explicit path (CLI flag), the environment variable, then
 known install locations (the torch hub cache, the `lpips` package's data files). State dicts are
 read with `torch.load(weights_only=True)` or from safetensors: never arbitrary pickle execution.
+A TorchScript I3D is code; `smoke_video.eval.i3d` runs one only on an explicit opt-in naming the file.
 """
 
 from __future__ import annotations
@@ -18,8 +19,9 @@ LPIPS_ENV = "SMOKE_VIDEO_LPIPS_WEIGHTS"
 ALEXNET_ENV = "SMOKE_VIDEO_ALEXNET_WEIGHTS"
 ALEXNET_HUB_FILE = "alexnet-owt-7be5be79.pth"  # torchvision's ImageNet AlexNet
 LPIPS_PACKAGE_FILE = ("weights", "v0.1", "alex.pth")  # inside the installed `lpips` package
-# Kinetics-400 I3D files used by the FVD literature (StyleGAN-V TorchScript, pytorch-i3d state dicts).
-I3D_HUB_FILES = ("i3d_torchscript.pt", "i3d_pretrained_400.pt", "rgb_imagenet.pt")
+# Kinetics-400 I3D files used by the FVD literature: pytorch-i3d state dicts first; StyleGAN-V's TorchScript
+# port last (found, but only run with the explicit --i3d-torchscript opt-in).
+I3D_HUB_FILES = ("i3d_pretrained_400.pt", "rgb_imagenet.pt", "i3d_torchscript.pt")
 
 
 class MissingWeightsError(FileNotFoundError):

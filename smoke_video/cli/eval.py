@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from smoke_video.cli.errors import CLIError
+from smoke_video.cli.output_dir import check_output_dir
 
 
 if TYPE_CHECKING:
@@ -15,8 +16,10 @@ if TYPE_CHECKING:
 
 
 EPILOG = """\
-Videos are mp4, gif, .npz/.npy arrays (F, H, W[, 3], uint8 or float in [0, 1]) or folders of
-frames, matched by file stem. Missing weights are an error that names the files looked for;
+Videos are mp4, gif, .npz/.npy arrays (F, H, W[, 3], uint8 or float in [0, 1]), zips of PNG
+frames or folders of frames, matched by file stem; also our own outputs, named by folder:
+generate and simulate output folders and dataset scenes. A dataset folder (e.g. --ref data/tiny)
+gives the scenes of --split; its psi is the default --psi. Missing weights are an error that names the files looked for;
 --allow-random-backbones substitutes random-init networks whose outputs are labelled, e.g.
 FVD[random-I3D], for testing only. Environment: SMOKE_VIDEO_I3D_WEIGHTS,
 SMOKE_VIDEO_LPIPS_WEIGHTS, SMOKE_VIDEO_ALEXNET_WEIGHTS, TORCH_HOME (hub cache).
@@ -34,9 +37,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument(
         "--pred", action="append", required=True, metavar="NAME=DIR", help="a method's videos (repeatable)"
     )
-    parser.add_argument("--ref", required=True, metavar="DIR", help="reference (ground-truth) videos")
     parser.add_argument(
-        "--psi", metavar="DIR", help="stream functions (F, H, W) .npy/.npz by name, for motion adherence"
+        "--ref", required=True, metavar="DIR", help="reference (ground-truth) videos, or a dataset folder"
+    )
+    parser.add_argument(
+        "--split",
+        default="test",
+        choices=("train", "val", "test"),
+        help="the scenes read from dataset folders (default: test)",
+    )
+    parser.add_argument(
+        "--psi",
+        metavar="DIR",
+        help="stream functions (F, H, W) .npy/.npz by name, for motion adherence (default: --ref's, if a dataset)",
     )
     parser.add_argument(
         "--out", required=True, metavar="DIR", help="output folder: per_video.csv, summary.json, tables.md"
@@ -49,7 +62,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument(
         "--i3d-weights",
         metavar="PATH",
-        help="Kinetics-400 I3D: pytorch-i3d state dict (.pt/.pth/.safetensors) or TorchScript",
+        help="Kinetics-400 I3D: a pytorch-i3d state dict (.pt/.pth read weights-only, or .safetensors)",
+    )
+    parser.add_argument(
+        "--i3d-torchscript",
+        metavar="FILE",
+        help="run this TorchScript I3D (e.g. StyleGAN-V's i3d_torchscript.pt): executable code, so only on this "
+        "explicit opt-in naming the file",
     )
     parser.add_argument(
         "--lpips-weights", metavar="PATH", help="LPIPS v0.1 linear layers (lpips' weights/v0.1/alex.pth)"
@@ -106,6 +125,25 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     return parser
 
 
+MAX_BOOTSTRAP = 100_000  # resamples of the FVD interval (each is one Frechet distance)
+MAX_FVD_RESOLUTION = 1024  # I3D input side; 224 is the standard
+REPORT_FILES = ("per_video.csv", "summary.json", "tables.md")
+
+
+def _check_device(device: str) -> None:
+    """A torch device string that exists here; else a CLIError naming --device."""
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as err:
+        raise CLIError(f"--device: expected a torch device such as cpu or cuda:0, got {device!r} ({err})") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise CLIError(f"--device: expected an available device, got {device!r} (CUDA is not available here)")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise CLIError(f"--device: expected a CUDA index below {torch.cuda.device_count()}, got {device!r}")
+
+
 def parse_preds(values: list[str]) -> dict[str, Path]:
     preds: dict[str, Path] = {}
     for value in values:
@@ -135,10 +173,25 @@ def load_backbones(args: argparse.Namespace, metrics: tuple[str, ...]) -> Backbo
         LPIPS_SPEC,
         CheckpointKeyError,
         MissingWeightsError,
+        WeightsSource,
         resolve_weights,
     )
 
-    wanted = {I3D_SPEC: args.i3d_weights} if "fvd" in metrics else {}
+    if args.i3d_weights and args.i3d_torchscript:
+        raise CLIError("--i3d-weights / --i3d-torchscript: expected at most one I3D file, got both")
+    torchscript = None
+    if args.i3d_torchscript and "fvd" in metrics:
+        from smoke_video.eval.i3d import is_torchscript
+
+        torchscript = Path(args.i3d_torchscript).expanduser()
+        if not torchscript.is_file():
+            raise CLIError(f"--i3d-torchscript: expected a TorchScript file, got {str(torchscript)!r} (not a file)")
+        if not is_torchscript(torchscript):
+            raise CLIError(
+                f"--i3d-torchscript: expected a TorchScript archive, got {str(torchscript)!r} "
+                "(not one; a state dict goes to --i3d-weights)"
+            )
+    wanted = {I3D_SPEC: str(torchscript) if torchscript else args.i3d_weights} if "fvd" in metrics else {}
     if "lpips" in metrics:
         wanted.update({ALEXNET_SPEC: args.alexnet_weights, LPIPS_SPEC: args.lpips_weights})
     sources, missing = {}, []
@@ -157,9 +210,13 @@ def load_backbones(args: argparse.Namespace, metrics: tuple[str, ...]) -> Backbo
     backbones = Backbones()
     try:
         if I3D_SPEC in sources:
+            source = sources[I3D_SPEC]
+            if torchscript is not None:
+                source = WeightsSource(source.backbone, source.path, "flag --i3d-torchscript")
             backbones.i3d = I3DFeatureExtractor.from_source(
-                sources[I3D_SPEC],
+                source,
                 seed=args.seed,
+                allow_torchscript=torchscript is not None and source.path == torchscript,
                 feature=args.fvd_features,
                 resolution=args.fvd_resolution,
                 device=args.device,
@@ -169,7 +226,9 @@ def load_backbones(args: argparse.Namespace, metrics: tuple[str, ...]) -> Backbo
             lpips = LPIPSAlex.from_sources(sources[ALEXNET_SPEC], sources[LPIPS_SPEC], generator)
             backbones.lpips = lpips.to(args.device)
     except (CheckpointKeyError, ValueError) as err:
-        raise CLIError(str(err)) from err
+        raise CLIError(str(err)) from None
+    except RuntimeError as err:  # e.g. a TorchScript file torch cannot load
+        raise CLIError(f"could not load a backbone: {' '.join(str(err).split())[:300]}") from None
     return backbones
 
 
@@ -190,12 +249,24 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(f"--ref: expected a directory, got {args.ref} (not a directory)")
     if args.psi is not None and not Path(args.psi).is_dir():
         raise CLIError(f"--psi: expected a directory, got {args.psi} (not a directory)")
-    if args.fvd_bootstrap < 0:
-        raise CLIError(f"--fvd-bootstrap: expected N >= 0, got {args.fvd_bootstrap}")
-    if args.fvd_resolution < 32:
-        raise CLIError(f"--fvd-resolution: expected >= 32 px, got {args.fvd_resolution}")
-    if not 0.0 <= args.mask_threshold < 1.0:
+    if not 0 <= args.fvd_bootstrap <= MAX_BOOTSTRAP:
+        raise CLIError(f"--fvd-bootstrap: expected N in [0, {MAX_BOOTSTRAP}], got {args.fvd_bootstrap}")
+    if not 32 <= args.fvd_resolution <= MAX_FVD_RESOLUTION:
+        raise CLIError(f"--fvd-resolution: expected 32 to {MAX_FVD_RESOLUTION} px, got {args.fvd_resolution}")
+    if not 0.0 <= args.mask_threshold < 1.0:  # NaN fails this too
         raise CLIError(f"--mask-threshold: expected a value in [0, 1), got {args.mask_threshold}")
+    if not 0 <= args.seed <= 2**63 - 1:
+        raise CLIError(f"--seed: expected an integer in [0, 2**63 - 1], got {args.seed}")
+    _check_device(args.device)
+    out = check_output_dir(args.out)  # before any compute: a read-only or file --out fails now, not at the end
+    for name in REPORT_FILES:
+        if (out / name).is_dir():
+            raise CLIError(f"--out: expected {out / name} to be a file (or absent), got a directory")
+    psi = args.psi
+    if psi is None:
+        from smoke_video.sim.dataset_reader import is_dataset
+
+        psi = args.ref if is_dataset(args.ref) else None
     backbones = load_backbones(args, metrics)
     config = EvalConfig(
         metrics=metrics,
@@ -207,11 +278,13 @@ def run(args: argparse.Namespace) -> int:
     )
     cache = FeatureCache(None if args.no_cache else Path(args.cache_dir or Path(args.out) / "feature_cache"))
     try:
-        result = evaluate(args.ref, preds, args.psi, config, backbones, cache, progress=not args.no_progress)
+        result = evaluate(
+            args.ref, preds, psi, config, backbones, cache, progress=not args.no_progress, split=args.split
+        )
     except (MatchError, FileNotFoundError) as err:
-        raise CLIError(str(err)) from err
-    except (ValueError, OSError) as err:  # a file that is not a readable video / psi
-        raise CLIError(f"bad input: {err}") from err
+        raise CLIError(str(err)) from None
+    except ValueError as err:  # a file that is not a readable video / psi
+        raise CLIError(f"bad input: {' '.join(str(err).split())}") from None
     paths = write_reports(args.out, result.rows, result.summary)
     for metric, sources in result.summary["weights"].items():
         print(f"{metric}: {'; '.join(sources)}", file=sys.stderr)

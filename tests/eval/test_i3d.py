@@ -72,7 +72,7 @@ def test_torchscript_detector(tmp_path):
     torch.jit.script(_TinyDetector()).save(str(tmp_path / "i3d_torchscript.pt"))
     torch.save({"a": torch.zeros(1)}, tmp_path / "plain.pt")
     assert is_torchscript(tmp_path / "i3d_torchscript.pt") and not is_torchscript(tmp_path / "plain.pt")
-    ext = I3DFeatureExtractor.load(_src(tmp_path / "i3d_torchscript.pt"), resolution=32)
+    ext = I3DFeatureExtractor.load(_src(tmp_path / "i3d_torchscript.pt"), allow_torchscript=True, resolution=32)
     video = torch.full((17, 3, 20, 24), 0.75)
     feats = ext(video)
     torch.testing.assert_close(
@@ -90,8 +90,8 @@ def test_torchscript_call_arguments(tmp_path):
     """StyleGAN-V's (rescale, resize, return_features) only where the detector's forward takes them."""
     torch.jit.script(_TinyDetector()).save(str(tmp_path / "stylegan_v.pt"))
     torch.jit.script(_PlainDetector()).save(str(tmp_path / "plain.pt"))
-    stylegan_v = I3DFeatureExtractor.load(_src(tmp_path / "stylegan_v.pt"), resolution=32)
-    plain = I3DFeatureExtractor.load(_src(tmp_path / "plain.pt"), resolution=32)
+    stylegan_v = I3DFeatureExtractor.load(_src(tmp_path / "stylegan_v.pt"), allow_torchscript=True, resolution=32)
+    plain = I3DFeatureExtractor.load(_src(tmp_path / "plain.pt"), allow_torchscript=True, resolution=32)
     assert stylegan_v.detector_kwargs == {"rescale": False, "resize": False, "return_features": True}
     assert plain.detector_kwargs == {} and plain(torch.full((16, 3, 8, 8), 1.0)).tolist() == [1.0, 1.0, 1.0]
 
