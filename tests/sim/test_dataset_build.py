@@ -196,6 +196,58 @@ def test_resume_after_sigkill_matches_uninterrupted_build(reference, tmp_path):
     assert tree_bytes(tmp_path) == tree_bytes(reference)
 
 
+def _children(pid: int) -> list[int]:
+    """Live (not zombie) processes whose parent is `pid`, from /proc."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                state, ppid = (entry / "stat").read_text().rsplit(")", 1)[1].split()[:2]
+            except (OSError, ValueError):
+                continue
+            if int(ppid) == pid and state != "Z":
+                out.append(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_workers_die_with_a_killed_parent_and_the_build_resumes_byte_identical(reference, tmp_path):
+    """SIGKILL of the main build-dataset process takes its workers (and the resource tracker) with it."""
+    argv = ["build-dataset", f"--out={tmp_path}", "--workers=2", "--quiet", *CLI_OVERRIDES]
+    code = f"import sys; from smoke_video.cli.main import main; sys.exit(main({argv!r}))"
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 180
+    try:
+        while not list(tmp_path.glob("scenes/*/scene.json")):
+            assert proc.poll() is None, "the build ended before it could be killed"
+            assert time.monotonic() < deadline, "no scene was written within 180 s"
+            time.sleep(0.01)
+        children = _children(proc.pid)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    assert len(children) >= 2, f"expected the workers (and the resource tracker) as children, got {children}"
+    deadline = time.monotonic() + 30
+    while any(map(_alive, children)) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    survivors = [pid for pid in children if _alive(pid)]
+    for pid in survivors:  # do not leak them into the rest of the test run
+        os.kill(pid, signal.SIGKILL)
+    assert not survivors, f"processes outlived their killed parent: {survivors}"
+    done = len(list(tmp_path.glob("scenes/*/scene.json")))
+    assert done < CFG.n_scenes, f"expected the kill mid-way, all {done} scenes were complete"
+    result = build_dataset(CFG, tmp_path, workers=2, progress=False)
+    assert result.built == CFG.n_scenes - done
+    assert tree_bytes(tmp_path) == tree_bytes(reference)
+
+
 def test_union_of_shards_is_the_full_build(reference, tmp_path):
     first = build_dataset(CFG, tmp_path / "a", shard=(0, 2), progress=False)
     assert (first.built, first.complete) == (3, 3)
@@ -221,8 +273,13 @@ def test_no_scene_in_two_splits_and_every_split_used(reference):
 
 def test_other_config_in_the_same_directory_is_refused(reference, tmp_path):
     shutil.copy(reference / "config.json", tmp_path / "config.json")
-    with pytest.raises(OutputError, match="n_scenes"):
-        build_dataset(CFG.replace(n_scenes=7), tmp_path, progress=False)
+    with pytest.raises(OutputError) as info:
+        build_dataset(CFG.replace(n_scenes=7, seed=8), tmp_path, progress=False)
+    message = str(info.value)  # only the keys that differ, with both values
+    assert "n_scenes: 6 -> 7" in message and "seed: 7 -> 8" in message and "height" not in message
+    (tmp_path / "config.json").write_text('{"height": 3')  # a truncated config is named as such, not "every key"
+    with pytest.raises(OutputError, match="config.json is unreadable"):
+        build_dataset(CFG, tmp_path, progress=False)
 
 
 @pytest.mark.parametrize(
