@@ -62,9 +62,25 @@ class CustomPipelineFolderMixin:
 
     @classmethod
     def from_pretrained(cls, pretrained_model_name_or_path: str | os.PathLike, **kwargs):
-        """diffusers' `from_pretrained`, plus the folder's provenance record ("user-folder" if it has none)."""
-        pipe = super().from_pretrained(pretrained_model_name_or_path, **kwargs)
-        if os.path.isdir(pretrained_model_name_or_path):
+        """diffusers' `from_pretrained`, plus the folder's provenance record ("user-folder" if it has none).
+
+        A local folder is checked first (`check_pipeline_folder`); any other failure to load it is one
+        `ValueError` naming the folder, not a library traceback.
+        """
+        local = os.path.isdir(pretrained_model_name_or_path)
+        if local:
+            check_pipeline_folder(pretrained_model_name_or_path)
+        try:
+            pipe = super().from_pretrained(pretrained_model_name_or_path, **kwargs)
+        except Exception as err:
+            if not local:
+                raise
+            reason = " ".join(str(err).split())[:400] or type(err).__name__
+            raise ValueError(
+                f"{os.fspath(pretrained_model_name_or_path)}: expected a pipeline folder written by save_pretrained, "
+                f"got one that does not load ({type(err).__name__}: {reason})"
+            ) from err
+        if local:
             pipe.provenance = prov.of_folder(pretrained_model_name_or_path)
         return pipe
 
@@ -76,3 +92,61 @@ class CustomPipelineFolderMixin:
         if isinstance(class_name, (list, tuple)) and len(class_name) == 2:
             config["_class_name"] = class_name[1]
         return loaded
+
+
+WEIGHT_SUFFIXES = (".safetensors", ".bin", ".safetensors.index.json", ".bin.index.json")
+CONFIG_FILES = ("config.json", "scheduler_config.json", "tokenizer_config.json")
+
+
+def _check_safetensors(path: str) -> None:
+    """A cheap header check: 8-byte little-endian length, then that many bytes of JSON (what safetensors reads first)."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as f:
+        head = f.read(8)
+        length = int.from_bytes(head, "little") if len(head) == 8 else -1
+        if not 2 <= length <= size - 8:
+            raise ValueError(f"{path}: expected a safetensors file, got {size} bytes without a valid header")
+        try:
+            header = json.loads(f.read(length))
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            header = None
+    if not isinstance(header, dict):
+        raise ValueError(f"{path}: expected a safetensors file, got a corrupt header")
+
+
+def check_pipeline_folder(folder: str | os.PathLike) -> None:
+    """Check a saved pipeline folder before loading: model_index.json, each component's folder, config and weights.
+
+    Raises one `ValueError` naming the first missing or corrupt file (diffusers' own messages name `.bin` files
+    when a `.safetensors` is missing, and a corrupt file surfaces as a Rust deserialiser error).
+    """
+    folder = os.fspath(folder)
+    index_path = os.path.join(folder, "model_index.json")
+    try:
+        with open(index_path, encoding="utf-8") as f:
+            index = json.load(f)
+    except FileNotFoundError:
+        raise ValueError(f"{folder}: expected a folder written by save_pretrained, got no model_index.json") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{index_path}: expected the pipeline's JSON index, got unreadable content ({err})") from None
+    if not isinstance(index, dict):
+        raise ValueError(f"{index_path}: expected a JSON object, got {type(index).__name__}")
+    for name, spec in sorted(index.items()):
+        if name.startswith("_") or not (isinstance(spec, list) and len(spec) == 2) or spec[0] is None:
+            continue
+        sub = os.path.join(folder, name)
+        if not os.path.isdir(sub):
+            raise ValueError(f"{sub}: expected the {name} component's folder ({spec[1]}), got none")
+        files = os.listdir(sub)
+        if not any(f in files for f in CONFIG_FILES) and name != "tokenizer":
+            raise ValueError(f"{sub}: expected the {name} component's config ({' or '.join(CONFIG_FILES)}), got none")
+        if "scheduler" in name or name == "tokenizer":
+            continue
+        weights = sorted(f for f in files if f.endswith(WEIGHT_SUFFIXES))
+        if not weights:
+            raise ValueError(
+                f"{sub}: expected the {name} component's weights (*.safetensors, as save_pretrained writes), got none"
+            )
+        for f in weights:
+            if f.endswith(".safetensors"):
+                _check_safetensors(os.path.join(sub, f))

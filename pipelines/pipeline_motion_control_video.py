@@ -6,6 +6,7 @@ Modelled on diffusers' `AnimateDiffPipeline`. `SmokeVideoPipeline` composes this
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable
 from typing import Any
@@ -25,6 +26,10 @@ from smoke_video.pipelines.presets import ANIMATEDIFF_DDIM_SETTINGS
 from smoke_video.pipelines.video_input import resize_images, rgb_to_tensor
 from smoke_video.provenance import Provenance
 from smoke_video.text import warn_if_truncated
+
+
+MAX_GUIDANCE_SCALE = 100.0  # classifier-free guidance; typical values are 1-15
+MAX_MOTION_SCALE = 100.0  # OMCM feature multiplier; 1 is the trained scale
 
 
 class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
@@ -181,6 +186,42 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                 f"callback_on_step_end_tensor_inputs: expected a subset of {self._callback_tensor_inputs}, got {unknown}"
             )
         return batch_size
+
+    def check_scales(
+        self,
+        guidance_scale: float,
+        motion_scale: float,
+        motion_control_timestep_threshold: int | None,
+        num_inference_steps: int,
+        eta: float = 0.0,
+        decode_chunk_size: int = 16,
+    ) -> None:
+        """Numbers that run without error but would give garbage (NaN guidance, inf features) or never finish."""
+        for name, value, bound in (
+            ("guidance_scale", guidance_scale, MAX_GUIDANCE_SCALE),
+            ("motion_scale", motion_scale, MAX_MOTION_SCALE),
+        ):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"{name}: expected a finite number, got {value!r}")
+            if not -bound <= value <= bound if name == "motion_scale" else not 0 <= value <= bound:
+                wanted = f"[-{bound}, {bound}]" if name == "motion_scale" else f"[0, {bound}]"
+                raise ValueError(f"{name}: expected a number in {wanted}, got {value!r}")
+        steps = self.scheduler.config.get("num_train_timesteps", 1000)
+        if isinstance(num_inference_steps, int) and num_inference_steps > steps:
+            raise ValueError(
+                f"num_inference_steps: expected at most the scheduler's {steps} training timesteps, got {num_inference_steps}"
+            )
+        threshold = motion_control_timestep_threshold
+        if threshold is not None and (
+            isinstance(threshold, bool) or not isinstance(threshold, int) or not 0 <= threshold <= steps
+        ):
+            raise ValueError(
+                f"motion_control_timestep_threshold: expected an integer in [0, {steps}] or None, got {threshold!r}"
+            )
+        if isinstance(eta, bool) or not isinstance(eta, (int, float)) or not (math.isfinite(eta) and 0 <= eta <= 1):
+            raise ValueError(f"eta: expected a number in [0, 1], got {eta!r}")
+        if isinstance(decode_chunk_size, bool) or not isinstance(decode_chunk_size, int) or decode_chunk_size < 1:
+            raise ValueError(f"decode_chunk_size: expected an integer >= 1, got {decode_chunk_size!r}")
 
     # Adapted from diffusers.pipelines.stable_diffusion.StableDiffusionPipeline.encode_prompt (no LoRA/TI/clip_skip).
     def encode_prompt(
@@ -341,6 +382,14 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             latents,
             callback_on_step_end_tensor_inputs,
         )
+        self.check_scales(
+            guidance_scale,
+            motion_scale,
+            motion_control_timestep_threshold,
+            num_inference_steps,
+            eta,
+            decode_chunk_size,
+        )
         self._guidance_scale = guidance_scale
         device = self._execution_device
         copies = 2 if self.do_classifier_free_guidance else 1
@@ -408,13 +457,19 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                 if i == len(timesteps) - 1 or ((i + 1) > num_warmup_steps and (i + 1) % self.scheduler.order == 0):
                     progress_bar.update()
 
-        # 8. Decode.
+        # 8. Decode (never garbage: a NaN/Inf anywhere is an error, not an output).
+        if not bool(torch.isfinite(latents).all()):
+            raise ValueError(
+                f"latents: expected finite values after denoising, got NaN or Inf (guidance_scale={guidance_scale}, "
+                f"motion_scale={motion_scale}: too large for these weights, or the weights are broken)"
+            )
         if output_type == "latent":
             video = latents
         else:
-            video = self.video_processor.postprocess_video(
-                self.decode_latents(latents, decode_chunk_size), output_type
-            )
+            decoded = self.decode_latents(latents, decode_chunk_size)  # (B, 3, F, H, W)
+            if not bool(torch.isfinite(decoded).all()):
+                raise ValueError("frames: expected finite values from the VAE decoder, got NaN or Inf")
+            video = self.video_processor.postprocess_video(decoded, output_type)
 
         # 9. Offload all models.
         self.maybe_free_model_hooks()

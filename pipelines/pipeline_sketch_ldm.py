@@ -106,6 +106,11 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
             )
         if not isinstance(num_inference_steps, int) or num_inference_steps < 1:
             raise ValueError(f"expected num_inference_steps >= 1, got {num_inference_steps!r}")
+        steps = self.scheduler.config.get("num_train_timesteps", 1000)
+        if num_inference_steps > steps:
+            raise ValueError(
+                f"num_inference_steps: expected at most the scheduler's {steps} training timesteps, got {num_inference_steps}"
+            )
         if output_type not in OUTPUT_TYPES:
             raise ValueError(f"expected output_type in {OUTPUT_TYPES}, got {output_type!r}")
         expected = self.vae.config.latent_channels + self.cond_vae.config.latent_channels
@@ -237,12 +242,16 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
                     latents = callback_outputs.pop("latents", latents)
                 progress_bar.update()
 
-        # 6. Decode and post-process
-        output = (
-            self.latent_output(latents)
-            if output_type == "latent"
-            else self.postprocess(self.decode_latents(latents), output_type)
-        )
+        # 6. Decode and post-process (a NaN/Inf anywhere is an error, never an output)
+        if not bool(torch.isfinite(latents).all()):
+            raise ValueError("latents: expected finite values after denoising, got NaN or Inf (broken weights?)")
+        if output_type == "latent":
+            output = self.latent_output(latents)
+        else:
+            sample = self.decode_latents(latents)
+            if not bool(torch.isfinite(sample).all()):
+                raise ValueError("output: expected finite values from the VAE decoder, got NaN or Inf")
+            output = self.postprocess(sample, output_type)
 
         # 7. Offload
         self.maybe_free_model_hooks()
