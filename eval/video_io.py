@@ -15,13 +15,19 @@ output's psi.npy, a simulate output's fields.npz `psi`).
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import re
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
+import imageio.v3 as iio
 import numpy as np
+
+from smoke_video.sim.dataset_reader import is_dataset, read_manifest
+from smoke_video.sim.scene_files import read_npy
 
 
 VIDEO_SUFFIXES = (".mp4", ".gif", ".npz", ".npy", ".webm", ".avi", ".mov", ".zip")
@@ -61,8 +67,6 @@ def folder_kind(folder: Path) -> str | None:
 
 
 def _dataset_entries(directory: Path, split: str | None) -> dict[str, VideoEntry]:
-    from smoke_video.sim.dataset_reader import read_manifest
-
     if split is None:
         raise ValueError(f"{directory}: a dataset: expected a split to read (train, val or test), got none")
     return {
@@ -72,8 +76,6 @@ def _dataset_entries(directory: Path, split: str | None) -> dict[str, VideoEntry
 
 def list_videos(directory: str | os.PathLike, split: str | None = None) -> dict[str, VideoEntry]:
     """Videos in a directory (or the `split` scenes of a dataset) by name; two entries of one name are a ValueError."""
-    from smoke_video.sim.dataset_reader import is_dataset
-
     directory = Path(directory)
     if not directory.is_dir():
         raise FileNotFoundError(f"expected a directory of videos, got {directory} (not a directory)")
@@ -139,8 +141,6 @@ def _npz_array(path: Path) -> np.ndarray:
 
 def _png_zip(path: Path) -> np.ndarray:
     """The frames of a zip of PNGs (a dataset's rgb.zip), in member order, as uint8 RGB (F, H, W, 3)."""
-    import cv2
-
     with zipfile.ZipFile(path) as zf:
         names = sorted((n for n in zf.namelist() if n.lower().endswith(".png")), key=lambda n: _natural_key(Path(n)))
         if not names:
@@ -159,8 +159,6 @@ def _png_zip(path: Path) -> np.ndarray:
 
 def preview_panel(frames: np.ndarray, scene_json: Path) -> np.ndarray:
     """The smoke panel of a `simulate` preview (smoke | psi | sketch side by side): the left third, unpadded."""
-    import json
-
     height, width = frames.shape[1], frames.shape[2] // 3
     try:
         params = json.loads(scene_json.read_text(encoding="utf-8")).get("sim_params", {})
@@ -171,8 +169,6 @@ def preview_panel(frames: np.ndarray, scene_json: Path) -> np.ndarray:
 
 
 def _read_file(path: Path) -> np.ndarray:
-    import imageio.v3 as iio
-
     suffix = path.suffix.lower()
     if suffix == ".npz":
         return _npz_array(path)
@@ -203,8 +199,6 @@ def video_file(path: str | os.PathLike) -> Path | None:
 
 def read_video(path: str | os.PathLike) -> np.ndarray:
     """Frames (F, H, W, 3) float32 in [0, 1] of any entry `list_videos` lists; an unreadable one is a ValueError naming it."""
-    import imageio.v3 as iio
-
     path = Path(path)
     source = video_file(path)
     if path.is_dir() and source is None:
@@ -249,8 +243,6 @@ def content_digest(path: str | os.PathLike) -> str:
 def _psi_array(path: Path) -> np.ndarray:
     kind = folder_kind(path)
     if kind == "scene":  # stored as psi / scale per frame
-        from smoke_video.sim.scene_files import read_npy
-
         unit, scale = read_npy(path / "psi.npy"), read_npy(path / "psi_scale.npy")
         if unit.ndim != 3 or scale.shape != unit.shape[:1]:
             raise ValueError(
@@ -293,8 +285,6 @@ def read_psi(path: str | os.PathLike) -> np.ndarray:
 
 def list_psi(directory: str | os.PathLike, split: str | None = None) -> dict[str, Path]:
     """ψ sources in a directory by name: .npy/.npz files by stem, our tools' folders by name; a dataset's split scenes."""
-    from smoke_video.sim.dataset_reader import is_dataset
-
     directory = Path(directory)
     if not directory.is_dir():
         raise FileNotFoundError(f"expected a directory of psi files, got {directory} (not a directory)")

@@ -11,11 +11,15 @@ never simulated because nothing of them is stored.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import ctypes
 import dataclasses
 import json
 import multiprocessing
 import os
+import signal
+import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -302,12 +306,6 @@ PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 def _die_with_parent(parent: int) -> None:
     """Make this process exit when `parent` does (Linux: PR_SET_PDEATHSIG; elsewhere a watchdog thread)."""
-    import ctypes
-    import os
-    import signal
-    import sys
-    import threading
-
     armed = False
     if sys.platform.startswith("linux"):
         try:

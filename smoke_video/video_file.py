@@ -12,6 +12,7 @@ import os
 import subprocess
 from pathlib import Path
 
+import imageio_ffmpeg
 import numpy as np
 
 from smoke_video.atomic import atomic_path
@@ -26,8 +27,6 @@ class VideoWriteError(OSError):
 
 def ffmpeg_exe() -> str:
     """Path of imageio-ffmpeg's bundled ffmpeg (or $IMAGEIO_FFMPEG_EXE)."""
-    import imageio_ffmpeg
-
     return imageio_ffmpeg.get_ffmpeg_exe()
 
 
