@@ -71,7 +71,9 @@ def test_ffmpeg_failure_publishes_no_video(tmp_path, monkeypatch):
     from smoke_video import video_file
 
     fake = tmp_path / "ffmpeg"
-    fake.write_text("#!/bin/sh\ncat > /dev/null\necho 'av_interleaved_write_frame(): No space left on device' >&2\nexit 1\n")
+    fake.write_text(
+        "#!/bin/sh\ncat > /dev/null\necho 'av_interleaved_write_frame(): No space left on device' >&2\nexit 1\n"
+    )
     fake.chmod(0o755)
     monkeypatch.setattr(video_file, "ffmpeg_exe", lambda: str(fake))
     with pytest.raises(OSError) as info:
