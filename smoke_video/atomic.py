@@ -63,6 +63,11 @@ def atomic_paths(paths: Sequence[str | os.PathLike], suffix: str | None = None) 
             _fsync(tmp)
         for tmp, target in zip(temporaries, targets):
             os.replace(tmp, target)
+    except OSError as err:  # name the file the user asked for, not our hidden temporary
+        names = {os.fspath(tmp): os.fspath(target) for tmp, target in zip(temporaries, targets)}
+        if err.filename is not None and os.fspath(err.filename) in names:
+            raise type(err)(err.errno, err.strerror, names[os.fspath(err.filename)]) from err
+        raise
     finally:
         for tmp in temporaries:
             if tmp.exists():
