@@ -48,7 +48,7 @@ LAYERS = {
     "smoke_video": {"core"},
     "sim": {"core", "sim"},
     "pipelines": {"core", "pipelines"},
-    "eval": {"core", "eval"},
+    "eval": {"core", "sim", "eval"},  # eval reads our datasets and simulator outputs (the data layer)
     "train": {"core", "sim", "pipelines", "eval", "train"},
     "cli": {"core", "sim", "pipelines", "eval", "train", "cli"},
 }
