@@ -1,0 +1,100 @@
+"""train_sketch_ldm.py: both tasks run 2 steps, frozen autoencoders stay bit-identical, exact resume, final/ loads."""
+
+import json
+import shutil
+
+import pytest
+import torch
+from diffusers import AutoencoderKL, UNet2DModel
+
+from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
+from smoke_video.pipelines.pipeline_sketch_ldm import SketchToFirstFramePipeline, SketchToStreamPipeline
+from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
+from smoke_video.train import train_sketch_ldm
+from smoke_video.train.validation import read_jsonl
+
+
+INPUTS = {"stream": ("psi", "sketch"), "first_frame": ("frame", "masked_sketch")}
+QUICK_VAL = ["--num_validation_samples", 2, "--validation_inference_steps", 2, "--num_validation_images", 1]
+
+
+def argv(task, trained_autoencoders, micro_dataset, out, quick):
+    vae, cond_vae = INPUTS[task]
+    return [
+        *["--task", task, "--vae", trained_autoencoders[vae], "--cond_vae", trained_autoencoders[cond_vae]],
+        *["--data", micro_dataset, "--output_dir", out, *quick, *QUICK_VAL],
+    ]
+
+
+@pytest.mark.parametrize("task", ["stream", "first_frame"])
+def test_two_steps_frozen_autoencoders_and_the_final_pipeline(
+    task, trained_autoencoders, micro_dataset, tmp_path, run_script, quick
+):
+    vae_name, cond_name = INPUTS[task]
+    before = {n: AutoencoderKL.from_pretrained(trained_autoencoders[n]).state_dict() for n in (vae_name, cond_name)}
+    extra = ["--prediction_type", "v_prediction"] if task == "stream" else ["--no-cache_latents"]
+    run_script(train_sketch_ldm, argv(task, trained_autoencoders, micro_dataset, tmp_path, quick) + extra)
+
+    cls = SketchToStreamPipeline if task == "stream" else SketchToFirstFramePipeline
+    pipe = cls.from_pretrained(tmp_path / "final")
+    assert [r["step"] for r in read_jsonl(tmp_path / "train_log.jsonl")] == [1, 2]
+    record = read_jsonl(tmp_path / "validation.jsonl")[-1]
+    if task == "stream":
+        assert {"psi_pearson", "velocity_cosine"} <= set(record)
+        assert (
+            pipe.scheduler.config.prediction_type == "v_prediction" and type(pipe.vae) is StreamFunctionAutoencoderKL
+        )
+    else:
+        assert "psnr" in record
+    assert (tmp_path / record["images"] / "sample_0.png").is_file()
+    training = json.loads((tmp_path / "final" / "training.json").read_text())
+    assert training["steps"] == 2 and training["final_metrics"]["step"] == 2
+    # The autoencoders went into final/ unchanged (frozen), bit for bit.
+    for folder, name in (("vae", vae_name), ("cond_vae", cond_name)):
+        saved = getattr(pipe, folder).state_dict()
+        assert all(torch.equal(saved[k], v) for k, v in before[name].items()), folder
+    # The trained U-Net moved away from its initialisation (seed 0) and runs at the data's size by default.
+    torch.manual_seed(0)
+    init = UNet2DModel.from_config(pipe.unet.config).state_dict()
+    assert any(not torch.equal(init[k], v) for k, v in pipe.unet.state_dict().items())
+    assert all(init[k].shape == v.shape for k, v in pipe.unet.state_dict().items())
+    assert pipe.default_size == (32, 32)
+    pipe.set_progress_bar_config(disable=True)
+    sketch = torch.zeros(1, 1, 32, 32)
+    sketch[:, :, 10:12, 4:28] = 1.0
+    out = pipe(sketch, num_inference_steps=2, generator=torch.Generator().manual_seed(0), output_type="pt")
+    assert torch.isfinite(out.psi if task == "stream" else out.images).all()
+    # The combined pipeline takes the stage from its folder.
+    stage = "stream" if task == "stream" else "first_frame"
+    combined = SmokeVideoPipeline.from_config({"pretrained": {stage: str(tmp_path / "final")}})
+    prefix = "psi_" if task == "stream" else "frame_"
+    loaded = getattr(combined, prefix + "unet").state_dict()
+    assert all(torch.equal(loaded[k], v) for k, v in pipe.unet.state_dict().items())
+
+
+def test_resume_reproduces_the_uninterrupted_loss_sequence(
+    trained_autoencoders, micro_dataset, tmp_path, run_script, quick
+):
+    args = argv("stream", trained_autoencoders, micro_dataset, tmp_path, quick)
+    args += ["--max_train_steps", 5, "--checkpoints_total_limit", 3, "--use_ema", "--validation_steps", 3]
+    run_script(train_sketch_ldm, args)
+    full = read_jsonl(tmp_path / "train_log.jsonl")
+    validations = read_jsonl(tmp_path / "validation.jsonl")
+    assert [r["step"] for r in validations] == [3, 5]
+    shutil.rmtree(tmp_path / "checkpoint-4")
+    shutil.rmtree(tmp_path / "final")
+    run_script(train_sketch_ldm, args + ["--resume_from_checkpoint", "latest"])
+    resumed = read_jsonl(tmp_path / "train_log.jsonl")
+    assert [r["step"] for r in resumed] == [1, 2, 3, 4, 5]
+    for a, b in zip(full, resumed):
+        assert b["loss"] == pytest.approx(a["loss"], rel=1e-5), a["step"]
+    again = read_jsonl(tmp_path / "validation.jsonl")
+    assert [r["step"] for r in again] == [3, 5]  # the step-3 validation was not repeated or lost
+    assert again[1]["psi_pearson"] == pytest.approx(validations[1]["psi_pearson"], rel=1e-4, abs=1e-6)
+
+
+def test_stream_needs_a_stream_function_autoencoder(trained_autoencoders, micro_dataset, tmp_path, run_script, quick):
+    args = argv("stream", trained_autoencoders, micro_dataset, tmp_path, quick)
+    args[args.index("--vae") + 1] = trained_autoencoders["frame"]
+    with pytest.raises(ValueError, match="--vae: expected a StreamFunctionAutoencoderKL folder"):
+        run_script(train_sketch_ldm, args)

@@ -1,0 +1,182 @@
+"""train_style_lora.py: 2 steps, the base stays bit-identical, exact resume, final/ loads with LoRAStyleStep."""
+
+import json
+import shutil
+
+import numpy as np
+import PIL.Image
+import pytest
+import torch
+from diffusers import AutoencoderKL, DDIMScheduler, StableDiffusionImg2ImgPipeline, UNet2DConditionModel
+from transformers import CLIPTextConfig, CLIPTextModel
+
+from smoke_video.pipelines.style import LoRAStyleStep
+from smoke_video.text import build_offline_clip_tokenizer
+from smoke_video.train import train_style_lora
+from smoke_video.train.validation import read_jsonl
+
+
+@pytest.fixture(scope="module")
+def img2img_folder(tmp_path_factory):
+    """A tiny random SD-layout img2img pipeline (diffusers' `get_dummy_components`, smaller), saved."""
+    tokenizer = build_offline_clip_tokenizer()
+    torch.manual_seed(0)
+    unet = UNet2DConditionModel(
+        block_out_channels=(8, 16),
+        layers_per_block=1,
+        sample_size=8,
+        in_channels=4,
+        out_channels=4,
+        down_block_types=("DownBlock2D", "CrossAttnDownBlock2D"),
+        up_block_types=("CrossAttnUpBlock2D", "UpBlock2D"),
+        cross_attention_dim=16,
+        attention_head_dim=2,
+        norm_num_groups=2,
+    )
+    torch.manual_seed(0)
+    vae = AutoencoderKL(
+        block_out_channels=(8, 8),
+        in_channels=3,
+        out_channels=3,
+        down_block_types=("DownEncoderBlock2D",) * 2,
+        up_block_types=("UpDecoderBlock2D",) * 2,
+        latent_channels=4,
+        norm_num_groups=2,
+    )
+    torch.manual_seed(0)
+    text_encoder = CLIPTextModel(
+        CLIPTextConfig(
+            vocab_size=len(tokenizer),
+            hidden_size=16,
+            intermediate_size=32,
+            num_hidden_layers=1,
+            num_attention_heads=2,
+            bos_token_id=tokenizer.bos_token_id,
+            eos_token_id=tokenizer.eos_token_id,
+            pad_token_id=tokenizer.pad_token_id,
+        )
+    )
+    scheduler = DDIMScheduler(
+        beta_schedule="scaled_linear", beta_start=0.00085, beta_end=0.012, clip_sample=False, steps_offset=1
+    )
+    pipe = StableDiffusionImg2ImgPipeline(
+        vae=vae,
+        text_encoder=text_encoder,
+        tokenizer=tokenizer,
+        unet=unet,
+        scheduler=scheduler,
+        safety_checker=None,
+        feature_extractor=None,
+        requires_safety_checker=False,
+    )
+    path = tmp_path_factory.mktemp("img2img")
+    pipe.save_pretrained(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def style_dir(tmp_path_factory):
+    """Three 'stylised smoke' images (striped colour fields); one has its own caption file."""
+    path = tmp_path_factory.mktemp("style")
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        image = (rng.random((24, 20, 3)) * 80).astype(np.uint8)
+        image[:, ::4] = (200, 40 * i, 255 - 60 * i)
+        PIL.Image.fromarray(image).save(path / f"style_{i}.png")
+    (path / "style_1.txt").write_text("{trigger} ink painting of smoke")
+    (path / "notes.md").write_text("not an image")
+    return path
+
+
+def args_for(img2img_folder, style_dir, out, quick):
+    return [
+        *["--pipeline", img2img_folder, "--images", style_dir, "--trigger", "sks", "--output_dir", out, *quick],
+        *["--train_batch_size", 2, "--validation_inference_steps", 2, "--learning_rate", 1e-2],
+    ]
+
+
+def test_two_steps_base_frozen_and_the_lora_loads_with_the_style_step(
+    img2img_folder, style_dir, tmp_path, run_script, quick
+):
+    run_script(train_style_lora, args_for(img2img_folder, style_dir, tmp_path, quick) + ["--use_ema", "--random_flip"])
+    final = tmp_path / "final"
+    assert (final / "pytorch_lora_weights.safetensors").is_file()
+    training = json.loads((final / "training.json").read_text())
+    assert training["steps"] == 2 and training["resolution"] == 16
+    assert training["captions"] == ["sks style smoke", "sks ink painting of smoke", "sks style smoke"]
+    record = read_jsonl(tmp_path / "validation.jsonl")[-1]
+    assert record["lora_effect"] > 0 and "val_loss_t500" in record
+    assert [r["step"] for r in read_jsonl(tmp_path / "train_log.jsonl")] == [1, 2]
+
+    base = StableDiffusionImg2ImgPipeline.from_pretrained(img2img_folder, safety_checker=None)
+    base.set_progress_bar_config(disable=True)
+    frame = torch.rand(1, 3, 16, 16, generator=torch.Generator().manual_seed(3))
+
+    def run(step):
+        return step(frame, "sks smoke", generator=torch.Generator().manual_seed(0))
+
+    plain = run(LoRAStyleStep(base, strength=0.6, num_inference_steps=2))
+    styled_step = LoRAStyleStep.from_lora(base, final, strength=0.6, num_inference_steps=2)
+    styled = run(styled_step)
+    assert (styled - plain).abs().max() > 1e-4  # the trained LoRA changes the output
+    styled_step.lora_scale = 0.0
+    assert torch.allclose(run(styled_step), plain, atol=1e-5)
+    # Only LoRA tensors were saved: the base U-Net, text encoder and VAE were not trained.
+    from safetensors.torch import load_file
+
+    keys = load_file(final / "pytorch_lora_weights.safetensors")
+    assert keys and all("lora" in k for k in keys)
+
+
+def test_base_weights_stay_bit_identical(img2img_folder, style_dir, tmp_path, run_script, quick, monkeypatch):
+    """The U-Net's base weights, text encoder and VAE of the pipeline trained on are unchanged after training."""
+    captured = {}
+    original = StableDiffusionImg2ImgPipeline.from_pretrained.__func__
+
+    def spy(cls, *args, **kwargs):
+        pipe = original(cls, *args, **kwargs)
+        captured["pipe"] = pipe
+        captured["before"] = {
+            name: {k: v.clone() for k, v in getattr(pipe, name).state_dict().items()}
+            for name in ("unet", "text_encoder", "vae")
+        }
+        return pipe
+
+    monkeypatch.setattr(StableDiffusionImg2ImgPipeline, "from_pretrained", classmethod(spy))
+    run_script(train_style_lora, args_for(img2img_folder, style_dir, tmp_path, quick))
+    pipe, before = captured["pipe"], captured["before"]
+    for name in ("text_encoder", "vae"):
+        after = getattr(pipe, name).state_dict()
+        assert all(torch.equal(after[k], v) for k, v in before[name].items()), name
+    after = pipe.unet.state_dict()
+    base_keys = [k for k in after if "lora" not in k]
+    assert len(base_keys) > 0 and any("lora" in k for k in after)
+    for k in base_keys:
+        original_key = k.replace(".base_layer", "")
+        assert torch.equal(after[k], before["unet"][original_key]), k
+
+
+def test_resume_reproduces_the_uninterrupted_loss_sequence(img2img_folder, style_dir, tmp_path, run_script, quick):
+    args = args_for(img2img_folder, style_dir, tmp_path, quick) + ["--max_train_steps", 4, "--use_ema"]
+    args += ["--train_batch_size", 1, "--checkpoints_total_limit", 3, "--validation_steps", 3]
+    run_script(train_style_lora, args)
+    full = read_jsonl(tmp_path / "train_log.jsonl")
+    lora = (tmp_path / "final" / "pytorch_lora_weights.safetensors").read_bytes()
+    shutil.rmtree(tmp_path / "checkpoint-4")
+    shutil.rmtree(tmp_path / "final")
+    run_script(train_style_lora, args + ["--resume_from_checkpoint", "latest"])
+    resumed = read_jsonl(tmp_path / "train_log.jsonl")
+    assert [r["step"] for r in resumed] == [1, 2, 3, 4]
+    for a, b in zip(full, resumed):
+        assert b["loss"] == pytest.approx(a["loss"], rel=1e-5), a["step"]
+    from safetensors.torch import load
+
+    again = load((tmp_path / "final" / "pytorch_lora_weights.safetensors").read_bytes())
+    for k, v in load(lora).items():  # the EMA of the LoRA resumed too
+        assert torch.allclose(again[k], v, atol=1e-6), k
+
+
+def test_images_folder_must_hold_images(img2img_folder, tmp_path, run_script, quick):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="--images: expected a folder with"):
+        run_script(train_style_lora, args_for(img2img_folder, tmp_path / "empty", tmp_path / "out", quick))
