@@ -3,11 +3,11 @@
     accelerate launch train/train_autoencoder.py --target psi --data DATA --output_dir OUT/psi_vae
 
 `--target` picks the data and the preset component (Dissertation Sec. 6.1.2, 7.1.4, Fig. 7.6):
-  psi            ψ / psi_scale of every stored frame   -> StreamFunctionAutoencoderKL (`psi_vae`; psi_scale =
-                                                          the train split's max |ψ|, stored in its config)
-  sketch         streamline sketches, 2 s - 1          -> AutoencoderKL (`psi_cond_vae`, the ψ LDM's condition)
-  masked_sketch  masked sketches of the pairs, 2 s - 1  -> AutoencoderKL (`frame_cond_vae`)
-  frame          every stored RGB frame in [-1, 1]      -> AutoencoderKL (`frame_vae`; also the video model's `vae`)
+  psi            ψ / psi_scale of every stored frame   -> StreamFunctionAutoencoderKL (stage "stream" `vae`;
+                                                          psi_scale = the train split's max |ψ|, in its config)
+  sketch         streamline sketches, 2 s - 1          -> AutoencoderKL ("stream" `cond_vae`, the ψ LDM's condition)
+  masked_sketch  masked sketches of the pairs, 2 s - 1  -> AutoencoderKL ("first_frame" `cond_vae`)
+  frame          every stored RGB frame in [-1, 1]      -> AutoencoderKL ("first_frame" `vae`; also the video `vae`)
 Loss: MSE of the reconstruction from a posterior sample + `kl_weight` x KL. At the end the latent statistics
 of the train split are measured (posterior modes, as the pipelines encode) and written into the config:
 `scaling_factor` = 1 / std and `shift_factor` = mean, so the LDMs see zero-mean unit-variance latents (SD's
@@ -57,15 +57,16 @@ class Target:
 
     kind: str  # SmokeDataset kind
     field: str  # sample key
-    preset_key: str  # component of the preset config
+    stage: str  # presets.STAGES entry the autoencoder belongs to
+    key: str  # its component in that stage
     model_cls: type  # AutoencoderKL or StreamFunctionAutoencoderKL
 
 
 TARGETS = {
-    "psi": Target("sketch_to_psi", "psi", "psi_vae", StreamFunctionAutoencoderKL),
-    "sketch": Target("sketch_to_psi", "sketch", "psi_cond_vae", AutoencoderKL),
-    "masked_sketch": Target("masked_sketch_to_frame", "masked_sketch", "frame_cond_vae", AutoencoderKL),
-    "frame": Target("video", "video", "frame_vae", AutoencoderKL),
+    "psi": Target("sketch_to_psi", "psi", "stream", "vae", StreamFunctionAutoencoderKL),
+    "sketch": Target("sketch_to_psi", "sketch", "stream", "cond_vae", AutoencoderKL),
+    "masked_sketch": Target("masked_sketch_to_frame", "masked_sketch", "first_frame", "cond_vae", AutoencoderKL),
+    "frame": Target("video", "video", "first_frame", "vae", AutoencoderKL),
 }
 
 
@@ -119,7 +120,7 @@ class AutoencoderInputs(Dataset):
 def build_autoencoder(args: argparse.Namespace, psi_scale: float) -> AutoencoderKL:
     """The preset's architecture with random weights (`torch.manual_seed(args.seed)` first)."""
     spec = TARGETS[args.target]
-    config = dict(presets.resolve_config(args.model_preset)[spec.preset_key])
+    config = dict(presets.stage_config(spec.stage, presets.resolve_config(args.model_preset))[spec.key])
     if args.target == "psi":
         config["psi_scale"] = psi_scale
     torch.manual_seed(args.seed)

@@ -6,8 +6,9 @@ We have no SD1.5 weights, so the video model's image U-Net (AnimateDiff's frozen
 is trained here as in diffusers' `examples/text_to_image`: every stored frame, encoded by the frozen frame
 autoencoder (a posterior sample, scaled by its measured `scaling_factor`), is noised and a
 `UNet2DConditionModel` (the preset's `unet.unet2d`) predicts the DDPM target given the CLIP embeddings of the
-frame's prompt. The text encoder is the preset's CLIP (random weights, seeded, frozen: distinct prompts still
-give distinct embeddings) with the offline tokenizer; `--prompt_dropout` replaces prompts by "" so
+frame's prompt. The text encoder is the preset's CLIP with the random weights of the preset pipeline of the same
+seed (`components.build_stage_components`), frozen: distinct prompts still give distinct embeddings; with the
+offline tokenizer; `--prompt_dropout` replaces prompts by "" so
 classifier-free guidance works. Validation: the denoising loss of validation frames at t = 500 with fixed noise,
 and `StableDiffusionPipeline` samples of validation prompts. final/ = an SD1.5-layout folder (unet/, vae/,
 text_encoder/, tokenizer/, scheduler/, model_index.json of `StableDiffusionPipeline`), what
@@ -27,12 +28,12 @@ from diffusers import AutoencoderKL, DDPMScheduler, StableDiffusionPipeline, UNe
 from diffusers.training_utils import EMAModel
 from torch.utils.data import DataLoader, Dataset, TensorDataset
 from tqdm.auto import tqdm
-from transformers import CLIPTextConfig, CLIPTextModel, CLIPTokenizer
+from transformers import CLIPTextModel, CLIPTokenizer
 
 from smoke_video.pipelines import presets
+from smoke_video.pipelines.components import build_scheduler, build_stage_components, build_tokenizer
 from smoke_video.pipelines.latents import scale_latents
 from smoke_video.sim.dataset_reader import SmokeDataset
-from smoke_video.text import build_offline_clip_tokenizer
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
 from smoke_video.train.objectives import denoising_loss, prediction_target, sample_timesteps
@@ -81,14 +82,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def build_text_encoder(config: dict, tokenizer: CLIPTokenizer, seed: int) -> CLIPTextModel:
-    """The preset's CLIP text encoder (random weights after `torch.manual_seed(seed)`), frozen."""
-    text_config = dict(config["text_encoder"])
-    text_config.update(
-        bos_token_id=tokenizer.bos_token_id, eos_token_id=tokenizer.eos_token_id, pad_token_id=tokenizer.pad_token_id
-    )
-    torch.manual_seed(seed)
-    text_encoder = CLIPTextModel(CLIPTextConfig(**text_config))
+def build_text_encoder(model_preset: str, seed: int) -> CLIPTextModel:
+    """The preset's CLIP text encoder with the random weights `SmokeVideoPipeline.from_preset(preset, seed)` has, frozen."""
+    text_encoder = build_stage_components("video", model_preset, seed)["text_encoder"]
     text_encoder.requires_grad_(False)
     return text_encoder.eval()
 
@@ -209,8 +205,8 @@ def main(args: argparse.Namespace) -> None:
     vae = AutoencoderKL.from_pretrained(args.vae).to(accelerator.device)
     vae.requires_grad_(False)
     vae.eval()
-    tokenizer = build_offline_clip_tokenizer(**config["tokenizer"])
-    text_encoder = build_text_encoder(config, tokenizer, args.seed).to(accelerator.device)
+    tokenizer = build_tokenizer(config)
+    text_encoder = build_text_encoder(args.model_preset, args.seed).to(accelerator.device)
     frames = FramesWithPrompts(args.data, "train")
     prompt_embeds = embed_prompts(text_encoder, tokenizer, frames.prompts, accelerator.device)  # (P, L, D)
     train_dataset = cache_latents(frames, vae, accelerator.device) if args.cache_latents else frames
@@ -231,7 +227,7 @@ def main(args: argparse.Namespace) -> None:
     scheduler_config = dict(config["scheduler"])
     if args.prediction_type is not None:
         scheduler_config["prediction_type"] = args.prediction_type
-    inference_scheduler = presets.build_scheduler(scheduler_config)
+    inference_scheduler = build_scheduler(scheduler_config)
     noise_scheduler = DDPMScheduler.from_config(inference_scheduler.config)
 
     # 2. EMA, optimizer, schedule, hooks

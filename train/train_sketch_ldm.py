@@ -33,6 +33,7 @@ from tqdm.auto import tqdm
 
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.pipelines import presets
+from smoke_video.pipelines.components import build_scheduler
 from smoke_video.pipelines.latents import scale_latents
 from smoke_video.pipelines.pipeline_sketch_ldm import SketchToFirstFramePipeline, SketchToStreamPipeline
 from smoke_video.pipelines.sketch_input import MIN_STROKE_CONTRAST
@@ -60,15 +61,20 @@ class Task:
     kind: str
     cond_field: str
     target_field: str
-    prefix: str  # preset component prefix: psi_ / frame_
+    stage: str  # presets.STAGES entry
     vae_cls: type
     pipeline_cls: type
 
 
 TASKS = {
-    "stream": Task("sketch_to_psi", "sketch", "psi", "psi_", StreamFunctionAutoencoderKL, SketchToStreamPipeline),
+    "stream": Task("sketch_to_psi", "sketch", "psi", "stream", StreamFunctionAutoencoderKL, SketchToStreamPipeline),
     "first_frame": Task(
-        "masked_sketch_to_frame", "masked_sketch", "first_frame", "frame_", AutoencoderKL, SketchToFirstFramePipeline
+        "masked_sketch_to_frame",
+        "masked_sketch",
+        "first_frame",
+        "first_frame",
+        AutoencoderKL,
+        SketchToFirstFramePipeline,
     ),
 }
 
@@ -195,12 +201,17 @@ def other_clip_indices(scenes: list[str]) -> torch.Tensor | None:
     return torch.tensor([next(j % n for j in range(i + 1, i + n) if scenes[j % n] != scenes[i]) for i in range(n)])
 
 
+def stage_preset(args: argparse.Namespace) -> dict:
+    """The preset's entries of this task's stage (`cond_vae`, `vae`, `unet`, `scheduler`)."""
+    return presets.stage_config(TASKS[args.task].stage, presets.resolve_config(args.model_preset))
+
+
 def inference_scheduler(args: argparse.Namespace):
     """The preset's scheduler of this stage (DDIM), with --prediction_type if given."""
-    config = dict(presets.resolve_config(args.model_preset)[TASKS[args.task].prefix + "scheduler"])
+    config = dict(stage_preset(args)["scheduler"])
     if args.prediction_type is not None:
         config["prediction_type"] = args.prediction_type
-    return presets.build_scheduler(config)
+    return build_scheduler(config)
 
 
 def build_pipeline(args: argparse.Namespace, vae: AutoencoderKL, cond_vae: AutoencoderKL, unet: UNet2DModel):
@@ -258,7 +269,6 @@ def main(args: argparse.Namespace) -> None:
     accelerator = make_accelerator(args)
     set_seed(args.seed)
     start = time.perf_counter()
-    task = TASKS[args.task]
 
     # 1. Frozen autoencoders, data (cached latents by default), the U-Net from the preset
     vae, cond_vae = load_autoencoders(args)
@@ -268,11 +278,10 @@ def main(args: argparse.Namespace) -> None:
     train_dataset = cache_latents(pairs, vae, cond_vae, accelerator.device) if args.cache_latents else pairs
     val_samples = validation_samples(args.data, args.task, args.num_validation_samples)
     train_dataloader = make_dataloader(train_dataset, args)
-    config = presets.resolve_config(args.model_preset)
     unet_config = {
         "in_channels": vae.config.latent_channels + cond_vae.config.latent_channels,
         "out_channels": vae.config.latent_channels,
-        **config[task.prefix + "unet"],
+        **stage_preset(args)["unet"],
     }
     factor = 2 ** (len(vae.config.block_out_channels) - 1)
     unet_config["sample_size"] = pairs.samples.config.height // factor  # the saved pipeline's default size

@@ -7,8 +7,7 @@ import pytest
 import torch
 from diffusers import AutoencoderKL, StableDiffusionPipeline, UNet2DConditionModel
 
-from smoke_video.pipelines import presets
-from smoke_video.text import build_offline_clip_tokenizer
+from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 from smoke_video.train import train_image_unet
 from smoke_video.train.validation import read_jsonl
 
@@ -18,8 +17,7 @@ def test_final_is_an_sd15_layout_folder_with_frozen_text_encoder_and_vae(image_u
     assert {p.name for p in image_unet_final.iterdir()} >= {"unet", "vae", "text_encoder", "tokenizer", "scheduler"}
     pipe = StableDiffusionPipeline.from_pretrained(image_unet_final, safety_checker=None)
     # The text encoder is the preset's seeded random CLIP, unchanged by training; the VAE is the given one.
-    config = presets.resolve_config("tiny")
-    expected = train_image_unet.build_text_encoder(config, build_offline_clip_tokenizer(**config["tokenizer"]), 0)
+    expected = SmokeVideoPipeline.from_preset("tiny", seed=0).text_encoder
     saved = pipe.text_encoder.state_dict()
     assert all(torch.equal(saved[k], v) for k, v in expected.state_dict().items())
     vae = AutoencoderKL.from_pretrained(trained_autoencoders["frame"]).state_dict()
