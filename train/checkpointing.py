@@ -58,7 +58,7 @@ class CheckpointedModel:
     model: torch.nn.Module  # the unwrapped model (as built, before `accelerator.prepare`)
     save: SaveFn = save_model_pretrained
     load: LoadFn = load_model_pretrained
-    # diffusers `EMAModel` of *all* this model's parameters, built with model_cls and model_config; saved as
+    # diffusers `EMAModel` of all the saved model's parameters, built with model_cls and model_config; saved as
     # `<name>_ema/`. An EMA of a subset (LoRA, a partly frozen model) goes to `accelerator.register_for_checkpointing`.
     ema: Any | None = None
 
@@ -90,7 +90,7 @@ def register_checkpoint_hooks(accelerator: Accelerator, models: dict[str, Checkp
             entry = models[name]
             entry.load(accelerator.unwrap_model(prepared[i]), os.path.join(input_dir, name))
             if entry.ema is not None:
-                load_ema(entry.ema, os.path.join(input_dir, f"{name}_ema"), type(entry.model))
+                load_ema(entry.ema, os.path.join(input_dir, f"{name}_ema"), entry.ema.model_cls)
                 entry.ema.to(accelerator.device)
         for i in reversed(handled):
             prepared.pop(i)

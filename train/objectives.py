@@ -76,10 +76,11 @@ def conditional_ldm_loss(
     `noise` and `timesteps` default to draws from `generator` (the global RNG without one).
     """
     expected = latents.shape[1] + cond_latents.shape[1]
-    if unet.config.in_channels != expected:
+    in_channels = getattr(unet, "module", unet).config.in_channels  # DDP wraps the model in `.module`
+    if in_channels != expected:
         raise ValueError(
             f"conditional_ldm_loss: expected a U-Net with in_channels = latent + condition channels = {expected}, "
-            f"got {unet.config.in_channels}"
+            f"got {in_channels}"
         )
     if noise is None:
         noise = randn_tensor(latents.shape, generator=generator, device=latents.device, dtype=latents.dtype)

@@ -127,12 +127,21 @@ def build_autoencoder(args: argparse.Namespace, psi_scale: float) -> Autoencoder
     return spec.model_cls(**config)
 
 
-def autoencoder_loss(vae: AutoencoderKL, x: torch.Tensor, kl_weight: float) -> torch.Tensor:
-    """MSE(D(z), x) with z ~ q(z | x) (reparameterised) + kl_weight * KL(q || N(0, I)) per element."""
-    posterior = vae.encode(x).latent_dist
-    reconstruction = vae.decode(posterior.sample()).sample
-    kl = posterior.kl().mean() / math.prod(posterior.mean.shape[1:])
-    return F.mse_loss(reconstruction.float(), x.float()) + kl_weight * kl
+class AutoencoderLoss(torch.nn.Module):
+    """The training objective as a module, so DDP sees one `forward` (encode + decode + KL) and syncs its gradients.
+
+    loss = MSE(D(z), x) with z ~ q(z | x) (reparameterised) + kl_weight * KL(q || N(0, I)) per latent element.
+    """
+
+    def __init__(self, vae: AutoencoderKL, kl_weight: float) -> None:
+        super().__init__()
+        self.vae, self.kl_weight = vae, kl_weight
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        posterior = self.vae.encode(x).latent_dist
+        reconstruction = self.vae.decode(posterior.sample()).sample
+        kl = posterior.kl().mean() / math.prod(posterior.mean.shape[1:])
+        return F.mse_loss(reconstruction.float(), x.float()) + self.kl_weight * kl
 
 
 def validation_batch(dataset: Dataset, n: int) -> torch.Tensor:
@@ -207,11 +216,18 @@ def main(args: argparse.Namespace) -> None:
     ema = None
     if args.use_ema:
         ema = EMAModel(vae.parameters(), decay=args.ema_decay, model_cls=type(vae), model_config=vae.config)
-    ckpt.register_checkpoint_hooks(accelerator, {"vae": ckpt.CheckpointedModel(vae, ema=ema)})
+    objective = AutoencoderLoss(vae, args.kl_weight)
+    checkpointed = ckpt.CheckpointedModel(
+        objective,
+        save=lambda module, folder: module.vae.save_pretrained(folder),
+        load=lambda module, folder: ckpt.load_model_pretrained(module.vae, folder),
+        ema=ema,
+    )
+    ckpt.register_checkpoint_hooks(accelerator, {"vae": checkpointed})
     optimizer = make_optimizer(vae.parameters(), args)
     lr_scheduler = make_lr_scheduler(optimizer, args, accelerator)
-    vae, optimizer, train_dataloader, lr_scheduler = accelerator.prepare(
-        vae, optimizer, train_dataloader, lr_scheduler
+    objective, optimizer, train_dataloader, lr_scheduler = accelerator.prepare(
+        objective, optimizer, train_dataloader, lr_scheduler
     )
     if ema is not None:
         ema.to(accelerator.device)
@@ -229,7 +245,7 @@ def main(args: argparse.Namespace) -> None:
     val_log = JsonlLog(
         os.path.join(args.output_dir, VALIDATION_LOG), global_step if state else None, accelerator.is_main_process
     )
-    unwrapped = accelerator.unwrap_model(vae)
+    unwrapped = accelerator.unwrap_model(objective).vae
 
     def validate(step: int) -> dict:
         with isolated_rng(accelerator.device):
@@ -251,11 +267,11 @@ def main(args: argparse.Namespace) -> None:
         active = accelerator.skip_first_batches(train_dataloader, skip) if skip else train_dataloader
         batch_in_epoch = skip
         for x in active:
-            with accelerator.accumulate(vae):
-                loss = autoencoder_loss(vae, x, args.kl_weight)
+            with accelerator.accumulate(objective):
+                loss = objective(x)
                 accelerator.backward(loss)
                 if accelerator.sync_gradients and args.max_grad_norm > 0:
-                    accelerator.clip_grad_norm_(vae.parameters(), args.max_grad_norm)
+                    accelerator.clip_grad_norm_(objective.parameters(), args.max_grad_norm)
                 optimizer.step()
                 lr_scheduler.step()
                 optimizer.zero_grad()
@@ -265,7 +281,7 @@ def main(args: argparse.Namespace) -> None:
                 continue
             global_step += 1
             if ema is not None:
-                ema.step(vae.parameters())
+                ema.step(unwrapped.parameters())
             wall = wall_before + time.perf_counter() - start
             train_log.append(
                 {"step": global_step, "loss": step_loss, "lr": lr_scheduler.get_last_lr()[0], "wall": wall}
