@@ -48,7 +48,14 @@ from smoke_video.train.runtime import (
     num_epochs,
     resume_position,
 )
-from smoke_video.train.validation import TRAIN_LOG, VALIDATION_LOG, JsonlLog, isolated_rng, record_validation
+from smoke_video.train.validation import (
+    TRAIN_LOG,
+    VALIDATION_LOG,
+    JsonlLog,
+    isolated_rng,
+    record_validation,
+    start_trackers,
+)
 
 
 @dataclass(frozen=True)
@@ -237,6 +244,7 @@ def main(args: argparse.Namespace) -> None:
     state = ckpt.load_checkpoint(accelerator, checkpoint) if checkpoint else None
     global_step, first_epoch, resume_batches = resume_position(state)
     wall_before = float(state.get("wall_seconds", 0.0)) if state else 0.0
+    start_trackers(accelerator, args, "train_autoencoder")
     if accelerator.is_main_process:
         save_resolved_config(args, "train_autoencoder.py", psi_scale=psi_scale, resumed_from=str(checkpoint))
     train_log = JsonlLog(

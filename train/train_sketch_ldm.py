@@ -51,7 +51,14 @@ from smoke_video.train.runtime import (
     num_epochs,
     resume_position,
 )
-from smoke_video.train.validation import TRAIN_LOG, VALIDATION_LOG, JsonlLog, isolated_rng, record_validation
+from smoke_video.train.validation import (
+    TRAIN_LOG,
+    VALIDATION_LOG,
+    JsonlLog,
+    isolated_rng,
+    record_validation,
+    start_trackers,
+)
 
 
 @dataclass(frozen=True)
@@ -310,6 +317,7 @@ def main(args: argparse.Namespace) -> None:
     state = ckpt.load_checkpoint(accelerator, checkpoint) if checkpoint else None
     global_step, first_epoch, resume_batches = resume_position(state)
     wall_before = float(state.get("wall_seconds", 0.0)) if state else 0.0
+    start_trackers(accelerator, args, "train_sketch_ldm")
     if accelerator.is_main_process:
         save_resolved_config(args, "train_sketch_ldm.py", resumed_from=str(checkpoint))
     keep = global_step if state else None

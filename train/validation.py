@@ -106,6 +106,14 @@ def to_pil(image: torch.Tensor | np.ndarray | PIL.Image.Image) -> PIL.Image.Imag
     return PIL.Image.fromarray(array)
 
 
+def start_trackers(accelerator: Accelerator, args: Any, project_name: str) -> None:
+    """`accelerator.init_trackers` with the run's plain-typed arguments, when `--report_to` names a tracker."""
+    if getattr(args, "report_to", "none") == "none" and not accelerator.log_with:
+        return
+    config = {k: v for k, v in vars(args).items() if isinstance(v, (int, float, str, bool))}  # hparams-safe
+    accelerator.init_trackers(project_name, config=config)
+
+
 def record_validation(
     accelerator: Accelerator,
     log: JsonlLog,

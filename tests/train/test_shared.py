@@ -254,3 +254,37 @@ def test_micro_dataset_has_every_sample_kind(micro_dataset, micro_dataset_config
     }
     sample = SmokeDataset(micro_dataset, "video", "train")[0]
     assert sample["video"].shape == (micro_dataset_config.sample_frames, 3, 32, 32) and sample["prompt"]
+
+
+def test_validation_goes_to_the_log_the_images_and_the_trackers(tmp_path):
+    from accelerate import Accelerator
+    from accelerate.tracking import GeneralTracker
+
+    from smoke_video.train.validation import record_validation, start_trackers
+
+    class ListTracker(GeneralTracker):
+        name, requires_logging_directory = "list", False
+
+        def __init__(self):
+            super().__init__()
+            self.config, self.logged = None, []
+
+        @property
+        def tracker(self):
+            return self
+
+        def store_init_configuration(self, values):
+            self.config = values
+
+        def log(self, values, step=None, **kwargs):
+            self.logged.append((step, values))
+
+    tracker = ListTracker()
+    acc = Accelerator(cpu=True, log_with=[tracker])
+    args = argparse.Namespace(report_to="list", learning_rate=0.1, lr_warmup_steps=None, data="d")
+    start_trackers(acc, args, "test")
+    assert tracker.config == {"report_to": "list", "learning_rate": 0.1, "data": "d"}  # None dropped
+    log = JsonlLog(tmp_path / "validation.jsonl")
+    record = record_validation(acc, log, tmp_path, 7, {"psnr": 20.5, "prompts": ["a"]}, {"x": torch.rand(3, 4, 4)})
+    assert log.read() == [record] and record["step"] == 7 and (tmp_path / record["images"] / "x.png").is_file()
+    assert tracker.logged == [(7, {"val/psnr": 20.5})]
