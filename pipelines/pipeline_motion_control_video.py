@@ -227,7 +227,16 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     def prepare_psi_images(
         self, psi_images: Any, batch_size: int, num_frames: int, height: int, width: int, device: torch.device
     ) -> torch.Tensor:
-        """ψ colour map(s) -> `(B, 3, F, H, W)` in [0, 1] with F = `num_frames`, or F = 1 for one image for all frames."""
+        """ψ colour map(s) -> `(B, 3, F, H, W)` in [0, 1] with F = `num_frames`, or F = 1 for one image for all frames.
+
+        An OMCM trained on sketches (`condition="sketch"`, one input channel) gets `(B, 1, F, H, W)`: gray inputs
+        (one-channel tensors, 2-D arrays, PIL images) are taken as they are, RGB ones are averaged to gray.
+        """
+        channels = self.motion_control_adapter.config.in_channels
+        if channels == 1 and isinstance(psi_images, torch.Tensor) and psi_images.ndim in (3, 4, 5):
+            axis = 0 if psi_images.ndim == 3 else 1
+            if psi_images.shape[axis] == 1:
+                psi_images = psi_images.repeat_interleave(3, dim=axis)  # gray -> RGB for the shared input rules
         images = rgb_to_tensor(psi_images, "psi_images", sequence_axis="frames")
         if images.ndim == 3:  # (3, H, W): one image for every frame
             images = images[None, :, None]
@@ -242,6 +251,8 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                 f"got {tuple(images.shape)}"
             )
         images = resize_images(images, height, width)
+        if channels == 1:
+            images = images.mean(dim=1, keepdim=True)  # (B, 1, F, H, W)
         return images.expand(batch_size, -1, -1, -1, -1).to(device=device, dtype=self.motion_control_adapter.dtype)
 
     # Adapted from diffusers.pipelines.animatediff.pipeline_animatediff.AnimateDiffPipeline.prepare_latents
@@ -304,7 +315,8 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         Args:
             prompt: one prompt or a list (the batch size).
             first_frame: PIL image, `(H, W, 3)` / `(B, H, W, 3)` array or `(3, H, W)` / `(B, 3, H, W)` tensor.
-            psi_images: ψ colour maps (`psi_to_rgb` output): `(B, 3, F, H, W)` / `(B, 3, H, W)` tensors,
+            psi_images: ψ colour maps (`psi_to_condition_rgb` output; for an OMCM with `condition="sketch"`, the
+                streamline sketches, strokes 1): `(B, 3, F, H, W)` / `(B, 3, H, W)` tensors,
                 `(H, W, 3)` / `(F, H, W, 3)` / `(B, F, H, W, 3)` arrays, a PIL image or a list of PIL frames;
                 F = 1 is broadcast over all frames. Resized to (height, width).
             height, width: output size; default the first frame's size. Multiples of the VAE's scale factor.

@@ -31,7 +31,7 @@ from smoke_video.pipelines.latents import (
 )
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.sketch_input import SketchInput, load_sketch
-from smoke_video.psi_image import psi_to_rgb
+from smoke_video.psi_image import psi_to_condition_rgb
 
 
 OUTPUT_TYPES = ("pil", "np", "pt", "latent")
@@ -259,7 +259,7 @@ class SketchToStreamPipeline(SketchConditionedLDMPipeline):
 
     def postprocess(self, sample: torch.Tensor, output_type: str) -> SketchToStreamPipelineOutput:
         psi = self.vae.denormalize_psi(sample.float())[:, 0].cpu().numpy()  # (B, H, W), physical units
-        rgb = np.stack([psi_to_rgb(p) for p in psi])  # (B, H, W, 3) uint8
+        rgb = psi_to_condition_rgb(psi)  # (B, H, W, 3) uint8, each by its own max |ψ| (the OMCM's rule)
         if output_type == "pil":
             return SketchToStreamPipelineOutput(psi=psi, psi_image=[PIL.Image.fromarray(im) for im in rgb])
         if output_type == "np":

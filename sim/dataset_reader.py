@@ -9,13 +9,15 @@ Conventions (H x W pixels, channels first, row 0 = top, all float32):
 Kinds:
 - "sketch_to_psi" — one sample per stored frame (the stream function generator, Fig. 7.6):
   `sketch` (1, H, W); `psi` (1, H, W); `psi_image` (3, H, W), the rainbow colormap of psi
-  (red = +, blue = -, `psi_to_rgb`) normalised by the frame's max |psi|; `psi_scale` () that max.
+  (red = +, blue = -) normalised by the frame's own max |psi| (`psi_to_condition_rgb`, the rule the
+  pipelines use too); `psi_scale` () that max.
 - "masked_sketch_to_frame" — one sample per sketch / first-frame pair (`pairs_per_scene` per
   scene, Sec. 7.1.2): `masked_sketch` (1, H, W), `sketch` (1, H, W), `first_frame` (3, H, W) the render.
 - "video" — `sample_frames` frames every `sample_stride` stored frames (AnimateDiff + OMCM, eq. 7.1):
   `video` (F, 3, H, W); `first_frame` (3, H, W) = video[0]; `psi` (F, 1, H, W); `psi_image`
-  (F, 3, H, W) colormapped with one scale for the clip (one colour = one value in every frame);
-  `psi_scale` () that scale, max |psi| over the clip's frames.
+  (F, 3, H, W), each frame colormapped by its own max |psi| (`psi_to_condition_rgb`: the OMCM's one rule
+  for training and inference); `psi_scale` (F,) those maxima; `sketch` (F, 1, H, W) the streamline
+  sketch of each frame (the condition of the sketch-adapter baseline).
 
 Every sample also has `prompt` (str), `scene` (str) and `frame` (int, the stored clip frame of the
 sample's first frame). The default collate turns strings into lists and ints into tensors.
@@ -32,7 +34,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from smoke_video.psi_image import psi_to_rgb
+from smoke_video.psi_image import psi_to_condition_rgb
 from smoke_video.sim import scene_files as sf
 from smoke_video.sim.dataset_build import CONFIG_JSON, MANIFEST, SPLITS
 from smoke_video.sim.dataset_config import DatasetConfig
@@ -143,7 +145,7 @@ class SmokeDataset(Dataset):
             scale = np.float32(scene["psi_scale"][f])
             out["sketch"] = _sketch_tensor(scene["sketch"].frame(f))
             out["psi"] = torch.from_numpy(unit * scale).unsqueeze(0)  # (1, H, W)
-            out["psi_image"] = _image_tensor(psi_to_rgb(unit, vmax=1.0))
+            out["psi_image"] = _image_tensor(psi_to_condition_rgb(unit * scale))
             out["psi_scale"] = torch.tensor(float(scale))
         elif self.kind == "masked_sketch_to_frame":
             out["masked_sketch"] = _sketch_tensor(scene["masked_sketch"].frame(f))
@@ -154,11 +156,11 @@ class SmokeDataset(Dataset):
             psi = (
                 np.asarray(scene["psi"][frames], dtype=np.float32) * scene["psi_scale"][frames, None, None]
             )  # (F, H, W)
-            vmax = float(np.max(np.abs(psi))) or 1.0
             video = torch.stack([_image_tensor(scene["rgb"].frame(k)) for k in frames])  # (F, 3, H, W)
             out["video"] = video
             out["first_frame"] = video[0].clone()
             out["psi"] = torch.from_numpy(psi).unsqueeze(1)  # (F, 1, H, W)
-            out["psi_image"] = torch.stack([_image_tensor(im) for im in psi_to_rgb(psi, vmax=vmax)])  # (F, 3, H, W)
-            out["psi_scale"] = torch.tensor(vmax, dtype=torch.float32)
+            out["psi_image"] = torch.stack([_image_tensor(im) for im in psi_to_condition_rgb(psi)])  # (F, 3, H, W)
+            out["psi_scale"] = torch.from_numpy(np.abs(psi).max(axis=(1, 2)).astype(np.float32))  # (F,)
+            out["sketch"] = torch.stack([_sketch_tensor(scene["sketch"].frame(k)) for k in frames])  # (F, 1, H, W)
         return out

@@ -8,6 +8,9 @@ Conventions (see README, "Conventions"):
   u = dpsi/dy, v = -dpsi/dx (Dissertation eq. 3.24).
 - The psi image (the OMCM's input) is a rainbow colormap with symmetric normalisation:
   0 -> the colormap's middle, +vmax -> red, -vmax -> blue/violet (Dissertation Sec. 7.1.3).
+  One rule for training and inference, `psi_to_condition_rgb`: every ψ image is normalised by its own
+  max |ψ| (the dataset reader's per-frame images, the sketch->ψ pipeline's output). A generated ψ has no
+  trustworthy absolute scale, so only the pattern is the condition.
 """
 
 from __future__ import annotations
@@ -42,6 +45,23 @@ def psi_to_rgb(psi: np.ndarray, vmax: float | None = None) -> np.ndarray:
     vmax = psi_scale(psi) if vmax is None else float(vmax)
     if not vmax > 0.0:
         raise ValueError(f"psi_to_rgb: expected vmax > 0, got {vmax}")
+    rgb = rainbow(0.5 + 0.5 * psi / vmax)
+    return np.round(rgb * 255.0).astype(np.uint8)
+
+
+def psi_to_condition_rgb(psi: np.ndarray) -> np.ndarray:
+    """The OMCM's ψ image: each (H, W) field of `psi` (..., H, W) coloured by its own max |ψ|; uint8 (..., H, W, 3).
+
+    The one normalisation rule shared by the dataset reader (training) and the pipelines (inference). An all-zero
+    field maps to the colormap's middle.
+    """
+    psi = np.asarray(psi, dtype=np.float32)
+    if psi.ndim < 2:
+        raise ValueError(f"psi_to_condition_rgb: expected (..., H, W), got shape {psi.shape}")
+    if not np.all(np.isfinite(psi)):
+        raise ValueError("psi_to_condition_rgb: expected a finite stream function, got NaN or Inf values")
+    vmax = np.max(np.abs(psi), axis=(-2, -1), keepdims=True) if psi.size else np.ones(psi.shape[:-2] + (1, 1))
+    vmax = np.where(vmax > 0.0, vmax, 1.0).astype(np.float32)
     rgb = rainbow(0.5 + 0.5 * psi / vmax)
     return np.round(rgb * 255.0).astype(np.uint8)
 

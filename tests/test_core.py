@@ -9,7 +9,7 @@ import pytest
 from smoke_video import __version__
 from smoke_video.atomic import atomic_path, atomic_write_text
 from smoke_video.cli.main import main
-from smoke_video.psi_image import image_flow_from_psi, psi_to_rgb
+from smoke_video.psi_image import image_flow_from_psi, psi_to_condition_rgb, psi_to_rgb
 
 
 def test_psi_colormap_signs_and_symmetry():
@@ -26,6 +26,23 @@ def test_psi_colormap_signs_and_symmetry():
 def test_psi_colormap_rejects_nan():
     with pytest.raises(ValueError, match="finite"):
         psi_to_rgb(np.array([[np.nan]]))
+
+
+def test_condition_image_normalises_each_field_by_its_own_max():
+    rng = np.random.default_rng(0)
+    psi = rng.standard_normal((2, 3, 8, 6)).astype(np.float32)
+    psi[0, 1] *= 50.0  # one field much stronger than the others: its scale must not leak into its neighbours
+    psi[1, 2] = 0.0  # an all-zero field: the colormap's middle
+    rgb = psi_to_condition_rgb(psi)
+    assert rgb.shape == (2, 3, 8, 6, 3) and rgb.dtype == np.uint8
+    for b in range(2):
+        for f in range(2):
+            np.testing.assert_array_equal(rgb[b, f], psi_to_rgb(psi[b, f]))  # each by its own max
+    np.testing.assert_array_equal(psi_to_condition_rgb(psi[0, 1] / 50.0), rgb[0, 1])  # scale-free
+    np.testing.assert_array_equal(rgb[1, 2], psi_to_rgb(np.zeros((8, 6))))
+    assert not np.array_equal(rgb[0, 0], psi_to_rgb(psi[0, 0], vmax=float(np.abs(psi[0]).max())))
+    with pytest.raises(ValueError, match="expected \\(..., H, W\\)"):
+        psi_to_condition_rgb(np.zeros(5))
 
 
 def test_image_flow_from_psi_rigid_rotation():

@@ -19,7 +19,15 @@ Method: dissertation §7.1.3 (eq. 7.1): ε_θ(z_t, t, E_text(y), E(s), τ_omcm(�
   concatenated along channels with a mask channel (1 on frame 0, 0 elsewhere) and the clean first-frame latent
   repeated on every frame: `in_channels = 2 * out_channels + 1`, the layout of PIA's 9-channel `conv_in`, so a
   PIA motion adapter plugs in as is. `from_unet2d` widens an image U-Net's `conv_in` with zero-initialised new
-  input channels, so the converted model starts as the plain AnimateDiff model.
+  input channels, so the converted model starts as the plain AnimateDiff model. Unlike PIA, whose mask channel holds
+  decaying per-frame affinity coefficients, ours is 1 on frame 0 and 0 on every other frame: a PIA `conv_in` has the
+  right shape but PIA's weights do not plug in with their trained meaning.
+* Options that depart from MotionCtrl, off by default: `motion_control_mid_block=True` also adds the last OMCM
+  feature to the mid block's output (the calibration of issue 10 found it, together with a 10x adapter learning
+  rate, moving the motion-control gain from 0.99 to 0.91 on tiny data; measure it before relying on it).
+* Training starts: `zero_init_motion_modules` zeroes the output projection of every AnimateDiff temporal
+  transformer (AnimateDiff's `zero_initialize`), so new motion modules start as the identity; `from_unet2d`
+  zeroes the first-frame channels (PIA). Training objectives live in `smoke_video.train`, not here.
 """
 
 from __future__ import annotations
@@ -31,7 +39,7 @@ from accelerate import init_empty_weights
 from diffusers import ModelMixin  # noqa: F401 (diffusers' pipeline loader looks ModelMixin up in this module)
 from diffusers.configuration_utils import register_to_config
 from diffusers.models import MotionAdapter, UNet2DConditionModel
-from diffusers.models.unets.unet_motion_model import UNetMotionModel, UNetMotionOutput
+from diffusers.models.unets.unet_motion_model import AnimateDiffTransformer3D, UNetMotionModel, UNetMotionOutput
 
 
 # MotionCtrl's threshold (of 1000 training steps): the OMCM features apply for t >= it at inference, and training
@@ -49,9 +57,12 @@ class UNetMotionControlModel(UNetMotionModel):
             latent; then `in_channels` must be `2 * out_channels + 1`.
         motion_control_timestep_threshold (`int`, defaults to 700): OMCM features are added only for timesteps
             `t >= threshold`; `forward` can override it per call.
+        motion_control_mid_block (`bool`, defaults to `False`): also add the last OMCM feature to the mid block's
+            output (departs from MotionCtrl; the last down block has no downsampler, so the sizes agree). Read at
+            every forward, so `register_to_config(motion_control_mid_block=...)` switches it on a loaded model.
     """
 
-    # Signature copied from diffusers.models.unets.unet_motion_model.UNetMotionModel.__init__, plus the two
+    # Signature copied from diffusers.models.unets.unet_motion_model.UNetMotionModel.__init__, plus the
     # motion-control arguments at the end (ConfigMixin needs every key explicit to save and reload it).
     @register_to_config
     def __init__(
@@ -100,6 +111,7 @@ class UNetMotionControlModel(UNetMotionModel):
         time_cond_proj_dim: int | None = None,
         first_frame_conditioning: bool = True,
         motion_control_timestep_threshold: int = MOTION_CONTROL_TIMESTEP_THRESHOLD,
+        motion_control_mid_block: bool = False,
     ):
         expected_in = 2 * out_channels + 1 if first_frame_conditioning else out_channels
         if in_channels != expected_in:
@@ -146,6 +158,7 @@ class UNetMotionControlModel(UNetMotionModel):
         self._motion_control_residuals: list[torch.Tensor | None] | None = None
         for index, down_block in enumerate(self.down_blocks):
             down_block.motion_modules[-1].register_forward_hook(functools.partial(self._add_residual_hook, index))
+        self.mid_block.register_forward_hook(self._add_mid_block_residual_hook)
 
     def _add_residual_hook(
         self, index: int, module: torch.nn.Module, args: tuple, output: torch.Tensor
@@ -155,6 +168,15 @@ class UNetMotionControlModel(UNetMotionModel):
             return None
         return output + self._motion_control_residuals[index]
 
+    def _add_mid_block_residual_hook(
+        self, module: torch.nn.Module, args: tuple, output: torch.Tensor
+    ) -> torch.Tensor | None:
+        """Optional mid-block fusion (config `motion_control_mid_block`): h <- mid_block(h) + r_last."""
+        if not self.config.motion_control_mid_block or self._motion_control_residuals is None:
+            return None
+        residual = self._motion_control_residuals[-1]
+        return None if residual is None else output + residual
+
     @classmethod
     def from_unet2d(
         cls,
@@ -163,6 +185,7 @@ class UNetMotionControlModel(UNetMotionModel):
         load_weights: bool = True,
         first_frame_conditioning: bool = True,
         motion_control_timestep_threshold: int = MOTION_CONTROL_TIMESTEP_THRESHOLD,
+        motion_control_mid_block: bool = False,
     ) -> "UNetMotionControlModel":
         """Compose image U-Net + AnimateDiff motion modules (upstream `from_unet2d`), then widen `conv_in` with zeros.
 
@@ -181,6 +204,7 @@ class UNetMotionControlModel(UNetMotionModel):
             in_channels=target_in,
             first_frame_conditioning=first_frame_conditioning,
             motion_control_timestep_threshold=motion_control_timestep_threshold,
+            motion_control_mid_block=motion_control_mid_block,
         )
         model = cls.from_config(config)
         if not load_weights:
@@ -297,3 +321,21 @@ class UNetMotionControlModel(UNetMotionModel):
             return super().forward(sample, timestep, encoder_hidden_states, return_dict=return_dict, **kwargs)
         finally:
             self._motion_control_residuals = None
+
+
+def zero_init_motion_modules(model: torch.nn.Module) -> int:
+    """AnimateDiff's `zero_initialize`: zero the output projection of every temporal transformer in `model`.
+
+    Works on a `MotionAdapter` or a `UNetMotionModel`; new motion modules then add nothing (each is a residual
+    block around `proj_out`), so the video model starts as the image model applied per frame. Returns the number
+    of motion modules zeroed.
+    """
+    count = 0
+    with torch.no_grad():
+        for module in model.modules():
+            if isinstance(module, AnimateDiffTransformer3D):
+                module.proj_out.weight.zero_()
+                if module.proj_out.bias is not None:
+                    module.proj_out.bias.zero_()
+                count += 1
+    return count

@@ -96,3 +96,46 @@ def test_bad_inputs_raise_value_error(shape, num_frames, match):
 def test_other_adapter_types_are_refused():
     with pytest.raises(ValueError, match="full_adapter"):
         MotionControlAdapter(**tiny_config(), adapter_type="light_adapter")
+
+
+def test_zero_output_convs_start_at_exactly_zero_and_then_learn(tmp_path):
+    torch.manual_seed(0)
+    adapter = MotionControlAdapter(**tiny_config(), zero_output_convs=True)
+    x = torch.rand(2, 3, 3, 32, 32)
+    features = adapter(x)
+    assert [tuple(f.shape) for f in features] == [(6, 16, 4, 4), (6, 32, 2, 2)]
+    assert all(not f.any() for f in features)
+    assert all(not f.any() for f in adapter(x[:, :, 0], num_frames=3))
+    optimizer = torch.optim.SGD(adapter.parameters(), lr=0.1)
+    sum((f - 1.0).square().mean() for f in features).backward()
+    assert all(conv.weight.grad.abs().sum() > 0 for conv in adapter.output_convs)  # the zero convs get gradients
+    optimizer.step()
+    assert all(f.abs().sum() > 0 for f in adapter(x))
+    adapter.save_pretrained(tmp_path)
+    loaded = MotionControlAdapter.from_pretrained(tmp_path)
+    assert loaded.config.zero_output_convs
+    for a, b in zip(adapter(x), loaded(x)):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_sketch_condition_takes_one_channel_and_is_checked():
+    torch.manual_seed(0)
+    adapter = MotionControlAdapter(**{**tiny_config(), "in_channels": 1}, condition="sketch")
+    assert [tuple(f.shape) for f in adapter(torch.rand(1, 1, 2, 32, 32))] == [(2, 16, 4, 4), (2, 32, 2, 2)]
+    with pytest.raises(ValueError, match="condition='sketch', in_channels=3"):
+        MotionControlAdapter(**tiny_config(), condition="sketch")
+    with pytest.raises(ValueError, match="condition='flow'"):
+        MotionControlAdapter(**tiny_config(), condition="flow")
+
+
+def test_adapter_input_from_frames_is_the_readers_layout_to_the_adapters():
+    from smoke_video.models.motion_control_adapter import adapter_input_from_frames
+
+    reader = torch.rand(2, 4, 3, 16, 8) * 2 - 1  # (B, F, C, H, W) in [-1, 1], the dataset reader's psi_image
+    out = adapter_input_from_frames(reader)
+    assert out.shape == (2, 3, 4, 16, 8) and 0.0 <= float(out.min()) <= float(out.max()) <= 1.0
+    torch.testing.assert_close(out[1, 2, 3], (reader[1, 3, 2] + 1) / 2)
+    sketch = torch.rand(4, 1, 16, 8)  # one clip (F, C, H, W) of sketches in [0, 1]
+    torch.testing.assert_close(adapter_input_from_frames(sketch, value_range=(0.0, 1.0))[0, 0], sketch[:, 0])
+    with pytest.raises(ValueError, match=r"expected \(B, F, C, H, W\)"):
+        adapter_input_from_frames(torch.zeros(3, 16, 8))

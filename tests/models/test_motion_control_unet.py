@@ -280,3 +280,58 @@ def test_bad_inputs_raise_value_error(unet, features, kwargs, match):
 def test_in_channels_must_match_the_conditioning():
     with pytest.raises(ValueError, match="expected in_channels=9"):
         UNetMotionControlModel(in_channels=4, out_channels=4)
+
+
+@torch.no_grad()
+def test_mid_block_injection_is_an_option_off_by_default(unet, features):
+    """`motion_control_mid_block`: the mid block's output gets + s * f_last; off, the mid block is untouched."""
+    sample, text, first = _inputs()
+    kwargs = {"first_frame_latents": first, "motion_control_features": features, "motion_scale": 0.5}
+    seen = {}
+
+    def record(module, args, output):
+        seen["raw"] = output.clone()
+
+    def record_after(module, args, output):  # registered after the model's hook: sees the fused output
+        seen["fused"] = output.clone()
+
+    twin = copy.deepcopy(unet)
+    before = twin.mid_block.register_forward_hook(record, prepend=True)
+    after = twin.mid_block.register_forward_hook(record_after)
+    try:
+        off = twin(sample, 999, text, **kwargs).sample
+        torch.testing.assert_close(seen["fused"], seen["raw"], rtol=0, atol=0)
+        twin.register_to_config(motion_control_mid_block=True)
+        on = twin(sample, 999, text, **kwargs).sample
+        torch.testing.assert_close(seen["fused"], seen["raw"] + 0.5 * features[-1])
+        below = twin(sample, 500, text, **kwargs).sample  # the timestep gate applies to it too
+        torch.testing.assert_close(seen["fused"], seen["raw"], rtol=0, atol=0)
+    finally:
+        before.remove()
+        after.remove()
+    assert (on - off).abs().max() > 1e-4
+    torch.testing.assert_close(below, unet(sample, 500, text, first_frame_latents=first).sample, rtol=0, atol=0)
+
+
+def test_mid_block_option_is_saved_and_passed_by_from_unet2d(tmp_path):
+    model = UNetMotionControlModel.from_unet2d(*_parts(), motion_control_mid_block=True)
+    assert model.config.motion_control_mid_block
+    model.save_pretrained(tmp_path)
+    assert UNetMotionControlModel.from_pretrained(tmp_path).config.motion_control_mid_block
+
+
+@torch.no_grad()
+def test_zeroed_motion_modules_make_the_image_unet_per_frame():
+    """AnimateDiff's zero-initialised motion modules: the video model equals the image U-Net applied to each frame."""
+    from smoke_video.models.unet_motion_control import zero_init_motion_modules
+
+    unet2d, motion_adapter = _parts()
+    assert zero_init_motion_modules(motion_adapter) == 2 * 2 + 2 * 3 + 1  # down (2 per block), up (3), mid
+    model = UNetMotionControlModel.from_unet2d(unet2d, motion_adapter).eval()
+    assert zero_init_motion_modules(model) == 2 * 2 + 2 * 3 + 1  # down, up (layers + 1), mid
+    sample, text, first = _inputs()
+    video = model(sample, 999, text, first_frame_latents=first).sample  # (B, C, F, h, w)
+    frames = sample.permute(0, 2, 1, 3, 4).reshape(B * F, 4, H, W)  # (B * F, C, h, w)
+    per_frame = unet2d.eval()(frames, 999, text).sample.reshape(B, F, 4, H, W).permute(0, 2, 1, 3, 4)
+    torch.testing.assert_close(video, per_frame, rtol=1e-4, atol=1e-5)
+    assert all(not m.proj_out.weight.any() for n, m in model.named_modules() if n.endswith("motion_modules.0"))

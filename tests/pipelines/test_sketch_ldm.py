@@ -13,6 +13,7 @@ from smoke_video.pipelines.pipeline_sketch_ldm import (
     SketchToFirstFramePipeline,
     SketchToStreamPipeline,
 )
+from smoke_video.psi_image import psi_to_condition_rgb
 
 
 def vae_kwargs(channels: int) -> dict:
@@ -147,6 +148,8 @@ def test_stream_pipeline_returns_physical_psi():
     b = pipe(sketch(), num_inference_steps=2, generator=gen(), output_type="np")
     assert np.allclose(b.psi, 2.0 * a.psi, rtol=1e-5, atol=1e-6)
     assert np.allclose(a.psi_image, b.psi_image, atol=1.5 / 255)
+    # the OMCM's one rule, shared with the dataset reader: the colour map of ψ by its own max |ψ|
+    np.testing.assert_array_equal(np.round(a.psi_image * 255).astype(np.uint8), psi_to_condition_rgb(a.psi))
 
 
 def test_first_frame_pipeline_end_to_end():

@@ -230,3 +230,23 @@ _NAN_IMAGE = torch.full((1, 3, S, S), float("nan"))
 def test_bad_inputs_raise_value_error(pipe, overrides, match):
     with pytest.raises(ValueError, match=match):
         pipe(**_inputs(**overrides))
+
+
+def test_a_sketch_condition_omcm_takes_gray_sketches(components):
+    """The VidSketch-style baseline: a one-channel OMCM gets the sketch; tensor, array and RGB forms agree."""
+    from smoke_video.models.motion_control_adapter import MotionControlAdapter
+    from smoke_video.pipelines import presets
+
+    kept = {k: v for k, v in components.items() if k not in ("unet2d", "motion_adapter")}
+    torch.manual_seed(0)
+    config = {**presets.tiny_config()["motion_control_adapter"], "in_channels": 1}
+    kept["motion_control_adapter"] = MotionControlAdapter(**config, condition="sketch")
+    pipe = MotionControlVideoPipeline(**kept)
+    pipe.set_progress_bar_config(disable=True)
+    sketch = (torch.rand(1, 1, S, S, generator=torch.Generator().manual_seed(5)) > 0.8).float()  # (B, 1, H, W)
+    from_tensor = _frames(pipe, psi_images=sketch)
+    from_array = _frames(pipe, psi_images=sketch[0, 0].numpy())  # (H, W) gray array
+    from_rgb = _frames(pipe, psi_images=sketch.expand(-1, 3, -1, -1))
+    torch.testing.assert_close(from_array, from_tensor)
+    torch.testing.assert_close(from_rgb, from_tensor)
+    assert (_frames(pipe, psi_images=1.0 - sketch) - from_tensor).abs().max() > 1e-4  # the sketch is the condition

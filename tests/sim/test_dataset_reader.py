@@ -7,7 +7,7 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from smoke_video.psi_image import psi_to_rgb
+from smoke_video.psi_image import psi_to_condition_rgb, psi_to_rgb
 from smoke_video.sim import scene_files as sf
 from smoke_video.sim.dataset_build import build_dataset
 from smoke_video.sim.dataset_config import preset_config
@@ -91,7 +91,17 @@ def test_video_samples_and_batching(root):
     # frames are taken every `sample_stride` stored frames
     rgb = sf.PngArchive(root / "scenes" / x["scene"] / "rgb.zip", rgb=True)
     assert torch.allclose(x["video"][2], torch.from_numpy(rgb.frame(3 + 2 * 2)).permute(2, 0, 1).float() / 127.5 - 1)
-    assert float(x["psi_scale"]) == pytest.approx(float(x["psi"].abs().max()))
+    # one normalisation rule: each frame's psi image by its own max |psi|, the rule the pipelines use
+    assert x["psi_scale"].shape == (4,)
+    torch.testing.assert_close(x["psi_scale"], x["psi"].abs().amax(dim=(1, 2, 3)))
+    expected = torch.from_numpy(psi_to_condition_rgb(x["psi"][:, 0].numpy())).permute(0, 3, 1, 2).float() / 127.5 - 1
+    torch.testing.assert_close(x["psi_image"], expected)
+    frame = 2
+    own = torch.from_numpy(psi_to_rgb(x["psi"][frame, 0].numpy())).permute(2, 0, 1).float() / 127.5 - 1
+    torch.testing.assert_close(x["psi_image"][frame], own)
+    sketch = sf.PngArchive(root / "scenes" / x["scene"] / "sketch.zip", rgb=False)
+    assert x["sketch"].shape == (4, 1, 32, 24)
+    torch.testing.assert_close(x["sketch"][frame, 0], torch.from_numpy(sketch.frame(3 + 2 * frame)).float() / 255)
     batch = next(iter(DataLoader(ds, batch_size=2, num_workers=0)))
     assert batch["video"].shape == (2, 4, 3, 32, 24) and len(batch["prompt"]) == 2
 
