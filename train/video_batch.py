@@ -1,0 +1,104 @@
+"""A batch of the dataset reader's "video" kind -> the inputs of `UNetMotionControlModel` and its OMCM.
+
+Shared by `train_video.py`, `train_motion_control.py` and `motion_control_gain.py`, so that training, the G metric
+and validation see one encoding:
+
+- frames (B, F, 3, H, W) in [-1, 1] -> scaled VAE latents (B, C, F, h, w): the latent *mean* (no sampling noise;
+  the pipelines encode their first-frame condition the same way), `scale_latents` (scaling and shift factors);
+- frame 0's latent (B, C, h, w) is the first-frame condition (PIA-style), taken from the same encoding;
+- prompts -> CLIP embeddings repeated per frame (B * F, L, D), the layout `UNetMotionModel` expects; an empty
+  prompt is the unconditional embedding (classifier-free guidance dropout);
+- the OMCM condition -> (B, c, F, H, W) in [0, 1] through `adapter_input_from_frames`: `psi_image` (the reader's
+  per-frame ψ colour maps, each by its own max |ψ|) or `sketch` (the per-frame streamline sketches).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from diffusers import AutoencoderKL
+from transformers import CLIPTextModel, CLIPTokenizer
+
+from smoke_video.models.motion_control_adapter import CONDITIONS, adapter_input_from_frames
+from smoke_video.pipelines.latents import scale_latents
+
+
+READER_RANGES = {"psi_image": (-1.0, 1.0), "sketch": (0.0, 1.0)}  # value range of each condition in the reader
+
+
+@dataclass
+class VideoInputs:
+    """Encoded inputs of one batch of clips."""
+
+    latents: torch.Tensor  # (B, C, F, h, w) scaled VAE latents
+    first_frame_latents: torch.Tensor  # (B, C, h, w) = latents[:, :, 0]
+    prompt_embeds: torch.Tensor  # (B * F, L, D)
+    conditions: torch.Tensor | None  # (B, c, F, H, W) in [0, 1], None when no condition was asked for
+
+
+@torch.no_grad()
+def encode_prompts(
+    tokenizer: CLIPTokenizer, text_encoder: CLIPTextModel, prompts: list[str], device: torch.device | str
+) -> torch.Tensor:
+    """CLIP last hidden states (B, L, D) of `prompts`, padded to the tokenizer's max length (as the pipelines do)."""
+    tokens = tokenizer(
+        list(prompts),
+        padding="max_length",
+        max_length=tokenizer.model_max_length,
+        truncation=True,
+        return_tensors="pt",
+    )
+    return text_encoder(tokens.input_ids.to(device))[0]
+
+
+@torch.no_grad()
+def encode_frames(vae: AutoencoderKL, video: torch.Tensor, chunk: int = 64) -> torch.Tensor:
+    """Frames (B, F, 3, H, W) in [-1, 1] -> scaled latent means (B, C, F, h, w), encoded `chunk` frames at a time."""
+    if video.ndim != 5 or video.shape[2] != 3:
+        raise ValueError(f"encode_frames: expected frames (B, F, 3, H, W), got {tuple(video.shape)}")
+    batch, frames = video.shape[:2]
+    flat = video.reshape(batch * frames, *video.shape[2:]).to(device=vae.device, dtype=vae.dtype)  # (B * F, 3, H, W)
+    means = torch.cat([vae.encode(flat[i : i + chunk]).latent_dist.mode() for i in range(0, flat.shape[0], chunk)])
+    latents = scale_latents(vae, means)  # (B * F, C, h, w)
+    return latents.reshape(batch, frames, *latents.shape[1:]).permute(0, 2, 1, 3, 4).contiguous()  # (B, C, F, h, w)
+
+
+def condition_images(batch: dict, condition: str) -> torch.Tensor:
+    """The OMCM input of a reader batch: `batch[condition]` (B, F, c, H, W) -> (B, c, F, H, W) in [0, 1]."""
+    if condition not in CONDITIONS:
+        raise ValueError(f"condition: expected one of {sorted(CONDITIONS)}, got {condition!r}")
+    if condition not in batch:
+        raise ValueError(f"condition: expected the batch to hold {condition!r}, got keys {sorted(batch)}")
+    return adapter_input_from_frames(batch[condition], value_range=READER_RANGES[condition])
+
+
+def drop_prompts(prompts: list[str], probability: float, generator: torch.Generator) -> list[str]:
+    """Replace each prompt by "" with `probability` (classifier-free guidance training, Ho & Salimans 2022)."""
+    if probability <= 0.0:
+        return list(prompts)
+    keep = torch.rand(len(prompts), generator=generator) >= probability
+    return [p if k else "" for p, k in zip(prompts, keep.tolist())]
+
+
+@torch.no_grad()
+def encode_video_batch(
+    batch: dict,
+    vae: AutoencoderKL,
+    tokenizer: CLIPTokenizer,
+    text_encoder: CLIPTextModel,
+    condition: str | None = None,
+    prompts: list[str] | None = None,
+) -> VideoInputs:
+    """Encode one reader batch; `prompts` overrides `batch["prompt"]` (e.g. after `drop_prompts`)."""
+    latents = encode_frames(vae, batch["video"])
+    num_frames = latents.shape[2]
+    prompts = list(batch["prompt"]) if prompts is None else prompts
+    embeds = encode_prompts(tokenizer, text_encoder, prompts, latents.device)  # (B, L, D)
+    conditions = None if condition is None else condition_images(batch, condition).to(latents.device)
+    return VideoInputs(
+        latents=latents,
+        first_frame_latents=latents[:, :, 0].clone(),
+        prompt_embeds=embeds.repeat_interleave(num_frames, dim=0),  # (B * F, L, D)
+        conditions=conditions,
+    )
