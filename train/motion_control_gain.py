@@ -8,9 +8,9 @@ OMCM input differs. G = 1 means the condition is ignored (a zero-initialised OMC
 the model denoises its own clip better when it sees that clip's ψ. ε units: a v-prediction (or x0) model's output
 is converted to ε̂ = √ᾱ v̂ + √(1−ᾱ) x_t first, so models of either parametrisation compare on one scale.
 
-"Another clip" is a window of a different scene (`other_clip_index`). Also reported: G per timestep and per seed
-(the spread says how far to trust one figure), and `output_change` = ||ε̂_own − ε̂_other|| / ||ε̂_own|| (how much
-the condition moves the prediction at all).
+"Another clip" is a window of a different scene (`other_clip_index`; of another time when a split has only one
+scene). Also reported: G per timestep and per seed (the spread says how far to trust one figure), and
+`output_change` = ||ε̂_own − ε̂_other|| / ||ε̂_own|| (how much the condition moves the prediction at all).
 
 Re-evaluate a saved `MotionControlVideoPipeline` folder with several seeds:
 
@@ -57,14 +57,19 @@ class GainWindows:
 
 
 def other_clip_index(scenes: Sequence[str]) -> torch.Tensor:
-    """For each window i, a window of another scene: start half-way round the list, step on until the scene differs."""
+    """For each window i, a window of another scene: start half-way round the list, step on until the scene differs.
+
+    With a single scene (micro test data) the window half-way round is taken: another time of the same scene,
+    which `motion_control_gain` reports as `gain_scenes: 1`.
+    """
     n = len(scenes)
-    if len(set(scenes)) < 2:
-        raise ValueError(f"other_clip_index: expected windows from >= 2 scenes, got {len(set(scenes))}")
+    if n < 2:
+        raise ValueError(f"other_clip_index: expected >= 2 windows, got {n}")
+    single_scene = len(set(scenes)) == 1
     other = []
     for i in range(n):
         j = (i + max(1, n // 2)) % n
-        while scenes[j] == scenes[i]:
+        while scenes[j] == scenes[i] and not single_scene:
             j = (j + 1) % n
         other.append(j)
     return torch.tensor(other, dtype=torch.int64)
