@@ -73,8 +73,10 @@ def condition_images(batch: dict, condition: str) -> torch.Tensor:
     return adapter_input_from_frames(batch[condition], value_range=READER_RANGES[condition])
 
 
-def drop_prompts(prompts: list[str], probability: float, generator: torch.Generator) -> list[str]:
-    """Replace each prompt by "" with `probability` (classifier-free guidance training, Ho & Salimans 2022)."""
+def drop_prompts(prompts: list[str], probability: float, generator: torch.Generator | None = None) -> list[str]:
+    """Replace each prompt by "" with `probability` (classifier-free guidance training, Ho & Salimans 2022).
+
+    Draws from `generator`, or from the global RNG (restored on resume) without one."""
     if probability <= 0.0:
         return list(prompts)
     keep = torch.rand(len(prompts), generator=generator) >= probability

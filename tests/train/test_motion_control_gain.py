@@ -4,8 +4,9 @@ import pytest
 import torch
 from diffusers import DDIMScheduler
 
-from smoke_video.models.motion_control_adapter import MotionControlAdapter, tiny_config
-from smoke_video.pipelines.video_components import tiny_video_components
+from smoke_video.models.motion_control_adapter import MotionControlAdapter
+from smoke_video.pipelines import presets
+from smoke_video.pipelines.components import build_stage_components
 from smoke_video.sim.dataset_reader import SmokeDataset
 from smoke_video.train.motion_control_gain import (
     GainWindows,
@@ -17,9 +18,13 @@ from smoke_video.train.motion_control_gain import (
 from smoke_video.train.objectives import sample_motion_control_timesteps, video_loss
 
 
+def tiny_config() -> dict:
+    return presets.tiny_config()["motion_control_adapter"]
+
+
 @pytest.fixture(scope="module")
 def parts():
-    components = tiny_video_components(seed=0)
+    components = build_stage_components("video", "tiny", seed=0)
     torch.manual_seed(0)
     adapter = MotionControlAdapter(**tiny_config(), zero_output_convs=True)
     return components, adapter

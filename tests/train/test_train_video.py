@@ -1,0 +1,87 @@
+"""train_video.py: 2 steps, the frozen image U-Net stays bit-identical, exact resume, final/ is the stage pipeline."""
+
+import json
+import shutil
+
+import pytest
+import torch
+from diffusers import UNet2DConditionModel
+
+from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
+from smoke_video.train import train_video
+from smoke_video.train.validation import read_jsonl
+
+
+VIDEO_QUICK = ["--num_validation_windows", 4, "--validation_videos", 1, "--validation_inference_steps", 2]
+
+
+@pytest.fixture(scope="module")
+def video_run(micro_dataset, image_unet_final, tmp_path_factory, run_script, quick):
+    out = tmp_path_factory.mktemp("video")
+    argv = ["--image_unet", image_unet_final, "--data", micro_dataset, "--output_dir", out, *quick, *VIDEO_QUICK]
+    run_script(train_video, argv + ["--train_unet", "motion"])
+    return out
+
+
+def test_final_is_a_video_pipeline_with_a_zero_omcm(video_run, micro_dataset):
+    final = video_run / "final"
+    pipe = MotionControlVideoPipeline.from_pretrained(final)
+    assert pipe.motion_control_adapter.config.zero_output_convs
+    assert pipe.motion_control_adapter.config.condition == "psi_image"
+    features = pipe.motion_control_adapter(torch.rand(1, 3, 2, 32, 32))
+    assert all(not f.any() for f in features)  # untrained OMCM: exactly no motion control yet
+    assert [r["step"] for r in read_jsonl(video_run / "train_log.jsonl")] == [1, 2]
+    record = read_jsonl(video_run / "validation.jsonl")[-1]
+    assert record["step"] == 2 and record["val_loss"] > 0 and set(record["val_loss_per_timestep"]) >= {"100", "900"}
+    assert record["validation_videos"] == 1 and "frame0_psnr" in record and "motion_cosine_ground_truth" in record
+    assert (video_run / record["videos"] / "clip0_own.mp4").is_file()
+    training = json.loads((final / "training.json").read_text())
+    assert training["steps"] == 2 and training["prediction_type"] == "epsilon"
+    pipe.set_progress_bar_config(disable=True)
+    video = pipe(
+        "white smoke",
+        first_frame=torch.rand(1, 3, 32, 32),
+        psi_images=torch.rand(1, 3, 32, 32),
+        num_frames=4,
+        num_inference_steps=2,
+        output_type="pt",
+    ).frames
+    assert video.shape == (1, 4, 3, 32, 32) and torch.isfinite(video).all()
+
+
+def test_only_the_motion_modules_trained_and_the_image_unet_is_bit_identical(video_run, image_unet_final):
+    pipe = MotionControlVideoPipeline.from_pretrained(video_run / "final")
+    image = UNet2DConditionModel.from_pretrained(image_unet_final, subfolder="unet").state_dict()
+    video = pipe.unet.state_dict()
+    for key, value in image.items():
+        if key == "conv_in.weight":
+            assert torch.equal(video[key][:, :4], value) and not video[key][:, 4:].any()  # PIA: zero new channels
+        else:
+            assert torch.equal(video[key], value), key
+    motion = [k for k in video if "motion_modules" in k]
+    assert motion and any("proj_out" in k and video[k].any() for k in motion)  # zero-initialised, then trained
+
+
+def test_resume_reproduces_the_uninterrupted_loss_sequence(
+    micro_dataset, image_unet_final, tmp_path, run_script, quick
+):
+    args = ["--image_unet", image_unet_final, "--data", micro_dataset, "--output_dir", tmp_path, *quick]
+    args += ["--max_train_steps", 4, "--checkpoints_total_limit", 3, "--validation_steps", 100]
+    args += ["--num_validation_windows", 2, "--validation_videos", 0, "--prompt_dropout", 0.5, "--train_unet", "all"]
+    run_script(train_video, args)
+    full = read_jsonl(tmp_path / "train_log.jsonl")
+    shutil.rmtree(tmp_path / "checkpoint-4")
+    shutil.rmtree(tmp_path / "final")
+    run_script(train_video, args + ["--resume_from_checkpoint", "latest"])
+    resumed = read_jsonl(tmp_path / "train_log.jsonl")
+    assert [r["step"] for r in resumed] == [1, 2, 3, 4]
+    for a, b in zip(full, resumed):
+        assert b["loss"] == pytest.approx(a["loss"], rel=1e-5), a["step"]
+
+
+def test_a_frozen_base_cannot_switch_its_prediction_type(micro_dataset, image_unet_final, tmp_path, run_script):
+    args = ["--image_unet", image_unet_final, "--data", micro_dataset, "--output_dir", tmp_path]
+    with pytest.raises(ValueError, match="--prediction_type: expected the base's 'epsilon'"):
+        run_script(train_video, args + ["--prediction_type", "v_prediction", "--train_unet", "motion"])
+    with pytest.raises(ValueError, match="--image_unet: expected a folder with unet/"):
+        run_script(train_video, ["--image_unet", tmp_path, "--data", micro_dataset, "--output_dir", tmp_path])
