@@ -1,0 +1,47 @@
+name: cpu
+description: >
+  The whole stack on a 2-core CPU from our own simulated data (the `cpu` dataset preset, 64x64), at the `cpu`
+  model preset. Two chains run side by side, one single-threaded process per core: autoencoders -> sketch LDMs,
+  and frame autoencoder -> base image U-Net -> video U-Net -> OMCM. Step counts are set from measured speeds so
+  that the recipe ends within 2.5 h wall on 2 cores.
+dataset: {preset: cpu}
+model_preset: cpu
+common: {threads: 1, seed: 0, checkpointing_steps: 500, checkpoints_total_limit: 1}
+stages:
+  ae_frame:
+    script: train_autoencoder
+    cost: 6
+    args: {target: frame, train_batch_size: 16, learning_rate: 2.0e-3, lr_warmup_steps: 100, max_train_steps: 2500, validation_steps: 1250}
+  ae_psi:
+    script: train_autoencoder
+    cost: 3
+    args: {target: psi, train_batch_size: 16, learning_rate: 2.0e-3, lr_warmup_steps: 100, max_train_steps: 1200, validation_steps: 600}
+  ae_sketch:
+    script: train_autoencoder
+    cost: 3
+    args: {target: sketch, train_batch_size: 16, learning_rate: 2.0e-3, lr_warmup_steps: 100, max_train_steps: 1200, validation_steps: 600}
+  ae_masked_sketch:
+    script: train_autoencoder
+    cost: 3
+    args: {target: masked_sketch, train_batch_size: 16, learning_rate: 2.0e-3, lr_warmup_steps: 100, max_train_steps: 1200, validation_steps: 600}
+  ldm_stream:
+    script: train_sketch_ldm
+    cost: 20
+    args: {task: stream, vae: "{ae_psi}", cond_vae: "{ae_sketch}", train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 20000, validation_steps: 5000}
+  ldm_first_frame:
+    script: train_sketch_ldm
+    cost: 15
+    args: {task: first_frame, vae: "{ae_frame}", cond_vae: "{ae_masked_sketch}", train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 15000, validation_steps: 5000}
+  image_unet:
+    script: train_image_unet
+    cost: 8
+    args: {vae: "{ae_frame}", train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 4000, validation_steps: 2000}
+  video:
+    script: train_video
+    cost: 20
+    args: {image_unet: "{image_unet}", train_unet: all, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 200, max_train_steps: 6000, validation_steps: 3000}
+  motion_control:
+    script: train_motion_control
+    cost: 25
+    args: {video_pipeline: "{video}", condition: psi_image, trainable: all, train_batch_size: 4, learning_rate: 3.0e-4, adapter_lr_multiplier: 10, max_train_steps: 6000, validation_steps: 2000}
+assemble: {stream: "{ldm_stream}", first_frame: "{ldm_first_frame}", video: "{motion_control}"}
