@@ -131,9 +131,22 @@ class DatasetConfig:
         return cls(**d)
 
 
-# The presets: `tiny` builds in minutes on 2 cores; `paper` is Sec. 7.2's dataset.
+# The presets: `tiny` builds in minutes on 2 cores (tests); `cpu` is the data of the CPU training recipe
+# (train/recipes/cpu.yaml: 200 scenes at 64², 96 stored frames, 16-frame samples every 4th frame so that a
+# sample shows motion); `paper` is Sec. 7.2's dataset.
 PRESETS: dict[str, DatasetConfig] = {
     "tiny": DatasetConfig(),
+    "cpu": DatasetConfig(
+        preset="cpu",
+        n_scenes=200,
+        n_frames=136,
+        clip_start=40,
+        clip_end=136,
+        video_fps=24,
+        sample_fps=6,
+        sample_frames=16,
+        pairs_per_scene=16,
+    ),
     "paper": DatasetConfig(
         preset="paper",
         height=384,

@@ -1,0 +1,126 @@
+"""`smoke-video train`: run a training recipe (train/recipes/*.yaml) end to end.
+
+Builds the dataset the recipe needs when `--data` holds none, runs every stage script in dependency order (in
+parallel, one process per core), assembles the `SmokeVideoPipeline` folder with its model card and writes the
+report. Rerunning the same command after a kill resumes: finished stages are skipped, an unfinished one restarts
+from its latest checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from smoke_video.cli.errors import CLIError
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "train",
+        help="train the whole stack with a recipe (dataset -> stages -> pipeline folder + report)",
+        description=(
+            "Run a training recipe: OUT/<stage>/ for each stage (checkpoints, logs, final/), OUT/pipeline (the "
+            "SmokeVideoPipeline folder with its model card) and OUT/report (metrics, loss curves, samples). "
+            "Resumable: rerun the same command after an interruption."
+        ),
+    )
+    parser.add_argument(
+        "--recipe", default="cpu", help="a shipped recipe name (cpu, paper) or a YAML file (default: cpu)"
+    )
+    parser.add_argument(
+        "--data", required=True, help="dataset folder; built with the recipe's dataset preset if empty"
+    )
+    parser.add_argument("--out", required=True, help="run folder")
+    parser.add_argument("--parallel", type=int, default=2, help="stage processes at once (default: 2, one per core)")
+    parser.add_argument("--workers", type=int, default=2, help="dataset build worker processes (default: 2)")
+    parser.add_argument(
+        "--input",
+        action="append",
+        default=[],
+        metavar="NAME=FOLDER",
+        help="an external folder the recipe names (paper: sd15, animatediff)",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY.PATH=VALUE",
+        help="override a recipe entry, e.g. stages.*.args.max_train_steps=2",
+    )
+    parser.add_argument("--report-samples", type=int, default=4, help="test sketches in the report (default: 4)")
+    parser.add_argument("--no-report", action="store_true", help="stop after assembling the pipeline")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def _inputs(items: list[str]) -> dict[str, str]:
+    inputs = {}
+    for item in items:
+        name, sep, folder = item.partition("=")
+        if not sep or not name or not folder:
+            raise CLIError(f"--input: expected NAME=FOLDER, got {item!r}")
+        inputs[name] = folder
+    return inputs
+
+
+def ensure_dataset(recipe, data: Path, workers: int) -> None:
+    """Build the recipe's dataset into `data` unless a complete one is there (the builder itself resumes)."""
+    from smoke_video.cli.main import main as cli_main
+
+    if (data / "config.json").is_file() and (data / "manifest.jsonl").is_file():
+        return
+    spec = dict(recipe.dataset)
+    argv = [
+        "build-dataset",
+        "--preset",
+        str(spec.pop("preset", "tiny")),
+        "--out",
+        str(data),
+        "--workers",
+        str(workers),
+    ]
+    for key, value in spec.items():
+        argv += [f"--{key.replace('_', '-')}", str(value)]
+    print(f"building the dataset: smoke-video {' '.join(argv)}")
+    code = cli_main(argv)
+    if code:
+        raise CLIError(f"--data: building the recipe's dataset into {str(data)!r} failed (exit {code})")
+
+
+def run(args: argparse.Namespace) -> int:
+    from smoke_video.cli.output_dir import prepare_output_dir
+    from smoke_video.train.recipe import RecipeError, check_inputs, load_recipe, record_walls, run_stages
+
+    if args.parallel < 1:
+        raise CLIError(f"--parallel: expected an integer >= 1, got {args.parallel}")
+    try:
+        recipe = load_recipe(args.recipe, args.set)
+        inputs = check_inputs(recipe, _inputs(args.input))
+    except RecipeError as err:
+        raise CLIError(str(err)) from None
+    out = prepare_output_dir(args.out)
+    data = prepare_output_dir(args.data, "--data")
+    start = time.monotonic()
+    ensure_dataset(recipe, data, args.workers)
+    try:
+        walls = run_stages(recipe, data, out, parallel=args.parallel, inputs=inputs)
+    except RecipeError as err:
+        raise CLIError(str(err)) from None
+    walls = record_walls(out, walls)
+    from diffusers.utils import logging as diffusers_logging
+
+    from smoke_video.train.assemble import assemble_pipeline
+
+    diffusers_logging.set_verbosity_error()
+    pipeline_dir = assemble_pipeline(recipe, data, out, walls)
+    print(f"{pipeline_dir}: SmokeVideoPipeline folder with its model card (README.md)")
+    if not args.no_report:
+        from smoke_video.train.report import write_report
+
+        report = write_report(recipe, data, out, pipeline_dir, n_samples=args.report_samples)
+        print(f"{report / 'report.md'}: metrics, loss curves, test-split samples")
+    summary = {"recipe": recipe.name, "wall_seconds_this_run": round(time.monotonic() - start, 1), "stages": walls}
+    print(json.dumps(summary))
+    return 0
