@@ -1,0 +1,228 @@
+"""The recipe runner: parsing errors name the key, dependency order, parallel runs, resume, failures, child death."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from smoke_video.train.recipe import (
+    RecipeError,
+    available_recipes,
+    check_inputs,
+    load_recipe,
+    parse_recipe,
+    record_walls,
+    run_stages,
+    stage_command,
+)
+
+
+# A stand-in for a stage script: logs start/end times, sleeps, optionally fails, then publishes final/.
+FAKE_SCRIPT = textwrap.dedent(
+    """
+    import json, os, sys, time
+    from pathlib import Path
+    argv = sys.argv[2:]
+    args = dict(zip(argv[::2], argv[1::2]))
+    out = Path(args["--output_dir"])
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out.parent / "events.jsonl", "a") as f:
+        f.write(json.dumps({"stage": out.name, "event": "start", "t": time.time(), "args": args}) + "\\n")
+    time.sleep(float(args.get("--sleep", "0.2")))
+    if args.get("--fail") == "1":
+        print("boom: this stage failed on purpose")
+        sys.exit(3)
+    (out / "final").mkdir()
+    with open(out.parent / "events.jsonl", "a") as f:
+        f.write(json.dumps({"stage": out.name, "event": "end", "t": time.time()}) + "\\n")
+    """
+)
+
+
+def _recipe(tmp_path: Path, stages: dict, **extra):
+    script = tmp_path / "fake_stage.py"
+    script.write_text(FAKE_SCRIPT)
+    raw = {
+        "name": "t",
+        "model_preset": "tiny",
+        "launcher": [sys.executable, str(script)],
+        "stages": stages,
+        "assemble": {"video": "{" + list(stages)[-1] + "}"},
+        **extra,
+    }
+    return parse_recipe(raw)
+
+
+def _events(out: Path) -> list[dict]:
+    return [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
+
+
+def test_shipped_recipes_parse_and_order():
+    assert {"cpu", "paper"} <= set(available_recipes())
+    cpu = load_recipe("cpu")
+    order = cpu.order()
+    for name in cpu.stages:
+        for dep in cpu.needs(name):
+            assert order.index(dep) < order.index(name)
+    assert set(cpu.assemble) == {"stream", "first_frame", "video"}
+    paper = load_recipe("paper")
+    assert set(paper.inputs) == {"sd15", "animatediff"}
+
+
+@pytest.mark.parametrize(
+    "raw, match",
+    [
+        ([], "expected a mapping"),
+        ({"name": "x", "model_preset": "tiny", "assemble": {}}, "'stages' entry"),
+        (
+            {"name": "x", "model_preset": "tiny", "stages": {"a": {"script": "s"}}, "assemble": {}, "bogus": 1},
+            "unknown",
+        ),
+        ({"name": "x", "model_preset": "tiny", "stages": {"a": {"args": {}}}, "assemble": {}}, "stages.a"),
+        (
+            {
+                "name": "x",
+                "model_preset": "tiny",
+                "stages": {"a": {"script": "s", "args": {"v": "{b}"}}},
+                "assemble": {},
+            },
+            "unknown \\['b'\\]",
+        ),
+        (
+            {
+                "name": "x",
+                "model_preset": "tiny",
+                "stages": {"a": {"script": "s", "args": {"v": "{b}"}}, "b": {"script": "s", "args": {"v": "{a}"}}},
+                "assemble": {},
+            },
+            "cycle",
+        ),
+        (
+            {"name": "x", "model_preset": "tiny", "stages": {"a": {"script": "s"}}, "assemble": {"video": "{zz}"}},
+            "assemble.video",
+        ),
+    ],
+)
+def test_bad_recipes_name_the_key(raw, match):
+    with pytest.raises(RecipeError, match=match):
+        parse_recipe(raw)
+
+
+def test_set_overrides_and_unknown_recipe(tmp_path):
+    recipe = load_recipe("cpu", ["stages.*.args.max_train_steps=2", "common.threads=3"])
+    assert all(spec.args["max_train_steps"] == 2 for spec in recipe.stages.values())
+    assert recipe.common["threads"] == 3 and "# --set common.threads=3" in recipe.source
+    with pytest.raises(RecipeError, match="expected one of"):
+        load_recipe("no-such-recipe")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("stages: [unclosed")
+    with pytest.raises(RecipeError, match="valid YAML"):
+        load_recipe(bad)
+    with pytest.raises(RecipeError, match="KEY.PATH=VALUE"):
+        load_recipe("cpu", ["no-equals-sign"])
+
+
+def test_stage_command_resolves_references(tmp_path):
+    recipe = load_recipe("cpu")
+    cmd = stage_command(recipe, "ldm_stream", tmp_path / "data", tmp_path / "run", python="py")
+    args = dict(zip(cmd[3::2], cmd[4::2]))
+    assert cmd[:3] == ["py", "-m", "smoke_video.train.train_sketch_ldm"]
+    assert args["--vae"] == str(tmp_path / "run" / "ae_psi" / "final")
+    assert args["--cond_vae"] == str(tmp_path / "run" / "ae_sketch" / "final")
+    assert args["--data"] == str(tmp_path / "data") and args["--model_preset"] == "cpu"
+    assert args["--resume_from_checkpoint"] == "latest" and args["--output_dir"] == str(
+        tmp_path / "run" / "ldm_stream"
+    )
+
+
+def test_inputs_are_checked(tmp_path):
+    paper = load_recipe("paper")
+    with pytest.raises(RecipeError, match="sd15"):
+        check_inputs(paper, {})
+    with pytest.raises(RecipeError, match="existing folders"):
+        check_inputs(paper, {"sd15": tmp_path / "nope", "animatediff": tmp_path})
+    with pytest.raises(RecipeError, match="unknown"):
+        check_inputs(paper, {"sd15": tmp_path, "animatediff": tmp_path, "extra": tmp_path})
+    paths = check_inputs(paper, {"sd15": tmp_path, "animatediff": tmp_path})
+    cmd = stage_command(paper, "video", tmp_path / "d", tmp_path / "r", inputs=paths)
+    assert str(tmp_path) in cmd
+
+
+def test_runs_in_dependency_order_two_at_a_time_and_resumes(tmp_path):
+    stages = {
+        "a": {"script": "x", "args": {"sleep": 0.6}},
+        "b": {"script": "x", "args": {"sleep": 0.6}},
+        "c": {"script": "x", "args": {"sleep": 0.1, "from_a": "{a}", "from_b": "{b}"}},
+    }
+    recipe = _recipe(tmp_path, stages)
+    out = tmp_path / "run"
+    walls = run_stages(recipe, tmp_path, out, parallel=2, poll_seconds=0.05, log=lambda s: None)
+    assert set(walls) == {"a", "b", "c"}
+    ev = {(e["stage"], e["event"]): e["t"] for e in _events(out)}
+    assert ev[("b", "start")] < ev[("a", "end")]  # a and b ran at the same time
+    assert ev[("c", "start")] >= max(ev[("a", "end")], ev[("b", "end")])  # c waited for both
+    start_c = [e for e in _events(out) if e["stage"] == "c" and e["event"] == "start"][0]
+    assert start_c["args"]["--from_a"] == str(out / "a" / "final")
+    # resume: everything done -> nothing runs again
+    assert run_stages(recipe, tmp_path, out, parallel=2, poll_seconds=0.05, log=lambda s: None) == {}
+    assert record_walls(out, walls) == record_walls(out, {}) and (out / "walls.json").is_file()
+
+
+def test_a_failed_stage_stops_its_dependants_and_names_its_log(tmp_path):
+    stages = {
+        "a": {"script": "x", "args": {"fail": 1}},
+        "b": {"script": "x", "args": {"after": "{a}"}},
+    }
+    recipe = _recipe(tmp_path, stages)
+    out = tmp_path / "run"
+    with pytest.raises(RecipeError, match="a: boom"):
+        run_stages(recipe, tmp_path, out, parallel=2, poll_seconds=0.05, log=lambda s: None)
+    assert not (out / "b").exists()
+
+
+def test_stage_processes_die_with_the_runner(tmp_path):
+    stages = {"slow": {"script": "x", "args": {"sleep": 60}}}
+    recipe_file = tmp_path / "r.yaml"
+    script = tmp_path / "fake_stage.py"
+    script.write_text(FAKE_SCRIPT)
+    recipe_file.write_text(
+        json.dumps(
+            {
+                "name": "t",
+                "model_preset": "tiny",
+                "launcher": [sys.executable, str(script)],
+                "stages": stages,
+                "assemble": {"video": "{slow}"},
+            }
+        )
+    )
+    code = (
+        "import sys; from pathlib import Path; from smoke_video.train.recipe import load_recipe, run_stages; "
+        f"run_stages(load_recipe({str(recipe_file)!r}), Path({str(tmp_path)!r}), Path({str(tmp_path / 'run')!r}), poll_seconds=0.05)"
+    )
+    runner = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    events = tmp_path / "run" / "events.jsonl"
+    deadline = time.time() + 60
+    while not events.is_file() and time.time() < deadline:
+        time.sleep(0.05)
+    assert events.is_file()
+    children = subprocess.run(["pgrep", "-P", str(runner.pid)], capture_output=True, text=True).stdout.split()
+    assert children
+    runner.send_signal(signal.SIGKILL)
+    runner.wait()
+    deadline = time.time() + 10
+    alive = children
+    while alive and time.time() < deadline:
+        alive = [
+            pid
+            for pid in children
+            if os.path.exists(f"/proc/{pid}") and "Z" not in Path(f"/proc/{pid}/stat").read_text().split()[2]
+        ]
+        time.sleep(0.05)
+    assert not alive, "stage processes outlived the killed runner"
