@@ -348,28 +348,3 @@ class UNetMotionControlModel(UNetMotionModel):
             return super().forward(sample, timestep, encoder_hidden_states, return_dict=return_dict, **kwargs)
         finally:
             self._motion_control_residuals = None
-
-
-def sample_motion_control_timesteps(
-    batch_size: int,
-    generator: torch.Generator | None,
-    num_train_timesteps: int = 1000,
-    threshold: int = 700,
-    p_high: float = 0.8,
-    device: torch.device | str = "cpu",
-) -> torch.Tensor:
-    """MotionCtrl's training timesteps: t ~ U{threshold, ..., T-1} with probability p_high, else U{0, ..., threshold-1}.
-
-    Pass the U-Net's `motion_control_timestep_threshold` so that training biases toward the steps where the OMCM
-    features are applied. Returns int64 `(batch_size,)`.
-    """
-    if not 0 < threshold < num_train_timesteps or not 0.0 <= p_high <= 1.0 or batch_size < 1:
-        raise ValueError(
-            f"sample_motion_control_timesteps: expected batch_size >= 1, 0 < threshold < {num_train_timesteps} and "
-            f"p_high in [0, 1], got batch_size={batch_size}, threshold={threshold}, p_high={p_high}"
-        )
-    high = torch.rand(batch_size, generator=generator) < p_high
-    u = torch.rand(batch_size, generator=generator)
-    low_t = (u * threshold).long()  # in [0, threshold)
-    high_t = threshold + (u * (num_train_timesteps - threshold)).long()  # in [threshold, T)
-    return torch.where(high, high_t, low_t).clamp_(0, num_train_timesteps - 1).to(device)

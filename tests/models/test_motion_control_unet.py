@@ -272,18 +272,3 @@ def test_bad_inputs_raise_value_error(unet, features, kwargs, match):
 def test_in_channels_must_match_the_conditioning():
     with pytest.raises(ValueError, match="expected in_channels=9"):
         UNetMotionControlModel(in_channels=4, out_channels=4)
-
-
-def test_training_timesteps_are_biased_above_the_threshold():
-    from smoke_video.models.unet_motion_control import sample_motion_control_timesteps
-
-    t = sample_motion_control_timesteps(20000, torch.Generator().manual_seed(0))
-    assert t.dtype == torch.int64 and int(t.min()) >= 0 and int(t.max()) <= 999
-    high = (t >= 700).float().mean().item()
-    assert abs(high - 0.8) < 0.02  # binomial std at n = 20000 is 0.003
-    assert len(torch.unique(t[t >= 700])) == 300 and len(torch.unique(t[t < 700])) > 650  # both ranges covered
-    again = sample_motion_control_timesteps(20000, torch.Generator().manual_seed(0))
-    assert torch.equal(t, again)
-    assert bool((sample_motion_control_timesteps(100, None, p_high=1.0) >= 700).all())
-    with pytest.raises(ValueError, match="0 < threshold < 1000"):
-        sample_motion_control_timesteps(4, None, threshold=1000)

@@ -1,4 +1,4 @@
-"""Autoencoders, the conditional LDM U-Net + DDPM loss, and the sketch->ψ / masked sketch->first frame pipelines."""
+"""Autoencoders, the conditional LDM U-Net (its loss: tests/train/test_objectives.py), and the sketch->ψ / masked sketch->first frame pipelines."""
 
 import numpy as np
 import PIL.Image
@@ -6,7 +6,7 @@ import pytest
 import torch
 from diffusers import AutoencoderKL, DDIMScheduler, DDPMScheduler, DiffusionPipeline, UNet2DModel
 
-from smoke_video.models.conditional_ldm_loss import concat_condition, conditional_ldm_loss
+from smoke_video.models.conditional_ldm_loss import concat_condition
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.pipelines.pipeline_sketch_ldm import (
     SketchConditionedLDMPipeline,
@@ -110,40 +110,14 @@ def test_stream_autoencoder_keeps_psi_scale(tmp_path):
         StreamFunctionAutoencoderKL(**vae_kwargs(1), psi_scale=0.0)
 
 
-def test_conditional_unet_loss_backward_and_round_trip(tmp_path):
-    components = get_dummy_components("psi")
-    unet = components["unet"]
+def test_conditional_unet_round_trip_and_concat_condition(tmp_path):
+    unet = get_dummy_components("psi")["unet"]
     latents, cond = torch.randn(2, 2, 8, 8), torch.randn(2, 2, 8, 8)
-    loss = conditional_ldm_loss(unet, DDPMScheduler(), latents, cond, generator=gen())
-    assert loss.ndim == 0 and torch.isfinite(loss)
-    loss.backward()
-    assert all(p.grad is not None for p in unet.parameters())
-    # Same generator -> same noise and timesteps -> same loss; the condition enters the loss.
-    with torch.no_grad():
-        again = conditional_ldm_loss(unet, DDPMScheduler(), latents, cond, generator=gen())
-        other = conditional_ldm_loss(unet, DDPMScheduler(), latents, cond + 1.0, generator=gen())
-    assert torch.equal(loss.detach(), again) and not torch.equal(again, other)
     unet.save_pretrained(tmp_path)
     x = concat_condition(latents, cond)
+    assert x.shape == (2, 4, 8, 8) and torch.equal(x[:, 2:], cond)
     with torch.no_grad():
         assert torch.allclose(UNet2DModel.from_pretrained(tmp_path)(x, 10).sample, unet(x, 10).sample, atol=1e-6)
-
-
-@pytest.mark.parametrize("prediction_type", ["epsilon", "v_prediction", "sample"])
-def test_loss_targets(prediction_type):
-    unet = get_dummy_components("psi")["unet"]
-    scheduler = DDPMScheduler(prediction_type=prediction_type)
-    with torch.no_grad():
-        loss = conditional_ldm_loss(
-            unet, scheduler, torch.randn(1, 2, 8, 8), torch.randn(1, 2, 8, 8), gen(), torch.tensor([500])
-        )
-    assert torch.isfinite(loss)
-
-
-def test_loss_and_concat_reject_mismatched_shapes():
-    unet = get_dummy_components("psi")["unet"]
-    with pytest.raises(ValueError, match="in_channels"):
-        conditional_ldm_loss(unet, DDPMScheduler(), torch.randn(1, 2, 8, 8), torch.randn(1, 3, 8, 8))
     with pytest.raises(ValueError, match="same batch and spatial size"):
         concat_condition(torch.randn(1, 2, 8, 8), torch.randn(1, 2, 4, 4))
 

@@ -1,0 +1,145 @@
+"""Training objectives: diffusion targets, the conditional LDM loss, the video loss and MotionCtrl's timestep sampler.
+
+- `prediction_target`: what the denoiser regresses to under the scheduler's `prediction_type` — ε (Ho et al.
+  2020), v = √ᾱ ε − √(1−ᾱ) x0 (Salimans & Ho 2022) or x0.
+- `conditional_ldm_loss`: the condition-concatenated LDMs, sketch -> ψ and masked sketch -> first frame
+  (Dissertation Sec. 6.1.2, 7.1.4, Fig. 7.6).
+- `video_loss`: the same objective on video latents (B, C, F, h, w) for `UNetMotionControlModel`.
+- `sample_motion_control_timesteps`: MotionCtrl's OMCM recipe, t ∈ [threshold, T) with probability p_high.
+
+Pure: tensors, models and generators in, tensors out.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from diffusers import UNet2DModel
+from diffusers.schedulers.scheduling_utils import SchedulerMixin
+from diffusers.utils.torch_utils import randn_tensor
+
+from smoke_video.models.conditional_ldm_loss import concat_condition
+
+
+PREDICTION_TYPES = ("epsilon", "v_prediction", "sample")
+
+
+def prediction_target(
+    noise_scheduler: SchedulerMixin, latents: torch.Tensor, noise: torch.Tensor, timesteps: torch.Tensor
+) -> torch.Tensor:
+    """The regression target of `noise_scheduler.config.prediction_type`: ε, v (Salimans & Ho 2022) or x0."""
+    prediction_type = noise_scheduler.config.prediction_type
+    if prediction_type == "epsilon":
+        return noise
+    if prediction_type == "v_prediction":
+        return noise_scheduler.get_velocity(latents, noise, timesteps)
+    if prediction_type == "sample":
+        return latents
+    raise ValueError(f"prediction_type: expected one of {PREDICTION_TYPES}, got {prediction_type!r}")
+
+
+def denoising_loss(prediction: torch.Tensor, target: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
+    """MSE in float32; `reduction="none"` gives one loss per sample (B,) (for per-clip comparisons such as G)."""
+    if reduction not in ("mean", "none"):
+        raise ValueError(f"denoising_loss: expected reduction 'mean' or 'none', got {reduction!r}")
+    if prediction.shape != target.shape:
+        raise ValueError(
+            f"denoising_loss: expected prediction and target of one shape, got {tuple(prediction.shape)} "
+            f"and {tuple(target.shape)}"
+        )
+    error = F.mse_loss(prediction.float(), target.float(), reduction="none")
+    return error.mean() if reduction == "mean" else error.flatten(1).mean(1)  # () or (B,)
+
+
+def sample_timesteps(
+    batch_size: int, noise_scheduler: SchedulerMixin, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """t ~ U{0, ..., T-1} (Ho et al. 2020), int64 (batch_size,) on the generator's device (CPU without one)."""
+    device = generator.device if generator is not None else torch.device("cpu")
+    num_train = noise_scheduler.config.num_train_timesteps
+    return torch.randint(0, num_train, (batch_size,), generator=generator, device=device)
+
+
+def conditional_ldm_loss(
+    unet: UNet2DModel,
+    noise_scheduler: SchedulerMixin,
+    latents: torch.Tensor,
+    cond_latents: torch.Tensor,
+    generator: torch.Generator | None = None,
+    timesteps: torch.Tensor | None = None,
+    noise: torch.Tensor | None = None,
+    reduction: str = "mean",
+) -> torch.Tensor:
+    """DDPM loss (Ho et al. 2020, eq. 14) of a condition-concatenated U-Net on scaled latents (B, C, h, w).
+
+    `noise` and `timesteps` default to draws from `generator` (the global RNG without one).
+    """
+    expected = latents.shape[1] + cond_latents.shape[1]
+    if unet.config.in_channels != expected:
+        raise ValueError(
+            f"conditional_ldm_loss: expected a U-Net with in_channels = latent + condition channels = {expected}, "
+            f"got {unet.config.in_channels}"
+        )
+    if noise is None:
+        noise = randn_tensor(latents.shape, generator=generator, device=latents.device, dtype=latents.dtype)
+    if timesteps is None:
+        timesteps = sample_timesteps(latents.shape[0], noise_scheduler, generator)
+    timesteps = timesteps.to(latents.device).long()
+    noisy = noise_scheduler.add_noise(latents, noise, timesteps)
+    prediction = unet(concat_condition(noisy, cond_latents), timesteps).sample
+    return denoising_loss(prediction, prediction_target(noise_scheduler, latents, noise, timesteps), reduction)
+
+
+def video_loss(
+    unet: torch.nn.Module,
+    noise_scheduler: SchedulerMixin,
+    latents: torch.Tensor,
+    encoder_hidden_states: torch.Tensor,
+    timesteps: torch.Tensor,
+    noise: torch.Tensor | None = None,
+    generator: torch.Generator | None = None,
+    reduction: str = "mean",
+    **unet_kwargs,
+) -> torch.Tensor:
+    """Denoising loss of a video U-Net on scaled latents (B, C, F, h, w), one timestep per clip.
+
+    `unet_kwargs` go to the U-Net's forward (`first_frame_latents`, `motion_control_features`, `motion_scale`,
+    ...). Fixed `noise` and `timesteps` make the loss comparable across conditions (e.g. own vs another clip's ψ).
+    """
+    if latents.ndim != 5:
+        raise ValueError(f"video_loss: expected latents (B, C, F, h, w), got {tuple(latents.shape)}")
+    batch, _, num_frames = latents.shape[:3]
+    timesteps = timesteps.to(latents.device).long().reshape(-1)
+    if timesteps.shape[0] != batch:
+        raise ValueError(f"video_loss: expected {batch} timesteps (one per clip), got {timesteps.shape[0]}")
+    if noise is None:
+        noise = randn_tensor(latents.shape, generator=generator, device=latents.device, dtype=latents.dtype)
+    # Schedulers index their ᾱ table by timestep and broadcast over trailing dims, so 5-D latents work as they are.
+    noisy = noise_scheduler.add_noise(latents, noise, timesteps)  # (B, C, F, h, w)
+    prediction = unet(noisy, timesteps, encoder_hidden_states=encoder_hidden_states, **unet_kwargs).sample
+    return denoising_loss(prediction, prediction_target(noise_scheduler, latents, noise, timesteps), reduction)
+
+
+def sample_motion_control_timesteps(
+    batch_size: int,
+    generator: torch.Generator | None,
+    num_train_timesteps: int = 1000,
+    threshold: int = 700,
+    p_high: float = 0.8,
+    device: torch.device | str = "cpu",
+) -> torch.Tensor:
+    """MotionCtrl's training timesteps: t ~ U{threshold, ..., T-1} with probability p_high, else U{0, ..., threshold-1}.
+
+    Pass the U-Net's `motion_control_timestep_threshold` so that training biases toward the steps where the OMCM
+    features are applied. Returns int64 `(batch_size,)`.
+    """
+    if not 0 < threshold < num_train_timesteps or not 0.0 <= p_high <= 1.0 or batch_size < 1:
+        raise ValueError(
+            f"sample_motion_control_timesteps: expected batch_size >= 1, 0 < threshold < {num_train_timesteps} and "
+            f"p_high in [0, 1], got batch_size={batch_size}, threshold={threshold}, p_high={p_high}"
+        )
+    high = torch.rand(batch_size, generator=generator) < p_high
+    u = torch.rand(batch_size, generator=generator)
+    low_t = (u * threshold).long()  # in [0, threshold)
+    high_t = threshold + (u * (num_train_timesteps - threshold)).long()  # in [threshold, T)
+    return torch.where(high, high_t, low_t).clamp_(0, num_train_timesteps - 1).to(device)
