@@ -13,10 +13,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from typing import Any
 
 import torch
 from accelerate import Accelerator
@@ -39,7 +41,7 @@ def make_accelerator(args: argparse.Namespace) -> Accelerator:
         project_config=project_config,
         dataloader_config=DataLoaderConfiguration(use_seedable_sampler=True, data_seed=args.seed),
     )
-    logging.basicConfig(format="%(asctime)s %(levelname)s %(name)s: %(message)s", level=logging.INFO)
+    logging.basicConfig(format="%(asctime)s %(levelname)s %(name)s: %(message)s", level=logging.WARNING)
     if args.mixed_precision == "fp16" and accelerator.device.type == "cpu":
         raise ValueError("--mixed_precision: expected 'no' or 'bf16' on CPU, got 'fp16' (CPU has no fp16 autocast)")
     return accelerator
@@ -106,3 +108,18 @@ def resume_position(state: dict | None) -> tuple[int, int, int]:
 def trainable_parameters(model: torch.nn.Module) -> list[torch.nn.Parameter]:
     """The parameters with `requires_grad` (frozen ones stay out of the optimizer and the EMA)."""
     return [p for p in model.parameters() if p.requires_grad]
+
+
+@contextlib.contextmanager
+def ema_weights(ema: Any | None, parameters: Iterable[torch.nn.Parameter]) -> Iterator[None]:
+    """Inside: `parameters` hold the EMA weights (for validation); afterwards the training weights again."""
+    if ema is None:
+        yield
+        return
+    parameters = list(parameters)
+    ema.store(parameters)
+    ema.copy_to(parameters)
+    try:
+        yield
+    finally:
+        ema.restore(parameters)

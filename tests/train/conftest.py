@@ -40,3 +40,52 @@ def micro_dataset(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("micro_dataset")
     build_dataset(MICRO_DATASET, root, progress=False)
     return root
+
+
+def _run_script(module, argv: list) -> None:
+    """Run a training script in-process, as `python -m smoke_video.train.<script> ARGV` would."""
+    module.main(module.parse_args([str(a) for a in argv]))
+
+
+# Small settings of every test run: 2 optimizer steps, tiny batches, few validation samples and steps.
+QUICK = ["--max_train_steps", 2, "--train_batch_size", 4, "--checkpointing_steps", 2, "--validation_steps", 2]
+
+
+@pytest.fixture(scope="session")
+def run_script():
+    """`run_script(module, argv)`: a training script's `main(parse_args(argv))` in this process."""
+    return _run_script
+
+
+@pytest.fixture(scope="session")
+def quick():
+    """Arguments for a 2-step run: `--max_train_steps 2 --train_batch_size 4`, checkpoint and validate at 2."""
+    return list(QUICK)
+
+
+@pytest.fixture(scope="session")
+def trained_autoencoders(micro_dataset, tmp_path_factory) -> dict[str, Path]:
+    """final/ folders of train_autoencoder.py for every target, after 2 steps on the micro dataset."""
+    from smoke_video.train import train_autoencoder
+
+    finals = {}
+    for target in ("psi", "sketch", "masked_sketch", "frame"):
+        out = tmp_path_factory.mktemp(f"ae_{target}")
+        argv = ["--target", target, "--data", micro_dataset, "--output_dir", out, *QUICK]
+        _run_script(train_autoencoder, argv + ["--num_validation_samples", 4, "--latent_stat_samples", 16])
+        finals[target] = out / "final"
+    return finals
+
+
+@pytest.fixture(scope="session")
+def image_unet_final(micro_dataset, trained_autoencoders, tmp_path_factory) -> Path:
+    """final/ of train_image_unet.py (an SD1.5-layout folder) after 2 steps on the micro dataset."""
+    from smoke_video.train import train_image_unet
+
+    out = tmp_path_factory.mktemp("image_unet")
+    argv = ["--vae", trained_autoencoders["frame"], "--data", micro_dataset, "--output_dir", out, *QUICK]
+    _run_script(
+        train_image_unet,
+        argv + ["--num_validation_samples", 4, "--num_validation_images", 1, "--validation_inference_steps", 2],
+    )
+    return out / "final"

@@ -1,0 +1,93 @@
+"""train_autoencoder.py: 2 steps per target, the measured latent scale, ψ scale, exact resume, final/ loads."""
+
+import json
+import shutil
+
+import pytest
+import torch
+from diffusers import AutoencoderKL
+
+from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
+from smoke_video.sim.dataset_reader import SmokeDataset
+from smoke_video.train import train_autoencoder
+from smoke_video.train.train_autoencoder import AutoencoderInputs
+from smoke_video.train.validation import read_jsonl
+
+
+def test_every_target_trains_and_stores_its_measured_latent_scale(trained_autoencoders, micro_dataset):
+    psi_max = SmokeDataset(micro_dataset, "sketch_to_psi", "train").psi_abs_max
+    for target, final in trained_autoencoders.items():
+        cls = StreamFunctionAutoencoderKL if target == "psi" else AutoencoderKL
+        vae = cls.from_pretrained(final)
+        assert type(vae) is cls
+        training = json.loads((final / "training.json").read_text())
+        assert training["steps"] == 2 and training["target"] == target
+        assert vae.config.scaling_factor == pytest.approx(1.0 / training["latent_std"])
+        assert vae.config.scaling_factor != pytest.approx(0.18215)
+        # The stored scale really whitens the latents: encode the train data again and check.
+        x = torch.stack([AutoencoderInputs(micro_dataset, target, "train", psi_max)[i] for i in range(16)])
+        with torch.no_grad():
+            z = vae.encode(x).latent_dist.mode()
+        shift = vae.config.shift_factor or 0.0
+        scaled = (z - shift) * vae.config.scaling_factor
+        assert float(scaled.std()) == pytest.approx(1.0, rel=1e-3)
+        if target == "frame":
+            assert vae.config.shift_factor is None  # SD-layout pipelines ignore shift_factor
+        else:
+            assert abs(float(scaled.mean())) < 1e-3
+        out = final.parent
+        logs = read_jsonl(out / "train_log.jsonl")
+        assert [r["step"] for r in logs] == [1, 2] and all(r["loss"] > 0 and "lr" in r and "wall" in r for r in logs)
+        metrics = read_jsonl(out / "validation.jsonl")[-1]
+        expected = {"psi": "psi_pearson", "frame": "psnr"}.get(target, "mse_all_background")
+        assert expected in metrics and "mse" in metrics
+        assert (out / metrics["images"] / "sample_0.png").is_file()
+        assert json.loads((out / "train_config.json").read_text())["target"] == target
+    psi = StreamFunctionAutoencoderKL.from_pretrained(trained_autoencoders["psi"])
+    assert psi.config.psi_scale == pytest.approx(psi_max)
+
+
+def test_resume_reproduces_the_uninterrupted_loss_sequence(micro_dataset, tmp_path, run_script, quick):
+    """4 steps with checkpoints at 2 and 4; then rerun from checkpoint-2: steps 3-4 get the same losses."""
+    argv = ["--target", "sketch", "--data", micro_dataset, "--output_dir", tmp_path, *quick, "--max_train_steps", 4]
+    argv += [
+        "--gradient_accumulation_steps",
+        2,
+        "--use_ema",
+        "--num_validation_samples",
+        2,
+        "--latent_stat_samples",
+        8,
+    ]
+    argv += ["--checkpoints_total_limit", 3]
+    run_script(train_autoencoder, argv)
+    full = read_jsonl(tmp_path / "train_log.jsonl")
+    weights = AutoencoderKL.from_pretrained(tmp_path / "final").state_dict()
+    shutil.rmtree(tmp_path / "checkpoint-4")
+    shutil.rmtree(tmp_path / "final")
+    run_script(train_autoencoder, argv + ["--resume_from_checkpoint", "latest"])
+    resumed = read_jsonl(tmp_path / "train_log.jsonl")
+    assert [r["step"] for r in resumed] == [1, 2, 3, 4]
+    assert resumed[:2] == full[:2]  # kept from before the resume
+    for a, b in zip(full[2:], resumed[2:]):
+        assert b["loss"] == pytest.approx(a["loss"], rel=1e-5) and b["lr"] == pytest.approx(a["lr"])
+    again = AutoencoderKL.from_pretrained(tmp_path / "final").state_dict()
+    for key, value in weights.items():  # EMA weights included
+        assert torch.allclose(again[key], value, atol=1e-6), key
+
+
+def test_bad_arguments_say_what_was_expected(micro_dataset, tmp_path, run_script):
+    with pytest.raises(SystemExit):
+        train_autoencoder.parse_args(["--data", str(micro_dataset), "--output_dir", str(tmp_path)])  # no --target
+    with pytest.raises(ValueError, match="--train_batch_size: expected at most the 16 training samples"):
+        argv = [
+            "--target",
+            "masked_sketch",
+            "--data",
+            micro_dataset,
+            "--output_dir",
+            tmp_path,
+            "--train_batch_size",
+            500,
+        ]
+        run_script(train_autoencoder, argv)

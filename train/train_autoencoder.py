@@ -1,0 +1,311 @@
+"""Train one of the stack's KL autoencoders (Rombach et al. 2022) on the smoke dataset.
+
+    accelerate launch train/train_autoencoder.py --target psi --data DATA --output_dir OUT/psi_vae
+
+`--target` picks the data and the preset component (Dissertation Sec. 6.1.2, 7.1.4, Fig. 7.6):
+  psi            ψ / psi_scale of every stored frame   -> StreamFunctionAutoencoderKL (`psi_vae`; psi_scale =
+                                                          the train split's max |ψ|, stored in its config)
+  sketch         streamline sketches, 2 s - 1          -> AutoencoderKL (`psi_cond_vae`, the ψ LDM's condition)
+  masked_sketch  masked sketches of the pairs, 2 s - 1  -> AutoencoderKL (`frame_cond_vae`)
+  frame          every stored RGB frame in [-1, 1]      -> AutoencoderKL (`frame_vae`; also the video model's `vae`)
+Loss: MSE of the reconstruction from a posterior sample + `kl_weight` x KL. At the end the latent statistics
+of the train split are measured (posterior modes, as the pipelines encode) and written into the config:
+`scaling_factor` = 1 / std and `shift_factor` = mean, so the LDMs see zero-mean unit-variance latents (SD's
+0.18215 does not fit these autoencoders). The frame autoencoder gets no shift by default (`--latent_shift`):
+it also serves diffusers' own SD-layout pipelines (the base image U-Net's folder, img2img for the style LoRA),
+which divide by `scaling_factor` and ignore `shift_factor`. final/ = the autoencoder's save_pretrained folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from accelerate.utils import set_seed
+from diffusers import AutoencoderKL
+from diffusers.training_utils import EMAModel
+from torch.utils.data import DataLoader, Dataset
+from tqdm.auto import tqdm
+
+from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
+from smoke_video.pipelines import presets
+from smoke_video.sim.dataset_reader import SmokeDataset
+from smoke_video.train import checkpointing as ckpt
+from smoke_video.train import metrics
+from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
+from smoke_video.train.runtime import (
+    ema_weights,
+    make_accelerator,
+    make_dataloader,
+    make_lr_scheduler,
+    make_optimizer,
+    num_epochs,
+    resume_position,
+)
+from smoke_video.train.validation import TRAIN_LOG, VALIDATION_LOG, JsonlLog, isolated_rng, record_validation
+
+
+@dataclass(frozen=True)
+class Target:
+    """What one `--target` trains: reader kind, sample field, preset component and class."""
+
+    kind: str  # SmokeDataset kind
+    field: str  # sample key
+    preset_key: str  # component of the preset config
+    model_cls: type  # AutoencoderKL or StreamFunctionAutoencoderKL
+
+
+TARGETS = {
+    "psi": Target("sketch_to_psi", "psi", "psi_vae", StreamFunctionAutoencoderKL),
+    "sketch": Target("sketch_to_psi", "sketch", "psi_cond_vae", AutoencoderKL),
+    "masked_sketch": Target("masked_sketch_to_frame", "masked_sketch", "frame_cond_vae", AutoencoderKL),
+    "frame": Target("video", "video", "frame_vae", AutoencoderKL),
+}
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description="Train a KL autoencoder (psi, sketch, masked sketch or frame).")
+    add_common_args(parser)
+    group = parser.add_argument_group("autoencoder")
+    group.add_argument("--target", type=str, default=None, choices=sorted(TARGETS), help="What to encode.")
+    group.add_argument("--kl_weight", type=float, default=1e-6, help="Weight of the KL term (Rombach et al.: 1e-6).")
+    group.add_argument(
+        "--latent_stat_samples", type=int, default=1024, help="Train samples encoded to measure the latent scale."
+    )
+    group.add_argument(
+        "--latent_shift",
+        type=str,
+        default="auto",
+        choices=["auto", "on", "off"],
+        help="Store the latent mean as shift_factor [auto: on, except for frame: diffusers' SD pipelines ignore it].",
+    )
+    group.add_argument("--num_validation_samples", type=int, default=64, help="Validation split samples scored.")
+    group.add_argument("--num_validation_images", type=int, default=4, help="Reconstructions saved per validation.")
+    parser.set_defaults(
+        train_batch_size=16, learning_rate=1e-3, max_train_steps=1000, checkpointing_steps=250, validation_steps=250
+    )
+    return parse_with_config(parser, argv, required=("data", "output_dir", "target"))
+
+
+class AutoencoderInputs(Dataset):
+    """The encoder inputs of one target: (C, H, W) tensors, ψ / psi_scale, sketches 2 s - 1, frames in [-1, 1]."""
+
+    def __init__(self, root: str, target: str, split: str, psi_scale: float = 1.0) -> None:
+        spec = TARGETS[target]
+        if spec.kind == "video":  # every stored frame: one-frame windows, one per frame
+            self.samples = SmokeDataset(root, "video", split, sample_frames=1, sample_stride=1, window_step=1)
+        else:
+            self.samples = SmokeDataset(root, spec.kind, split)
+        self.target, self.field, self.psi_scale = target, spec.field, psi_scale
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, index: int) -> torch.Tensor:
+        x = self.samples[index][self.field]
+        if self.target == "psi":
+            return x / self.psi_scale  # (1, H, W), in [-1, 1]
+        if self.target == "frame":
+            return x[0]  # (3, H, W) of the one-frame window
+        return x * 2.0 - 1.0  # sketches: strokes 1, background -1
+
+
+def build_autoencoder(args: argparse.Namespace, psi_scale: float) -> AutoencoderKL:
+    """The preset's architecture with random weights (`torch.manual_seed(args.seed)` first)."""
+    spec = TARGETS[args.target]
+    config = dict(presets.resolve_config(args.model_preset)[spec.preset_key])
+    if args.target == "psi":
+        config["psi_scale"] = psi_scale
+    torch.manual_seed(args.seed)
+    return spec.model_cls(**config)
+
+
+def autoencoder_loss(vae: AutoencoderKL, x: torch.Tensor, kl_weight: float) -> torch.Tensor:
+    """MSE(D(z), x) with z ~ q(z | x) (reparameterised) + kl_weight * KL(q || N(0, I)) per element."""
+    posterior = vae.encode(x).latent_dist
+    reconstruction = vae.decode(posterior.sample()).sample
+    kl = posterior.kl().mean() / math.prod(posterior.mean.shape[1:])
+    return F.mse_loss(reconstruction.float(), x.float()) + kl_weight * kl
+
+
+def validation_batch(dataset: Dataset, n: int) -> torch.Tensor:
+    """`n` samples spread evenly over the split (every scene represented), stacked (N, C, H, W)."""
+    indices = np.unique(np.linspace(0, len(dataset) - 1, num=min(n, len(dataset))).round().astype(int))
+    return torch.stack([dataset[int(i)] for i in indices])
+
+
+@torch.no_grad()
+def log_validation(
+    vae: AutoencoderKL, inputs: torch.Tensor, target: str, num_images: int, device: torch.device
+) -> tuple[dict[str, float], dict[str, torch.Tensor]]:
+    """Reconstruct the validation inputs from their posterior modes: the target's metrics and a few images."""
+    vae.eval()
+    recon = torch.cat([vae.decode(vae.encode(x).latent_dist.mode()).sample for x in inputs.to(device).split(16)])
+    recon, inputs = recon.float().cpu(), inputs.float().cpu()
+    vae.train()
+    values = {"mse": float(F.mse_loss(recon, inputs))}
+    if target == "psi":
+        values["psi_pearson"] = float(metrics.pearson(recon, inputs).mean())
+    elif target == "frame":
+        values["psnr"] = float(metrics.psnr((recon + 1) / 2, (inputs + 1) / 2).mean())
+    else:
+        values["mse_all_background"] = float(F.mse_loss(torch.full_like(inputs, -1.0), inputs))  # the floor
+    images = {}
+    for i in range(min(num_images, len(inputs))):
+        pair = torch.cat([inputs[i], recon[i]], dim=-1)  # (C, H, 2W): input | reconstruction
+        if target == "psi":
+            scale = float(pair.abs().max()) or 1.0
+            images[f"sample_{i}"] = (pair / scale + 1) / 2
+        else:
+            images[f"sample_{i}"] = (pair.clamp(-1, 1) + 1) / 2
+    return values, images
+
+
+@torch.no_grad()
+def measure_latent_statistics(vae: AutoencoderKL, loader: DataLoader, max_samples: int, device: torch.device):
+    """Mean and std of the posterior modes over up to `max_samples` inputs (all latent channels pooled)."""
+    vae.eval()
+    total, total_sq, count, seen = 0.0, 0.0, 0, 0
+    for x in loader:
+        x = x[: max_samples - seen]
+        z = vae.encode(x.to(device, vae.dtype)).latent_dist.mode().double()
+        total += float(z.sum())
+        total_sq += float((z * z).sum())
+        count += z.numel()
+        seen += x.shape[0]
+        if seen >= max_samples:
+            break
+    vae.train()
+    mean = total / count
+    std = math.sqrt(max(total_sq / count - mean * mean, 1e-12))
+    return mean, std
+
+
+def main(args: argparse.Namespace) -> None:
+    accelerator = make_accelerator(args)
+    set_seed(args.seed)
+    start = time.perf_counter()
+
+    # 1. Data: ψ is normalised by the train split's max |ψ|, the constant the autoencoder stores.
+    psi_scale = SmokeDataset(args.data, "sketch_to_psi", "train").psi_abs_max if args.target == "psi" else 1.0
+    train_dataset = AutoencoderInputs(args.data, args.target, "train", psi_scale)
+    val_inputs = validation_batch(
+        AutoencoderInputs(args.data, args.target, "val", psi_scale), args.num_validation_samples
+    )
+    train_dataloader = make_dataloader(train_dataset, args)
+
+    # 2. Model, EMA, optimizer, schedule
+    vae = build_autoencoder(args, psi_scale)
+    vae.train()
+    ema = None
+    if args.use_ema:
+        ema = EMAModel(vae.parameters(), decay=args.ema_decay, model_cls=type(vae), model_config=vae.config)
+    ckpt.register_checkpoint_hooks(accelerator, {"vae": ckpt.CheckpointedModel(vae, ema=ema)})
+    optimizer = make_optimizer(vae.parameters(), args)
+    lr_scheduler = make_lr_scheduler(optimizer, args, accelerator)
+    vae, optimizer, train_dataloader, lr_scheduler = accelerator.prepare(
+        vae, optimizer, train_dataloader, lr_scheduler
+    )
+    if ema is not None:
+        ema.to(accelerator.device)
+
+    # 3. Resume
+    checkpoint = ckpt.find_checkpoint(args.output_dir, args.resume_from_checkpoint)
+    state = ckpt.load_checkpoint(accelerator, checkpoint) if checkpoint else None
+    global_step, first_epoch, resume_batches = resume_position(state)
+    wall_before = float(state.get("wall_seconds", 0.0)) if state else 0.0
+    if accelerator.is_main_process:
+        save_resolved_config(args, "train_autoencoder.py", psi_scale=psi_scale, resumed_from=str(checkpoint))
+    train_log = JsonlLog(
+        os.path.join(args.output_dir, TRAIN_LOG), global_step if state else None, accelerator.is_main_process
+    )
+    val_log = JsonlLog(
+        os.path.join(args.output_dir, VALIDATION_LOG), global_step if state else None, accelerator.is_main_process
+    )
+    unwrapped = accelerator.unwrap_model(vae)
+
+    def validate(step: int) -> dict:
+        with isolated_rng(accelerator.device):
+            values, images = log_validation(
+                unwrapped, val_inputs, args.target, args.num_validation_images, accelerator.device
+            )
+        return record_validation(accelerator, val_log, args.output_dir, step, values, images)
+
+    # 4. Train
+    progress = tqdm(
+        range(args.max_train_steps), initial=global_step, desc="steps", disable=not accelerator.is_local_main_process
+    )
+    step_loss = 0.0
+    for epoch in range(first_epoch, num_epochs(args, len(train_dataloader))):
+        if global_step >= args.max_train_steps:
+            break
+        train_dataloader.set_epoch(epoch)
+        skip = resume_batches if epoch == first_epoch else 0
+        active = accelerator.skip_first_batches(train_dataloader, skip) if skip else train_dataloader
+        batch_in_epoch = skip
+        for x in active:
+            with accelerator.accumulate(vae):
+                loss = autoencoder_loss(vae, x, args.kl_weight)
+                accelerator.backward(loss)
+                if accelerator.sync_gradients and args.max_grad_norm > 0:
+                    accelerator.clip_grad_norm_(vae.parameters(), args.max_grad_norm)
+                optimizer.step()
+                lr_scheduler.step()
+                optimizer.zero_grad()
+            step_loss += accelerator.gather(loss.detach().reshape(1)).mean().item() / args.gradient_accumulation_steps
+            batch_in_epoch += 1
+            if not accelerator.sync_gradients:
+                continue
+            global_step += 1
+            if ema is not None:
+                ema.step(vae.parameters())
+            wall = wall_before + time.perf_counter() - start
+            train_log.append(
+                {"step": global_step, "loss": step_loss, "lr": lr_scheduler.get_last_lr()[0], "wall": wall}
+            )
+            progress.update(1)
+            progress.set_postfix(loss=f"{step_loss:.4g}")
+            step_loss = 0.0
+            if global_step % args.checkpointing_steps == 0:
+                position = {"epoch": epoch, "batch_in_epoch": batch_in_epoch, "wall_seconds": wall}
+                ckpt.save_checkpoint(accelerator, args.output_dir, global_step, position, args.checkpoints_total_limit)
+            if global_step % args.validation_steps == 0 and global_step < args.max_train_steps:
+                if accelerator.is_main_process:
+                    with ema_weights(ema, unwrapped.parameters()):  # validate the weights final/ will get
+                        validate(global_step)
+            if global_step >= args.max_train_steps:
+                break
+    progress.close()
+
+    # 5. Final: EMA weights, the measured latent scale, a last validation, final/ (written last)
+    accelerator.wait_for_everyone()
+    if ema is not None:
+        ema.copy_to(unwrapped.parameters())
+    stat_loader = DataLoader(train_dataset, batch_size=32, shuffle=False)
+    mean, std = measure_latent_statistics(unwrapped, stat_loader, args.latent_stat_samples, accelerator.device)
+    use_shift = args.latent_shift == "on" or (args.latent_shift == "auto" and args.target != "frame")
+    unwrapped.register_to_config(scaling_factor=1.0 / std, shift_factor=mean if use_shift else None)
+    final_metrics = validate(global_step) if accelerator.is_main_process else {}
+    training = {
+        "script": "train_autoencoder.py",
+        "target": args.target,
+        "args": dict(vars(args)),
+        "steps": global_step,
+        "wall_seconds": wall_before + time.perf_counter() - start,
+        "final_metrics": final_metrics,
+        "latent_mean": mean,
+        "latent_std": std,
+        "psi_scale": psi_scale if args.target == "psi" else None,
+    }
+    ckpt.save_final(accelerator, args.output_dir, unwrapped.save_pretrained, training)
+    accelerator.end_training()
+
+
+if __name__ == "__main__":
+    main(parse_args())

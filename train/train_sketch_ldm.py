@@ -1,0 +1,382 @@
+"""Train a condition-concatenated latent diffusion U-Net: sketch -> ψ, or masked sketch -> first frame.
+
+    accelerate launch train/train_sketch_ldm.py --task stream --vae OUT/psi_vae/final --cond_vae OUT/sketch_vae/final \
+        --data DATA --output_dir OUT/stream_ldm
+
+Dissertation Sec. 6.1.2, 7.1.4, Fig. 7.6: the frozen condition autoencoder encodes the sketch (posterior mode,
+as `SketchConditionedLDMPipeline.encode_condition` does), the frozen target autoencoder encodes ψ / psi_scale
+or the first frame (a posterior sample), both latents are scaled with the autoencoders' measured
+`shift_factor` / `scaling_factor`, and a `UNet2DModel` (the preset's `psi_unet` / `frame_unet`) learns the DDPM
+objective (`objectives.conditional_ldm_loss`; ε by default, `--prediction_type v_prediction` changes it and is
+saved with the scheduler). Validation samples the stage pipeline on validation sketches:
+  stream       ψ Pearson and whole-field velocity cosine against the true ψ (and "another clip's ψ" baseline)
+  first_frame  PSNR against the true first frame (and against another clip's frame)
+final/ = `SketchToStreamPipeline` / `SketchToFirstFramePipeline` save_pretrained folder (the trained U-Net, the
+two autoencoders, the preset's DDIM scheduler), loadable by that class and by `SmokeVideoPipeline.from_config(
+{"pretrained": {"stream" | "first_frame": final}})`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from accelerate.utils import set_seed
+from diffusers import AutoencoderKL, DDPMScheduler, UNet2DModel
+from diffusers.training_utils import EMAModel
+from torch.utils.data import DataLoader, Dataset, TensorDataset
+from tqdm.auto import tqdm
+
+from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
+from smoke_video.pipelines import presets
+from smoke_video.pipelines.latents import scale_latents
+from smoke_video.pipelines.pipeline_sketch_ldm import SketchToFirstFramePipeline, SketchToStreamPipeline
+from smoke_video.pipelines.sketch_input import MIN_STROKE_CONTRAST
+from smoke_video.sim.dataset_reader import SmokeDataset
+from smoke_video.train import checkpointing as ckpt
+from smoke_video.train import metrics
+from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
+from smoke_video.train.objectives import conditional_ldm_loss
+from smoke_video.train.runtime import (
+    ema_weights,
+    make_accelerator,
+    make_dataloader,
+    make_lr_scheduler,
+    make_optimizer,
+    num_epochs,
+    resume_position,
+)
+from smoke_video.train.validation import TRAIN_LOG, VALIDATION_LOG, JsonlLog, isolated_rng, record_validation
+
+
+@dataclass(frozen=True)
+class Task:
+    """One `--task`: reader kind, condition and target fields, preset keys, target autoencoder and pipeline classes."""
+
+    kind: str
+    cond_field: str
+    target_field: str
+    prefix: str  # preset component prefix: psi_ / frame_
+    vae_cls: type
+    pipeline_cls: type
+
+
+TASKS = {
+    "stream": Task("sketch_to_psi", "sketch", "psi", "psi_", StreamFunctionAutoencoderKL, SketchToStreamPipeline),
+    "first_frame": Task(
+        "masked_sketch_to_frame", "masked_sketch", "first_frame", "frame_", AutoencoderKL, SketchToFirstFramePipeline
+    ),
+}
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description="Train the sketch -> ψ or masked sketch -> first frame LDM.")
+    add_common_args(parser)
+    group = parser.add_argument_group("sketch LDM")
+    group.add_argument("--task", type=str, default=None, choices=sorted(TASKS))
+    group.add_argument("--vae", type=str, default=None, help="Target autoencoder folder (train_autoencoder final/).")
+    group.add_argument("--cond_vae", type=str, default=None, help="Condition autoencoder folder (sketch / masked).")
+    group.add_argument(
+        "--prediction_type", type=str, default=None, choices=["epsilon", "v_prediction"], help="[the preset's]"
+    )
+    group.add_argument(
+        "--cache_latents",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="Encode the train split once with the frozen autoencoders (RAM: 3 latents per sample).",
+    )
+    group.add_argument("--num_validation_samples", type=int, default=16, help="Validation sketches sampled.")
+    group.add_argument("--validation_inference_steps", type=int, default=25, help="DDIM steps per validation sample.")
+    group.add_argument("--num_validation_images", type=int, default=4, help="Samples saved as images per validation.")
+    parser.set_defaults(
+        train_batch_size=32, learning_rate=1e-3, max_train_steps=5000, checkpointing_steps=500, validation_steps=1000
+    )
+    return parse_with_config(parser, argv, required=("data", "output_dir", "task", "vae", "cond_vae"))
+
+
+def load_autoencoders(args: argparse.Namespace) -> tuple[AutoencoderKL, AutoencoderKL]:
+    """The frozen target and condition autoencoders; the stream task needs a StreamFunctionAutoencoderKL target."""
+    task = TASKS[args.task]
+    for flag in ("vae", "cond_vae"):
+        if not os.path.isfile(os.path.join(getattr(args, flag), "config.json")):
+            raise ValueError(f"--{flag}: expected an autoencoder save_pretrained folder, got {getattr(args, flag)!r}")
+    class_name = AutoencoderKL.load_config(args.vae).get("_class_name")
+    if args.task == "stream" and class_name != StreamFunctionAutoencoderKL.__name__:
+        raise ValueError(
+            f"--vae: expected a StreamFunctionAutoencoderKL folder (train_autoencoder --target psi), got {class_name}"
+        )
+    vae = task.vae_cls.from_pretrained(args.vae)
+    cond_vae = AutoencoderKL.from_pretrained(args.cond_vae)
+    for model in (vae, cond_vae):
+        model.requires_grad_(False)
+        model.eval()
+    return vae, cond_vae
+
+
+def target_pixels(vae: AutoencoderKL, task: str, x: torch.Tensor) -> torch.Tensor:
+    """A sample's target as the autoencoder's input: ψ / psi_scale, or the first frame in [-1, 1]."""
+    return vae.normalize_psi(x) if task == "stream" else x
+
+
+class SketchPairs(Dataset):
+    """(condition in [0, 1] (1, H, W), target (C, H, W) in the target autoencoder's input scale) of one split."""
+
+    def __init__(self, root: str, task: str, split: str, vae: AutoencoderKL) -> None:
+        self.samples = SmokeDataset(root, TASKS[task].kind, split)
+        self.task, self.vae = task, vae
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, index: int) -> tuple[torch.Tensor, torch.Tensor]:
+        sample = self.samples[index]
+        spec = TASKS[self.task]
+        return sample[spec.cond_field], target_pixels(self.vae, self.task, sample[spec.target_field])
+
+
+@torch.no_grad()
+def encode_pair(
+    vae: AutoencoderKL, cond_vae: AutoencoderKL, cond: torch.Tensor, target: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Raw pair -> (target posterior mean, std, scaled condition latent (its mode)), unscaled target moments."""
+    posterior = vae.encode(target.to(vae.dtype)).latent_dist
+    cond_latents = scale_latents(cond_vae, cond_vae.encode((cond * 2.0 - 1.0).to(cond_vae.dtype)).latent_dist.mode())
+    return posterior.mean, posterior.std, cond_latents
+
+
+@torch.no_grad()
+def cache_latents(
+    dataset: Dataset, vae: AutoencoderKL, cond_vae: AutoencoderKL, device: torch.device
+) -> TensorDataset:
+    """Encode a split once: (target mean, target std, scaled condition latent) per sample."""
+    parts: list[tuple[torch.Tensor, ...]] = []
+    for cond, target in DataLoader(dataset, batch_size=64, shuffle=False):
+        parts.append(tuple(t.cpu() for t in encode_pair(vae, cond_vae, cond.to(device), target.to(device))))
+    return TensorDataset(*(torch.cat(column) for column in zip(*parts)))
+
+
+def training_latents(batch, vae: AutoencoderKL, cond_vae: AutoencoderKL) -> tuple[torch.Tensor, torch.Tensor]:
+    """A batch -> (scaled target latents z ~ q(z | x), scaled condition latents), cached or raw."""
+    if len(batch) == 3:
+        mean, std, cond_latents = batch
+    else:
+        mean, std, cond_latents = encode_pair(vae, cond_vae, *batch)
+    z = mean + std * torch.randn_like(mean)  # the reparameterised posterior sample, from the global RNG
+    return scale_latents(vae, z), cond_latents
+
+
+def validation_samples(root: str, task: str, n: int) -> dict[str, torch.Tensor]:
+    """Up to `n` validation samples with a non-empty condition, spread evenly over the split."""
+    samples = SmokeDataset(root, TASKS[task].kind, "val")
+    spec = TASKS[task]
+    keep = []
+    for i in np.linspace(0, len(samples) - 1, num=min(len(samples), 4 * n)).round().astype(int):
+        sample = samples[int(i)]
+        if float(sample[spec.cond_field].max()) > MIN_STROKE_CONTRAST:  # empty masked sketches cannot be sampled
+            keep.append(sample)
+        if len(keep) == n:
+            break
+    if not keep:
+        raise ValueError(f"--data: expected validation samples with non-empty {spec.cond_field}, got none")
+    stacked = {key: torch.stack([s[key] for s in keep]) for key in (spec.cond_field, spec.target_field)}
+    stacked["other_clip"] = other_clip_indices([s["scene"] for s in keep])
+    return stacked
+
+
+def other_clip_indices(scenes: list[str]) -> torch.Tensor | None:
+    """For each sample, the next one (cyclically) of another scene; None if all come from one scene."""
+    if len(set(scenes)) < 2:
+        return None
+    n = len(scenes)
+    return torch.tensor([next(j % n for j in range(i + 1, i + n) if scenes[j % n] != scenes[i]) for i in range(n)])
+
+
+def inference_scheduler(args: argparse.Namespace):
+    """The preset's scheduler of this stage (DDIM), with --prediction_type if given."""
+    config = dict(presets.resolve_config(args.model_preset)[TASKS[args.task].prefix + "scheduler"])
+    if args.prediction_type is not None:
+        config["prediction_type"] = args.prediction_type
+    return presets.build_scheduler(config)
+
+
+def build_pipeline(args: argparse.Namespace, vae: AutoencoderKL, cond_vae: AutoencoderKL, unet: UNet2DModel):
+    """The stage pipeline around the trained U-Net (validation, and final/)."""
+    pipe = TASKS[args.task].pipeline_cls(cond_vae=cond_vae, vae=vae, unet=unet, scheduler=inference_scheduler(args))
+    pipe.set_progress_bar_config(disable=True)
+    return pipe
+
+
+@torch.no_grad()
+def log_validation(pipe, samples: dict, args: argparse.Namespace) -> tuple[dict, dict]:
+    """Sample the stage pipeline on the validation conditions; metrics against the truth, and a few images."""
+    task = TASKS[args.task]
+    cond, truth = samples[task.cond_field], samples[task.target_field]
+    pipe.unet.eval()
+    height, width = cond.shape[-2:]
+    generator = torch.Generator(device="cpu").manual_seed(args.seed)
+    out = pipe(
+        list(cond),
+        height=height,
+        width=width,
+        num_inference_steps=args.validation_inference_steps,
+        generator=generator,
+        output_type="pt",
+    )
+    pipe.unet.train()
+    # Another scene's truth scored the same way: what a model that ignores the condition could reach.
+    other = None if samples["other_clip"] is None else truth[samples["other_clip"]]
+    if args.task == "stream":
+        psi = out.psi.float()
+        values = {
+            "psi_pearson": float(metrics.pearson(psi, truth).mean()),
+            "velocity_cosine": float(metrics.velocity_cosine(psi, truth).mean()),
+        }
+        if other is not None:
+            values["psi_pearson_other_clip"] = float(metrics.pearson(other, truth).mean())
+            values["velocity_cosine_other_clip"] = float(metrics.velocity_cosine(other, truth).mean())
+        scale = truth.flatten(1).abs().amax(1).clamp_min(1e-12).view(-1, 1, 1, 1)
+        shown = [((truth / scale + 1) / 2).clamp(0, 1), ((psi / scale + 1) / 2).clamp(0, 1)]  # ψ, ψ̂ on ψ's scale
+    else:
+        frames = out.images.float().cpu()
+        true = (truth + 1) / 2
+        values = {"psnr": float(metrics.psnr(frames, true).mean())}
+        if other is not None:
+            values["psnr_other_clip"] = float(metrics.psnr((other + 1) / 2, true).mean())
+        shown = [true, frames]
+    images = {}
+    for i in range(min(args.num_validation_images, len(cond))):
+        row = [cond[i].expand(shown[0].shape[1], -1, -1)] + [s[i] for s in shown]  # condition | truth | sample
+        images[f"sample_{i}"] = torch.cat(row, dim=-1)
+    return values, images
+
+
+def main(args: argparse.Namespace) -> None:
+    accelerator = make_accelerator(args)
+    set_seed(args.seed)
+    start = time.perf_counter()
+    task = TASKS[args.task]
+
+    # 1. Frozen autoencoders, data (cached latents by default), the U-Net from the preset
+    vae, cond_vae = load_autoencoders(args)
+    vae.to(accelerator.device)
+    cond_vae.to(accelerator.device)
+    pairs = SketchPairs(args.data, args.task, "train", vae)
+    train_dataset = cache_latents(pairs, vae, cond_vae, accelerator.device) if args.cache_latents else pairs
+    val_samples = validation_samples(args.data, args.task, args.num_validation_samples)
+    train_dataloader = make_dataloader(train_dataset, args)
+    config = presets.resolve_config(args.model_preset)
+    unet_config = {
+        "in_channels": vae.config.latent_channels + cond_vae.config.latent_channels,
+        "out_channels": vae.config.latent_channels,
+        **config[task.prefix + "unet"],
+    }
+    factor = 2 ** (len(vae.config.block_out_channels) - 1)
+    unet_config["sample_size"] = pairs.samples.config.height // factor  # the saved pipeline's default size
+    torch.manual_seed(args.seed)
+    unet = UNet2DModel(**unet_config)
+    unet.train()
+    noise_scheduler = DDPMScheduler.from_config(inference_scheduler(args).config)  # same betas and target
+
+    # 2. EMA, optimizer, schedule, hooks
+    ema = (
+        EMAModel(unet.parameters(), decay=args.ema_decay, model_cls=UNet2DModel, model_config=unet.config)
+        if args.use_ema
+        else None
+    )
+    ckpt.register_checkpoint_hooks(accelerator, {"unet": ckpt.CheckpointedModel(unet, ema=ema)})
+    optimizer = make_optimizer(unet.parameters(), args)
+    lr_scheduler = make_lr_scheduler(optimizer, args, accelerator)
+    unet, optimizer, train_dataloader, lr_scheduler = accelerator.prepare(
+        unet, optimizer, train_dataloader, lr_scheduler
+    )
+    if ema is not None:
+        ema.to(accelerator.device)
+
+    # 3. Resume
+    checkpoint = ckpt.find_checkpoint(args.output_dir, args.resume_from_checkpoint)
+    state = ckpt.load_checkpoint(accelerator, checkpoint) if checkpoint else None
+    global_step, first_epoch, resume_batches = resume_position(state)
+    wall_before = float(state.get("wall_seconds", 0.0)) if state else 0.0
+    if accelerator.is_main_process:
+        save_resolved_config(args, "train_sketch_ldm.py", resumed_from=str(checkpoint))
+    keep = global_step if state else None
+    train_log = JsonlLog(os.path.join(args.output_dir, TRAIN_LOG), keep, accelerator.is_main_process)
+    val_log = JsonlLog(os.path.join(args.output_dir, VALIDATION_LOG), keep, accelerator.is_main_process)
+    unwrapped = accelerator.unwrap_model(unet)
+    pipe = build_pipeline(args, vae, cond_vae, unwrapped)
+
+    def validate(step: int) -> dict:
+        with isolated_rng(accelerator.device):
+            values, images = log_validation(pipe, val_samples, args)
+        return record_validation(accelerator, val_log, args.output_dir, step, values, images)
+
+    # 4. Train
+    progress = tqdm(
+        range(args.max_train_steps), initial=global_step, desc="steps", disable=not accelerator.is_local_main_process
+    )
+    step_loss = 0.0
+    for epoch in range(first_epoch, num_epochs(args, len(train_dataloader))):
+        if global_step >= args.max_train_steps:
+            break
+        train_dataloader.set_epoch(epoch)
+        skip = resume_batches if epoch == first_epoch else 0
+        active = accelerator.skip_first_batches(train_dataloader, skip) if skip else train_dataloader
+        batch_in_epoch = skip
+        for batch in active:
+            with accelerator.accumulate(unet):
+                latents, cond_latents = training_latents(batch, vae, cond_vae)
+                loss = conditional_ldm_loss(unet, noise_scheduler, latents, cond_latents)
+                accelerator.backward(loss)
+                if accelerator.sync_gradients and args.max_grad_norm > 0:
+                    accelerator.clip_grad_norm_(unet.parameters(), args.max_grad_norm)
+                optimizer.step()
+                lr_scheduler.step()
+                optimizer.zero_grad()
+            step_loss += accelerator.gather(loss.detach().reshape(1)).mean().item() / args.gradient_accumulation_steps
+            batch_in_epoch += 1
+            if not accelerator.sync_gradients:
+                continue
+            global_step += 1
+            if ema is not None:
+                ema.step(unet.parameters())
+            wall = wall_before + time.perf_counter() - start
+            train_log.append(
+                {"step": global_step, "loss": step_loss, "lr": lr_scheduler.get_last_lr()[0], "wall": wall}
+            )
+            progress.update(1)
+            progress.set_postfix(loss=f"{step_loss:.4g}")
+            step_loss = 0.0
+            if global_step % args.checkpointing_steps == 0:
+                position = {"epoch": epoch, "batch_in_epoch": batch_in_epoch, "wall_seconds": wall}
+                ckpt.save_checkpoint(accelerator, args.output_dir, global_step, position, args.checkpoints_total_limit)
+            if global_step % args.validation_steps == 0 and global_step < args.max_train_steps:
+                if accelerator.is_main_process:
+                    with ema_weights(ema, unwrapped.parameters()):  # validate the weights final/ will get
+                        validate(global_step)
+            if global_step >= args.max_train_steps:
+                break
+    progress.close()
+
+    # 5. Final: EMA weights, a last validation, the stage pipeline's folder (written last)
+    accelerator.wait_for_everyone()
+    if ema is not None:
+        ema.copy_to(unwrapped.parameters())
+    final_metrics = validate(global_step) if accelerator.is_main_process else {}
+    training = {
+        "script": "train_sketch_ldm.py",
+        "task": args.task,
+        "args": dict(vars(args)),
+        "steps": global_step,
+        "wall_seconds": wall_before + time.perf_counter() - start,
+        "final_metrics": final_metrics,
+    }
+    ckpt.save_final(accelerator, args.output_dir, pipe.save_pretrained, training)
+    accelerator.end_training()
+
+
+if __name__ == "__main__":
+    main(parse_args())
