@@ -225,7 +225,25 @@ def sd15_config() -> dict:
     }
 
 
-PRESETS = {"tiny": tiny_config, "sd15": sd15_config}
+def cpu_config() -> dict:
+    """The shipped model's architecture (train/recipes/cpu.yaml): `tiny` widened where the CPU budget allows.
+
+    Sized from measured speeds on 2 cores (BENCHMARKS.md, "Training"): wider frame autoencoder (frame PSNR is
+    bounded by it) and sketch LDM U-Nets (ψ quality); the video U-Net keeps tiny's width, which is what the
+    2.5 h budget affords for 16-frame clips.
+    """
+    config = tiny_config()
+    frame_vae = {"block_out_channels": [16, 16, 16, 16], "norm_num_groups": 4, "sample_size": 64}
+    ldm_unet = _ldm_unet([32, 64], 8, 8, 1, 8)
+    config["frame_vae"] = _vae(3, **frame_vae)
+    config["vae"] = _vae(3, **frame_vae)  # the video stage decodes with the same (trained) frame autoencoder
+    config["psi_unet"] = copy.deepcopy(ldm_unet)
+    config["frame_unet"] = copy.deepcopy(ldm_unet)
+    config["unet"]["condition_channels_init"] = "zeros"  # PIA: start as the plain video model
+    return config
+
+
+PRESETS = {"tiny": tiny_config, "cpu": cpu_config, "sd15": sd15_config}
 
 
 def _read_config_file(path: str | os.PathLike) -> dict:

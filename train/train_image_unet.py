@@ -30,6 +30,7 @@ from tqdm.auto import tqdm
 from transformers import CLIPTextConfig, CLIPTextModel, CLIPTokenizer
 
 from smoke_video.pipelines import presets
+from smoke_video.pipelines.components import build_scheduler
 from smoke_video.pipelines.latents import scale_latents
 from smoke_video.sim.dataset_reader import SmokeDataset
 from smoke_video.text import build_offline_clip_tokenizer
@@ -231,7 +232,7 @@ def main(args: argparse.Namespace) -> None:
     scheduler_config = dict(config["scheduler"])
     if args.prediction_type is not None:
         scheduler_config["prediction_type"] = args.prediction_type
-    inference_scheduler = presets.build_scheduler(scheduler_config)
+    inference_scheduler = build_scheduler(scheduler_config)
     noise_scheduler = DDPMScheduler.from_config(inference_scheduler.config)
 
     # 2. EMA, optimizer, schedule, hooks

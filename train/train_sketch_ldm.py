@@ -33,6 +33,7 @@ from tqdm.auto import tqdm
 
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.pipelines import presets
+from smoke_video.pipelines.components import build_scheduler
 from smoke_video.pipelines.latents import scale_latents
 from smoke_video.pipelines.pipeline_sketch_ldm import SketchToFirstFramePipeline, SketchToStreamPipeline
 from smoke_video.pipelines.sketch_input import MIN_STROKE_CONTRAST
@@ -200,7 +201,7 @@ def inference_scheduler(args: argparse.Namespace):
     config = dict(presets.resolve_config(args.model_preset)[TASKS[args.task].prefix + "scheduler"])
     if args.prediction_type is not None:
         config["prediction_type"] = args.prediction_type
-    return presets.build_scheduler(config)
+    return build_scheduler(config)
 
 
 def build_pipeline(args: argparse.Namespace, vae: AutoencoderKL, cond_vae: AutoencoderKL, unet: UNet2DModel):
