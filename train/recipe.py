@@ -288,13 +288,26 @@ def run_stages(
     log: Callable[[str], None] = print,
     poll_seconds: float = 1.0,
     inputs: dict[str, Path] | None = None,
+    only: list[str] | None = None,
 ) -> dict[str, float]:
-    """Run every unfinished stage (dependencies first, up to `parallel` at once); return wall seconds per stage run."""
+    """Run every unfinished stage (dependencies first, up to `parallel` at once); return wall seconds per stage run.
+
+    `only` restricts the run to some stages; their dependencies outside `only` must be done already.
+    """
     if parallel < 1:
         raise RecipeError(f"parallel: expected an integer >= 1, got {parallel}")
+    selected = list(recipe.stages) if only is None else list(only)
+    unknown = [s for s in selected if s not in recipe.stages]
+    if unknown:
+        raise RecipeError(f"only: expected stages from {list(recipe.stages)}, got unknown {unknown}")
+    blocked = sorted({d for s in selected for d in recipe.needs(s) if d not in selected and not is_done(out, d)})
+    if blocked:
+        raise RecipeError(
+            f"only: expected the dependencies outside the selection to be done, got unfinished {blocked}"
+        )
     out.mkdir(parents=True, exist_ok=True)
-    pending = [s for s in recipe.order() if not is_done(out, s)]
-    for name in recipe.stages:
+    pending = [s for s in recipe.order() if s in selected and not is_done(out, s)]
+    for name in selected:
         if name not in pending:
             log(f"[{name}] done (final/ exists): skipped")
     running: dict[str, tuple[subprocess.Popen, float, Any]] = {}

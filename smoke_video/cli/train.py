@@ -49,6 +49,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         metavar="KEY.PATH=VALUE",
         help="override a recipe entry, e.g. stages.*.args.max_train_steps=2",
     )
+    parser.add_argument(
+        "--only", default=None, help="comma-separated stages to run (their other dependencies must be done)"
+    )
     parser.add_argument("--report-samples", type=int, default=4, help="test sketches in the report (default: 4)")
     parser.add_argument("--no-report", action="store_true", help="stop after assembling the pipeline")
     parser.set_defaults(func=run)
@@ -105,10 +108,14 @@ def run(args: argparse.Namespace) -> int:
     start = time.monotonic()
     ensure_dataset(recipe, data, args.workers)
     try:
-        walls = run_stages(recipe, data, out, parallel=args.parallel, inputs=inputs)
+        only = [s.strip() for s in args.only.split(",") if s.strip()] if args.only else None
+        walls = run_stages(recipe, data, out, parallel=args.parallel, inputs=inputs, only=only)
     except RecipeError as err:
         raise CLIError(str(err)) from None
     walls = record_walls(out, walls)
+    if only is not None and not all((out / s / "final").is_dir() for s in recipe.stages):
+        print(json.dumps({"recipe": recipe.name, "ran": only, "stages": walls}))
+        return 0
     from diffusers.utils import logging as diffusers_logging
 
     from smoke_video.train.assemble import assemble_pipeline

@@ -226,3 +226,16 @@ def test_stage_processes_die_with_the_runner(tmp_path):
         ]
         time.sleep(0.05)
     assert not alive, "stage processes outlived the killed runner"
+
+
+def test_only_runs_the_selection_and_needs_its_dependencies_done(tmp_path):
+    stages = {"a": {"script": "x", "args": {}}, "b": {"script": "x", "args": {"after": "{a}"}}}
+    recipe = _recipe(tmp_path, stages)
+    out = tmp_path / "run"
+    with pytest.raises(RecipeError, match="unfinished \\['a'\\]"):
+        run_stages(recipe, tmp_path, out, only=["b"], log=lambda s: None)
+    with pytest.raises(RecipeError, match="unknown"):
+        run_stages(recipe, tmp_path, out, only=["zz"], log=lambda s: None)
+    assert set(run_stages(recipe, tmp_path, out, only=["a"], poll_seconds=0.05, log=lambda s: None)) == {"a"}
+    assert not (out / "b").exists()
+    assert set(run_stages(recipe, tmp_path, out, only=["b"], poll_seconds=0.05, log=lambda s: None)) == {"b"}
