@@ -27,11 +27,11 @@ stages:
   ldm_stream:
     script: train_sketch_ldm
     cost: 20
-    args: {task: stream, vae: "{ae_psi}", cond_vae: "{ae_sketch}", train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 20000, validation_steps: 5000}
+    args: {task: stream, vae: "{ae_psi}", cond_vae: "{ae_sketch}", train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 12000, validation_steps: 4000}
   ldm_first_frame:
     script: train_sketch_ldm
     cost: 15
-    args: {task: first_frame, vae: "{ae_frame}", cond_vae: "{ae_masked_sketch}", train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 15000, validation_steps: 5000}
+    args: {task: first_frame, vae: "{ae_frame}", cond_vae: "{ae_masked_sketch}", train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 10000, validation_steps: 5000}
   image_unet:
     script: train_image_unet
     cost: 8
