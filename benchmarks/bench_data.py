@@ -12,7 +12,8 @@ simulates to `clip_end` and measures, per stored frame:
 - mass ratio: smoke mass / (emitted - dissipated mass) (1 for exact advection).
 
     python benchmarks/bench_data.py --preset tiny --scenes 24
-    python benchmarks/bench_data.py --preset paper --scenes 16 --frames 0 79 159
+    python benchmarks/bench_data.py --preset paper --scenes 24 --frames 0 80 159 --set physics=paper-literal
+    python benchmarks/bench_data.py --preset tiny --sim conserve_mass=false   # the advection's own mass error
 
 Prints quantiles (min, 25 %, median, 75 %, max) across scenes for a few stored frames.
 """
@@ -20,6 +21,7 @@ Prints quantiles (min, 25 %, median, 75 %, max) across scenes for a few stored f
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import time
 
@@ -28,24 +30,29 @@ import numpy as np
 from smoke_video.sim.clip_stats import highband_fraction, smoke_speed, top_band_fraction
 
 
-def scene_stats(cfg, index: int) -> dict[str, np.ndarray]:
-    """Per stored frame statistics (F,) of scene `index` of a DatasetConfig."""
+def scene_stats(cfg, index: int, sim_overrides: dict | None = None) -> dict[str, np.ndarray]:
+    """Per stored frame statistics (F,) of scene `index` of a DatasetConfig (SimParams fields overridden)."""
     from smoke_video.sim.dataset_build import scene_seed, scene_setup
     from smoke_video.sim.grid import centred_velocity
     from smoke_video.sim.simulate import run_frames, warm_up
+    from smoke_video.sim.step import substeps
 
     seed = scene_seed(cfg.seed, index)
     setup = scene_setup(
         seed, cfg.height, cfg.width, None if cfg.family == "random" else cfg.family, cfg.dt or None, cfg.physics
     )
-    state, params, fields = warm_up(setup.params, setup.sim_rng)
+    state, params, fields = warm_up(setup.params.replace(**(sim_overrides or {})), setup.sim_rng)
     out: dict[str, list[float]] = {"top": [], "speed": [], "highband": [], "mass": []}
-    emitted = 0.0
-    rate = params.source_rate * params.dt * float(fields.emission.sum())
-    keep = 1.0 - getattr(params, "density_dissipation", 0.0) * params.dt
+    emitted = 0.0  # emitted minus dissipated mass, substep by substep as `step` does it
+    coverage = float(fields.emission.sum(dtype=np.float64))
+    previous = state
     for frame, state in enumerate(run_frames(state, params, fields, cfg.clip_end, cfg.steps_per_frame)):
-        for _ in range(cfg.steps_per_frame):
-            emitted = (emitted + rate) * keep
+        for _ in range(cfg.steps_per_frame):  # presets use 1 step per frame: `previous` is the state before it
+            n = substeps(previous, params, params.dt)
+            h = params.dt / n
+            for _ in range(n):
+                emitted = (emitted + params.source_rate * h * coverage) * (1.0 - params.density_dissipation * h)
+        previous = state
         if frame < cfg.clip_start:
             continue
         uc, vc = centred_velocity(state.u, state.v)
@@ -68,7 +75,9 @@ def main() -> None:
         "--frames", type=int, nargs="+", default=None, help="stored frames to report (default first, mid, last)"
     )
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="DatasetConfig overrides")
+    ap.add_argument("--sim", nargs="*", default=[], metavar="FIELD=VALUE", help="SimParams overrides (JSON values)")
     args = ap.parse_args()
+    sim_overrides = {k: json.loads(v) for k, v in (item.split("=", 1) for item in args.sim)}
     overrides = {}
     for item in args.set:
         key, value = item.split("=", 1)
@@ -78,9 +87,10 @@ def main() -> None:
     cfg = preset_config(args.preset, **overrides)
     frames = args.frames or [0, cfg.clip_length // 2, cfg.clip_length - 1]
     start = time.process_time()
-    stats = [scene_stats(cfg, i) for i in range(args.scenes)]
+    stats = [scene_stats(cfg, i, sim_overrides) for i in range(args.scenes)]
     print(
-        f"preset {args.preset} {cfg.height}x{cfg.width} ({overrides or 'no overrides'}), {args.scenes} scenes, "
+        f"preset {args.preset} {cfg.height}x{cfg.width} ({overrides or 'no overrides'}; SimParams {sim_overrides}), "
+        f"{args.scenes} scenes, "
         f"stored frames {cfg.clip_start}-{cfg.clip_end - 1}; {time.process_time() - start:.0f} CPU-s, "
         f"load average {os.getloadavg()[0]:.1f}"
     )

@@ -2,7 +2,9 @@
 
 Flow between consecutive frames is measured with OpenCV (DIS, Kroeger et al. 2016, or Farnebäck
 2003) as image-space displacement (dx, drow) in pixels per frame. The flow ψ implies comes from
-`smoke_video.psi_image.image_flow_from_psi` (u = ∂ψ/∂y, v = -∂ψ/∂x, y up). Only directions are
+`smoke_video.psi_image.image_flow_from_psi` (u = ∂ψ/∂y, v = -∂ψ/∂x, y up; ψ at the pixels' corner
+nodes; for the simulator's ψ exactly its stored velocity), taken at ψ's own resolution and then
+resized to the video's. Only directions are
 compared directly (cosine similarity); magnitudes after a least-squares scale fit (the frame
 rate that links ψ's time unit to frames is not known to the metric).
 """
@@ -66,10 +68,25 @@ def resample_psi(psi: np.ndarray, height: int, width: int) -> np.ndarray:
     return out * np.float32(ky * kx)
 
 
+def resample_flow(flow: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Flow (P, h, w, 2) in pixels bilinearly resized to (P, H, W, 2), values scaled by k = H/h (pixels get smaller)."""
+    import cv2
+
+    p, h, w, _ = flow.shape
+    if (h, w) == (height, width):
+        return flow.astype(np.float32)
+    ky, kx = height / h, width / w
+    if abs(ky - kx) > 0.01 * max(ky, kx):
+        raise ValueError(
+            f"resample_flow: expected psi with the video's aspect ratio, got psi {h}x{w} for video {height}x{width}"
+        )
+    out = np.stack([cv2.resize(f.astype(np.float32), (width, height), interpolation=cv2.INTER_LINEAR) for f in flow])
+    return out * np.asarray([kx, ky], np.float32)
+
+
 def psi_flow_for_pairs(psi: np.ndarray, n_frames: int, height: int, width: int) -> np.ndarray:
     """Image-space flow (F-1, H, W, 2) implied by ψ for each frame pair: ψ of 1 frame (broadcast), F-1 frames, or F frames (pair mean)."""
     p = psi.shape[0]
-    psi = resample_psi(psi, height, width)
     if p == 1:
         psi = np.repeat(psi, n_frames - 1, axis=0)
     elif p == n_frames:
@@ -78,16 +95,20 @@ def psi_flow_for_pairs(psi: np.ndarray, n_frames: int, height: int, width: int) 
         raise ValueError(
             f"psi_flow_for_pairs: expected psi with 1, {n_frames - 1} or {n_frames} frames for a {n_frames}-frame video, got {p}"
         )
-    return image_flow_from_psi(psi)  # (F-1, H, W, 2)
+    return resample_flow(image_flow_from_psi(psi), height, width)  # (F-1, H, W, 2)
 
 
 def motion_adherence(
     flow: np.ndarray, target: np.ndarray, mask: np.ndarray, min_speed_frac: float = 0.01
 ) -> dict[str, float]:
-    """Mean cosine similarity and end-point error (after the least-squares scale s = Σf·g / Σg·g) of flow vs target in mask.
+    """Cosine similarity and residual of the measured flow against ψ's flow inside the mask.
 
-    flow, target: (T, H, W, 2); mask: (T, H, W). The cosine is averaged where |target| exceeds
-    `min_speed_frac` of its maximum (elsewhere ψ implies no direction); zero measured flow counts as 0.
+    flow, target: (T, H, W, 2); mask: (T, H, W). `motion_cosine` (↑) is averaged where |target|
+    exceeds `min_speed_frac` of its maximum (elsewhere ψ implies no direction); zero measured flow
+    counts as 0. `motion_residual` (↓) = ‖f − s g‖ / ‖f‖ with the least-squares scale
+    s = Σf·g / Σg·g: the share of the measured motion ψ does not explain, in [0, 1] (1 when
+    nothing moves: a frozen video explains nothing). `motion_epe` (diagnostic, px/frame) is the
+    mean end-point error after the same fit; `motion_scale` is s.
     """
     if flow.shape != target.shape or flow.shape[:-1] != mask.shape:
         raise ValueError(
@@ -95,7 +116,8 @@ def motion_adherence(
         )
     f = flow[mask].astype(np.float64)  # (N, 2)
     g = target[mask].astype(np.float64)  # (N, 2)
-    nan = {"motion_cosine": float("nan"), "motion_epe": float("nan"), "motion_scale": float("nan")}
+    keys = ("motion_cosine", "motion_residual", "motion_epe", "motion_scale")
+    nan = dict.fromkeys(keys, float("nan"))
     if len(f) == 0:
         return nan
     g_speed = np.linalg.norm(g, axis=1)
@@ -106,5 +128,8 @@ def motion_adherence(
     cos = np.sum(f[moving] * g[moving], axis=1) / (f_speed[moving] * g_speed[moving] + 1e-12)
     gg = float(np.sum(g * g))
     scale = float(np.sum(f * g)) / gg if gg > 0 else 0.0
-    epe = float(np.mean(np.linalg.norm(f - scale * g, axis=1)))
-    return {"motion_cosine": float(np.mean(cos)), "motion_epe": epe, "motion_scale": scale}
+    err = f - scale * g
+    ff = float(np.sum(f * f))
+    residual = min(float(np.sqrt(np.sum(err * err) / ff)), 1.0) if ff > 0 else 1.0
+    epe = float(np.mean(np.linalg.norm(err, axis=1)))
+    return {"motion_cosine": float(np.mean(cos)), "motion_residual": residual, "motion_epe": epe, "motion_scale": scale}

@@ -48,7 +48,7 @@ class DatasetConfig:
     sketch_separation: float = 1.0 / 32  # min gap between strokes, fraction of the shorter side (0 = Alg. 4.2 as is)
     mask_threshold: float = 0.1  # masked sketch keeps strokes where the render's smoke opacity exceeds this
     mask_dilation: float = 0.02  # ... after dilating that mask by this fraction of the shorter image side
-    psi_dtype: str = "float16"  # storage dtype of psi / psi_scale ("float16" or "float32")
+    psi_dtype: str = "float32"  # storage dtype of psi / psi_scale ("float32": exact velocity, "float16": ~1e-3)
     png_level: int = 1  # PNG (zlib) compression level 0-9 of stored images (1: fastest, ~3 % larger than 3)
     val_fraction: float = 0.1  # fraction of scenes in the validation split
     test_fraction: float = 0.1  # fraction of scenes in the test split
@@ -145,6 +145,7 @@ PRESETS: dict[str, DatasetConfig] = {
         video_fps=24,
         sample_fps=8,
         pairs_per_scene=20,
+        psi_dtype="float16",  # half the disk (29 GiB); velocity from psi then has ~1e-3 relative error
     ),
 }
 

@@ -63,14 +63,17 @@ def guide_from_psi_image(
 ) -> GuideField:
     """A GuideField whose V_G is the velocity of an image-layout psi (H', W') (e.g. a generated one).
 
-    psi (README conventions: pixel centres, row 0 = top, units of velocity x pixels) is resized
-    to the (height, width) grid with its values scaled by the size ratio (psi ~ speed x length,
-    so speeds in cells per unit time are kept), flipped y-up, averaged to the MAC nodes, shifted
-    so its wall mean is 0 and pinned to 0 on the walls (u.n = 0), then differentiated on the MAC
-    grid (`velocity_from_stream`), so V_G is exactly divergence-free. `mask` is image-layout (height, width).
+    psi (README conventions: the pixels' top-left corner nodes, row 0 = top, units of velocity x
+    pixels) is resized to the (height, width) grid with its values scaled by the size ratio (psi ~
+    speed x length, so speeds in cells per unit time are kept), completed to all nodes
+    (`psi_image.psi_nodes`), flipped y-up, shifted so the mean of its stored walls (top row, left
+    column) is 0 and pinned to 0 on all four walls (u.n = 0), then differentiated on the MAC grid (`velocity_from_stream`, the MAC form of
+    `psi_image.image_velocity_from_psi`), so V_G is exactly divergence-free and, for a psi the
+    simulator stored, exactly the stored flow. `mask` is image-layout (height, width).
     """
     import cv2
 
+    from smoke_video.psi_image import psi_nodes
     from smoke_video.sim.stream_function import velocity_from_stream
 
     psi = np.asarray(psi, dtype=np.float32)
@@ -81,10 +84,10 @@ def guide_from_psi_image(
     if psi.shape != (height, width):
         scale = np.sqrt((height / psi.shape[0]) * (width / psi.shape[1]))
         psi = cv2.resize(psi, (width, height), interpolation=cv2.INTER_LINEAR) * scale
-    centres = np.pad(psi[::-1], 1, mode="edge")  # y-up, edge-padded (H+2, W+2)
-    nodes = 0.25 * (centres[:-1, :-1] + centres[1:, :-1] + centres[:-1, 1:] + centres[1:, 1:])  # (H+1, W+1)
-    wall = np.concatenate([nodes[0], nodes[-1], nodes[1:-1, 0], nodes[1:-1, -1]])
-    nodes = nodes - wall.mean()
+    wall = np.concatenate(
+        [psi[0], psi[1:, 0]]
+    ).mean()  # the stored walls (top row, left column): 0 for the simulator's
+    nodes = np.ascontiguousarray(psi_nodes(psi - wall)[::-1])  # (H+1, W+1) y-up
     nodes[0], nodes[-1], nodes[:, 0], nodes[:, -1] = 0.0, 0.0, 0.0, 0.0
     u, v = velocity_from_stream(nodes)
     if mask is not None:

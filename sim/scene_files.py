@@ -29,7 +29,7 @@ import numpy as np
 from smoke_video.atomic import atomic_path
 
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: psi at the pixels' top-left corner nodes (1: averaged to pixel centres)
 IMAGE_ARCHIVES = ("rgb.zip", "sketch.zip", "masked_sketch.zip")
 ARRAY_FILES = ("psi.npy", "psi_scale.npy")
 SCENE_JSON = "scene.json"

@@ -4,8 +4,12 @@ Conventions (see README, "Conventions"):
 - Every field handed between sub-packages is an image-layout array: shape (..., H, W),
   row 0 is the *top* of the picture, column 0 the left. The simulator works y-up inside
   `smoke_video.sim` and flips at its boundary.
-- psi is sampled at pixel centres in physical units of (velocity x cells); in a y-up frame
-  u = dpsi/dy, v = -dpsi/dx (Dissertation eq. 3.24).
+- psi is sampled at each pixel's top-left corner (the grid node at x = col, y_image = row) in
+  physical units of (velocity x cells); in a y-up frame u = dpsi/dy, v = -dpsi/dx
+  (Dissertation eq. 3.24). Row 0 is the top wall and column 0 the left wall (psi = 0 there);
+  the bottom and right walls (also 0) are implied. `image_velocity_from_psi` is THE operator
+  from psi to velocity: for the simulator's psi it returns the stored cell-centred velocity
+  exactly (to round-off).
 - The psi image (the OMCM's input) is a rainbow colormap with symmetric normalisation:
   0 -> the colormap's middle, +vmax -> red, -vmax -> blue/violet (Dissertation Sec. 7.1.3).
 """
@@ -46,16 +50,39 @@ def psi_to_rgb(psi: np.ndarray, vmax: float | None = None) -> np.ndarray:
     return np.round(rgb * 255.0).astype(np.uint8)
 
 
+def psi_nodes(psi: np.ndarray) -> np.ndarray:
+    """All grid nodes (..., H+1, W+1) of an image-layout psi (..., H, W): adds the zero bottom row and right column."""
+    psi = np.asarray(psi)
+    if psi.ndim < 2:
+        raise ValueError(f"psi_nodes: expected (..., H, W), got shape {psi.shape}")
+    pad = [(0, 0)] * (psi.ndim - 2) + [(0, 1), (0, 1)]
+    return np.pad(psi, pad)
+
+
+def image_velocity_from_psi(psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cell-centred velocity (u rightward, v upward), each (..., H, W), of an image-layout psi (..., H, W).
+
+    psi[r, c] is the node at pixel (r, c)'s top-left corner (README conventions). On the MAC
+    faces, u = dpsi/dy is the difference down a vertical face (y up = rows decreasing) and
+    v = -dpsi/dx the difference along a horizontal face; each cell averages its two faces, as
+    the simulator's stored velocity does (`sim.frame.frame_fields`), so this recovers it exactly.
+    """
+    n = psi_nodes(np.asarray(psi, dtype=np.float64))  # (..., H+1, W+1)
+    u_faces = n[..., :-1, :] - n[..., 1:, :]  # (..., H, W+1): psi(top) - psi(bottom) of each vertical face
+    v_faces = n[..., :, :-1] - n[..., :, 1:]  # (..., H+1, W): -(psi(right) - psi(left)) of each horizontal face
+    u = 0.5 * (u_faces[..., :, :-1] + u_faces[..., :, 1:])
+    v = 0.5 * (v_faces[..., :-1, :] + v_faces[..., 1:, :])
+    return u, v
+
+
 def image_flow_from_psi(psi: np.ndarray) -> np.ndarray:
     """Velocity implied by an image-layout psi (..., H, W), as image-space flow (..., H, W, 2) = (dx, drow).
 
-    With y up: u = dpsi/dy, v = -dpsi/dx. Rows grow downward, so dpsi/dy = -dpsi/drow and the
-    downward component is -v: flow = (u, -v) = (-dpsi/drow, dpsi/dcol), central differences
-    (one-sided at the border), in cells per unit time.
+    (u, -v) of `image_velocity_from_psi` (rows grow downward, so the downward component is -v),
+    in cells per unit time.
     """
-    psi = np.asarray(psi, dtype=np.float64)
+    psi = np.asarray(psi)
     if psi.ndim < 2:
         raise ValueError(f"image_flow_from_psi: expected (..., H, W), got shape {psi.shape}")
-    d_row = np.gradient(psi, axis=-2)
-    d_col = np.gradient(psi, axis=-1)
-    return np.stack([-d_row, d_col], axis=-1).astype(np.float32)
+    u, v = image_velocity_from_psi(psi)
+    return np.stack([u, -v], axis=-1).astype(np.float32)

@@ -29,16 +29,17 @@ def test_psi_colormap_rejects_nan():
 
 
 def test_image_flow_from_psi_rigid_rotation():
-    # psi = -(x^2 + y^2)/2 (y up) is counter-clockwise rotation u = -y, v = x.
+    # psi = -(x^2 + y^2)/2 (y up) is counter-clockwise rotation u = -y, v = x. psi sits at the
+    # pixels' top-left corners (x = col, y = -row); the flow at the pixel centres (col + 0.5, row + 0.5).
     n = 33
-    c = (n - 1) / 2
+    c = n / 2
     rows, cols = np.mgrid[0:n, 0:n].astype(np.float64)
-    x, y = cols - c, c - rows
-    psi = -(x**2 + y**2) / 2
+    psi = -((cols - c) ** 2 + (c - rows) ** 2) / 2
+    x, y = cols + 0.5 - c, c - rows - 0.5
     flow = image_flow_from_psi(psi)
-    # image-space flow = (u, -v) = (-y, -x)
-    np.testing.assert_allclose(flow[5:-5, 5:-5, 0], -y[5:-5, 5:-5], atol=1e-4)
-    np.testing.assert_allclose(flow[5:-5, 5:-5, 1], -x[5:-5, 5:-5], atol=1e-4)
+    # image-space flow = (u, -v) = (-y, -x), exact for a quadratic psi away from the implied zero walls
+    np.testing.assert_allclose(flow[:-1, :-1, 0], -y[:-1, :-1], atol=1e-4)
+    np.testing.assert_allclose(flow[:-1, :-1, 1], -x[:-1, :-1], atol=1e-4)
 
 
 def test_atomic_write_keeps_old_file_on_error(tmp_path):

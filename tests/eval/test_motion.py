@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from smoke_video.eval.motion import psi_flow_for_pairs, resample_psi
+from smoke_video.eval.motion import psi_flow_for_pairs, resample_flow
 from smoke_video.eval.physics import PhysicsConfig, divergence_metrics, flicker_metrics, flow_divergence, video_physics
 from smoke_video.psi_image import image_flow_from_psi
 
@@ -13,13 +13,14 @@ N = 64
 
 
 def random_psi(rng: np.random.Generator, max_px_per_frame: float = 1.5) -> np.ndarray:
-    """Sum of signed Gaussian vortices, scaled so the fastest pixel moves `max_px_per_frame`."""
+    """Sum of signed Gaussian vortices in a closed box, scaled so the fastest pixel moves `max_px_per_frame`."""
     yy, xx = np.mgrid[0:N, 0:N].astype(np.float64)
     psi = np.zeros((N, N))
     for _ in range(4):
         cy, cx = rng.uniform(0.2 * N, 0.8 * N, 2)
         s = rng.uniform(0.15 * N, 0.3 * N)
         psi += rng.choice([-1.0, 1.0]) * np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * s * s))
+    psi *= np.sin(np.pi * yy / N) * np.sin(np.pi * xx / N)  # psi = 0 on the walls (rows/cols 0 and N), as stored
     return (psi * max_px_per_frame / np.abs(image_flow_from_psi(psi)).max()).astype(np.float32)
 
 
@@ -60,18 +61,21 @@ def test_motion_adherence_high_for_true_psi_low_otherwise(scene, method):
 
 def test_psi_resolution_and_time_broadcast(scene):
     psi, _, video = scene
-    small = cv2.resize(psi, (N // 2, N // 2), interpolation=cv2.INTER_AREA) / 4.0  # ψ scales with (cells)^2
+    small = psi[::2, ::2] / 4.0  # the coarse grid's corner nodes; ψ scales with (cells)^2
     full = video_physics(video, psi[None])
     half = video_physics(video, small[None])
     per_frame = video_physics(video, np.repeat(psi[None], len(video), axis=0))
     assert half["motion_cosine"] == pytest.approx(full["motion_cosine"], abs=0.02)
     assert half["motion_scale"] == pytest.approx(full["motion_scale"], rel=0.05)
     assert per_frame["motion_cosine"] == pytest.approx(full["motion_cosine"], abs=1e-6)
-    np.testing.assert_allclose(resample_psi(small[None], N, N)[0], psi, atol=0.05 * np.abs(psi).max())
+    coarse = resample_flow(image_flow_from_psi(small[None]), N, N)[0]
+    fine = image_flow_from_psi(psi)
+    inner = (slice(4, -4), slice(4, -4))
+    np.testing.assert_allclose(coarse[inner], fine[inner], atol=0.1 * np.abs(fine).max())
     with pytest.raises(ValueError, match="1, 11 or 12 frames"):
         psi_flow_for_pairs(np.zeros((5, N, N), np.float32), 12, N, N)
     with pytest.raises(ValueError, match="aspect ratio"):
-        resample_psi(np.zeros((1, 32, 16), np.float32), N, N)
+        psi_flow_for_pairs(np.zeros((1, 32, 16), np.float32), 12, N, N)
 
 
 def test_divergence_of_analytic_flows():

@@ -71,7 +71,7 @@ def test_layout_and_manifest_checksums(reference):
         assert meta["seed"] == scene_seed(CFG.seed, entry["index"])
         assert meta["n_frames"] == CFG.clip_length and len(meta["pair_frames"]) == CFG.pairs_per_scene
         psi = np.load(scene_dir / "psi.npy")
-        assert psi.shape == (CFG.clip_length, 32, 32) and psi.dtype == np.float16
+        assert psi.shape == (CFG.clip_length, 32, 32) and psi.dtype == np.float32
         assert np.abs(psi).max() <= 1.0
     assert DatasetConfig.from_dict(json.loads((reference / "config.json").read_text())) == CFG
 
@@ -98,7 +98,13 @@ def test_stored_fields_match_a_rerun_of_the_scene(reference):
     fields = frame_fields(states[CFG.clip_start + 5])
     d = reference / "scenes/s00002"
     psi = np.load(d / "psi.npy")[5].astype(np.float32) * np.load(d / "psi_scale.npy")[5]
-    np.testing.assert_allclose(psi, fields.psi, atol=1e-3 * np.abs(fields.psi).max())
+    np.testing.assert_allclose(psi, fields.psi, atol=1e-6 * np.abs(fields.psi).max())
+    # one operator turns the stored psi into the simulator's velocity (float32 storage: to round-off)
+    from smoke_video.psi_image import image_velocity_from_psi
+
+    u, v = image_velocity_from_psi(psi)
+    speed = max(np.abs(fields.u).max(), np.abs(fields.v).max())
+    assert max(np.abs(u - fields.u).max(), np.abs(v - fields.v).max()) <= 1e-5 * speed
     rgb = sf.PngArchive(d / "rgb.zip", rgb=True).frame(5)
     look = RenderParams(**meta["render_params"])  # the drawn look with the gain fitted to the clip
     assert (look.smoke_colour, look.background, look.thickness) == (

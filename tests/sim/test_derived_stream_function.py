@@ -50,3 +50,18 @@ def test_frame_psi_sign_convention():
     # image layout: u = d psi / dy with y up means u = -d psi / d row
     d_row = np.gradient(ff.psi, axis=0)
     assert np.corrcoef(ff.u.ravel(), -d_row.ravel())[0, 1] > 0.99
+
+
+def test_one_operator_recovers_the_stored_velocity_from_psi():
+    # psi_image.image_velocity_from_psi is exact for the simulator's psi (not a smoothed velocity)
+    from smoke_video.psi_image import image_velocity_from_psi
+    from smoke_video.sim.scene import random_scene_params
+    from smoke_video.sim.simulate import simulate
+
+    params = random_scene_params(np.random.default_rng(2), 40, 56, warmup_steps=20)
+    state = list(simulate(params, np.random.default_rng(0), 30))[-1]
+    ff = frame_fields(state)
+    u, v = image_velocity_from_psi(ff.psi)
+    scale = max(np.abs(ff.u).max(), np.abs(ff.v).max())
+    assert np.abs(u - ff.u).max() <= 1e-5 * scale and np.abs(v - ff.v).max() <= 1e-5 * scale
+    assert np.all(ff.psi[0] == 0) and np.all(ff.psi[:, 0] == 0)  # the top and left walls

@@ -31,10 +31,18 @@ def test_guide_from_frame_psi_reproduces_the_flow(psi_size, min_cos):
     assert guide.u.shape == u.shape and guide.v.shape == v.shape
     assert relative_divergence(guide.u, guide.v) < 1e-5
     assert np.all(guide.u[:, [0, -1]] == 0) and np.all(guide.v[[0, -1], :] == 0)  # u.n = 0
-    # cell-centre psi -> nodes smooths the finest scales a little; a flipped axis gives ~0.15
+    # resizing psi smooths the finest scales a little; a flipped axis gives ~0.15
     assert _cos(guide.u, u) > min_cos and _cos(guide.v, v) > min_cos
     speed = np.hypot(guide.u[:, 1:], guide.v[1:, :]).mean() / np.hypot(u[:, 1:], v[1:, :]).mean()
     assert 0.8 < speed < 1.2  # resizing psi keeps speeds in cells per unit time
+
+
+def test_guide_from_the_stored_psi_is_the_simulated_flow_exactly():
+    params = random_scene_params(np.random.default_rng(5), 40, 48, family="noise", warmup_steps=20)
+    state = list(simulate(params, np.random.default_rng(5), 10))[-1]
+    guide = guide_from_psi_image(frame_fields(state).psi, 40, 48)
+    scale = max(np.abs(state.u).max(), np.abs(state.v).max())
+    assert np.abs(guide.u - state.u).max() <= 1e-5 * scale and np.abs(guide.v - state.v).max() <= 1e-5 * scale
 
 
 def test_psi_guided_simulation_follows_the_psi():
