@@ -18,6 +18,7 @@ from diffusers import UNet2DModel
 from diffusers.schedulers.scheduling_utils import SchedulerMixin
 from diffusers.utils.torch_utils import randn_tensor
 
+from smoke_video.models.unet_motion_control import MOTION_CONTROL_TIMESTEP_THRESHOLD
 from smoke_video.pipelines.latents import concat_condition
 
 
@@ -124,7 +125,7 @@ def sample_motion_control_timesteps(
     batch_size: int,
     generator: torch.Generator | None,
     num_train_timesteps: int = 1000,
-    threshold: int = 700,
+    threshold: int = MOTION_CONTROL_TIMESTEP_THRESHOLD,
     p_high: float = 0.8,
     device: torch.device | str = "cpu",
 ) -> torch.Tensor:
