@@ -35,7 +35,7 @@ stages:
   image_unet:
     script: train_image_unet
     cost: 8
-    args: {vae: "{ae_frame}", train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 4000, validation_steps: 2000}
+    args: {vae: "{ae_frame}", prediction_type: v_prediction, prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 4000, validation_steps: 2000}
   video:
     script: train_video
     cost: 20
