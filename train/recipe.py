@@ -262,7 +262,9 @@ def stage_command(
         if value is None or value is False:
             continue
         cmd.append(f"--{key}")
-        if value is not True:
+        if isinstance(value, (list, tuple)):
+            cmd.extend(str(_resolve(v, paths)) for v in value)  # an nargs="+" option
+        elif value is not True:
             cmd.append(str(value))
     return cmd
 

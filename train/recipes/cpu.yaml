@@ -31,17 +31,23 @@ stages:
   ldm_first_frame:
     script: train_sketch_ldm
     cost: 15
-    args: {task: first_frame, vae: "{ae_frame}", cond_vae: "{ae_masked_sketch}", train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 10000, validation_steps: 5000}
+    args: {task: first_frame, vae: "{ae_frame}", cond_vae: "{ae_masked_sketch}", prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 10000, validation_steps: 5000}
   image_unet:
     script: train_image_unet
     cost: 8
     args: {vae: "{ae_frame}", prediction_type: v_prediction, prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 4000, validation_steps: 2000}
   video:
     script: train_video
-    cost: 20
-    args: {image_unet: "{image_unet}", train_unet: all, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 200, max_train_steps: 6000, validation_steps: 3000}
+    cost: 15
+    args: {image_unet: "{image_unet}", train_unet: all, prediction_type: v_prediction, prompt_dropout: 0.1, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 100, max_train_steps: 1800, validation_steps: 900, checkpointing_steps: 300}
   motion_control:
     script: train_motion_control
-    cost: 25
-    args: {video_pipeline: "{video}", condition: psi_image, trainable: all, train_batch_size: 4, learning_rate: 3.0e-4, adapter_lr_multiplier: 10, max_train_steps: 6000, validation_steps: 2000}
+    cost: 30
+    args: {video_pipeline: "{video}", condition: psi_image, trainable: all, adapter_lr_multiplier: 10, motion_control_mid_block: true, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 100, max_train_steps: 3000, validation_steps: 1000, checkpointing_steps: 300, gain_windows: 48, gain_seeds: [0, 1, 2, 3]}
+  # The VidSketch-style baseline of Table 7.1: the raw streamline sketch through the same adapter, same recipe and
+  # budget (steps x batch) as `motion_control`; not part of the shipped pipeline (`smoke-video reproduce` uses it).
+  motion_control_sketch:
+    script: train_motion_control
+    cost: 30
+    args: {video_pipeline: "{video}", condition: sketch, trainable: all, adapter_lr_multiplier: 10, motion_control_mid_block: true, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 100, max_train_steps: 3000, validation_steps: 1000, checkpointing_steps: 300, gain_windows: 48, gain_seeds: [0, 1, 2, 3]}
 assemble: {stream: "{ldm_stream}", first_frame: "{ldm_first_frame}", video: "{motion_control}"}
