@@ -140,16 +140,29 @@ def model_card(recipe: Recipe, data_config: dict, facts: dict, walls: dict, info
     return "\n".join(lines)
 
 
-def assemble_pipeline(recipe: Recipe, data: Path, out: Path, walls: dict[str, float]) -> Path:
-    """Build, save and document the recipe's `SmokeVideoPipeline` in `out/pipeline` (skipped when it exists)."""
+def assemble_pipeline(
+    recipe: Recipe,
+    data: Path,
+    out: Path,
+    walls: dict[str, float],
+    video_stage: str | None = None,
+    target: Path | None = None,
+) -> Path:
+    """Build, save and document the recipe's `SmokeVideoPipeline` in `out/pipeline` (skipped when it exists).
+
+    `video_stage` swaps the video stage for another stage's final folder (the baselines of `smoke-video
+    reproduce`), saved to `target`.
+    """
     from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 
-    target = out / PIPELINE_DIR
+    target = target or out / PIPELINE_DIR
     if (target / "model_index.json").is_file():
         return target
     pretrained = {stage: str(out / _REF.findall(ref)[0] / "final") for stage, ref in recipe.assemble.items()}
+    if video_stage is not None:
+        pretrained["video"] = str(out / video_stage / "final")
     pipe = SmokeVideoPipeline.from_config({"preset": recipe.model_preset, "pretrained": pretrained})
-    tmp = out / f"{PIPELINE_DIR}.tmp"
+    tmp = target.with_name(target.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     pipe.save_pretrained(tmp)
     data_config = json.loads((data / "config.json").read_text())
@@ -164,6 +177,7 @@ def assemble_pipeline(recipe: Recipe, data: Path, out: Path, walls: dict[str, fl
         "source": "training-run",
         "recipe": recipe.name,
         "model_preset": recipe.model_preset,
+        "stage_folders": pretrained,
         "stages": facts,
         "stage_wall_seconds": walls,
         "dataset_config": data_config,

@@ -86,6 +86,10 @@ class Recipe:
     launcher: tuple[str, ...] = ()  # prefix before the script (default: this Python, `-m`)
     source: str = ""  # the YAML text, kept for the model card
 
+    def assemble_refs(self) -> tuple[str, ...]:
+        """The stages whose final folders assemble into the pipeline."""
+        return tuple(dict.fromkeys(r for v in self.assemble.values() for r in _REF.findall(v)))
+
     def needs(self, name: str) -> tuple[str, ...]:
         """The stages stage `name` depends on."""
         return tuple(r for r in self.stages[name].refs if r in self.stages)

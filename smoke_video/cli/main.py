@@ -17,7 +17,7 @@ from smoke_video.cli.errors import CLIError
 
 
 # Module names under smoke_video.cli, in the order `--help` lists them.
-SUBCOMMAND_MODULES: tuple[str, ...] = ("simulate", "build_dataset", "generate", "eval", "train")
+SUBCOMMAND_MODULES: tuple[str, ...] = ("simulate", "build_dataset", "generate", "eval", "train", "reproduce")
 
 
 class _Parser(argparse.ArgumentParser):
