@@ -58,7 +58,7 @@ def aggregate(summaries: list[dict]) -> dict[str, Any]:
         raise ValueError("aggregate: expected at least one eval summary, got none")
     labels = summaries[0]["labels"]
     methods: dict[str, dict[str, Any]] = {}
-    names = [m for m in summaries[0]["methods"]]
+    names = list(summaries[0]["methods"])
     for method in names:
         entries = [s["methods"].get(method, {}) for s in summaries]
         out: dict[str, Any] = {"n_videos": [e.get("n_videos") for e in entries]}
