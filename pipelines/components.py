@@ -16,7 +16,7 @@ import diffusers
 import torch
 from diffusers import AutoencoderKL, MotionAdapter, UNet2DConditionModel, UNet2DModel
 from diffusers.schedulers.scheduling_utils import SchedulerMixin
-from transformers import CLIPTextConfig, CLIPTextModel, CLIPTokenizer
+from transformers import CLIPTextConfig, CLIPTextModel, CLIPTextModelWithProjection, CLIPTokenizer
 
 from smoke_video.models.motion_control_adapter import MotionControlAdapter
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
@@ -121,6 +121,19 @@ def _text_encoder_config(text_config: dict, tokenizer: CLIPTokenizer) -> CLIPTex
     return CLIPTextConfig(**text_config)
 
 
+def time_embedding_width(unet_config: dict) -> int:
+    """A `UNet2DModel` config's time-embedding width: what its `class_embed_type="identity"` input must have."""
+    return unet_config.get("time_embedding_dim") or unet_config["block_out_channels"][0] * 4
+
+
+def _frame_text_encoder(config: dict, tokenizer: CLIPTokenizer) -> CLIPTextModelWithProjection:
+    """The first-frame stage's CLIP text encoder; `projection_dim` None = the frame U-Net's time-embedding width."""
+    text_config = dict(config["text_encoder"])
+    if text_config.get("projection_dim") is None:
+        text_config["projection_dim"] = time_embedding_width(config["unet"])
+    return CLIPTextModelWithProjection(_text_encoder_config(text_config, tokenizer))
+
+
 def _ldm_unet(config: dict) -> UNet2DModel:
     """The condition-concatenated U-Net: in = target + condition latent channels, out = target latent channels."""
     kwargs = {
@@ -131,17 +144,30 @@ def _ldm_unet(config: dict) -> UNet2DModel:
     return UNet2DModel(**kwargs)
 
 
+def build_first_frame_text_encoder(
+    config: str | os.PathLike | dict, seed: int | None = None
+) -> tuple[CLIPTextModelWithProjection, CLIPTokenizer]:
+    """The first-frame stage's text encoder (the random weights `build_stage_components` gives it) and tokenizer."""
+    resolved = resolve_config(config)
+    entries = stage_config("first_frame", resolved)
+    tokenizer = build_offline_clip_tokenizer(**entries["tokenizer"])
+    with torch.random.fork_rng(devices=[]):
+        text_encoder = _seeded(_seed(resolved, seed), lambda: _frame_text_encoder(entries, tokenizer))
+    return text_encoder, tokenizer
+
+
 def build_stage_components(stage: str, config: str | os.PathLike | dict, seed: int | None = None) -> dict[str, Any]:
     """Random-weight components of one stage, under its stage pipeline's names (the `__init__` keywords).
 
-    stage "stream" / "first_frame": `cond_vae`, `vae`, `unet`, `scheduler`; "video": `vae`, `text_encoder`,
-    `tokenizer`, `unet` (a `UNetMotionControlModel`), `motion_control_adapter`, `scheduler`.
+    stage "stream": `cond_vae`, `vae`, `unet`, `scheduler`; "first_frame": `cond_vae`, `vae`, `text_encoder` (a
+    `CLIPTextModelWithProjection`), `tokenizer`, `unet`, `scheduler`; "video": `vae`, `text_encoder`, `tokenizer`,
+    `unet` (a `UNetMotionControlModel`), `motion_control_adapter`, `scheduler`.
     """
     resolved = resolve_config(config)
     seed = _seed(resolved, seed)
     entries = stage_config(stage, resolved)
+    tokenizer = build_offline_clip_tokenizer(**entries["tokenizer"]) if "tokenizer" in entries else None
     if stage == "video":
-        tokenizer = build_tokenizer(resolved)
         builders = {
             "vae": lambda: AutoencoderKL(**entries["vae"]),
             "text_encoder": lambda: CLIPTextModel(_text_encoder_config(entries["text_encoder"], tokenizer)),
@@ -155,11 +181,13 @@ def build_stage_components(stage: str, config: str | os.PathLike | dict, seed: i
             "vae": lambda: vae_cls(**entries["vae"]),
             "unet": lambda: _ldm_unet(entries),
         }
+        if stage == "first_frame":
+            builders["text_encoder"] = lambda: _frame_text_encoder(entries, tokenizer)
     components: dict[str, Any] = {}
     with torch.random.fork_rng(devices=[]):
         for name, build in builders.items():
             components[name] = _seeded(seed, build)
-    if stage == "video":
+    if tokenizer is not None:
         components["tokenizer"] = tokenizer
     components["scheduler"] = build_scheduler(entries["scheduler"])
     return {key: components[key] for key in STAGES[stage].keys}

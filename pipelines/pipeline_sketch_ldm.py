@@ -6,6 +6,18 @@ target latent z_t along channels, and a `UNet2DModel` denoises z_t with any diff
 scheduler (DDIM by default); the target autoencoder decodes the result.
 `SketchToStreamPipeline` decodes with a `StreamFunctionAutoencoderKL` and returns physical ψ
 and its rainbow image; `SketchToFirstFramePipeline` returns the first smoke frame.
+
+The first frame also follows the prompt (its smoke colour and background): the stage has a small CLIP text
+encoder of its own (`CLIPTextModelWithProjection`), whose projected pooled embedding - width = the U-Net's
+time-embedding width - enters the `UNet2DModel` through `class_embed_type="identity"`, i.e. it is added to the
+time embedding that every ResNet block receives (the class conditioning of Dhariwal & Nichol 2021; unCLIP's
+decoder adds its CLIP image embedding to the time embedding the same way). Chosen over cross-attention
+(`UNet2DConditionModel`) because what the prompt sets here - smoke colour, background, thickness - is global, not
+spatial; the masked sketch (concatenated, unchanged) says where. It keeps the stage's `UNet2DModel`, its
+concatenated condition and its cost (one vector per image, no attention over tokens). Classifier-free guidance
+(Ho & Salimans 2022) uses the empty prompt as the unconditional one; `train_sketch_ldm --task first_frame`
+drops prompts with probability `--prompt_dropout` (default 0.1) so that it is learned. The stream stage
+(sketch -> ψ) takes no text.
 """
 
 from __future__ import annotations
@@ -20,6 +32,7 @@ from diffusers import AutoencoderKL, DiffusionPipeline, UNet2DModel
 from diffusers.image_processor import VaeImageProcessor
 from diffusers.schedulers.scheduling_utils import SchedulerMixin
 from diffusers.utils import BaseOutput
+from transformers import CLIPTextModelWithProjection, CLIPTokenizer
 
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.pipelines.latents import (
@@ -83,6 +96,15 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
         size = self.unet.config.sample_size
         h, w = (size, size) if isinstance(size, int) else tuple(size)
         return h * self.vae_scale_factor, w * self.vae_scale_factor
+
+    def resolve_size(
+        self, height: int | None, width: int | None, cond_latents: torch.Tensor | None
+    ) -> tuple[int | None, int | None]:
+        """The call's (height, width): as given, else the condition latents' size, else the U-Net's."""
+        default_h, default_w = self.default_size
+        if isinstance(cond_latents, torch.Tensor) and cond_latents.ndim == 4:
+            default_h, default_w = (n * self.vae_scale_factor for n in cond_latents.shape[-2:])
+        return (default_h if height is None else height), (default_w if width is None else width)
 
     @property
     def size_multiple(self) -> int:
@@ -189,6 +211,11 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
         )
         return initial_noise(shape, self.scheduler, generator, latents, dtype, device)
 
+    def predict_noise(self, latents: torch.Tensor, t: torch.Tensor, cond_latents: torch.Tensor) -> torch.Tensor:
+        """The U-Net's output for one denoising step: z_t and the condition latent concatenated."""
+        model_input = concat_condition(self.scheduler.scale_model_input(latents, t), cond_latents)
+        return self.unet(model_input.to(self.unet.dtype), t).sample
+
     def decode_latents(self, latents: torch.Tensor) -> torch.Tensor:
         """Scaled latents (B, C, h, w) -> decoded sample (B, C_out, H, W), nominally in [-1, 1]."""
         return self.vae.decode(unscale_latents(self.vae, latents.to(self.vae.dtype))).sample
@@ -238,11 +265,7 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
             callback_on_step_end: `fn(pipe, step, timestep, tensors) -> dict`, may replace "latents".
         """
         # 1. Check inputs
-        default_h, default_w = self.default_size
-        if isinstance(cond_latents, torch.Tensor) and cond_latents.ndim == 4:
-            default_h, default_w = (n * self.vae_scale_factor for n in cond_latents.shape[-2:])
-        height = default_h if height is None else height
-        width = default_w if width is None else width
+        height, width = self.resolve_size(height, width, cond_latents)
         self.check_inputs(
             height,
             width,
@@ -273,8 +296,7 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
         # 5. Denoising loop
         with self.progress_bar(total=num_inference_steps) as progress_bar:
             for i, t in enumerate(timesteps):
-                model_input = concat_condition(self.scheduler.scale_model_input(latents, t), cond_latents)
-                model_output = self.unet(model_input.to(self.unet.dtype), t).sample
+                model_output = self.predict_noise(latents, t, cond_latents)
                 latents = self.scheduler.step(model_output, t, latents, **step_kwargs).prev_sample
                 if callback_on_step_end is not None:
                     step_tensors = {"latents": latents, "cond_latents": cond_latents}
@@ -322,5 +344,217 @@ class SketchToStreamPipeline(SketchConditionedLDMPipeline):
         return SketchToStreamPipelineOutput(psi=None, psi_image=None, latents=latents)
 
 
+def tokenize_prompts(tokenizer: CLIPTokenizer, prompts: list[str]) -> torch.Tensor:
+    """Prompts -> token ids (B, model_max_length), padded and truncated (training tokenizes the same way)."""
+    return tokenizer(
+        prompts, padding="max_length", max_length=tokenizer.model_max_length, truncation=True, return_tensors="pt"
+    ).input_ids
+
+
+def pooled_prompt_embeds(text_encoder: CLIPTextModelWithProjection, input_ids: torch.Tensor) -> torch.Tensor:
+    """Token ids (B, L) -> the projected pooled CLIP embedding (B, projection_dim): the first-frame U-Net's input."""
+    return text_encoder(input_ids).text_embeds
+
+
 class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
-    r"""Masked sketch -> first smoke frame (Dissertation Sec. 7.1.2, 7.1.4, the first-frame generator)."""
+    r"""Masked sketch + prompt -> first smoke frame (Dissertation Sec. 7.1.2, 7.1.4, the first-frame generator).
+
+    Args:
+        cond_vae ([`AutoencoderKL`]): encodes the masked sketch into the condition latent.
+        vae ([`AutoencoderKL`]): encodes/decodes the 3-channel smoke frame.
+        text_encoder ([`CLIPTextModelWithProjection`]): the prompt -> projected pooled embedding, `projection_dim` =
+            the U-Net's time-embedding width.
+        tokenizer ([`CLIPTokenizer`]): the text encoder's tokenizer.
+        unet ([`UNet2DModel`]): `class_embed_type="identity"`; in_channels = vae + cond_vae latent channels.
+        scheduler ([`SchedulerMixin`]): any diffusers scheduler.
+    """
+
+    model_cpu_offload_seq = "text_encoder->cond_vae->unet->vae"
+
+    def __init__(
+        self,
+        cond_vae: AutoencoderKL,
+        vae: AutoencoderKL,
+        text_encoder: CLIPTextModelWithProjection,
+        tokenizer: CLIPTokenizer,
+        unet: UNet2DModel,
+        scheduler: SchedulerMixin,
+    ):
+        super().__init__(cond_vae=cond_vae, vae=vae, unet=unet, scheduler=scheduler)
+        self.register_modules(text_encoder=text_encoder, tokenizer=tokenizer)
+        self._prompt_embeds: torch.Tensor | None = None  # during a call: (B, P), or (2B, P) [negative, positive]
+        self._guidance_scale = 1.0
+
+    @property
+    def guidance_scale(self) -> float:
+        return self._guidance_scale
+
+    @property
+    def do_classifier_free_guidance(self) -> bool:
+        return self._guidance_scale > 1.0
+
+    def check_prompt_inputs(
+        self,
+        prompt: str | list[str] | None,
+        prompt_embeds: torch.Tensor | None,
+        negative_prompt: str | list[str] | None,
+        negative_prompt_embeds: torch.Tensor | None,
+        guidance_scale: float,
+        batch_size: int,
+    ) -> None:
+        """Raise a ValueError saying what was expected and what came in."""
+        if (prompt is None) == (prompt_embeds is None):
+            raise ValueError(
+                "prompt / prompt_embeds: expected exactly one of them, got "
+                + ("both" if prompt is not None else "neither")
+            )
+        if negative_prompt is not None and negative_prompt_embeds is not None:
+            raise ValueError("negative_prompt / negative_prompt_embeds: expected at most one of them, got both")
+        if self.unet.config.class_embed_type != "identity":
+            raise ValueError(
+                f"unet.class_embed_type: expected 'identity' (the prompt embedding is added to the time embedding), "
+                f"got {self.unet.config.class_embed_type!r}"
+            )
+        width = self.unet.time_embedding.linear_2.out_features
+        if self.text_encoder.config.projection_dim != width:
+            raise ValueError(
+                f"text_encoder.projection_dim: expected the U-Net's time-embedding width {width}, "
+                f"got {self.text_encoder.config.projection_dim}"
+            )
+        for name, text in (("prompt", prompt), ("negative_prompt", negative_prompt)):
+            if text is None or isinstance(text, str):
+                continue
+            if not (isinstance(text, (list, tuple)) and all(isinstance(t, str) for t in text)):
+                raise ValueError(f"{name}: expected a string or a list of strings, got {type(text).__name__}")
+            if len(text) not in (1, batch_size):
+                raise ValueError(f"{name}: expected 1 or {batch_size} prompts (one per sketch), got {len(text)}")
+        for name, embeds in (("prompt_embeds", prompt_embeds), ("negative_prompt_embeds", negative_prompt_embeds)):
+            if embeds is None:
+                continue
+            if not (isinstance(embeds, torch.Tensor) and embeds.ndim == 2 and embeds.shape[1] == width):
+                got = tuple(embeds.shape) if isinstance(embeds, torch.Tensor) else type(embeds).__name__
+                raise ValueError(f"{name}: expected (B, {width}) (`encode_prompt`'s output), got {got}")
+            if embeds.shape[0] not in (1, batch_size):
+                raise ValueError(f"{name}: expected 1 or {batch_size} rows (one per sketch), got {embeds.shape[0]}")
+        if not isinstance(guidance_scale, (int, float)) or isinstance(guidance_scale, bool) or guidance_scale < 0:
+            raise ValueError(f"guidance_scale: expected a number >= 0, got {guidance_scale!r}")
+
+    def encode_prompt(
+        self,
+        prompt: str | list[str] | None,
+        batch_size: int,
+        device: torch.device,
+        do_classifier_free_guidance: bool,
+        negative_prompt: str | list[str] | None = None,
+        prompt_embeds: torch.Tensor | None = None,
+        negative_prompt_embeds: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(prompt_embeds (B, P), negative_prompt_embeds (B, P) or None without guidance); the negative default is the
+        empty prompt (what prompt dropout trains as "no prompt")."""
+
+        def encode(texts: str | list[str]) -> torch.Tensor:
+            texts = [texts] if isinstance(texts, str) else list(texts)
+            input_ids = tokenize_prompts(self.tokenizer, texts).to(self.text_encoder.device)
+            return pooled_prompt_embeds(self.text_encoder, input_ids)
+
+        if prompt_embeds is None:
+            prompt_embeds = encode(prompt)
+        prompt_embeds = prompt_embeds.to(device=device, dtype=self.unet.dtype).expand(batch_size, -1)
+        if not do_classifier_free_guidance:
+            return prompt_embeds, None
+        if negative_prompt_embeds is None:
+            negative_prompt_embeds = encode("" if negative_prompt is None else negative_prompt)
+        negative_prompt_embeds = negative_prompt_embeds.to(device=device, dtype=self.unet.dtype)
+        return prompt_embeds, negative_prompt_embeds.expand(batch_size, -1)
+
+    def predict_noise(self, latents: torch.Tensor, t: torch.Tensor, cond_latents: torch.Tensor) -> torch.Tensor:
+        """The U-Net's output with the prompt embedding; guided (Ho & Salimans 2022) when guidance_scale > 1."""
+        model_input = concat_condition(self.scheduler.scale_model_input(latents, t), cond_latents).to(self.unet.dtype)
+        if not self.do_classifier_free_guidance:
+            return self.unet(model_input, t, class_labels=self._prompt_embeds).sample
+        negative, positive = self.unet(torch.cat([model_input] * 2), t, class_labels=self._prompt_embeds).sample.chunk(
+            2
+        )
+        return negative + self.guidance_scale * (positive - negative)
+
+    @torch.no_grad()
+    def __call__(
+        self,
+        masked_sketch: SketchInput | list[SketchInput] | None = None,
+        prompt: str | list[str] | None = None,
+        height: int | None = None,
+        width: int | None = None,
+        num_inference_steps: int = 50,
+        guidance_scale: float = 1.0,
+        negative_prompt: str | list[str] | None = None,
+        eta: float = 0.0,
+        generator: torch.Generator | list[torch.Generator] | None = None,
+        latents: torch.Tensor | None = None,
+        prompt_embeds: torch.Tensor | None = None,
+        negative_prompt_embeds: torch.Tensor | None = None,
+        output_type: str = "pil",
+        return_dict: bool = True,
+        callback_on_step_end: Callable[[DiffusionPipeline, int, int, dict], dict] | None = None,
+        callback_on_step_end_tensor_inputs: list[str] = ["latents"],  # noqa: B006 (diffusers' signature)
+        cond_latents: torch.Tensor | None = None,
+    ) -> SketchConditionedLDMPipelineOutput | tuple:
+        r"""Generate one first frame per masked sketch, in the colours the prompt names.
+
+        Args:
+            masked_sketch: path, PIL image, array or tensor, or a list (see `smoke_video.pipelines.sketch_input`);
+                or `cond_latents`, already encoded (`encode_condition`).
+            prompt: a string (every sketch) or one per sketch; or `prompt_embeds` (B or 1, P), already encoded
+                (`encode_prompt`), as diffusers pipelines take them.
+            guidance_scale: classifier-free guidance weight; > 1 also runs the U-Net on `negative_prompt` (default the
+                empty prompt, or `negative_prompt_embeds`). Meaningful for a U-Net trained with prompt dropout.
+            The rest as in [`SketchConditionedLDMPipeline.__call__`].
+        """
+        # 1. Check inputs; the condition first (it sets the batch size), then the prompt
+        height, width = self.resolve_size(height, width, cond_latents)
+        self.check_inputs(
+            height,
+            width,
+            num_inference_steps,
+            output_type,
+            latents,
+            callback_on_step_end_tensor_inputs,
+            sketch=masked_sketch,
+            cond_latents=cond_latents,
+        )
+        if cond_latents is None:
+            cond_latents = self.encode_condition(load_sketch(masked_sketch, height, width, name="masked_sketch"))
+        batch_size = cond_latents.shape[0]
+        self.check_prompt_inputs(
+            prompt, prompt_embeds, negative_prompt, negative_prompt_embeds, guidance_scale, batch_size
+        )
+
+        # 2. Encode the prompt (negative first, as diffusers concatenates them)
+        self._guidance_scale = float(guidance_scale)
+        positive, negative = self.encode_prompt(
+            prompt,
+            batch_size,
+            self._execution_device,
+            self.do_classifier_free_guidance,
+            negative_prompt,
+            prompt_embeds,
+            negative_prompt_embeds,
+        )
+        self._prompt_embeds = positive if negative is None else torch.cat([negative, positive])
+
+        # 3. Denoise and decode (the base loop, with `predict_noise` above)
+        try:
+            return super().__call__(
+                height=height,
+                width=width,
+                num_inference_steps=num_inference_steps,
+                eta=eta,
+                generator=generator,
+                latents=latents,
+                output_type=output_type,
+                return_dict=return_dict,
+                callback_on_step_end=callback_on_step_end,
+                callback_on_step_end_tensor_inputs=callback_on_step_end_tensor_inputs,
+                cond_latents=cond_latents,
+            )
+        finally:
+            self._prompt_embeds = None

@@ -27,7 +27,7 @@ from diffusers import AutoencoderKL, DiffusionPipeline, UNet2DModel
 from diffusers.image_processor import VaeImageProcessor
 from diffusers.schedulers.scheduling_utils import SchedulerMixin
 from diffusers.utils import BaseOutput
-from transformers import CLIPTextModel, CLIPTokenizer
+from transformers import CLIPTextModel, CLIPTextModelWithProjection, CLIPTokenizer
 
 from smoke_video import provenance as prov
 from smoke_video.models.motion_control_adapter import MotionControlAdapter
@@ -83,7 +83,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     r"""Sketch + prompt -> smoke video (sketch->ψ LDM, masked sketch->first frame LDM, optional style, OMCM video model).
 
     Components: `psi_cond_vae`, `psi_vae` ([`StreamFunctionAutoencoderKL`]), `psi_unet`, `psi_scheduler` (the ψ
-    generator); `frame_cond_vae`, `frame_vae`, `frame_unet`, `frame_scheduler` (the first-frame generator);
+    generator); `frame_cond_vae`, `frame_vae`, `frame_text_encoder` ([`CLIPTextModelWithProjection`]),
+    `frame_tokenizer`, `frame_unet`, `frame_scheduler` (the first-frame generator, prompt-conditioned);
     `vae`, `text_encoder`, `tokenizer`, `unet` ([`UNetMotionControlModel`]), `motion_control_adapter`,
     `scheduler` (the video model, as in [`MotionControlVideoPipeline`]).
 
@@ -93,7 +94,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     """
 
     model_cpu_offload_seq = (
-        "psi_cond_vae->psi_unet->psi_vae->frame_cond_vae->frame_unet->frame_vae->"
+        "psi_cond_vae->psi_unet->psi_vae->frame_text_encoder->frame_cond_vae->frame_unet->frame_vae->"
         "text_encoder->motion_control_adapter->unet->vae"
     )
 
@@ -105,6 +106,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         psi_scheduler: SchedulerMixin,
         frame_cond_vae: AutoencoderKL,
         frame_vae: AutoencoderKL,
+        frame_text_encoder: CLIPTextModelWithProjection,
+        frame_tokenizer: CLIPTokenizer,
         frame_unet: UNet2DModel,
         frame_scheduler: SchedulerMixin,
         vae: AutoencoderKL,
@@ -123,6 +126,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             psi_scheduler=psi_scheduler,
             frame_cond_vae=frame_cond_vae,
             frame_vae=frame_vae,
+            frame_text_encoder=frame_text_encoder,
+            frame_tokenizer=frame_tokenizer,
             frame_unet=frame_unet,
             frame_scheduler=frame_scheduler,
             vae=vae,
@@ -345,6 +350,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         num_inference_steps: int = 25,
         sketch_num_inference_steps: int | None = None,
         guidance_scale: float = 7.5,
+        first_frame_guidance_scale: float = 1.0,
         negative_prompt: str | list[str] | None = None,
         motion_scale: float = 1.0,
         motion_control_timestep_threshold: int | None = None,
@@ -359,13 +365,16 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
 
         Args:
             sketch: streamline sketch(es): path, PIL, array or tensor, any size/polarity (`sketch_input` rules).
-            prompt: text prompt, or one per sketch.
+            prompt: text prompt, or one per sketch; both the first-frame stage (its colours) and the video model
+                read it.
             first_frame_sketch: the masked sketch for the first frame; `erase_mask` instead erases a region of
                 `sketch` (white / 1 = erase; give it the sketch's size so both letterbox alike); neither: the whole
                 sketch conditions the first frame.
             style: a `LoRAStyleStep` applied to the first frame before the video model.
             num_frames, guidance_scale, negative_prompt, motion_scale, motion_control_timestep_threshold,
-            latents, callback_on_step_end(_tensor_inputs): the video model's (`MotionControlVideoPipeline`).
+            latents, callback_on_step_end(_tensor_inputs): the video model's (`MotionControlVideoPipeline`);
+                `negative_prompt` is also the first frame's when `first_frame_guidance_scale` > 1.
+            first_frame_guidance_scale: the first-frame stage's classifier-free guidance (1 = none).
             num_inference_steps: video denoising steps; `sketch_num_inference_steps` those of the two LDMs
                 (default the same). generator: shared by all stages, in order.
             height, width: one size for every stage; default the video U-Net's sample size.
@@ -400,9 +409,13 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         )
         psi, psi_image = stream.psi, stream.psi_image  # (B, 1, H, W) physical; (B, 3, H, W) in [0, 1]
 
-        # 3. Masked sketch -> first frame
+        # 3. Masked sketch + prompt -> first frame
+        prompts = [prompt] * batch_size if isinstance(prompt, str) else list(prompt)
         first_frame = self.first_frame_pipeline(
+            prompt=prompts,
             cond_latents=self.first_frame_pipeline.encode_condition(masked_sketch),
+            guidance_scale=first_frame_guidance_scale,
+            negative_prompt=negative_prompt,
             height=height,
             width=width,
             num_inference_steps=ldm_steps,
@@ -414,7 +427,6 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         styled = style(first_frame, prompt, generator=generator) if style is not None else None
 
         # 5. Prompt + first frame + ψ image -> video
-        prompts = [prompt] * batch_size if isinstance(prompt, str) else list(prompt)
         frames = self.video_pipeline(
             prompts,
             first_frame=styled if styled is not None else first_frame,

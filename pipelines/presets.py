@@ -10,7 +10,10 @@ as `STAGES` lists them), each the keyword arguments of that component's class:
   (`StreamFunctionAutoencoderKL`, signed ψ, `psi_scale` in its config), `psi_unet` (`UNet2DModel`;
   `in_channels` / `out_channels` default to what the VAEs imply), `psi_scheduler`;
 - stage "first_frame" (prefix `frame_`): `frame_cond_vae` (masked sketches), `frame_vae` (3-channel smoke
-  frames), `frame_unet`, `frame_scheduler`, laid out like the stream stage;
+  frames), `frame_text_encoder` (a `CLIPTextConfig` of a `CLIPTextModelWithProjection`; `vocab_size` None = the
+  tokenizer's size, `projection_dim` None = the frame U-Net's time-embedding width), `frame_tokenizer` (like
+  `tokenizer`), `frame_unet` (a `UNet2DModel` with `class_embed_type="identity"`: the projected pooled prompt
+  embedding is added to its time embedding), `frame_scheduler`;
 - stage "video" (no prefix, the SD names): `vae`, `text_encoder` (a `CLIPTextConfig`; `vocab_size` None = the
   tokenizer's size), `tokenizer` (`{"model_max_length": n}`: the offline tokenizer), `unet` (`{"unet2d":
   UNet2DConditionModel kwargs, "motion_adapter": MotionAdapter kwargs, "first_frame_conditioning": bool,
@@ -48,9 +51,10 @@ class Stage:
 
 
 _LDM_KEYS = ("cond_vae", "vae", "unet", "scheduler")  # SketchConditionedLDMPipeline
+_FIRST_FRAME_KEYS = ("cond_vae", "vae", "text_encoder", "tokenizer", "unet", "scheduler")  # + the prompt
 STAGES: dict[str, Stage] = {
     "stream": Stage("psi_", _LDM_KEYS),  # SketchToStreamPipeline: sketch -> ψ
-    "first_frame": Stage("frame_", _LDM_KEYS),  # SketchToFirstFramePipeline: masked sketch -> first frame
+    "first_frame": Stage("frame_", _FIRST_FRAME_KEYS),  # SketchToFirstFramePipeline: masked sketch + prompt
     "video": Stage("", ("vae", "text_encoder", "tokenizer", "unet", "motion_control_adapter", "scheduler")),
 }
 COMPONENT_KEYS: tuple[str, ...] = tuple(key for stage in STAGES.values() for key in stage.component_keys)
@@ -109,6 +113,18 @@ def _sketch_ldm(vae: dict, unet: dict, target_channels: int) -> tuple[dict, dict
     return _vae(1, **vae), _vae(target_channels, **vae), copy.deepcopy(unet), animatediff_ddim()
 
 
+def _first_frame_ldm(vae: dict, unet: dict, text_encoder: dict) -> tuple[dict, ...]:
+    """The first-frame stage: a sketch LDM whose U-Net also takes the prompt (its own CLIP, pooled + projected)."""
+    cond_vae, frame_vae, frame_unet, scheduler = _sketch_ldm(vae, unet, 3)
+    text_encoder = {**copy.deepcopy(text_encoder), "projection_dim": None}  # None = the U-Net's time-embedding width
+    return cond_vae, frame_vae, text_encoder, {"model_max_length": 77}, _prompt_unet(frame_unet), scheduler
+
+
+def _prompt_unet(unet: dict) -> dict:
+    """`UNet2DModel` kwargs that add a given embedding (the projected pooled prompt) to the time embedding."""
+    return {**copy.deepcopy(unet), "class_embed_type": "identity"}
+
+
 def _stage_entries(stage: str, values: tuple) -> dict:
     return dict(zip(STAGES[stage].component_keys, values))
 
@@ -123,19 +139,20 @@ def tiny_config() -> dict:
     vae = {"block_out_channels": [8, 8, 8, 8], "norm_num_groups": 2, "sample_size": 64}  # scale factor 8, like SD
     ldm_unet = _ldm_unet([8, 16], 2, 8, 1, 4)
     unet2d_channels = [16, 32]
+    text_encoder = {
+        "vocab_size": None,  # the offline tokenizer's size
+        "hidden_size": 32,  # = the U-Net's cross_attention_dim
+        "intermediate_size": 37,
+        "num_hidden_layers": 2,
+        "num_attention_heads": 4,
+        "max_position_embeddings": 77,
+        "layer_norm_eps": 1e-5,
+    }
     return {
         **_with_psi_scale(_stage_entries("stream", _sketch_ldm(vae, ldm_unet, 1))),
-        **_stage_entries("first_frame", _sketch_ldm(vae, ldm_unet, 3)),
+        **_stage_entries("first_frame", _first_frame_ldm(vae, ldm_unet, text_encoder)),
         "vae": _vae(3, **vae),
-        "text_encoder": {
-            "vocab_size": None,  # the offline tokenizer's size
-            "hidden_size": 32,  # = the U-Net's cross_attention_dim
-            "intermediate_size": 37,
-            "num_hidden_layers": 2,
-            "num_attention_heads": 4,
-            "max_position_embeddings": 77,
-            "layer_norm_eps": 1e-5,
-        },
+        "text_encoder": text_encoder,
         "tokenizer": {"model_max_length": 77},
         "unet": {
             "unet2d": {
@@ -176,20 +193,21 @@ def sd15_config() -> dict:
     vae = {"block_out_channels": [128, 256, 512, 512], "norm_num_groups": 32, "sample_size": 384}
     ldm_unet = _ldm_unet([224, 448, 672, 896], 32, 48, 2, 32)
     unet2d_channels = [320, 640, 1280, 1280]
+    text_encoder = {  # CLIP ViT-L/14's text tower
+        "vocab_size": 49408,
+        "hidden_size": 768,
+        "intermediate_size": 3072,
+        "num_hidden_layers": 12,
+        "num_attention_heads": 12,
+        "max_position_embeddings": 77,
+        "hidden_act": "quick_gelu",
+        "projection_dim": 768,
+    }
     return {
         **_with_psi_scale(_stage_entries("stream", _sketch_ldm(vae, ldm_unet, 1))),
-        **_stage_entries("first_frame", _sketch_ldm(vae, ldm_unet, 3)),
+        **_stage_entries("first_frame", _first_frame_ldm(vae, ldm_unet, text_encoder)),  # SD-sized CLIP, random
         "vae": _vae(3, **{**vae, "sample_size": 512}),
-        "text_encoder": {
-            "vocab_size": 49408,
-            "hidden_size": 768,
-            "intermediate_size": 3072,
-            "num_hidden_layers": 12,
-            "num_attention_heads": 12,
-            "max_position_embeddings": 77,
-            "hidden_act": "quick_gelu",
-            "projection_dim": 768,
-        },
+        "text_encoder": text_encoder,
         "tokenizer": {"model_max_length": 77},
         "unet": {
             "unet2d": {  # Stable Diffusion 1.5's UNet2DConditionModel (architecture only)
@@ -238,7 +256,7 @@ def cpu_config() -> dict:
     config["frame_vae"] = _vae(3, **frame_vae)
     config["vae"] = _vae(3, **frame_vae)  # the video stage decodes with the same (trained) frame autoencoder
     config["psi_unet"] = copy.deepcopy(ldm_unet)
-    config["frame_unet"] = copy.deepcopy(ldm_unet)
+    config["frame_unet"] = _prompt_unet(ldm_unet)
     config["unet"]["condition_channels_init"] = "zeros"  # PIA: start as the plain video model
     return config
 

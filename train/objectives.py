@@ -70,10 +70,12 @@ def conditional_ldm_loss(
     timesteps: torch.Tensor | None = None,
     noise: torch.Tensor | None = None,
     reduction: str = "mean",
+    class_labels: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """DDPM loss (Ho et al. 2020, eq. 14) of a condition-concatenated U-Net on scaled latents (B, C, h, w).
 
-    `noise` and `timesteps` default to draws from `generator` (the global RNG without one).
+    `noise` and `timesteps` default to draws from `generator` (the global RNG without one). `class_labels` is the
+    U-Net's class input (the first-frame stage: the projected pooled prompt embedding (B, time-embedding width)).
     """
     expected = latents.shape[1] + cond_latents.shape[1]
     in_channels = getattr(unet, "module", unet).config.in_channels  # DDP wraps the model in `.module`
@@ -88,7 +90,7 @@ def conditional_ldm_loss(
         timesteps = sample_timesteps(latents.shape[0], noise_scheduler, generator)
     timesteps = timesteps.to(latents.device).long()
     noisy = noise_scheduler.add_noise(latents, noise, timesteps)
-    prediction = unet(concat_condition(noisy, cond_latents), timesteps).sample
+    prediction = unet(concat_condition(noisy, cond_latents), timesteps, class_labels=class_labels).sample
     return denoising_loss(prediction, prediction_target(noise_scheduler, latents, noise, timesteps), reduction)
 
 

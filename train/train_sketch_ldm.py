@@ -8,12 +8,18 @@ as `SketchConditionedLDMPipeline.encode_condition` does), the frozen target auto
 or the first frame (a posterior sample), both latents are scaled with the autoencoders' measured
 `shift_factor` / `scaling_factor`, and a `UNet2DModel` (the preset's `psi_unet` / `frame_unet`) learns the DDPM
 objective (`objectives.conditional_ldm_loss`; ε by default, `--prediction_type v_prediction` changes it and is
-saved with the scheduler). Validation samples the stage pipeline on validation sketches:
+saved with the scheduler). The first-frame task also reads each sample's prompt: the stage's own small CLIP text
+encoder (`frame_text_encoder` of the preset, random) gives the projected pooled embedding that the U-Net adds to
+its time embedding (see `pipeline_sketch_ldm`); it trains jointly with the U-Net unless `--freeze_text_encoder`,
+and `--prompt_dropout` (default 0.1) replaces prompts by the empty one so that classifier-free guidance works.
+Validation samples the stage pipeline on validation sketches:
   stream       ψ Pearson and whole-field velocity cosine against the true ψ (and "another clip's ψ" baseline)
-  first_frame  PSNR against the true first frame (and against another clip's frame)
-final/ = `SketchToStreamPipeline` / `SketchToFirstFramePipeline` save_pretrained folder (the trained U-Net, the
-two autoencoders, the preset's DDIM scheduler), loadable by that class and by `SmokeVideoPipeline.from_config(
-{"pretrained": {"stream" | "first_frame": final}})`.
+  first_frame  PSNR against the true first frame (and against another clip's frame); the mean-colour error
+               |mean RGB(sample) - mean RGB(truth)| with the sample's own prompt and, as the prompt-following
+               check, with another clip's prompt (same sketch, same noise)
+final/ = `SketchToStreamPipeline` / `SketchToFirstFramePipeline` save_pretrained folder (the trained U-Net - and
+text encoder and tokenizer for the first frame - the two autoencoders, the preset's DDIM scheduler), loadable by
+that class and by `SmokeVideoPipeline.from_config({"pretrained": {"stream" | "first_frame": final}})`.
 """
 
 from __future__ import annotations
@@ -30,12 +36,18 @@ from diffusers import AutoencoderKL, DDPMScheduler, UNet2DModel
 from diffusers.training_utils import EMAModel
 from torch.utils.data import DataLoader, Dataset, TensorDataset
 from tqdm.auto import tqdm
+from transformers import CLIPTokenizer
 
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.pipelines import presets
-from smoke_video.pipelines.components import build_scheduler
+from smoke_video.pipelines.components import build_first_frame_text_encoder, build_scheduler
 from smoke_video.pipelines.latents import scale_latents
-from smoke_video.pipelines.pipeline_sketch_ldm import SketchToFirstFramePipeline, SketchToStreamPipeline
+from smoke_video.pipelines.pipeline_sketch_ldm import (
+    SketchToFirstFramePipeline,
+    SketchToStreamPipeline,
+    pooled_prompt_embeds,
+    tokenize_prompts,
+)
 from smoke_video.pipelines.sketch_input import MIN_STROKE_CONTRAST
 from smoke_video.sim.dataset_reader import SmokeDataset
 from smoke_video.train import checkpointing as ckpt
@@ -71,6 +83,7 @@ class Task:
     stage: str  # presets.STAGES entry
     vae_cls: type
     pipeline_cls: type
+    uses_prompt: bool = False
 
 
 TASKS = {
@@ -82,6 +95,7 @@ TASKS = {
         "first_frame",
         AutoencoderKL,
         SketchToFirstFramePipeline,
+        uses_prompt=True,
     ),
 }
 
@@ -102,13 +116,35 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=True,
         help="Encode the train split once with the frozen autoencoders (RAM: 3 latents per sample).",
     )
+    group.add_argument(
+        "--prompt_dropout",
+        type=float,
+        default=0.1,
+        help="first_frame: probability of training on the empty prompt instead (classifier-free guidance).",
+    )
+    group.add_argument(
+        "--freeze_text_encoder",
+        action="store_true",
+        help="first_frame: keep the stage's (random) text encoder fixed instead of training it with the U-Net.",
+    )
+    group.add_argument(
+        "--validation_guidance_scale", type=float, default=1.0, help="first_frame: guidance of validation samples."
+    )
     group.add_argument("--num_validation_samples", type=int, default=16, help="Validation sketches sampled.")
     group.add_argument("--validation_inference_steps", type=int, default=25, help="DDIM steps per validation sample.")
     group.add_argument("--num_validation_images", type=int, default=4, help="Samples saved as images per validation.")
     parser.set_defaults(
         train_batch_size=32, learning_rate=1e-3, max_train_steps=5000, checkpointing_steps=500, validation_steps=1000
     )
-    return parse_with_config(parser, argv, required=("data", "output_dir", "task", "vae", "cond_vae"))
+    args = parse_with_config(parser, argv, required=("data", "output_dir", "task", "vae", "cond_vae"))
+    if not 0.0 <= args.prompt_dropout < 1.0:
+        raise ValueError(f"--prompt_dropout: expected 0 <= p < 1, got {args.prompt_dropout}")
+    if args.task == "first_frame" and args.use_ema and not args.freeze_text_encoder:
+        raise ValueError(
+            "--use_ema: expected --freeze_text_encoder with --task first_frame (the EMA covers the U-Net only), got a "
+            "trained text encoder"
+        )
+    return args
 
 
 def load_autoencoders(args: argparse.Namespace) -> tuple[AutoencoderKL, AutoencoderKL]:
@@ -136,19 +172,25 @@ def target_pixels(vae: AutoencoderKL, task: str, x: torch.Tensor) -> torch.Tenso
 
 
 class SketchPairs(Dataset):
-    """(condition in [0, 1] (1, H, W), target (C, H, W) in the target autoencoder's input scale) of one split."""
+    """(condition in [0, 1] (1, H, W), target (C, H, W) in the target autoencoder's input scale) of one split,
+    and the prompt's token ids (L,) when a tokenizer is given (the first-frame task)."""
 
-    def __init__(self, root: str, task: str, split: str, vae: AutoencoderKL) -> None:
+    def __init__(
+        self, root: str, task: str, split: str, vae: AutoencoderKL, tokenizer: CLIPTokenizer | None = None
+    ) -> None:
         self.samples = SmokeDataset(root, TASKS[task].kind, split)
-        self.task, self.vae = task, vae
+        self.task, self.vae, self.tokenizer = task, vae, tokenizer
 
     def __len__(self) -> int:
         return len(self.samples)
 
-    def __getitem__(self, index: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def __getitem__(self, index: int) -> tuple[torch.Tensor, ...]:
         sample = self.samples[index]
         spec = TASKS[self.task]
-        return sample[spec.cond_field], target_pixels(self.vae, self.task, sample[spec.target_field])
+        pair = (sample[spec.cond_field], target_pixels(self.vae, self.task, sample[spec.target_field]))
+        if self.tokenizer is None:
+            return pair
+        return (*pair, tokenize_prompts(self.tokenizer, [sample["prompt"]])[0])
 
 
 @torch.no_grad()
@@ -165,21 +207,33 @@ def encode_pair(
 def cache_latents(
     dataset: Dataset, vae: AutoencoderKL, cond_vae: AutoencoderKL, device: torch.device
 ) -> TensorDataset:
-    """Encode a split once: (target mean, target std, scaled condition latent) per sample."""
+    """Encode a split once: (target mean, target std, scaled condition latent[, prompt token ids]) per sample."""
     parts: list[tuple[torch.Tensor, ...]] = []
-    for cond, target in DataLoader(dataset, batch_size=64, shuffle=False):
-        parts.append(tuple(t.cpu() for t in encode_pair(vae, cond_vae, cond.to(device), target.to(device))))
+    for cond, target, *extra in DataLoader(dataset, batch_size=64, shuffle=False):
+        encoded = encode_pair(vae, cond_vae, cond.to(device), target.to(device))
+        parts.append(tuple(t.cpu() for t in (*encoded, *extra)))
     return TensorDataset(*(torch.cat(column) for column in zip(*parts)))
 
 
-def training_latents(batch, vae: AutoencoderKL, cond_vae: AutoencoderKL) -> tuple[torch.Tensor, torch.Tensor]:
-    """A batch -> (scaled target latents z ~ q(z | x), scaled condition latents), cached or raw."""
-    if len(batch) == 3:
-        mean, std, cond_latents = batch
+def training_latents(
+    batch, vae: AutoencoderKL, cond_vae: AutoencoderKL, cached: bool
+) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+    """A batch -> (scaled target latents z ~ q(z | x), scaled condition latents, the rest: prompt token ids)."""
+    if cached:
+        mean, std, cond_latents, *extra = batch
     else:
-        mean, std, cond_latents = encode_pair(vae, cond_vae, *batch)
+        cond, target, *extra = batch
+        mean, std, cond_latents = encode_pair(vae, cond_vae, cond, target)
     z = mean + std * torch.randn_like(mean)  # the reparameterised posterior sample, from the global RNG
-    return scale_latents(vae, z), cond_latents
+    return scale_latents(vae, z), cond_latents, extra
+
+
+def drop_prompts(input_ids: torch.Tensor, empty_ids: torch.Tensor, p: float) -> torch.Tensor:
+    """Each row replaced by the empty prompt's ids with probability p (global RNG): the unconditional model."""
+    if p <= 0:
+        return input_ids
+    drop = torch.rand(input_ids.shape[0]) < p
+    return torch.where(drop[:, None].to(input_ids.device), empty_ids.to(input_ids.device), input_ids)
 
 
 def validation_samples(root: str, task: str, n: int) -> dict[str, torch.Tensor]:
@@ -197,6 +251,7 @@ def validation_samples(root: str, task: str, n: int) -> dict[str, torch.Tensor]:
         raise ValueError(f"--data: expected validation samples with non-empty {spec.cond_field}, got none")
     stacked = {key: torch.stack([s[key] for s in keep]) for key in (spec.cond_field, spec.target_field)}
     stacked["other_clip"] = other_clip_indices([s["scene"] for s in keep])
+    stacked["prompt"] = [s["prompt"] for s in keep]
     return stacked
 
 
@@ -221,9 +276,11 @@ def inference_scheduler(args: argparse.Namespace):
     return build_scheduler(config)
 
 
-def build_pipeline(args: argparse.Namespace, vae: AutoencoderKL, cond_vae: AutoencoderKL, unet: UNet2DModel):
-    """The stage pipeline around the trained U-Net (validation, and final/)."""
-    pipe = TASKS[args.task].pipeline_cls(cond_vae=cond_vae, vae=vae, unet=unet, scheduler=inference_scheduler(args))
+def build_pipeline(args: argparse.Namespace, vae: AutoencoderKL, cond_vae: AutoencoderKL, unet: UNet2DModel, **text):
+    """The stage pipeline around the trained U-Net (validation, and final/); `text`: the first frame's
+    `text_encoder` and `tokenizer`."""
+    scheduler = inference_scheduler(args)
+    pipe = TASKS[args.task].pipeline_cls(cond_vae=cond_vae, vae=vae, unet=unet, scheduler=scheduler, **text)
     pipe.set_progress_bar_config(disable=True)
     return pipe
 
@@ -233,18 +290,30 @@ def log_validation(pipe, samples: dict, args: argparse.Namespace) -> tuple[dict,
     """Sample the stage pipeline on the validation conditions; metrics against the truth, and a few images."""
     task = TASKS[args.task]
     cond, truth = samples[task.cond_field], samples[task.target_field]
-    pipe.unet.eval()
+    trained = [m for m in (pipe.unet, getattr(pipe, "text_encoder", None)) if m is not None and m.training]
+    for model in trained:
+        model.eval()
     height, width = cond.shape[-2:]
-    generator = torch.Generator(device="cpu").manual_seed(args.seed)
-    out = pipe(
-        list(cond),
-        height=height,
-        width=width,
-        num_inference_steps=args.validation_inference_steps,
-        generator=generator,
-        output_type="pt",
-    )
-    pipe.unet.train()
+
+    def sample(prompts: list[str] | None):
+        text = {} if prompts is None else {"prompt": prompts, "guidance_scale": args.validation_guidance_scale}
+        return pipe(
+            list(cond),
+            height=height,
+            width=width,
+            num_inference_steps=args.validation_inference_steps,
+            generator=torch.Generator(device="cpu").manual_seed(args.seed),
+            output_type="pt",
+            **text,
+        )
+
+    out = sample(samples["prompt"] if task.uses_prompt else None)
+    # The prompt-following check: the same sketches and noise with another clip's prompt.
+    swapped = None
+    if task.uses_prompt and samples["other_clip"] is not None:
+        swapped = sample([samples["prompt"][int(j)] for j in samples["other_clip"]]).images.float().cpu()
+    for model in trained:
+        model.train()
     # Another scene's truth scored the same way: what a model that ignores the condition could reach.
     other = None if samples["other_clip"] is None else truth[samples["other_clip"]]
     if args.task == "stream":
@@ -262,9 +331,13 @@ def log_validation(pipe, samples: dict, args: argparse.Namespace) -> tuple[dict,
         frames = out.images.float().cpu()
         true = (truth + 1) / 2
         values = {"psnr": float(metrics.psnr(frames, true).mean())}
+        values["mean_colour_error"] = float(mean_colour_error(frames, true).mean())
         if other is not None:
             values["psnr_other_clip"] = float(metrics.psnr((other + 1) / 2, true).mean())
-        shown = [true, frames]
+            values["mean_colour_error_other_clip"] = float(mean_colour_error((other + 1) / 2, true).mean())
+        if swapped is not None:
+            values["mean_colour_error_other_prompt"] = float(mean_colour_error(swapped, true).mean())
+        shown = [true, frames] + ([] if swapped is None else [swapped])
     images = {}
     for i in range(min(args.num_validation_images, len(cond))):
         row = [cond[i].expand(shown[0].shape[1], -1, -1)] + [s[i] for s in shown]  # condition | truth | sample
@@ -272,16 +345,31 @@ def log_validation(pipe, samples: dict, args: argparse.Namespace) -> tuple[dict,
     return values, images
 
 
+def mean_colour_error(images: torch.Tensor, truth: torch.Tensor) -> torch.Tensor:
+    """Per sample, the L2 distance of the two images' mean RGB (both (B, 3, H, W) in [0, 1]): (B,)."""
+    return (images.float().mean(dim=(2, 3)) - truth.float().mean(dim=(2, 3))).norm(dim=1)
+
+
 def main(args: argparse.Namespace) -> None:
     accelerator = make_accelerator(args)
     set_seed(args.seed)
     start = time.perf_counter()
+    task = TASKS[args.task]
 
-    # 1. Frozen autoencoders, data (cached latents by default), the U-Net from the preset
+    # 1. Frozen autoencoders, the first frame's text encoder, data (cached latents by default), the U-Net
     vae, cond_vae = load_autoencoders(args)
     vae.to(accelerator.device)
     cond_vae.to(accelerator.device)
-    pairs = SketchPairs(args.data, args.task, "train", vae)
+    text_encoder, tokenizer = None, None
+    if task.uses_prompt:
+        text_encoder, tokenizer = build_first_frame_text_encoder(args.model_preset, args.seed)
+    train_text = text_encoder is not None and not args.freeze_text_encoder
+    if text_encoder is not None:
+        text_encoder.requires_grad_(train_text)
+        text_encoder.train(train_text)
+        text_encoder.to(accelerator.device)
+        empty_ids = tokenize_prompts(tokenizer, [""])  # (1, L): what a dropped prompt becomes
+    pairs = SketchPairs(args.data, args.task, "train", vae, tokenizer)
     train_dataset = cache_latents(pairs, vae, cond_vae, accelerator.device) if args.cache_latents else pairs
     val_samples = validation_samples(args.data, args.task, args.num_validation_samples)
     train_dataloader = make_dataloader(train_dataset, args)
@@ -303,12 +391,21 @@ def main(args: argparse.Namespace) -> None:
         if args.use_ema
         else None
     )
-    ckpt.register_checkpoint_hooks(accelerator, {"unet": ckpt.CheckpointedModel(unet, ema=ema)})
-    optimizer = make_optimizer(unet.parameters(), args)
+    checkpointed = {"unet": ckpt.CheckpointedModel(unet, ema=ema)}
+    parameters = list(unet.parameters())
+    if train_text:
+        checkpointed["text_encoder"] = ckpt.CheckpointedModel(text_encoder)
+        parameters += list(text_encoder.parameters())
+    ckpt.register_checkpoint_hooks(accelerator, checkpointed)
+    optimizer = make_optimizer(parameters, args)
     lr_scheduler = make_lr_scheduler(optimizer, args, accelerator)
     unet, optimizer, train_dataloader, lr_scheduler = accelerator.prepare(
         unet, optimizer, train_dataloader, lr_scheduler
     )
+    trained_models = [unet]
+    if train_text:
+        text_encoder = accelerator.prepare(text_encoder)
+        trained_models.append(text_encoder)
     if ema is not None:
         ema.to(accelerator.device)
 
@@ -324,7 +421,12 @@ def main(args: argparse.Namespace) -> None:
     train_log = JsonlLog(os.path.join(args.output_dir, TRAIN_LOG), keep, accelerator.is_main_process)
     val_log = JsonlLog(os.path.join(args.output_dir, VALIDATION_LOG), keep, accelerator.is_main_process)
     unwrapped = accelerator.unwrap_model(unet)
-    pipe = build_pipeline(args, vae, cond_vae, unwrapped)
+    text = (
+        {}
+        if text_encoder is None
+        else {"text_encoder": accelerator.unwrap_model(text_encoder), "tokenizer": tokenizer}
+    )
+    pipe = build_pipeline(args, vae, cond_vae, unwrapped, **text)
 
     def validate(step: int) -> dict:
         with isolated_rng(accelerator.device):
@@ -344,12 +446,17 @@ def main(args: argparse.Namespace) -> None:
         active = accelerator.skip_first_batches(train_dataloader, skip) if skip else train_dataloader
         batch_in_epoch = skip
         for batch in active:
-            with accelerator.accumulate(unet):
-                latents, cond_latents = training_latents(batch, vae, cond_vae)
-                loss = conditional_ldm_loss(unet, noise_scheduler, latents, cond_latents)
+            with accelerator.accumulate(*trained_models):
+                latents, cond_latents, extra = training_latents(batch, vae, cond_vae, args.cache_latents)
+                class_labels = None
+                if text_encoder is not None:  # the first frame: the (possibly dropped) prompt's embedding
+                    input_ids = drop_prompts(extra[0], empty_ids, args.prompt_dropout)
+                    with torch.set_grad_enabled(train_text):
+                        class_labels = pooled_prompt_embeds(text_encoder, input_ids)
+                loss = conditional_ldm_loss(unet, noise_scheduler, latents, cond_latents, class_labels=class_labels)
                 accelerator.backward(loss)
                 if accelerator.sync_gradients and args.max_grad_norm > 0:
-                    accelerator.clip_grad_norm_(unet.parameters(), args.max_grad_norm)
+                    accelerator.clip_grad_norm_(parameters, args.max_grad_norm)
                 optimizer.step()
                 lr_scheduler.step()
                 optimizer.zero_grad()

@@ -5,6 +5,7 @@ import PIL.Image
 import pytest
 import torch
 from diffusers import AutoencoderKL, DDIMScheduler, DDPMScheduler, DiffusionPipeline, UNet2DModel
+from transformers import CLIPTextConfig, CLIPTextModelWithProjection
 
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.pipelines.latents import concat_condition
@@ -14,6 +15,10 @@ from smoke_video.pipelines.pipeline_sketch_ldm import (
     SketchToStreamPipeline,
 )
 from smoke_video.psi_image import psi_to_condition_rgb
+from smoke_video.text import build_offline_clip_tokenizer
+
+
+PROMPT = "thick red smoke, white background"
 
 
 def vae_kwargs(channels: int) -> dict:
@@ -49,9 +54,23 @@ def get_dummy_components(target: str = "psi") -> dict:
         down_block_types=("DownBlock2D", "AttnDownBlock2D"),
         up_block_types=("AttnUpBlock2D", "UpBlock2D"),
         attention_head_dim=4,
+        class_embed_type=None if target == "psi" else "identity",  # the first frame takes the prompt embedding
     )
     scheduler = DDIMScheduler(beta_schedule="scaled_linear", beta_start=0.00085, beta_end=0.012, clip_sample=False)
-    return {"cond_vae": cond_vae, "vae": vae, "unet": unet, "scheduler": scheduler}
+    components = {"cond_vae": cond_vae, "vae": vae, "unet": unet, "scheduler": scheduler}
+    if target != "psi":
+        tokenizer = build_offline_clip_tokenizer(model_max_length=16)
+        torch.manual_seed(0)
+        text_encoder = CLIPTextModelWithProjection(
+            CLIPTextConfig(
+                vocab_size=len(tokenizer), hidden_size=16, intermediate_size=24, num_hidden_layers=1,
+                num_attention_heads=2, max_position_embeddings=16, projection_dim=32,  # = 4 x block_out_channels[0]
+                bos_token_id=tokenizer.bos_token_id, eos_token_id=tokenizer.eos_token_id,
+                pad_token_id=tokenizer.pad_token_id,
+            )
+        )  # fmt: skip
+        components.update(text_encoder=text_encoder, tokenizer=tokenizer)
+    return components
 
 
 def stream_pipe() -> SketchToStreamPipeline:
@@ -154,26 +173,31 @@ def test_stream_pipeline_returns_physical_psi():
 
 
 def test_first_frame_pipeline_end_to_end():
-    out = frame_pipe()(sketch(), num_inference_steps=2, generator=gen(), output_type="pt")
+    out = frame_pipe()(sketch(), PROMPT, num_inference_steps=2, generator=gen(), output_type="pt")
     assert out.images.shape == (1, 3, 16, 16) and 0.0 <= float(out.images.min()) <= float(out.images.max()) <= 1.0
-    pil = frame_pipe()([sketch(), sketch("line")], num_inference_steps=2, generator=gen(), output_type="pil")
+    pil = frame_pipe()([sketch(), sketch("line")], PROMPT, num_inference_steps=2, generator=gen(), output_type="pil")
     assert len(pil.images) == 2 and pil.images[0].size == (16, 16)
 
 
 def test_same_generator_same_output_and_seed_matters():
     pipe = frame_pipe()
-    a = pipe(sketch(), num_inference_steps=2, generator=gen(0), output_type="pt").images
-    b = pipe(sketch(), num_inference_steps=2, generator=gen(0), output_type="pt").images
-    c = pipe(sketch(), num_inference_steps=2, generator=gen(1), output_type="pt").images
+    a = pipe(sketch(), PROMPT, num_inference_steps=2, generator=gen(0), output_type="pt").images
+    b = pipe(sketch(), PROMPT, num_inference_steps=2, generator=gen(0), output_type="pt").images
+    c = pipe(sketch(), PROMPT, num_inference_steps=2, generator=gen(1), output_type="pt").images
     assert torch.equal(a, b) and (a - c).abs().max() > 1e-4
+
+
+def _prompt_kwargs(pipe) -> dict:
+    return {"prompt": PROMPT} if isinstance(pipe, SketchToFirstFramePipeline) else {}
 
 
 @pytest.mark.parametrize("make", [stream_pipe, frame_pipe])
 def test_the_sketch_condition_changes_the_output(make):
     pipe = make()
     field = "psi" if isinstance(pipe, SketchToStreamPipeline) else "images"
-    a = getattr(pipe(sketch("cross"), num_inference_steps=2, generator=gen(), output_type="pt"), field)
-    b = getattr(pipe(sketch("line"), num_inference_steps=2, generator=gen(), output_type="pt"), field)
+    kwargs = {"num_inference_steps": 2, "output_type": "pt", **_prompt_kwargs(pipe)}
+    a = getattr(pipe(sketch("cross"), generator=gen(), **kwargs), field)
+    b = getattr(pipe(sketch("line"), generator=gen(), **kwargs), field)
     assert (a - b).abs().mean() > 1e-4 * a.abs().mean()
     assert (a - b).abs().max() > 1e-4
 
@@ -201,14 +225,15 @@ def test_callback_and_latents_and_other_scheduler():
 )
 def test_save_and_load_round_trips(cls, make, tmp_path):
     pipe = make()
-    expected = pipe(sketch(), num_inference_steps=2, generator=gen(), output_type="np").to_tuple()[0]
+    kwargs = {"num_inference_steps": 2, "output_type": "np", **_prompt_kwargs(pipe)}
+    expected = pipe(sketch(), generator=gen(), **kwargs).to_tuple()[0]
     pipe.save_pretrained(tmp_path)
     with pytest.raises(ValueError, match="trust_remote_code"):  # diffusers runs the folder's import shim only then
         DiffusionPipeline.from_pretrained(tmp_path)
     for loaded in (cls.from_pretrained(tmp_path), DiffusionPipeline.from_pretrained(tmp_path, trust_remote_code=True)):
         assert type(loaded) is cls
         loaded.set_progress_bar_config(disable=True)
-        got = loaded(sketch(), num_inference_steps=2, generator=gen(), output_type="np").to_tuple()[0]
+        got = loaded(sketch(), generator=gen(), **kwargs).to_tuple()[0]
         assert np.array_equal(got, expected)
     if cls is SketchToStreamPipeline:
         assert isinstance(cls.from_pretrained(tmp_path).vae, StreamFunctionAutoencoderKL)
@@ -242,3 +267,58 @@ def test_bad_sketch_and_mismatched_components():
     )  # fmt: skip
     with pytest.raises(ValueError, match="in_channels"):
         SketchConditionedLDMPipeline(**components)(sketch(), num_inference_steps=2)
+
+
+# ---- the first frame follows the prompt ------------------------------------------------------------------------
+
+
+def test_the_prompt_changes_the_first_frame_and_embeds_are_the_same_call():
+    pipe = frame_pipe()
+    kwargs = {"num_inference_steps": 2, "output_type": "pt"}
+    red = pipe(sketch(), PROMPT, generator=gen(), **kwargs).images
+    blue = pipe(sketch(), "thin blue smoke, black background", generator=gen(), **kwargs).images
+    assert (red - blue).abs().mean() > 1e-3 * red.abs().mean() and (red - blue).abs().max() > 1e-4
+    embeds, negative = pipe.encode_prompt(PROMPT, 1, torch.device("cpu"), do_classifier_free_guidance=True)
+    assert embeds.shape == negative.shape == (1, 32) and not torch.equal(embeds, negative)  # negative = ""
+    again = pipe(sketch(), prompt_embeds=embeds, generator=gen(), **kwargs).images
+    assert torch.equal(again, red)
+    # One prompt for a batch of sketches = that prompt for each.
+    pair = pipe([sketch(), sketch()], [PROMPT, "thin blue smoke, black background"], generator=gen(), **kwargs)
+    assert (pair.images[0] - pair.images[1]).abs().max() > 1e-4
+
+
+def test_classifier_free_guidance_extrapolates_from_the_empty_prompt():
+    pipe = frame_pipe()
+    latents = torch.randn(1, 2, 8, 8, generator=gen(5))
+    kwargs = {"num_inference_steps": 1, "output_type": "latent", "latents": latents}
+    plain = pipe(sketch(), PROMPT, **kwargs).images
+    empty = pipe(sketch(), "", **kwargs).images
+    assert torch.allclose(pipe(sketch(), PROMPT, guidance_scale=1.0, negative_prompt="x", **kwargs).images, plain)
+    guided = pipe(sketch(), PROMPT, guidance_scale=3.0, **kwargs).images
+    # One DDIM step is affine in the model output: guided = empty + 3 (plain - empty).
+    assert torch.allclose(guided, empty + 3.0 * (plain - empty), atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({}, "prompt / prompt_embeds: expected exactly one of them, got neither"),
+        ({"prompt": PROMPT, "prompt_embeds": torch.zeros(1, 32)}, "got both"),
+        ({"prompt": [PROMPT] * 3}, "expected 1 or 2 prompts"),
+        ({"prompt_embeds": torch.zeros(1, 7)}, r"prompt_embeds: expected \(B, 32\)"),
+        ({"prompt": PROMPT, "negative_prompt": "", "negative_prompt_embeds": torch.zeros(1, 32)}, "at most one"),
+        ({"prompt": PROMPT, "guidance_scale": -1.0}, "guidance_scale"),
+        ({"prompt": 3}, "prompt: expected a string or a list of strings"),
+    ],
+)
+def test_bad_prompt_arguments(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        frame_pipe()([sketch(), sketch("line")], num_inference_steps=1, **kwargs)
+
+
+def test_a_unet_without_the_prompt_input_is_refused():
+    components = get_dummy_components("frame")
+    torch.manual_seed(0)
+    components["unet"] = UNet2DModel(**{**components["unet"].config, "class_embed_type": None})
+    with pytest.raises(ValueError, match="class_embed_type: expected 'identity'"):
+        SketchToFirstFramePipeline(**components)(sketch(), PROMPT, num_inference_steps=1)
