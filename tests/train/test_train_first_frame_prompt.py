@@ -1,0 +1,105 @@
+"""train_sketch_ldm.py --task first_frame: the prompt reaches the U-Net through the stage's own text encoder."""
+
+import json
+import shutil
+
+import pytest
+import torch
+
+from smoke_video.pipelines.components import build_first_frame_text_encoder
+from smoke_video.pipelines.pipeline_sketch_ldm import SketchToFirstFramePipeline
+from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
+from smoke_video.train import train_sketch_ldm
+from smoke_video.train.validation import read_jsonl
+
+
+QUICK_VAL = ["--num_validation_samples", 2, "--validation_inference_steps", 2, "--num_validation_images", 1]
+
+
+def argv(trained_autoencoders, micro_dataset, out, quick):
+    return [
+        *["--task", "first_frame", "--vae", trained_autoencoders["frame"]],
+        *["--cond_vae", trained_autoencoders["masked_sketch"], "--data", micro_dataset, "--output_dir", out],
+        *quick,
+        *QUICK_VAL,
+    ]
+
+
+def _equal(a: torch.nn.Module, b: torch.nn.Module) -> bool:
+    sa, sb = a.state_dict(), b.state_dict()
+    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def _masked_sketch() -> torch.Tensor:
+    sketch = torch.zeros(1, 1, 32, 32)
+    sketch[:, :, 10:12, 4:28] = 1.0
+    return sketch
+
+
+def test_two_steps_train_the_text_encoder_with_the_unet_and_the_folder_loads(
+    trained_autoencoders, micro_dataset, tmp_path, run_script, quick
+):
+    run_script(train_sketch_ldm, argv(trained_autoencoders, micro_dataset, tmp_path, quick))
+    pipe = SketchToFirstFramePipeline.from_pretrained(tmp_path / "final")
+    assert [r["step"] for r in read_jsonl(tmp_path / "train_log.jsonl")] == [1, 2]
+    record = read_jsonl(tmp_path / "validation.jsonl")[-1]
+    assert {"psnr", "mean_colour_error"} <= set(record)
+    assert json.loads((tmp_path / "final" / "training.json").read_text())["args"]["prompt_dropout"] == 0.1
+    init, _ = build_first_frame_text_encoder("tiny", seed=0)
+    assert not _equal(pipe.text_encoder, init)  # trained jointly (default)
+    assert pipe.text_encoder.config.projection_dim == pipe.unet.time_embedding.linear_2.out_features
+    assert pipe.unet.config.class_embed_type == "identity"
+    pipe.set_progress_bar_config(disable=True)
+    kwargs = {"num_inference_steps": 2, "output_type": "pt"}
+    red = pipe(
+        _masked_sketch(), "thick red smoke, white background", generator=torch.Generator().manual_seed(0), **kwargs
+    )
+    blue = pipe(
+        _masked_sketch(), "thin blue smoke, black background", generator=torch.Generator().manual_seed(0), **kwargs
+    )
+    assert (red.images - blue.images).abs().max() > 1e-4
+    # The combined pipeline takes the whole stage, text encoder and tokenizer included.
+    combined = SmokeVideoPipeline.from_config({"pretrained": {"first_frame": str(tmp_path / "final")}})
+    assert _equal(combined.frame_text_encoder, pipe.text_encoder) and _equal(combined.frame_unet, pipe.unet)
+    assert combined.frame_tokenizer("red smoke").input_ids == pipe.tokenizer("red smoke").input_ids
+
+
+def test_a_frozen_text_encoder_stays_bit_identical(trained_autoencoders, micro_dataset, tmp_path, run_script, quick):
+    args = argv(trained_autoencoders, micro_dataset, tmp_path, quick)
+    run_script(train_sketch_ldm, args + ["--freeze_text_encoder", "--no-cache_latents", "--prompt_dropout", 0.5])
+    pipe = SketchToFirstFramePipeline.from_pretrained(tmp_path / "final")
+    init, _ = build_first_frame_text_encoder("tiny", seed=0)
+    assert _equal(pipe.text_encoder, init)
+
+
+def test_resume_restores_the_text_encoder_and_the_loss_sequence(
+    trained_autoencoders, micro_dataset, tmp_path, run_script, quick
+):
+    args = argv(trained_autoencoders, micro_dataset, tmp_path, quick)
+    args += ["--max_train_steps", 4, "--checkpoints_total_limit", 3, "--validation_steps", 10, "--prompt_dropout", 0.5]
+    run_script(train_sketch_ldm, args)
+    full = read_jsonl(tmp_path / "train_log.jsonl")
+    finished = SketchToFirstFramePipeline.from_pretrained(tmp_path / "final").text_encoder
+    assert (tmp_path / "checkpoint-2" / "text_encoder").is_dir()
+    shutil.rmtree(tmp_path / "checkpoint-4")
+    shutil.rmtree(tmp_path / "final")
+    run_script(train_sketch_ldm, args + ["--resume_from_checkpoint", "latest"])
+    resumed = read_jsonl(tmp_path / "train_log.jsonl")
+    assert [r["step"] for r in resumed] == [1, 2, 3, 4]
+    for a, b in zip(full, resumed):
+        assert b["loss"] == pytest.approx(a["loss"], rel=1e-5), a["step"]
+    again = SketchToFirstFramePipeline.from_pretrained(tmp_path / "final").text_encoder
+    assert all(torch.allclose(v, again.state_dict()[k], atol=1e-6) for k, v in finished.state_dict().items())
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--use_ema"], "--use_ema: expected --freeze_text_encoder"),
+        (["--prompt_dropout", 1.0], "--prompt_dropout: expected 0 <= p < 1"),
+    ],
+)
+def test_bad_prompt_options(extra, message, tmp_path):
+    base = ["--task", "first_frame", "--vae", "v", "--cond_vae", "c", "--data", "d", "--output_dir", tmp_path]
+    with pytest.raises(ValueError, match=message):
+        train_sketch_ldm.parse_args([str(a) for a in base + extra])
