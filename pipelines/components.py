@@ -126,12 +126,25 @@ def time_embedding_width(unet_config: dict) -> int:
     return unet_config.get("time_embedding_dim") or unet_config["block_out_channels"][0] * 4
 
 
+# A default-initialised projection gives prompt embeddings of norm ~7 (tiny) to ~10 (cpu) against a time embedding of
+# norm ~1: the random prompt drowns the timestep and training first spends itself collapsing it into a constant.
+# Scaled down, it starts as a small perturbation (the zero-initialised-adapter practice, but random presets still
+# respond to the prompt).
+PROMPT_PROJECTION_INIT_SCALE = 0.02
+
+
 def _frame_text_encoder(config: dict, tokenizer: CLIPTokenizer) -> CLIPTextModelWithProjection:
-    """The first-frame stage's CLIP text encoder; `projection_dim` None = the frame U-Net's time-embedding width."""
+    """The first-frame stage's CLIP text encoder; `projection_dim` None = the frame U-Net's time-embedding width.
+
+    Its `text_projection` starts at `PROMPT_PROJECTION_INIT_SCALE` x the CLIP initialisation.
+    """
     text_config = dict(config["text_encoder"])
     if text_config.get("projection_dim") is None:
         text_config["projection_dim"] = time_embedding_width(config["unet"])
-    return CLIPTextModelWithProjection(_text_encoder_config(text_config, tokenizer))
+    model = CLIPTextModelWithProjection(_text_encoder_config(text_config, tokenizer))
+    with torch.no_grad():
+        model.text_projection.weight.mul_(PROMPT_PROJECTION_INIT_SCALE)
+    return model
 
 
 def _ldm_unet(config: dict) -> UNet2DModel:
