@@ -57,7 +57,9 @@ def random_weights_like(pipe: SmokeVideoPipeline, seed: int) -> SmokeVideoPipeli
     """The same architecture and configs (ψ scale, latent scaling, schedulers, tokenizer) with fresh random weights.
 
     Each model is rebuilt from its own config after `torch.manual_seed(seed)`, inside `fork_rng` so the caller's
-    RNG is untouched: the untrained floor of a trained pipeline, whatever preset it was trained from.
+    RNG is untouched: the untrained floor of a trained pipeline. For a preset-built pipeline this is the
+    architecture `SmokeVideoPipeline.from_preset(preset, seed)` builds; for a trained folder it also keeps what
+    training wrote into the configs (measured `scaling_factor`, `psi_scale`), and it needs no preset name.
     """
     components = {}
     with torch.random.fork_rng(devices=[]):
