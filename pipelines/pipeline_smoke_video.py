@@ -426,11 +426,13 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         # 4. Optional style step
         styled = style(first_frame, prompt, generator=generator) if style is not None else None
 
-        # 5. Prompt + first frame + ψ image -> video
+        # 5. Prompt + first frame + ψ image -> video. An OMCM trained on the raw sketch (`condition="sketch"`,
+        # the VidSketch-style baseline of Table 7.1) is fed the sketch instead of the ψ image.
+        sketch_control = getattr(self.motion_control_adapter.config, "condition", "psi_image") == "sketch"
         frames = self.video_pipeline(
             prompts,
             first_frame=styled if styled is not None else first_frame,
-            psi_images=psi_image,
+            psi_images=sketch_tensor if sketch_control else psi_image,
             num_frames=num_frames,
             height=height,
             width=width,

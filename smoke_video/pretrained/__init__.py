@@ -4,7 +4,7 @@ The folder `smoke_video/pretrained/<name>/` is a `SmokeVideoPipeline.save_pretra
 `smoke-video train --recipe cpu`; its `README.md` is the model card (data, recipe, wall time, machine, metrics,
 license) and `smoke_video_provenance.json` records it as a training run.
 
-    from smoke_video.pretrained import load_pipeline
+    from smoke_video.pipelines.pretrained import load_pipeline
     pipe = load_pipeline()  # = SmokeVideoPipeline.from_pretrained(pipeline_path())
 """
 
@@ -32,9 +32,3 @@ def pipeline_path(name: str = DEFAULT) -> Path:
         )
     return folder
 
-
-def load_pipeline(name: str = DEFAULT, **kwargs):
-    """`SmokeVideoPipeline.from_pretrained` on a shipped pipeline (keyword arguments are passed on)."""
-    from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
-
-    return SmokeVideoPipeline.from_pretrained(pipeline_path(name), **kwargs)
