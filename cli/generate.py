@@ -18,6 +18,8 @@ from typing import Any
 from smoke_video.cli.errors import CLIError
 from smoke_video.cli.output_dir import prepare_output_dir
 from smoke_video.pipelines.presets import PRESETS  # plain data: no torch at start-up
+from smoke_video.examples import EXAMPLES, sketch_path
+from smoke_video.pretrained import DEFAULT as SHIPPED
 
 
 OUTPUT_FILES = ("video.mp4", "psi.npy", "psi.png", "masked_sketch.png", "first_frame.png", "generate.json")
@@ -62,9 +64,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--scenes", default=None, help="with --dataset: comma-separated scene names (default: all)")
     parser.add_argument(
         "--pipeline",
-        default="tiny",
+        default=None,
         help="a folder written by SmokeVideoPipeline.save_pretrained, or a preset name "
-        f"{sorted(PRESETS)} / a JSON or YAML config: random weights, for trying the tool out (default: tiny)",
+        f"{sorted(PRESETS)} / a JSON or YAML config: random weights, for trying the tool out "
+        f"(default: the trained pipeline shipped with the package, {SHIPPED!r})",
+    )
+    parser.add_argument(
+        "--example",
+        default=None,
+        help=f"a bundled example sketch and its prompt, one of {sorted(EXAMPLES)} (--prompt overrides the prompt)",
+    )
+    parser.add_argument(
+        "--contact-sheet",
+        action="store_true",
+        help="also write OUT/contact_sheet.png: sketch | psi | first frame | frames",
     )
     parser.add_argument("--erase-mask", default=None, help="image: white = part of the sketch hidden from frame 0")
     parser.add_argument("--negative-prompt", default=None, help="negative prompt for classifier-free guidance")
@@ -89,7 +102,21 @@ def _check_file(flag: str, value: str | None) -> None:
         raise CLIError(f"{flag}: expected an image file, got {value!r} (not found)")
 
 
+def _apply_example(args: argparse.Namespace) -> None:
+    """--example NAME: the bundled sketch (and its prompt, unless --prompt is given)."""
+    if args.example is None:
+        return
+    if args.example not in EXAMPLES:
+        raise CLIError(f"--example: expected one of {sorted(EXAMPLES)}, got {args.example!r}")
+    if args.sketch is not None or args.dataset is not None:
+        raise CLIError("--example: expected no --sketch or --dataset with it (it brings its own sketch), got one")
+    entry = EXAMPLES[args.example]
+    args.sketch = str(sketch_path(args.example))
+    args.prompt = args.prompt or entry["prompt"]
+
+
 def _check_args(args: argparse.Namespace) -> None:
+    _apply_example(args)
     for flag, value, high in (
         ("--num-frames", args.num_frames, None),
         ("--steps", args.steps, MAX_STEPS),
@@ -157,11 +184,18 @@ def _dataset_jobs(args: argparse.Namespace, out: Path) -> list[Job]:
     return jobs
 
 
-def _load_pipeline(spec: str):
-    """The pipeline, with `provenance` set: a saved folder (its record), or random weights from a preset / config."""
+def _load_pipeline(spec: str | None):
+    """The pipeline, with `provenance` set: the shipped one (None), a saved folder (its record), or random weights
+    from a preset / config."""
     from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
+    from smoke_video.pretrained import pipeline_path
     from smoke_video.provenance import Provenance
 
+    if spec is None:
+        try:
+            spec = str(pipeline_path(SHIPPED))
+        except FileNotFoundError as err:
+            raise CLIError(f"--pipeline: {err}; pass --pipeline FOLDER or a preset") from None
     path = Path(spec)
     try:
         if path.is_dir():
@@ -244,6 +278,22 @@ def publish(job: Job, result, settings: dict, fps: int) -> None:
             tmp.write_bytes(contents[name])
 
 
+def write_contact_sheet(job: Job, result) -> None:
+    """OUT/contact_sheet.png: the sketch | ψ image | first frame | 6 frames of the video (one row)."""
+    import numpy as np
+
+    from smoke_video.contact_sheet import contact_sheet, write_png
+    from smoke_video.pipelines.sketch_input import decode_images, sketch_tensor
+
+    frames = np.asarray(result.frames[0])  # (F, H, W, 3) in [0, 1]
+    height, width = frames.shape[1:3]
+    sketch = sketch_tensor(decode_images(job.sketch, "sketch"), height, width)[0, 0].numpy()  # strokes 1
+    picks = np.linspace(0, len(frames) - 1, 6).round().astype(int)
+    row = [1.0 - sketch, result.psi_image[0], result.first_frame[0], *frames[picks]]
+    labels = ["sketch", "psi image", "first frame", *[f"frame {p}" for p in picks]]
+    write_png(job.out / "contact_sheet.png", contact_sheet([row], labels, cell=128))
+
+
 def run(args: argparse.Namespace) -> int:
     import torch
 
@@ -257,6 +307,7 @@ def run(args: argparse.Namespace) -> int:
     record = pipe.provenance
     if record is not None and record.is_random:
         print(f"note: --pipeline {args.pipeline!r} has random weights; the video shows the mechanics, not smoke")
+    pipe.set_progress_bar_config(disable=True)
     for job in jobs:
         try:
             result = pipe(
@@ -282,5 +333,7 @@ def run(args: argparse.Namespace) -> int:
         settings["weights"] = record.to_dict() if record is not None else {"source": "unknown"}
         settings["trained_weights"] = record is not None and not record.is_random
         publish(job, result, settings, args.fps)
+        if args.contact_sheet:
+            write_contact_sheet(job, result)
         print(f"{job.out / 'video.mp4'}: {args.num_frames} frames; psi, first frame and settings beside it")
     return 0

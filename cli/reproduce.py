@@ -38,13 +38,21 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         ),
     )
     parser.add_argument("--data", required=True, help="dataset folder (its test split is evaluated)")
-    parser.add_argument("--runs", required=True, help="recipe run folder (smoke-video train --out); missing stages are trained")
+    parser.add_argument(
+        "--runs", required=True, help="recipe run folder (smoke-video train --out); missing stages are trained"
+    )
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--recipe", default="cpu", help="recipe of --runs (default: cpu)")
     parser.add_argument(
-        "--method", action="append", default=[], metavar="NAME=FOLDER", help="a saved SmokeVideoPipeline for a method (ours, animatediff, vidsketch) instead of --runs"
+        "--method",
+        action="append",
+        default=[],
+        metavar="NAME=FOLDER",
+        help="a saved SmokeVideoPipeline for a method (ours, animatediff, vidsketch) instead of --runs",
     )
-    parser.add_argument("--no-train", action="store_true", help="never train: a method missing from --runs is an error")
+    parser.add_argument(
+        "--no-train", action="store_true", help="never train: a method missing from --runs is an error"
+    )
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="generation seeds (default: 0 1)")
     parser.add_argument("--num-frames", type=int, default=16, help="frames per video (default: 16)")
     parser.add_argument("--steps", type=int, default=25, help="denoising steps (default: 25)")
@@ -53,7 +61,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--i3d-weights", default=None, help="I3D state dict for FVD (see `eval --help`)")
     parser.add_argument("--alexnet-weights", default=None, help="AlexNet weights for LPIPS")
     parser.add_argument("--lpips-weights", default=None, help="LPIPS linear layers")
-    parser.add_argument("--allow-random-backbones", action="store_true", help="FVD/LPIPS with random networks, labelled as such")
+    parser.add_argument(
+        "--allow-random-backbones", action="store_true", help="FVD/LPIPS with random networks, labelled as such"
+    )
     parser.add_argument("--parallel", type=int, default=2, help="training processes at once (default: 2)")
     parser.set_defaults(func=run)
     return parser
@@ -68,7 +78,9 @@ def _given_methods(items: list[str]) -> dict[str, Path]:
         if not sep or name not in METHODS:
             raise CLIError(f"--method: expected NAME=FOLDER with NAME in {list(METHODS)}, got {item!r}")
         if not (Path(folder) / "model_index.json").is_file():
-            raise CLIError(f"--method {name}: expected a saved SmokeVideoPipeline folder, got {folder!r} (no model_index.json)")
+            raise CLIError(
+                f"--method {name}: expected a saved SmokeVideoPipeline folder, got {folder!r} (no model_index.json)"
+            )
         given[name] = Path(folder)
     return given
 
@@ -92,7 +104,9 @@ def method_pipelines(args: argparse.Namespace, out: Path) -> dict[str, Path]:
     for method in missing:
         absent = [s for s in needed[method] if s not in recipe.stages]
         if absent:
-            raise CLIError(f"--recipe {recipe.name}: expected stages {absent} for method {method!r}, got a recipe without them")
+            raise CLIError(
+                f"--recipe {recipe.name}: expected stages {absent} for method {method!r}, got a recipe without them"
+            )
     undone = sorted({s for m in missing for s in needed[m] if not is_done(runs, s)})
     if undone and args.no_train:
         raise CLIError(
@@ -112,7 +126,12 @@ def method_pipelines(args: argparse.Namespace, out: Path) -> dict[str, Path]:
             pipes[method] = assemble_pipeline(recipe, Path(args.data), runs, walls)
         else:
             pipes[method] = assemble_pipeline(
-                recipe, Path(args.data), runs, walls, video_stage=TRAINED_STAGE[method], target=out / "pipelines" / method
+                recipe,
+                Path(args.data),
+                runs,
+                walls,
+                video_stage=TRAINED_STAGE[method],
+                target=out / "pipelines" / method,
             )
     return pipes
 
@@ -142,7 +161,17 @@ def generate_all(args: argparse.Namespace, pipes: dict[str, Path], out: Path, se
             done = folder / ".done"
             if not done.is_file():
                 _cli(
-                    ["generate", "--dataset", args.data, "--split", "test", "--pipeline", str(pipe), "--seed", str(seed)]
+                    [
+                        "generate",
+                        "--dataset",
+                        args.data,
+                        "--split",
+                        "test",
+                        "--pipeline",
+                        str(pipe),
+                        "--seed",
+                        str(seed),
+                    ]
                     + ["--num-frames", str(args.num_frames), "--steps", str(steps), "--out", str(folder)]
                 )
                 done.write_text("")
@@ -212,7 +241,11 @@ def run(args: argparse.Namespace) -> int:
 
     if not (Path(args.data) / "manifest.jsonl").is_file():
         raise CLIError(f"--data: expected a dataset folder (manifest.jsonl), got {args.data!r}")
-    for flag, value in (("--num-frames", args.num_frames), ("--steps", args.steps), ("--figure-rows", args.figure_rows)):
+    for flag, value in (
+        ("--num-frames", args.num_frames),
+        ("--steps", args.steps),
+        ("--figure-rows", args.figure_rows),
+    ):
         if value < 1:
             raise CLIError(f"{flag}: expected an integer >= 1, got {value}")
     out = prepare_output_dir(args.out)
@@ -243,7 +276,13 @@ def run(args: argparse.Namespace) -> int:
         "seeds": seeds,
         "pipelines": {m: str(p) for m, p in pipes.items()},
         "run_commits": commits,
-        "settings": {"num_frames": args.num_frames, "steps": steps, "metrics": metrics, "quick": args.quick, "data": args.data},
+        "settings": {
+            "num_frames": args.num_frames,
+            "steps": steps,
+            "metrics": metrics,
+            "quick": args.quick,
+            "data": args.data,
+        },
         "shape_check": checks,
         "wall_seconds": round(time.monotonic() - start, 1),
     }

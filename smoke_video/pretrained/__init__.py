@@ -31,4 +31,3 @@ def pipeline_path(name: str = DEFAULT) -> Path:
             f"shipped pipeline: expected {name!r} among the package's pipelines {available()}, got no folder at {folder}"
         )
     return folder
-
