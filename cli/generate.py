@@ -17,8 +17,8 @@ from typing import Any
 
 from smoke_video.cli.errors import CLIError
 from smoke_video.cli.output_dir import prepare_output_dir
-from smoke_video.pipelines.presets import PRESETS  # plain data: no torch at start-up
 from smoke_video.examples import EXAMPLES, sketch_path
+from smoke_video.pipelines.presets import PRESETS  # plain data: no torch at start-up
 from smoke_video.pretrained import DEFAULT as SHIPPED
 
 
