@@ -138,9 +138,10 @@ def check_pipeline_folder(folder: str | os.PathLike) -> None:
         if not os.path.isdir(sub):
             raise ValueError(f"{sub}: expected the {name} component's folder ({spec[1]}), got none")
         files = os.listdir(sub)
-        if not any(f in files for f in CONFIG_FILES) and name != "tokenizer":
+        is_tokenizer = "Tokenizer" in str(spec[1])  # by class, so every tokenizer component (frame_tokenizer too)
+        if not any(f in files for f in CONFIG_FILES) and not is_tokenizer:
             raise ValueError(f"{sub}: expected the {name} component's config ({' or '.join(CONFIG_FILES)}), got none")
-        if "scheduler" in name or name == "tokenizer":
+        if "Scheduler" in str(spec[1]) or is_tokenizer:  # configuration only, no weights
             continue
         weights = sorted(f for f in files if f.endswith(WEIGHT_SUFFIXES))
         if not weights:

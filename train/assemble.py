@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from smoke_video import __version__
+from smoke_video import __version__, provenance
 from smoke_video.atomic import atomic_write_text
 from smoke_video.train.recipe import _REF, Recipe
 
@@ -184,6 +184,9 @@ def assemble_pipeline(
         **info,
     }
     atomic_write_text(tmp / "training.json", json.dumps(record, indent=1, sort_keys=True) + "\n")
+    provenance.write(
+        tmp, "training-run", recipe=recipe.name, commit=info["commit"], finished=info["finished"], stages=pretrained
+    )
     atomic_write_text(tmp / "README.md", model_card(recipe, data_config, facts, walls, info))
     if target.exists():
         shutil.rmtree(target)

@@ -22,6 +22,7 @@ from typing import Any
 import torch
 from accelerate import Accelerator
 
+from smoke_video import provenance
 from smoke_video.atomic import atomic_write_text
 
 
@@ -211,6 +212,8 @@ def save_final(
         tmp.mkdir(parents=True)
         save(str(tmp))
         atomic_write_text(tmp / TRAINING_JSON, json.dumps(training, indent=2, sort_keys=True, default=str) + "\n")
+        facts = {k: training[k] for k in ("script", "steps", "task", "target") if k in training}
+        provenance.write(tmp, "training-run", **json.loads(json.dumps(facts, default=str)))
         _publish_dir(tmp, final)
     accelerator.wait_for_everyone()
     return final
