@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test lint format bench clean
+.PHONY: install demo train reproduce test lint format bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -16,10 +16,19 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# The main job: build the tiny dataset and a preview video of one scene.
+# The main job: a bundled example sketch + prompt -> a smoke video with the shipped trained pipeline,
+# plus a contact sheet (sketch | psi image | first frame | frames).
 demo: $(STAMP)
-	$(BIN)/smoke-video build-dataset --preset tiny --out data/tiny --workers 2
-	$(BIN)/smoke-video simulate --size 64 --frames 120 --seed 0 --out outputs/preview
+	$(BIN)/smoke-video generate --example swirl --contact-sheet --out outputs/demo/swirl
+	$(BIN)/smoke-video generate --example plume --contact-sheet --out outputs/demo/plume
+
+# The CPU training recipe that made the shipped pipeline (about 1.5-2.5 h on 2 cores; resumable).
+train: $(STAMP)
+	$(BIN)/smoke-video train --recipe cpu --data data/cpu --out runs/cpu
+
+# Tables 7.1 / 7.2 on our data from the recipe's run (trains what is missing first).
+reproduce: $(STAMP)
+	$(BIN)/smoke-video reproduce --data data/cpu --runs runs/cpu --out outputs/reproduce
 
 test: $(STAMP)
 	HF_HUB_OFFLINE=1 $(BIN)/python -m pytest -q
