@@ -256,7 +256,9 @@ def stage_command(
 ) -> list[str]:
     """The command line that runs (or resumes) stage `name` into `out/name`."""
     spec = recipe.stages[name]
-    paths = {s: out / s / "final" for s in recipe.stages} | (inputs or {}) | {"data": data}
+    data, out = Path(data).resolve(), Path(out).resolve()  # the stage runs in its own folder (see run_stages)
+    inputs = {k: Path(v).resolve() for k, v in (inputs or {}).items()}
+    paths = {s: out / s / "final" for s in recipe.stages} | inputs | {"data": data}
     args = {"data": str(data), "model_preset": recipe.model_preset, **recipe.common, **spec.args}
     args |= {"output_dir": str(out / name), "resume_from_checkpoint": "latest"}
     prefix = list(recipe.launcher) if recipe.launcher else [python, "-m"]
@@ -347,8 +349,15 @@ def run_stages(
                 handle.flush()
                 threads = str(recipe.common.get("threads", 1))
                 env = {**os.environ, "OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads}
+                # cwd = the stage's folder: `python -m` puts the cwd first on sys.path, and a checkout's own
+                # smoke_video/ folder there would shadow the installed package's mapping
                 proc = subprocess.Popen(
-                    cmd, stdout=handle, stderr=subprocess.STDOUT, env=env, preexec_fn=_die_with_parent
+                    cmd,
+                    stdout=handle,
+                    stderr=subprocess.STDOUT,
+                    env=env,
+                    preexec_fn=_die_with_parent,
+                    cwd=out / name,
                 )
                 running[name] = (proc, time.monotonic(), handle)
                 log(f"[{name}] started: {' '.join(cmd)}")

@@ -1,0 +1,96 @@
+"""The shipped cpu recipe end to end at micro size (2 steps a stage), then `generate` and `reproduce --quick` on it."""
+
+import json
+
+import numpy as np
+import pytest
+
+from smoke_video.cli.main import main as cli_main
+
+
+# The cpu recipe as shipped, shrunk: tiny architecture, 2 optimizer steps a stage, small validations.
+MICRO = [
+    "model_preset=tiny",
+    "stages.*.args.max_train_steps=2",
+    "stages.*.args.validation_steps=2",
+    "stages.*.args.checkpointing_steps=2",
+    "stages.*.args.train_batch_size=2",
+    "stages.*.args.lr_warmup_steps=0",
+    "stages.motion_control.args.gain_windows=2",
+    "stages.motion_control.args.gain_seeds=[0]",
+    "stages.motion_control_sketch.args.gain_windows=2",
+    "stages.motion_control_sketch.args.gain_seeds=[0]",
+]
+
+
+@pytest.fixture(scope="module")
+def micro_run(micro_dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("recipe_run")
+    argv = ["train", "--recipe", "cpu", "--data", str(micro_dataset), "--out", str(out), "--report-samples", "1"]
+    argv += [x for item in MICRO for x in ("--set", item)]
+    assert cli_main(argv) == 0
+    return out
+
+
+@pytest.mark.slow
+def test_cpu_recipe_end_to_end_then_generate(micro_run, micro_dataset, tmp_path, capsys):
+    for stage in ("ae_psi", "ldm_stream", "ldm_first_frame", "image_unet", "video", "motion_control"):
+        assert (micro_run / stage / "final").is_dir(), stage
+    pipeline = micro_run / "pipeline"
+    card = (pipeline / "README.md").read_text()
+    assert "smoke-video train --recipe cpu" in card and "## Recipe" in card and "wall" in card.lower()
+    record = json.loads((pipeline / "smoke_video_provenance.json").read_text())
+    assert record["source"] == "training-run" and record["details"]["recipe"] == "cpu"
+    for name in ("report.md", "loss_curves.png", "samples.png", "samples.mp4"):
+        assert (micro_run / "report" / name).is_file(), name
+    # a resumed run finds every stage done and trains nothing
+    walls = json.loads((micro_run / "walls.json").read_text())
+    assert cli_main(["train", "--recipe", "cpu", "--data", str(micro_dataset), "--out", str(micro_run)]) == 0
+    assert json.loads((micro_run / "walls.json").read_text()) == walls
+    sketch = tmp_path / "sketch.png"
+    from PIL import Image
+
+    image = np.zeros((32, 32), np.uint8)
+    image[8:24, 15:17] = 255
+    Image.fromarray(image).save(sketch)
+    out = tmp_path / "gen"
+    code = cli_main(
+        [
+            "generate",
+            "--sketch",
+            str(sketch),
+            "--prompt",
+            "thick white smoke, black background",
+            "--pipeline",
+            str(pipeline),
+        ]
+        + ["--num-frames", "4", "--steps", "2", "--out", str(out), "--contact-sheet"]
+    )
+    assert code == 0
+    settings = json.loads((out / "generate.json").read_text())
+    assert settings["trained_weights"] is True and settings["weights"]["source"] == "training-run"
+    assert (out / "contact_sheet.png").is_file() and (out / "video.mp4").is_file()
+
+
+@pytest.mark.slow
+def test_reproduce_quick_writes_both_tables_the_figure_and_the_summary(micro_run, micro_dataset, tmp_path):
+    out = tmp_path / "repro"
+    argv = ["reproduce", "--data", str(micro_dataset), "--runs", str(micro_run), "--out", str(out), "--quick"]
+    assert cli_main(argv + ["--num-frames", "4", "--no-train"]) == 0
+    tables = (out / "tables.md").read_text()
+    assert "Table 7.1 layout" in tables and "Table 7.2 layout" in tables and "ground truth" in tables
+    for method in ("Ours", "AnimateDiff", "VidSketch"):
+        assert f"| {method} |" in tables
+    assert "149.53" in tables  # the paper's FVD of ours, beside our figure
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["pipelines"]) == {"ours", "animatediff", "vidsketch"} and summary["seeds"] == [0]
+    assert (out / "figure.png").stat().st_size > 0
+
+
+def test_reproduce_names_a_method_missing_from_runs(micro_dataset, tmp_path, capsys):
+    runs = tmp_path / "empty_runs"
+    runs.mkdir()
+    argv = ["reproduce", "--data", str(micro_dataset), "--runs", str(runs), "--out", str(tmp_path / "o"), "--no-train"]
+    assert cli_main(argv) == 2
+    err = capsys.readouterr().err
+    assert "--runs: expected finished stages" in err and "vidsketch" in err and "motion_control_sketch" in err
