@@ -108,7 +108,8 @@ def test_preprocessing():
     block_mean = video[:16].reshape(16, 3, 224, 2, 224, 2).mean(dim=(3, 5))  # (T, 3, 224, 224)
     torch.testing.assert_close(clip[0], (2.0 * block_mean - 1.0).permute(1, 0, 2, 3), rtol=0, atol=1e-5)
     squashed = ext.preprocess(torch.ones(16, 3, 50, 70))
-    assert squashed.shape == (1, 3, 16, 224, 224) and torch.all(squashed == 1.0)  # non-square: squashed, no crop
+    assert squashed.shape == (1, 3, 16, 224, 224)  # non-square: squashed, no crop
+    torch.testing.assert_close(squashed, torch.ones_like(squashed), rtol=0, atol=1e-6)  # 1 ulp off with 1 thread
     with pytest.raises(ValueError, match="at least 16 frames"):
         ext.preprocess(torch.rand(15, 3, 32, 32))
 
