@@ -6,6 +6,7 @@ import argparse
 import re
 from pathlib import Path
 
+from smoke_video import budget
 from smoke_video.cli import config_flags
 from smoke_video.cli.errors import CLIError
 from smoke_video.sim.dataset_config import PRESETS, ConfigError, DatasetConfig, preset_config
@@ -56,16 +57,35 @@ def resolve_config(args: argparse.Namespace) -> DatasetConfig:
         raise config_flags.config_error(err, args.size, given) from None
 
 
+MAX_WORKERS = 1024
+WARMUP_STEPS = 40  # SimParams.warmup_steps: simulated before any stored frame
+# bytes per pixel and stored frame a worker holds for one scene: psi (float32 at most) + three PNGs (at most raw)
+BYTES_PER_PIXEL_FRAME = 4 + 3 + 1 + 1
+
+
+def check_budget(cfg: DatasetConfig, workers: int) -> None:
+    """Refuse, with the estimate, scenes that cannot fit in memory (one per worker) or cannot finish."""
+    try:
+        per_scene = cfg.clip_length * cfg.height * cfg.width * BYTES_PER_PIXEL_FRAME
+        what = f"{workers} worker(s) x one {cfg.height}x{cfg.width} scene of {cfg.clip_length:,} stored frames"
+        budget.check_memory("--size/--clip-end", per_scene * workers, what)
+        steps = WARMUP_STEPS + cfg.clip_end * cfg.steps_per_frame
+        budget.check_simulation("--n-frames/--clip-end/--steps-per-frame", cfg.height, cfg.width, steps, "one scene")
+    except budget.BudgetError as err:
+        raise CLIError(str(err)) from None
+
+
 def run(args: argparse.Namespace) -> int:
     """Build (or resume) the dataset the arguments describe; 0 on success."""
     from smoke_video.sim.dataset_build import OutputError, build_dataset
 
     cfg = resolve_config(args)
     shard = parse_shard(args.shard)
-    if args.workers < 1:
-        raise CLIError(f"--workers: expected an integer >= 1, got {args.workers}")
+    if not 1 <= args.workers <= MAX_WORKERS:
+        raise CLIError(f"--workers: expected an integer in [1, {MAX_WORKERS}], got {args.workers}")
     if args.out == "":
         raise CLIError("--out: expected a directory path, got ''")
+    check_budget(cfg, args.workers)
     out = Path(args.out) if args.out is not None else Path("data") / cfg.preset
     try:
         result = build_dataset(

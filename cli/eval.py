@@ -203,7 +203,7 @@ def load_backbones(args: argparse.Namespace, metrics: tuple[str, ...]) -> Backbo
             sources[spec] = spec.random_init()
     if missing and not args.allow_random_backbones:
         raise CLIError(
-            "missing backbone weights: "
+            "missing backbone weights (expected a file for each metric asked for): "
             + " | ".join(missing)
             + " | (or leave those metrics out with --metrics, or pass --allow-random-backbones for labelled test-only numbers)"
         )

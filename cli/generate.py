@@ -24,6 +24,8 @@ OUTPUT_FILES = ("video.mp4", "psi.npy", "psi.png", "masked_sketch.png", "first_f
 MAX_SEED = 2**63 - 1  # torch.Generator.manual_seed takes 64-bit seeds
 MAX_STEPS = 1000  # DDIM cannot take more steps than the 1000 training timesteps
 MAX_FPS = 1000
+MAX_GUIDANCE_SCALE = 100.0  # as MotionControlVideoPipeline's (not imported: no torch at CLI start-up)
+MAX_MOTION_SCALE = 100.0
 
 
 @dataclass
@@ -98,9 +100,12 @@ def _check_args(args: argparse.Namespace) -> None:
         if value < 1 or (high is not None and value > high):
             wanted = f"an integer in [1, {high}]" if high else "an integer >= 1"
             raise CLIError(f"{flag}: expected {wanted}, got {value}")
-    for flag, value in (("--guidance-scale", args.guidance_scale), ("--motion-scale", args.motion_scale)):
-        if not math.isfinite(value):
-            raise CLIError(f"{flag}: expected a finite number, got {value}")
+    for flag, value, low, high in (
+        ("--guidance-scale", args.guidance_scale, 0.0, MAX_GUIDANCE_SCALE),
+        ("--motion-scale", args.motion_scale, -MAX_MOTION_SCALE, MAX_MOTION_SCALE),
+    ):
+        if not (math.isfinite(value) and low <= value <= high):
+            raise CLIError(f"{flag}: expected a number in [{low:g}, {high:g}], got {value}")
     if not 0 <= args.seed <= MAX_SEED:
         raise CLIError(f"--seed: expected an integer in [0, 2**63 - 1], got {args.seed}")
     if args.dataset is None:
@@ -244,15 +249,33 @@ def publish(job: Job, result, settings: dict, fps: int) -> None:
             tmp.write_bytes(contents[name])
 
 
+def _read_images(args: argparse.Namespace) -> None:
+    """Read --sketch and --erase-mask once before the pipeline loads: an unreadable file costs nothing."""
+    from smoke_video.pipelines.sketch_input import read_image_file
+
+    for flag, value in (("--sketch", args.sketch), ("--erase-mask", args.erase_mask)):
+        if value is not None:
+            try:
+                read_image_file(value, flag)
+            except ValueError as err:
+                raise CLIError(str(err)) from None
+
+
 def run(args: argparse.Namespace) -> int:
+    import warnings
+
     import torch
+
+    from smoke_video.pipelines.pipeline_smoke_video import RandomWeightsWarning
 
     _check_args(args)
     out = prepare_output_dir(args.out)  # before any work: a bad --out costs nothing
     if args.dataset is not None:
         jobs = _dataset_jobs(args, out)
     else:
+        _read_images(args)
         jobs = [Job("video", args.sketch, args.prompt, None, args.erase_mask, out)]
+    warnings.filterwarnings("ignore", category=RandomWeightsWarning)  # the note below says it on stdout
     pipe = _load_pipeline(args.pipeline)
     record = pipe.provenance
     if record is not None and record.is_random:

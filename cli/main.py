@@ -65,7 +65,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             return int(args.func(args) or 0)
         except CLIError as err:
-            print(f"{prefix}: error: {err}", file=sys.stderr)
+            print(f"{prefix}: error: {' '.join(str(err).split())}", file=sys.stderr)  # one line, always
             return 2
         except OSError as err:  # a read or write fault (full disk, read-only folder, ...): what failed and why
             print(f"{prefix}: error: {describe_os_error(err)}", file=sys.stderr)

@@ -7,10 +7,12 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from smoke_video import budget
+from smoke_video.atomic import atomic_paths
 from smoke_video.cli import config_flags
 from smoke_video.cli.errors import CLIError
 from smoke_video.cli.output_dir import prepare_output_dir
-from smoke_video.sim.dataset_config import ConfigError, SceneConfig
+from smoke_video.sim.dataset_config import MAX_COUNT, MAX_SEED, ConfigError, SceneConfig
 
 
 if TYPE_CHECKING:  # numpy is imported inside the functions: no work at CLI start-up
@@ -57,17 +59,40 @@ def scene_config(args: argparse.Namespace) -> SceneConfig:
         raise config_flags.config_error(err, args.size, given) from None
 
 
+MAX_FRAMES = MAX_COUNT
+MAX_FPS = 1000
+MAX_GUIDE_ALPHA = 100.0  # upward force per unit density (cells per unit time^2)
+# bytes per pixel and frame kept for the whole clip: density, u, v, psi (float32), rgb, sketch, masked sketch
+BYTES_PER_PIXEL_FRAME = 4 * 4 + 3 + 1 + 1
+
+
 def _check_args(args: argparse.Namespace) -> None:
     """Check the preview's own options; the first bad one is a CLIError naming its flag."""
-    for flag, value in (("--frames", args.frames), ("--fps", args.fps)):
-        if value < 1:
-            raise CLIError(f"{flag}: expected an integer >= 1, got {value}")
-    if args.seed < 0:
-        raise CLIError(f"--seed: expected an integer >= 0, got {args.seed}")
-    if not (math.isfinite(args.guide_c) and args.guide_c >= 0):
-        raise CLIError(f"--guide-c: expected a finite number >= 0, got {args.guide_c}")
-    if not math.isfinite(args.guide_alpha):
-        raise CLIError(f"--guide-alpha: expected a finite number, got {args.guide_alpha}")
+    for flag, value, high in (("--frames", args.frames, MAX_FRAMES), ("--fps", args.fps, MAX_FPS)):
+        if not 1 <= value <= high:
+            raise CLIError(f"{flag}: expected an integer in [1, {high:,}], got {value:,}")
+    if not 0 <= args.seed <= MAX_SEED:
+        raise CLIError(f"--seed: expected an integer in [0, 2**63 - 1], got {args.seed}")
+    if not (math.isfinite(args.guide_c) and 0 <= args.guide_c < 2):
+        raise CLIError(
+            f"--guide-c: expected a number in [0, 2) (c/dt relaxes the velocity toward the guide; c >= 2 "
+            f"overshoots and diverges), got {args.guide_c}"
+        )
+    if not (math.isfinite(args.guide_alpha) and abs(args.guide_alpha) <= MAX_GUIDE_ALPHA):
+        raise CLIError(
+            f"--guide-alpha: expected a number in [-{MAX_GUIDE_ALPHA:g}, {MAX_GUIDE_ALPHA:g}], got {args.guide_alpha}"
+        )
+
+
+def _check_budget(scene: SceneConfig, frames: int, warmup_steps: int) -> None:
+    """Refuse, with the estimate, a run that cannot fit in memory or cannot finish."""
+    try:
+        needed = frames * scene.height * scene.width * BYTES_PER_PIXEL_FRAME
+        budget.check_memory("--size/--frames", needed, f"{frames:,} frames at {scene.height}x{scene.width}")
+        steps = warmup_steps + frames * scene.steps_per_frame
+        budget.check_simulation("--frames/--steps-per-frame", scene.height, scene.width, steps, "this scene")
+    except budget.BudgetError as err:
+        raise CLIError(str(err)) from None
 
 
 def _load_guide(args: argparse.Namespace, height: int, width: int):
@@ -79,6 +104,15 @@ def _load_guide(args: argparse.Namespace, height: int, width: int):
     if args.guide_psi is None:
         return None
     path = Path(args.guide_psi)
+    if path.is_dir():
+        raise CLIError(f"--guide-psi: expected a .npy or .npz file, got {str(path)!r} (a directory)")
+    if not path.is_file():
+        raise CLIError(f"--guide-psi: expected a .npy or .npz file, got {str(path)!r} (not found)")
+    with open(path, "rb") as fh:
+        magic = fh.read(6)
+    if magic != b"\x93NUMPY" and not magic.startswith(b"PK"):
+        kind = "a PNG image" if magic.startswith(b"\x89PNG") else "an empty file" if not magic else "no NumPy header"
+        raise CLIError(f"--guide-psi: expected a .npy or .npz file, got {str(path)!r} ({kind})")
     try:
         data = np.load(path, allow_pickle=False)
         if isinstance(data, np.lib.npyio.NpzFile):
@@ -86,23 +120,44 @@ def _load_guide(args: argparse.Namespace, height: int, width: int):
                 data = data["psi"]
         psi = np.asarray(data)
     except (OSError, KeyError, ValueError, EOFError) as err:  # EOFError: an empty file
+        reason = " ".join(str(err).split())
         raise CLIError(
-            f"--guide-psi: expected a .npy array or a .npz with key 'psi', got {str(path)!r} ({err})"
+            f"--guide-psi: expected a .npy array or a .npz with key 'psi', got {str(path)!r} ({reason})"
         ) from None
+    if not np.issubdtype(psi.dtype, np.floating):
+        raise CLIError(f"--guide-psi: expected a float stream function (H, W), got dtype {psi.dtype}")
     try:
-        return guide_from_psi_image(psi, height, width, c=args.guide_c, alpha=args.guide_alpha)
+        guide = guide_from_psi_image(psi, height, width, c=args.guide_c, alpha=args.guide_alpha)
     except ValueError as err:
         raise CLIError(f"--guide-psi: {err}") from None
+    return guide
+
+
+def _check_guide_speed(guide, params) -> None:
+    """The solver moves values at most cfl x max_substeps cells per step: a faster guide cannot be followed."""
+    import numpy as np
+
+    limit = params.cfl * params.max_substeps  # cells per step
+    speed = float(max(np.abs(guide.u).max(), np.abs(guide.v).max())) * params.dt
+    if not speed <= limit:
+        raise CLIError(
+            f"--guide-psi: expected a stream function the solver can follow (at most {limit:g} cells per step: "
+            f"cfl {params.cfl:g} x {params.max_substeps} substeps), got a guide speed of {speed:.3g} cells per step"
+        )
+
+
+def preview_panel(rgb: np.ndarray, psi_rgb: np.ndarray, sketch: np.ndarray) -> np.ndarray:
+    """The side-by-side preview frames (F, H, 3W, 3): smoke | psi colormap | sketch."""
+    import numpy as np
+
+    return np.concatenate([rgb, psi_rgb, np.repeat(sketch[..., None], 3, axis=-1)], axis=2)  # (F, H, 3W, 3)
 
 
 def write_preview(path: Path, rgb: np.ndarray, psi_rgb: np.ndarray, sketch: np.ndarray, fps: int) -> None:
-    """Atomically write the side-by-side preview (F, H, 3W, 3): smoke | psi colormap | sketch, as H.264 mp4."""
-    import numpy as np
-
+    """Atomically write the side-by-side preview as H.264 mp4."""
     from smoke_video.video_file import write_mp4
 
-    panel = np.concatenate([rgb, psi_rgb, np.repeat(sketch[..., None], 3, axis=-1)], axis=2)  # (F, H, 3W, 3)
-    write_mp4(path, panel, fps)
+    write_mp4(path, preview_panel(rgb, psi_rgb, sketch), fps)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -119,6 +174,7 @@ def run(args: argparse.Namespace) -> int:
     from smoke_video.sim.render import THICKNESS_OPACITY, background_image, fit_gain
     from smoke_video.sim.scene import scene_setup
     from smoke_video.sim.simulate import run_frames, warm_up
+    from smoke_video.video_file import encode_mp4
 
     scene = scene_config(args)
     _check_args(args)
@@ -126,6 +182,7 @@ def run(args: argparse.Namespace) -> int:
     out = prepare_output_dir(args.out)
     setup = scene_setup(args.seed, height, width, scene.family, scene.dt, scene.physics)
     n = args.frames
+    _check_budget(scene, n, setup.params.warmup_steps)
     keys = ("density", "u", "v", "psi")
     try:
         fields = {k: np.empty((n, height, width), np.float32) for k in keys}  # (F, H, W) each, image layout
@@ -144,6 +201,8 @@ def run(args: argparse.Namespace) -> int:
         scene.mask_dilation,
     )
     guide = _load_guide(args, height, width)
+    if guide is not None:
+        _check_guide_speed(guide, setup.params)
     try:
         state, params, forcing = warm_up(setup.params, setup.sim_rng, guide=guide)  # params: sources resolved
         states = run_frames(state, params, forcing, n, scene.steps_per_frame, guide)
@@ -164,9 +223,12 @@ def run(args: argparse.Namespace) -> int:
     drift = DriftMeter()
     drift.add(fields["density"], fields["u"], fields["v"])
     motion = drift.summary(setup.params.family)
+    for k in keys:  # a NaN or Inf anywhere is an error, never a file
+        if not np.isfinite(fields[k]).all():
+            raise CLIError(
+                f"simulation failed (seed {args.seed}): expected finite {k}, got NaN or Inf; nothing written"
+            )
     vmax = psi_scale(fields["psi"])  # one scale for the clip: a colour means one value in every frame
-    write_preview(out / "preview.mp4", rgb, psi_to_rgb(fields["psi"], vmax=vmax), sketch, args.fps)
-    sf.write_npz(out / "fields.npz", {**fields, "rgb": rgb, "sketch": sketch, "masked_sketch": masked})
     meta = {
         "seed": args.seed,
         "prompt": make_prompt(render, motion),
@@ -177,6 +239,10 @@ def run(args: argparse.Namespace) -> int:
         "psi_vmax": vmax,
         "guide": None if guide is None else {"psi": str(args.guide_psi), "c": args.guide_c, "alpha": args.guide_alpha},
     }
-    sf.write_text(out / "scene.json", sf.dumps(meta))
+    targets = [out / "preview.mp4", out / "fields.npz", out / "scene.json"]
+    with atomic_paths(targets) as (preview_tmp, fields_tmp, meta_tmp):  # the three files together, or none
+        encode_mp4(preview_tmp, preview_panel(rgb, psi_to_rgb(fields["psi"], vmax=vmax), sketch), args.fps, targets[0])
+        sf.write_npz_to(fields_tmp, {**fields, "rgb": rgb, "sketch": sketch, "masked_sketch": masked})
+        meta_tmp.write_text(sf.dumps(meta), encoding="utf-8")
     print(f"{out / 'preview.mp4'}, {out / 'fields.npz'}: {n} frames at {height}x{width}; prompt: {meta['prompt']}")
     return 0

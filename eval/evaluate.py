@@ -96,15 +96,22 @@ def match_sets(
         missing = sorted(set(ref) - set(entries))
         extra = sorted(set(entries) - set(ref))
         if missing:
-            problems.append(f"--pred {method}: missing {len(missing)} video(s) present in --ref: {', '.join(missing)}")
+            problems.append(
+                f"--pred {method}: expected every --ref name, got {len(missing)} missing video(s) present in --ref: "
+                f"{', '.join(missing)}"
+            )
         if extra:
-            problems.append(f"--pred {method}: {len(extra)} video(s) not in --ref: {', '.join(extra)}")
+            problems.append(
+                f"--pred {method}: expected only --ref names, got {len(extra)} video(s) not in --ref: {', '.join(extra)}"
+            )
     psi: dict[str, Path] = {}
     if psi_dir is not None:
         psi = list_psi(psi_dir, split)
         missing = sorted(set(ref) - set(psi))
         if missing:
-            problems.append(f"--psi {psi_dir}: no psi (.npy/.npz) for: {', '.join(missing)}")
+            problems.append(
+                f"--psi {psi_dir}: expected a psi for every --ref name, got none (.npy/.npz) for: {', '.join(missing)}"
+            )
     if "fvd" in metrics and 0 < len(ref) < 2:
         problems.append(f"--ref {ref_dir}: FVD needs at least 2 videos per set, got {len(ref)}")
     if problems:

@@ -119,7 +119,7 @@ def to_unit_rgb(array: np.ndarray, source: str) -> np.ndarray:
 
 
 def _npz_array(path: Path) -> np.ndarray:
-    with np.load(path, allow_pickle=False) as data:
+    with load_array(path) as data:
         keys = list(data.keys())
         for key in ("video", "frames", "rgb", "arr_0"):
             if key in data:
@@ -158,12 +158,23 @@ def preview_panel(frames: np.ndarray, scene_json: Path) -> np.ndarray:
     return frames[:, :height, :width]
 
 
+def load_array(path: Path) -> np.ndarray | np.lib.npyio.NpzFile:
+    """`np.load` without pickles; anything that is not a .npy/.npz is a ValueError naming the file."""
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        with open(path, "rb") as fh:
+            head = fh.read(8)
+        kind = "a PNG image" if head.startswith(b"\x89PNG") else "an empty file" if not head else str(err)
+        raise ValueError(f"{path}: expected a .npy/.npz array, got {' '.join(kind.split())}") from None
+
+
 def _read_file(path: Path) -> np.ndarray:
     suffix = path.suffix.lower()
     if suffix == ".npz":
         return _npz_array(path)
     if suffix == ".npy":
-        return np.load(path, allow_pickle=False)
+        return load_array(path)
     if suffix == ".zip":
         return _png_zip(path)
     if suffix == ".gif":
@@ -233,18 +244,18 @@ def _psi_array(path: Path) -> np.ndarray:
             )
         return unit.astype(np.float32) * scale.astype(np.float32)[:, None, None]
     if kind == "generate":
-        return np.load(path / "psi.npy", allow_pickle=False)
+        return load_array(path / "psi.npy")
     if kind == "simulate":
         path = path / "fields.npz"
     if path.suffix.lower() == ".npz":
-        with np.load(path, allow_pickle=False) as data:
+        with load_array(path) as data:
             keys = list(data.keys())
             if "psi" in data:
                 return data["psi"]
             if len(keys) == 1:
                 return data[keys[0]]
             raise ValueError(f"{path}: expected an array named 'psi' (or a single array), got keys {keys}")
-    return np.load(path, allow_pickle=False)
+    return load_array(path)
 
 
 def read_psi(path: str | os.PathLike) -> np.ndarray:

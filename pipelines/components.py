@@ -158,7 +158,16 @@ def build_stage_components(stage: str, config: str | os.PathLike | dict, seed: i
     components: dict[str, Any] = {}
     with torch.random.fork_rng(devices=[]):
         for name, build in builders.items():
-            components[name] = _seeded(seed, build)
+            key = STAGES[stage].prefix + name
+            try:
+                components[name] = _seeded(seed, build)
+            except TypeError as err:  # an unknown or mistyped keyword in the user's config
+                reason = " ".join(str(err).split())
+                raise ValueError(f"config[{key!r}]: expected keyword arguments of its class, got {reason}") from None
+            except ValueError as err:  # e.g. block lists of different lengths: say which component
+                if str(err).startswith(("config", "text_encoder")):
+                    raise
+                raise ValueError(f"config[{key!r}]: expected a consistent configuration, got {err}") from None
     if stage == "video":
         components["tokenizer"] = tokenizer
     components["scheduler"] = build_scheduler(entries["scheduler"])

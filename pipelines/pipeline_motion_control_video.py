@@ -18,6 +18,7 @@ from diffusers.schedulers import DDIMScheduler, KarrasDiffusionSchedulers
 from diffusers.video_processor import VideoProcessor
 from transformers import CLIPTextModel, CLIPTokenizer
 
+from smoke_video import budget
 from smoke_video.models.motion_control_adapter import MotionControlAdapter
 from smoke_video.models.unet_motion_control import MOTION_CONTROL_TIMESTEP_THRESHOLD, UNetMotionControlModel
 from smoke_video.pipelines.latents import extra_step_kwargs, initial_noise, scale_latents, unscale_latents
@@ -248,6 +249,33 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         if isinstance(decode_chunk_size, bool) or not isinstance(decode_chunk_size, int) or decode_chunk_size < 1:
             raise ValueError(f"decode_chunk_size: expected an integer >= 1, got {decode_chunk_size!r}")
 
+    def activation_bytes(
+        self, batch_size: int, num_frames: int, height: int, width: int, decode_chunk_size: int = 16, copies: int = 2
+    ) -> tuple[float, str]:
+        """Estimated peak activation memory of a call and what dominates it (`budget.full_resolution_bytes`):
+        the VAE decoding `decode_chunk_size` frames at full resolution, or the U-Net's first level on all frames."""
+        s = self.vae_scale_factor
+        chunk = min(decode_chunk_size, batch_size * num_frames)
+        decode = budget.full_resolution_bytes(chunk, self.vae.config.block_out_channels[0], height, width)
+        unet = budget.full_resolution_bytes(
+            copies * batch_size * num_frames, self.unet.config.block_out_channels[0], height // s, width // s
+        )
+        if decode >= unet:
+            return decode, f"VAE decoding {chunk} frames of {height}x{width}"
+        return unet, f"U-Net on {copies * batch_size * num_frames} latent frames of {height // s}x{width // s}"
+
+    def check_memory(
+        self, batch_size: int, num_frames: int, height: int, width: int, decode_chunk_size: int = 16, copies: int = 2
+    ) -> None:
+        """Refuse a size whose activations cannot fit in the execution device's free memory (with the estimate)."""
+        needed, what = self.activation_bytes(batch_size, num_frames, height, width, decode_chunk_size, copies)
+        device = self._execution_device
+        available = torch.cuda.mem_get_info(device)[0] if device.type == "cuda" else budget.available_memory()
+        try:
+            budget.check_memory("height/width", needed, what, available)
+        except budget.BudgetError as err:
+            raise ValueError(f"{err}; use a smaller size, fewer frames or a smaller decode_chunk_size") from None
+
     # Adapted from diffusers.pipelines.stable_diffusion.StableDiffusionPipeline.encode_prompt (no LoRA/TI/clip_skip).
     def encode_prompt(
         self,
@@ -437,6 +465,7 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         self._guidance_scale = guidance_scale
         device = self._execution_device
         copies = 2 if self.do_classifier_free_guidance else 1
+        self.check_memory(batch_size, num_frames, height, width, decode_chunk_size, copies)
 
         # 2. Encode the prompt (negative first, as in diffusers), one copy per frame.
         prompt_embeds, negative_prompt_embeds = self.encode_prompt(

@@ -16,6 +16,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -58,6 +59,27 @@ _STAGE_OF_COMPONENT = {key: stage for stage, spec in presets.STAGES.items() for 
 
 
 Images = list[PIL.Image.Image] | np.ndarray | torch.Tensor  # "pil" / "np" / "pt" (and "latent": tensors)
+
+
+# Progress-bar labels of the three stages of one call (a user's `set_progress_bar_config(desc=...)` wins).
+STAGE_LABELS = {"stream": "1/3 sketch -> psi", "first_frame": "2/3 first frame", "video": "3/3 video"}
+
+
+class RandomWeightsWarning(UserWarning):
+    """The pipeline's weights are random (built from a preset): its output shows the mechanics, not smoke."""
+
+
+def check_generator(generator: Any, batch_size: int) -> None:
+    """None, a torch.Generator, or a list of `batch_size` of them; else a ValueError."""
+    if generator is None or isinstance(generator, torch.Generator):
+        return
+    if isinstance(generator, (list, tuple)) and all(isinstance(g, torch.Generator) for g in generator):
+        if len(generator) != batch_size:
+            raise ValueError(f"generator: expected {batch_size} generators (one per sketch), got {len(generator)}")
+        return
+    raise ValueError(
+        f"generator: expected a torch.Generator (or a list of them) or None, got {type(generator).__name__}"
+    )
 
 
 @dataclass
@@ -214,11 +236,23 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         return composed
 
     def _build_stage(self, stage: str) -> DiffusionPipeline:
-        """The stage pipeline on this pipeline's components (the same objects: no copy)."""
+        """The stage pipeline on this pipeline's components (the same objects: no copy); its bar says which stage."""
         spec = presets.STAGES[stage]
         pipe = _STAGE_PIPELINES[stage](**{key: getattr(self, spec.prefix + key) for key in spec.keys})
-        pipe.set_progress_bar_config(**getattr(self, "_progress_bar_config", {}))
+        pipe.set_progress_bar_config(**{"desc": STAGE_LABELS[stage], **getattr(self, "_progress_bar_config", {})})
         return pipe
+
+    def _warn_if_random(self) -> None:
+        """Warn once per pipeline whose weights are random (a preset), as `smoke-video generate` says so too."""
+        record = self.provenance
+        if record is not None and record.is_random and not self.__dict__.get("_warned_random"):
+            self.__dict__["_warned_random"] = True
+            warnings.warn(
+                f"SmokeVideoPipeline: random weights ({record.describe()}): the video shows the mechanics, not "
+                "smoke; load trained weights with from_pretrained",
+                RandomWeightsWarning,
+                stacklevel=3,
+            )
 
     def __setattr__(self, name: str, value: Any) -> None:
         super().__setattr__(name, value)
@@ -229,8 +263,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
 
     def set_progress_bar_config(self, **kwargs) -> None:
         super().set_progress_bar_config(**kwargs)
-        for pipe in self._stage_pipelines.values():
-            pipe.set_progress_bar_config(**kwargs)
+        for stage, pipe in self._stage_pipelines.items():
+            pipe.set_progress_bar_config(**{"desc": STAGE_LABELS[stage], **kwargs})
 
     @property
     def stream_pipeline(self) -> SketchToStreamPipeline:
@@ -383,6 +417,16 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         self.check_inputs(
             prompt, batch_size, num_frames, height, width, output_type, first_frame_sketch, erase_mask, style
         )
+        # the video stage's checks too, before the two LDMs run (a NaN guidance scale must not cost two stages)
+        video = self.video_pipeline
+        video.check_inputs(
+            prompt, negative_prompt, num_frames, height, width, num_inference_steps, "pt", latents,
+            callback_on_step_end_tensor_inputs,
+        )  # fmt: skip
+        video.check_scales(guidance_scale, motion_scale, motion_control_timestep_threshold, num_inference_steps)
+        check_generator(generator, batch_size)
+        video.check_memory(batch_size, num_frames, height, width, copies=2 if guidance_scale > 1 else 1)
+        self._warn_if_random()
         ldm_steps = sketch_num_inference_steps or num_inference_steps
         sketch_sizes = [tuple(image.shape[:2]) for image in sketch_images]
         masked_sketch = self.prepare_masked_sketch(

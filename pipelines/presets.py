@@ -232,13 +232,16 @@ def _read_config_file(path: str | os.PathLike) -> dict:
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise ValueError(f"config: expected a preset name {sorted(PRESETS)}, a dict or a JSON/YAML file, got {path!r}")
-    with open(path, encoding="utf-8") as f:
-        if path.endswith((".yaml", ".yml")):
-            loaded = yaml.safe_load(f)
-        elif path.endswith(".json"):
-            loaded = json.load(f)
-        else:
-            raise ValueError(f"config: expected a .json, .yaml or .yml file, got {path!r}")
+    if not path.endswith((".yaml", ".yml", ".json")):
+        raise ValueError(f"config: expected a .json, .yaml or .yml file, got {path!r}")
+    try:
+        with open(path, encoding="utf-8") as f:
+            loaded = yaml.safe_load(f) if path.endswith((".yaml", ".yml")) else json.load(f)
+    except (yaml.YAMLError, json.JSONDecodeError, UnicodeDecodeError) as err:
+        reason = " ".join(str(err).split())
+        raise ValueError(
+            f"config: expected valid {'YAML' if path.endswith(('.yaml', '.yml')) else 'JSON'} in {path!r}, got {reason}"
+        ) from None
     if not isinstance(loaded, dict):
         raise ValueError(f"config: expected a mapping at the top of {path!r}, got {type(loaded).__name__}")
     return loaded

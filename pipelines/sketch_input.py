@@ -4,7 +4,9 @@ The dataset stores sketches as uint8 images, 255 = stroke, 0 = background (white
 `load_sketch` accepts a path, a PIL image, a NumPy array or a torch tensor (or a list of them)
 and applies these rules, in order, to each image:
 
-1. Type and layout. Paths are opened with PIL. NumPy arrays are (H, W), (H, W, C) or
+1. Type and layout. Paths are opened with PIL: a directory, an empty, truncated or non-image file,
+   or one over `MAX_IMAGE_PIXELS` (a decompression bomb) is an error naming the file; float ("F")
+   images follow the values rule below, 16-bit gray is divided by 65535. NumPy arrays are (H, W), (H, W, C) or
    (B, H, W, C); tensors are (H, W), (C, H, W) or (B, C, H, W); C is 1 (gray), 3 (RGB) or
    4 (RGBA); a rank-3 array whose last axis is not a channel count is read channels-first.
    Values follow the one rule of `smoke_video.image_range` (uint8 / 255, uint16 / 65535, bool 0/1,
@@ -28,6 +30,7 @@ guess: white / 1 = erase; the result is binarised at 0.5.
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -42,15 +45,30 @@ SketchInput = str | os.PathLike | PIL.Image.Image | np.ndarray | torch.Tensor
 
 # Smallest stroke/background difference (in [0, 1]) that counts as a stroke.
 MIN_STROKE_CONTRAST = 8.0 / 255.0
+MAX_IMAGE_PIXELS = 8192 * 8192  # larger files are refused before decoding (decompression bombs)
 _LUMA = (0.299, 0.587, 0.114)
 
 
-def _pil_to_array(image: PIL.Image.Image) -> np.ndarray:
-    """PIL image -> float32 (H, W, C) in [0, 1], C in {1, 3, 4}."""
+def _pil_to_array(image: PIL.Image.Image, name: str) -> np.ndarray:
+    """PIL image -> float32 (H, W, C) in [0, 1], C in {1, 3, 4}; float and 16-bit modes keep their values."""
+    width, height = image.size
+    if width * height > MAX_IMAGE_PIXELS:
+        raise ValueError(
+            f"{name}: expected an image of at most {MAX_IMAGE_PIXELS:,} pixels, got {width}x{height} "
+            "(a decompression bomb, or far larger than any pipeline size)"
+        )
+    if image.mode == "F":  # 32-bit float: the image-values rule (finite, [0, 1] or [-1, 1]), not a clip to 0/1
+        return to_unit_range(np.asarray(image, dtype=np.float32), name)[..., None]
+    if image.mode in ("I", "I;16", "I;16B", "I;16L"):  # 16-bit (or int32) gray
+        values = np.asarray(image).astype(np.int64)
+        high = int(values.max()) if values.size else 0
+        if values.size and (int(values.min()) < 0 or high > 65535):
+            raise ValueError(f"{name}: expected 16-bit gray values in [0, 65535], got [{int(values.min())}, {high}]")
+        return (values.astype(np.float32) / (255.0 if high <= 255 else 65535.0))[..., None]
     has_alpha = image.mode in ("RGBA", "LA", "PA") or (image.mode == "P" and "transparency" in image.info)
     if has_alpha:
         image = image.convert("RGBA")
-    elif image.mode in ("1", "L", "I", "I;16", "F"):
+    elif image.mode in ("1", "L"):
         image = image.convert("L")
     else:
         image = image.convert("RGB")
@@ -58,15 +76,42 @@ def _pil_to_array(image: PIL.Image.Image) -> np.ndarray:
     return array[..., None] if array.ndim == 2 else array
 
 
+def read_image_file(path: str | os.PathLike, name: str) -> np.ndarray:
+    """An image file -> float32 (H, W, C) in [0, 1]; anything unreadable is a ValueError naming `name` and the file."""
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise ValueError(f"{name}: expected an image file, got {path!r} (a directory)")
+    if not os.path.isfile(path):
+        raise ValueError(f"{name}: expected an existing image file, got {path!r} (not found)")
+    if os.path.getsize(path) == 0:
+        raise ValueError(f"{name}: expected an image file, got {path!r} (an empty file)")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", PIL.Image.DecompressionBombWarning)
+            with PIL.Image.open(path) as image:
+                array = _pil_to_array(image, name)
+    except ValueError:
+        raise
+    except (PIL.Image.DecompressionBombError, PIL.Image.DecompressionBombWarning) as err:
+        raise ValueError(
+            f"{name}: expected an image of at most {MAX_IMAGE_PIXELS:,} pixels, got {path!r} ({err})"
+        ) from None
+    except PIL.UnidentifiedImageError:
+        raise ValueError(
+            f"{name}: expected an image file (PNG, JPEG, ...), got {path!r} (not an image PIL can read)"
+        ) from None
+    except (OSError, SyntaxError, EOFError) as err:  # truncated or corrupt data
+        reason = " ".join(str(err).split()) or type(err).__name__
+        raise ValueError(f"{name}: expected a readable image file, got {path!r} ({reason})") from None
+    return array
+
+
 def _split_images(sketch: object, name: str) -> list[np.ndarray]:
     """One user input -> a list of float32 (H, W, C) arrays in [0, 1] (rule 1)."""
     if isinstance(sketch, (str, os.PathLike)):
-        if not os.path.isfile(sketch):
-            raise ValueError(f"{name}: expected an existing image file, got {os.fspath(sketch)!r}")
-        with PIL.Image.open(sketch) as image:
-            return [_pil_to_array(image)]
+        return [read_image_file(sketch, name)]
     if isinstance(sketch, PIL.Image.Image):
-        return [_pil_to_array(sketch)]
+        return [_pil_to_array(sketch, name)]
     if isinstance(sketch, torch.Tensor):
         array = to_unit_range((sketch.float() if sketch.is_floating_point() else sketch).detach().cpu().numpy(), name)
         if array.ndim == 2:

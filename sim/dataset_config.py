@@ -31,6 +31,14 @@ class ConfigError(ValueError):
 
 _Config = TypeVar("_Config", bound="SceneConfig")
 
+# Upper bounds: beyond them a run cannot fit in memory or cannot be right (refused with the reason).
+MAX_SIDE = 8192  # grid cells per side: one float32 field of 8192^2 is 256 MiB, a scene needs dozens
+MAX_STEPS_PER_FRAME = 1000  # solver steps per frame; the CFL substeps already split fast steps
+MAX_DT = 8.0  # time step, in default steps: at most max_substeps (8) CFL substeps keep advection stable
+MAX_SKETCH_K = 1_000_000  # streamline seeds
+MAX_COUNT = 10_000_000  # scenes, frames, pairs, fps: any count beyond this is a typo, not a dataset
+MAX_SEED = 2**63 - 1  # NumPy SeedSequence takes any int; the scene seeds it derives are 63-bit
+
 
 def _help(text: str, **more: Any) -> dict[str, Any]:
     return {"help": text, **more}
@@ -76,11 +84,23 @@ class SceneConfig:
 
     def __post_init__(self) -> None:
         _check_ints(self, {"height": 8, "width": 8, "steps_per_frame": 1, "sketch_k": 1})
+        for name, high, why in (
+            ("height", MAX_SIDE, "a larger grid's fields do not fit in memory"),
+            ("width", MAX_SIDE, "a larger grid's fields do not fit in memory"),
+            ("steps_per_frame", MAX_STEPS_PER_FRAME, "CFL substeps already split fast steps"),
+            ("sketch_k", MAX_SKETCH_K, "streamline seeds"),
+        ):
+            if getattr(self, name) > high:
+                raise ConfigError(name, f"expected an integer <= {high:,} ({why}), got {getattr(self, name):,}")
         _check_floats(self, ("sketch_step", "sketch_separation", "mask_threshold", "mask_dilation"))
         if self.dt is not None:
             _check_floats(self, ("dt",))
-            if not self.dt > 0:
-                raise ConfigError("dt", f"expected a time step > 0 (or None: the scene generator's), got {self.dt!r}")
+            if not 0 < self.dt <= MAX_DT:
+                raise ConfigError(
+                    "dt",
+                    f"expected a time step in (0, {MAX_DT:g}] (default steps; larger ones outrun the CFL substeps), "
+                    f"got {self.dt!r}",
+                )
         if not self.sketch_step > 0:
             raise ConfigError("sketch_step", f"expected a number > 0, got {self.sketch_step!r}")
         if self.family is not None and self.family not in FAMILIES:
@@ -165,6 +185,11 @@ class DatasetConfig(SceneConfig):
         ints = {"n_scenes": 1, "n_frames": 1, "clip_start": 0, "clip_end": 1, "video_fps": 1, "sample_frames": 1}
         ints |= {"sample_fps": 1, "pairs_per_scene": 0, "png_level": 0, "seed": 0}
         _check_ints(self, ints)
+        for name in ("n_scenes", "n_frames", "clip_start", "clip_end", "video_fps", "sample_frames", "sample_fps"):
+            if getattr(self, name) > MAX_COUNT:
+                raise ConfigError(name, f"expected an integer <= {MAX_COUNT:,}, got {getattr(self, name):,}")
+        if self.seed > MAX_SEED:
+            raise ConfigError("seed", f"expected an integer in [0, 2**63 - 1], got {self.seed}")
         _check_floats(self, ("val_fraction", "test_fraction"))
         if self.png_level > 9:
             raise ConfigError("png_level", f"expected 0..9, got {self.png_level}")

@@ -98,17 +98,22 @@ def write_npy(path: Path, array: np.ndarray) -> None:
 
 def write_npz(path: Path, arrays: dict[str, np.ndarray], compress: bool = True) -> None:
     """Atomically write a deterministic .npz (np.savez stamps the wall-clock time into each zip member)."""
-    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
     with atomic_path(path) as tmp:
-        with zipfile.ZipFile(tmp, "w", compression=method, allowZip64=True) as zf:
-            for key, value in arrays.items():
-                buf = io.BytesIO()
-                np.save(buf, np.ascontiguousarray(value), allow_pickle=False)
-                info = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_DATE)
-                info.external_attr = 0o644 << 16
-                info.create_system = 3
-                info.compress_type = method
-                zf.writestr(info, buf.getvalue())
+        write_npz_to(tmp, arrays, compress)
+
+
+def write_npz_to(path: Path, arrays: dict[str, np.ndarray], compress: bool = True) -> None:
+    """Write a deterministic .npz straight to `path` (a temporary of `atomic_path` / `atomic_paths`)."""
+    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+    with zipfile.ZipFile(path, "w", compression=method, allowZip64=True) as zf:
+        for key, value in arrays.items():
+            buf = io.BytesIO()
+            np.save(buf, np.ascontiguousarray(value), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_DATE)
+            info.external_attr = 0o644 << 16
+            info.create_system = 3
+            info.compress_type = method
+            zf.writestr(info, buf.getvalue())
 
 
 def read_npy(path: Path, mmap: bool = False) -> np.ndarray:

@@ -110,7 +110,7 @@ def broken_datasets(dataset, tmp_path_factory) -> dict[str, Path]:
     base = tmp_path_factory.mktemp("broken")
     scene = first_test_scene(dataset)
     out = {}
-    for name in ("crc", "manifest", "config", "psi_missing", "psi_truncated"):
+    for name in ("crc", "sketch_crc", "manifest", "config", "psi_missing", "psi_truncated"):
         root = base / name
         shutil.copytree(dataset, root)
         out[name] = root
@@ -118,6 +118,10 @@ def broken_datasets(dataset, tmp_path_factory) -> dict[str, Path]:
     data = bytearray(rgb.read_bytes())
     data[200] ^= 0xFF  # inside the first member's PNG bytes (ZIP_STORED): its CRC no longer matches
     rgb.write_bytes(bytes(data))
+    sketch = out["sketch_crc"] / "scenes" / scene / "sketch.zip"
+    data = bytearray(sketch.read_bytes())
+    data[60] ^= 0xFF  # inside frame 0's PNG (the member header is 39 bytes)
+    sketch.write_bytes(bytes(data))
     manifest = out["manifest"] / "manifest.jsonl"
     text = manifest.read_text()
     manifest.write_text(text[: len(text) - 40])  # the last line cut mid-way

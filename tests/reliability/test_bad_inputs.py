@@ -171,7 +171,11 @@ CLI_CASES = [
         ["eval", "--ref={broken:psi_truncated}", "--pred=gt={data}", "--metrics=physics", "--no-progress"],
         "psi.npy",
     ),  # fmt: skip
-    ("gen-dataset-bad-crc", ["generate", "--dataset={broken:crc}", "--steps=1", "--num-frames=2"], "rgb.zip"),
+    (
+        "gen-dataset-bad-crc",
+        ["generate", "--dataset={broken:sketch_crc}", "--steps=1", "--num-frames=2"],
+        "sketch.zip",
+    ),  # fmt: skip
     ("gen-dataset-truncated-manifest", ["generate", "--dataset={broken:manifest}", "--steps=1"], "line"),
     ("gen-dataset-not-a-dataset", ["generate", "--dataset={bad}", "--steps=1"], "--dataset"),
     ("gen-dataset-unknown-scene", ["generate", "--dataset={data}", "--scenes=s09999", "--steps=1"], "--scenes"),
@@ -440,7 +444,10 @@ def _dataset_config(**kwargs):
 
 @pytest.mark.parametrize("fn, needle", [pytest.param(f, n, id=i) for i, f, n in API_CASES])
 def test_api_bad_input_is_a_clear_value_error(fn, needle, pipe, eval_inputs, dataset, broken_datasets,
-                                             broken_pipelines, time_limit):  # fmt: skip
+                                             broken_pipelines, time_limit, monkeypatch):  # fmt: skip
+    from smoke_video import budget
+
+    monkeypatch.setattr(budget, "available_memory", lambda: 8 << 30)  # the same refusals on any machine
     extra = {"data": broken_datasets, "pipes": broken_pipelines}
     with time_limit(120), pytest.raises(ValueError) as info:
         fn(pipe, eval_inputs, dataset, extra)
