@@ -93,7 +93,8 @@ def metrics_table(facts: dict[str, dict[str, Any]]) -> list[str]:
 
 def model_card(recipe: Recipe, data_config: dict, facts: dict, walls: dict, info: dict) -> str:
     """The folder's README.md: how the weights were made, from the recorded facts only."""
-    total = sum(walls.values())
+    stage_walls = [e.get("training", {}).get("wall_seconds") for e in facts.values()]
+    total = sum(w for w in stage_walls if w) or sum(walls.values())
     lines = [
         "---",
         "library_name: diffusers",
@@ -110,8 +111,8 @@ def model_card(recipe: Recipe, data_config: dict, facts: dict, walls: dict, info
         f"finished {info['finished']}.",
         f"- Machine: {info['machine']['cpus']} CPU cores ({info['machine']['cpu']}), "
         f"GPU: {info['machine']['gpu'] or 'none'}; torch {info['machine']['torch']}, Python {info['machine']['python']}.",
-        f"- Wall time: {total / 60:.1f} min over all stage runs ({len(walls)} stages; stages ran in parallel, "
-        "so the recipe's wall time is less than this sum; see `training.json`).",
+        f"- Wall time: {total / 60:.1f} min summed over the {len(facts)} stage runs (their own `training.json`); "
+        "stages run two at a time, so the recipe's wall time is about its longest chain of stages.",
         f"- Model preset: `{recipe.model_preset}` (pipelines/presets.py).",
         f"- License: {LICENSE}.",
         "",
