@@ -162,7 +162,7 @@ def _dataset_jobs(args: argparse.Namespace, out: Path) -> list[Job]:
     return jobs
 
 
-def _load_pipeline(spec: str):
+def load_pipeline(spec: str):
     """The pipeline, with `provenance` set: a saved folder (its record), or random weights from a preset / config."""
     from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
     from smoke_video.provenance import Provenance
@@ -276,7 +276,7 @@ def run(args: argparse.Namespace) -> int:
         _read_images(args)
         jobs = [Job("video", args.sketch, args.prompt, None, args.erase_mask, out)]
     warnings.filterwarnings("ignore", category=RandomWeightsWarning)  # the note below says it on stdout
-    pipe = _load_pipeline(args.pipeline)
+    pipe = load_pipeline(args.pipeline)
     record = pipe.provenance
     if record is not None and record.is_random:
         print(f"note: --pipeline {args.pipeline!r} has random weights; the video shows the mechanics, not smoke")

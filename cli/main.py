@@ -19,7 +19,7 @@ from smoke_video.cli.errors import CLIError
 
 
 # Module names under smoke_video.cli, in the order `--help` lists them.
-SUBCOMMAND_MODULES: tuple[str, ...] = ("simulate", "build_dataset", "generate", "eval")
+SUBCOMMAND_MODULES: tuple[str, ...] = ("simulate", "build_dataset", "generate", "eval", "studio")
 
 
 def _one_line_warning(prefix: str):

@@ -1,4 +1,4 @@
-"""Writing uint8 RGB frames as an H.264 mp4, atomically (the ffmpeg binary that imageio-ffmpeg bundles).
+"""Writing uint8 RGB frames as an H.264 mp4 (the ffmpeg binary that imageio-ffmpeg bundles) or a GIF, atomically.
 
 ffmpeg runs as a subprocess fed raw frames on stdin; its exit status and the size of what it wrote
 are checked before the file is published, so a full disk or a failed encoder is an `OSError`
@@ -14,6 +14,7 @@ from pathlib import Path
 
 import imageio_ffmpeg
 import numpy as np
+import PIL.Image
 
 from smoke_video.atomic import atomic_path
 
@@ -91,3 +92,20 @@ def write_mp4(path: str | os.PathLike, frames: np.ndarray, fps: int) -> None:
     frames = even_frames(frames)
     with atomic_path(path) as tmp:
         encode_mp4(tmp, frames, fps, path)
+
+
+def write_gif(path: str | os.PathLike, frames: np.ndarray, fps: int) -> None:
+    """Write frames (F, H, W, 3) uint8 to `path` as an endlessly looping GIF (PIL's adaptive palette).
+
+    GIF delays are whole centiseconds, so 1 / fps is rounded to one (8 fps -> 120 ms).
+    """
+    frames = np.asarray(frames)
+    if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8 or frames.shape[0] < 1:
+        raise ValueError(f"write_gif: expected uint8 frames (F >= 1, H, W, 3), got {frames.dtype} {frames.shape}")
+    if fps < 1:
+        raise ValueError(f"write_gif: expected fps >= 1, got {fps}")
+    images = [PIL.Image.fromarray(frame) for frame in frames]
+    with atomic_path(path) as tmp:
+        images[0].save(
+            tmp, format="GIF", save_all=True, append_images=images[1:], duration=10 * max(1, round(100 / fps)), loop=0
+        )

@@ -43,16 +43,18 @@ def test_light_modules_stay_light(module, absent):
 
 
 # Layer -> the smoke_video sub-packages it may import. smoke_video/ is the shared core (conventions, models);
-# sim/, pipelines/ and eval/ build on it independently; train/ on those; cli/ on everything.
+# sim/, pipelines/ and eval/ build on it independently; train/ on those; studio/ (the web app) on the pipelines;
+# cli/ on everything.
 LAYERS = {
     "smoke_video": {"core"},
     "sim": {"core", "sim"},
     "pipelines": {"core", "pipelines"},
     "eval": {"core", "sim", "eval"},  # eval reads our datasets and simulator outputs (the data layer)
     "train": {"core", "sim", "pipelines", "eval", "train"},
-    "cli": {"core", "sim", "pipelines", "eval", "train", "cli"},
+    "studio": {"core", "sim", "pipelines", "studio"},  # the web app; it runs `simulate` as a child process
+    "cli": {"core", "sim", "pipelines", "eval", "train", "studio", "cli"},
 }
-SUBPACKAGES = ("sim", "pipelines", "eval", "train", "cli")
+SUBPACKAGES = ("sim", "pipelines", "eval", "train", "studio", "cli")
 # The LDM loss still lives in models/ until the training branch moves it to train/ (issue 7, point 3).
 PENDING_MOVE = {"smoke_video/models/conditional_ldm_loss.py"}
 

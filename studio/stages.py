@@ -1,0 +1,206 @@
+"""Run `SmokeVideoPipeline`'s three stages one after the other, yielding after each, so a page can show them.
+
+`run_stages` is `SmokeVideoPipeline.__call__` (without the style step) cut at its stage boundaries: the same
+checks, the same stage views and one generator shared in the same order, so the same seed gives the same
+video as the combined call.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from smoke_video.pipelines.pipeline_smoke_video import check_generator
+from smoke_video.pipelines.sketch_input import decode_images
+from smoke_video.pipelines.sketch_input import sketch_tensor as normalize_sketches
+from smoke_video.studio.errors import StudioInputError
+
+
+STAGES = ("psi", "first_frame", "video")  # in the order they run
+STAGE_TITLES = {"psi": "sketch → ψ", "first_frame": "masked sketch → first frame", "video": "first frame + ψ → video"}
+
+
+@dataclass(frozen=True)
+class GenerationSettings:
+    """What the page's controls set (the rest of `SmokeVideoPipeline.__call__`'s arguments keep their defaults)."""
+
+    prompt: str
+    negative_prompt: str | None = None
+    seed: int = 0
+    num_frames: int = 16
+    steps: int = 25  # denoising steps of every stage
+    guidance_scale: float = 7.5
+    motion_scale: float = 1.0  # OMCM feature scale (0 = no motion control)
+
+    @classmethod
+    def from_controls(
+        cls,
+        prompt: str | None,
+        negative_prompt: str | None,
+        seed: Any,
+        num_frames: Any,
+        steps: Any,
+        guidance_scale: Any,
+        motion_scale: Any,
+    ) -> "GenerationSettings":
+        """Settings from the page's raw control values (None for an emptied field); unreadable ones are named."""
+
+        def number(name: str, value: Any, integer: bool) -> int | float:
+            try:
+                as_float = float(value)
+            except (TypeError, ValueError):
+                raise StudioInputError(f"{name}: expected a number, got {value!r}") from None
+            if not integer:
+                return as_float
+            if not as_float.is_integer():
+                raise StudioInputError(f"{name}: expected an integer, got {value!r}")
+            return int(as_float)
+
+        return cls(
+            prompt=prompt or "",
+            negative_prompt=(negative_prompt or "").strip() or None,
+            seed=number("seed", seed, True),
+            num_frames=number("number of frames", num_frames, True),
+            steps=number("steps", steps, True),
+            guidance_scale=number("guidance", guidance_scale, False),
+            motion_scale=number("motion scale", motion_scale, False),
+        )
+
+    def check(self, max_frames: int) -> None:
+        """Raise StudioInputError "name: expected X, got Y" for the first bad setting."""
+        if not isinstance(self.prompt, str) or not self.prompt.strip():
+            raise StudioInputError("prompt: expected a text prompt, got an empty one")
+        for name, value, low, high in (
+            ("seed", self.seed, 0, 2**63 - 1),
+            ("number of frames", self.num_frames, 1, max_frames),
+            ("steps", self.steps, 1, 1000),
+        ):
+            if not isinstance(value, int) or not low <= value <= high:
+                raise StudioInputError(f"{name}: expected an integer in [{low}, {high}], got {value!r}")
+        for name, value in (("guidance", self.guidance_scale), ("motion scale", self.motion_scale)):
+            if not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise StudioInputError(f"{name}: expected a finite number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class StageResult:
+    """Everything known after `stage` ran (later stages' fields are None), NumPy, image layout."""
+
+    stage: str  # one of STAGES: the stage that just finished
+    psi: np.ndarray  # (H, W) float32 physical ψ
+    psi_image: np.ndarray  # (H, W, 3) float32 in [0, 1], its rainbow image (the OMCM input)
+    masked_sketch: np.ndarray  # (H, W) float32 in [0, 1], strokes 1: the first-frame condition
+    first_frame: np.ndarray | None = None  # (H, W, 3) float32 in [0, 1]
+    frames: np.ndarray | None = None  # (F, H, W, 3) float32 in [0, 1]
+
+
+StepCallback = Callable[[str, int, int], None]  # (stage, steps done, steps in all)
+
+
+def _step_callback(on_step: StepCallback | None, stage: str, total: int) -> Callable | None:
+    """A diffusers `callback_on_step_end` that reports each finished step of `stage` (and changes nothing)."""
+    if on_step is None:
+        return None
+
+    def callback(pipe: Any, step: int, timestep: Any, tensors: dict) -> dict:
+        on_step(stage, step + 1, total)
+        return {}
+
+    return callback
+
+
+def run_stages(
+    pipe: Any,
+    sketch: Any,
+    settings: GenerationSettings,
+    erase_mask: Any = None,
+    on_step: StepCallback | None = None,
+) -> Iterator[StageResult]:
+    """Yield a StageResult after each stage of `pipe` (a `SmokeVideoPipeline`) on one sketch.
+
+    `sketch` and `erase_mask` follow the pipeline's input rules; the video is `pipe.default_size`. Bad input
+    raises `StudioInputError` before any stage runs (the pipeline's own checks, passed on as they are).
+    `on_step(stage, done, total)` is called after every denoising step.
+    """
+    max_frames = pipe.unet.config.motion_max_seq_length
+    settings.check(max_frames)
+    height, width = pipe.default_size
+    generator = torch.Generator().manual_seed(settings.seed)
+    steps = settings.steps
+    try:
+        sketch_images = decode_images(sketch, "sketch")
+        sketch_tensor = normalize_sketches(sketch_images, height, width)  # (1, 1, H, W), strokes 1
+        if sketch_tensor.shape[0] != 1:
+            raise ValueError(f"sketch: expected one image, got {sketch_tensor.shape[0]}")
+        pipe.check_inputs(settings.prompt, 1, settings.num_frames, height, width, "np", None, erase_mask, None)
+        video = pipe.video_pipeline  # its checks too, before the two LDMs run (as the combined call does)
+        negative = settings.negative_prompt or None
+        video.check_inputs(
+            settings.prompt, negative, settings.num_frames, height, width, steps, "np", None, ["latents"]
+        )
+        video.check_scales(settings.guidance_scale, settings.motion_scale, None, steps)
+        check_generator(generator, 1)
+        video.check_memory(1, settings.num_frames, height, width, copies=2 if settings.guidance_scale > 1 else 1)
+        sizes = [tuple(image.shape[:2]) for image in sketch_images]
+        masked_sketch = pipe.prepare_masked_sketch(sketch_tensor, sizes, None, erase_mask, height, width)
+    except ValueError as err:
+        raise StudioInputError(str(err)) from None
+
+    with torch.no_grad():
+        # 1. Sketch -> ψ and its rainbow image
+        stream = pipe.stream_pipeline(
+            cond_latents=pipe.stream_pipeline.encode_condition(sketch_tensor),
+            height=height,
+            width=width,
+            num_inference_steps=steps,
+            generator=generator,
+            output_type="pt",
+            callback_on_step_end=_step_callback(on_step, "psi", steps),
+        )
+        result = StageResult(
+            stage="psi",
+            psi=stream.psi[0, 0].float().numpy(),  # (H, W)
+            psi_image=stream.psi_image[0].permute(1, 2, 0).float().numpy(),  # (H, W, 3)
+            masked_sketch=masked_sketch[0, 0].float().numpy(),  # (H, W)
+        )
+        yield result
+
+        # 2. Masked sketch -> first frame
+        first_frame = pipe.first_frame_pipeline(
+            cond_latents=pipe.first_frame_pipeline.encode_condition(masked_sketch),
+            height=height,
+            width=width,
+            num_inference_steps=steps,
+            generator=generator,
+            output_type="pt",
+            callback_on_step_end=_step_callback(on_step, "first_frame", steps),
+        ).images  # (1, 3, H, W) in [0, 1]
+        result = dataclasses.replace(
+            result, stage="first_frame", first_frame=first_frame[0].permute(1, 2, 0).float().numpy()
+        )
+        yield result
+
+        # 3. Prompt + first frame + ψ image -> video
+        frames = pipe.video_pipeline(
+            [settings.prompt],
+            first_frame=first_frame,
+            psi_images=stream.psi_image,
+            num_frames=settings.num_frames,
+            height=height,
+            width=width,
+            num_inference_steps=steps,
+            guidance_scale=settings.guidance_scale,
+            negative_prompt=negative,
+            motion_scale=settings.motion_scale,
+            generator=generator,
+            output_type="np",
+            callback_on_step_end=_step_callback(on_step, "video", steps),
+        ).frames  # (1, F, H, W, 3) in [0, 1]
+        pipe.maybe_free_model_hooks()
+        yield dataclasses.replace(result, stage="video", frames=np.asarray(frames[0], dtype=np.float32))
