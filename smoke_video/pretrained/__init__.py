@@ -31,3 +31,8 @@ def pipeline_path(name: str = DEFAULT) -> Path:
             f"shipped pipeline: expected {name!r} among the package's pipelines {available()}, got no folder at {folder}"
         )
     return folder
+
+
+def default_pipeline_path() -> Path:
+    """The folder of the default shipped pipeline (`DEFAULT`): what `generate` and the studio use."""
+    return pipeline_path(DEFAULT)
