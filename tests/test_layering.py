@@ -49,7 +49,7 @@ LAYERS = {
     "smoke_video": {"core"},
     "sim": {"core", "sim"},
     "pipelines": {"core", "pipelines"},
-    "eval": {"core", "sim", "eval"},  # eval reads our datasets and simulator outputs (the data layer)
+    "eval": {"core", "sim", "pipelines", "eval"},  # eval reads our datasets and measures pipelines
     "train": {"core", "sim", "pipelines", "eval", "train"},
     "studio": {"core", "sim", "pipelines", "studio"},  # the web app; it runs `simulate` as a child process
     "cli": {"core", "sim", "pipelines", "eval", "train", "studio", "cli"},
@@ -57,6 +57,9 @@ LAYERS = {
 SUBPACKAGES = ("sim", "pipelines", "eval", "train", "studio", "cli")
 # The LDM loss still lives in models/ until the training branch moves it to train/ (issue 7, point 3).
 PENDING_MOVE = {"smoke_video/models/conditional_ldm_loss.py"}
+
+
+SHIPPED_PIPELINES = ROOT / "smoke_video" / "pretrained"
 
 
 def _layer_of(module: str) -> str:
@@ -68,8 +71,8 @@ def test_each_layer_imports_only_the_layers_below():
     bad = []
     for folder, allowed in LAYERS.items():
         for path in (ROOT / folder).rglob("*.py"):
-            if str(path.relative_to(ROOT)) in PENDING_MOVE:
-                continue
+            if str(path.relative_to(ROOT)) in PENDING_MOVE or SHIPPED_PIPELINES in path.parents:
+                continue  # a shipped pipeline folder's shim is diffusers' custom-code file, data of that folder
             for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
                 names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
                 names += [node.module] if isinstance(node, ast.ImportFrom) and node.module else []
