@@ -196,6 +196,12 @@ def load_pipeline(spec: str | None):
     from smoke_video.pretrained import pipeline_path
     from smoke_video.provenance import Provenance
 
+    from diffusers.utils import logging as diffusers_logging
+    from transformers.utils import logging as transformers_logging
+
+    diffusers_logging.disable_progress_bar()  # loading bars are library chatter on a one-line-errors CLI
+    transformers_logging.disable_progress_bar()
+
     if spec is None:
         try:
             spec = str(pipeline_path(SHIPPED))

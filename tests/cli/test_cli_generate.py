@@ -21,7 +21,20 @@ def sketch_files(tmp_path_factory):
     return folder
 
 
-FAST = ["--num-frames=4", "--steps=2", "--prompt=thick white smoke, black background"]
+FAST = ["--num-frames=4", "--steps=2", "--prompt=thick white smoke, black background", "--pipeline=tiny"]
+
+
+def test_generate_defaults_to_the_shipped_trained_pipeline(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["generate", "--example=swirl", "--num-frames=4", "--steps=2", "--contact-sheet", f"--out={out}"]) == 0
+    assert "random weights" not in capsys.readouterr().out
+    settings = json.loads((out / "generate.json").read_text())
+    assert settings["trained_weights"] is True and settings["weights"]["source"] == "training-run"
+    assert settings["prompt"] == "thick white smoke swirling upward, black background"  # the example's prompt
+    sheet = cv2.imread(str(out / "contact_sheet.png"))
+    assert sheet is not None and sheet.shape[1] > 8 * 128  # sketch | psi | first frame | 6 frames
+    assert main(["generate", "--example=nope", f"--out={tmp_path / 'x'}"]) == 2
+    assert "--example: expected one of" in capsys.readouterr().err
 
 
 def test_generate_writes_video_and_intermediates(sketch_files, tmp_path, capsys):
@@ -52,7 +65,7 @@ def test_generate_from_a_saved_pipeline_and_psi_drives_simulate(sketch_files, tm
 
     SmokeVideoPipeline.from_config("tiny", seed=3).save_pretrained(tmp_path / "pipe")
     out = tmp_path / "gen"
-    argv = ["generate", f"--sketch={sketch_files / 'sketch.png'}", f"--pipeline={tmp_path / 'pipe'}", *FAST]
+    argv = ["generate", f"--sketch={sketch_files / 'sketch.png'}", *FAST, f"--pipeline={tmp_path / 'pipe'}"]
     assert main([*argv, f"--out={out}"]) == 0
     settings = json.loads((out / "generate.json").read_text())
     # saved from a random preset: still random weights, and said so (the record travels with the folder)
