@@ -127,7 +127,7 @@ def _dataset_jobs(args: argparse.Namespace, out: Path) -> list[Job]:
     import numpy as np
 
     from smoke_video.sim import scene_files as sf
-    from smoke_video.sim.dataset_build import SPLITS
+    from smoke_video.sim.dataset_layout import SPLITS
     from smoke_video.sim.dataset_reader import DatasetError, is_dataset, read_manifest
 
     root = Path(args.dataset)

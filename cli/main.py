@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 import warnings
 from collections.abc import Sequence
@@ -31,11 +32,27 @@ def _one_line_warning(prefix: str):
     return show
 
 
+_TYPE_WORDS = {"int": "an integer", "float": "a number", "str": "a string"}
+
+
+def argparse_message(message: str) -> str:
+    """argparse's wording in ours, "name: expected X, got Y" (e.g. for "argument --size: invalid int value: 'ten'")."""
+    if m := re.fullmatch(r"argument (\S+): invalid (\w+) value: (.*)", message):
+        return f"{m[1]}: expected {_TYPE_WORDS.get(m[2], m[2])}, got {m[3]}"
+    if m := re.fullmatch(r"argument (\S+): invalid choice: (.*?) \(choose from (.*)\)", message):
+        return f"{m[1]}: expected one of {m[3]}, got {m[2]}"
+    if m := re.fullmatch(r"the following arguments are required: (.*)", message):
+        return f"{m[1]}: expected a value, got none (required)"
+    if m := re.fullmatch(r"unrecognized arguments: (.*)", message):
+        return f"expected only the options in --help, got unrecognized: {m[1]}"
+    return message
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse parser whose errors are one line naming the argument (exit code 2)."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message}\n")
+        self.exit(2, f"{self.prog}: error: {' '.join(argparse_message(message).split())}\n")
 
 
 def build_parser() -> argparse.ArgumentParser:

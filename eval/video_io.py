@@ -158,6 +158,12 @@ def preview_panel(frames: np.ndarray, scene_json: Path) -> np.ndarray:
     return frames[:, :height, :width]
 
 
+def first_line(err: BaseException) -> str:
+    """The first line of an exception's message (ffmpeg appends its whole banner), at most 200 characters."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    return (lines[0][:200] if lines else "") or type(err).__name__
+
+
 def load_array(path: Path) -> np.ndarray | np.lib.npyio.NpzFile:
     """`np.load` without pickles; anything that is not a .npy/.npz is a ValueError naming the file."""
     try:
@@ -211,7 +217,7 @@ def read_video(path: str | os.PathLike) -> np.ndarray:
         except ValueError:
             raise
         except Exception as err:  # a broken image file: name it
-            raise ValueError(f"{path}: expected readable image frames, got {' '.join(str(err).split())}") from None
+            raise ValueError(f"{path}: expected readable image frames, got {first_line(err)}") from None
         shapes = {f.shape for f in frames}
         if len(shapes) != 1:
             raise ValueError(f"{path}: expected frames of one size, got sizes {sorted(s[:2] for s in shapes)}")
@@ -222,7 +228,7 @@ def read_video(path: str | os.PathLike) -> np.ndarray:
     except ValueError:
         raise
     except Exception as err:  # imageio/ffmpeg/zip/npy readers raise many types: one line naming the file
-        reason = " ".join(str(err).split())[:300] or type(err).__name__
+        reason = first_line(err)
         raise ValueError(f"{source}: expected a readable video, got an unreadable file ({reason})") from None
     return to_unit_rgb(frames, str(source))
 
@@ -266,7 +272,7 @@ def read_psi(path: str | os.PathLike) -> np.ndarray:
     except ValueError:
         raise
     except Exception as err:  # a PNG renamed .npy, a truncated file, ...
-        reason = " ".join(str(err).split())[:300] or type(err).__name__
+        reason = first_line(err)
         raise ValueError(f"{path}: expected a .npy/.npz stream function, got an unreadable file ({reason})") from None
     if psi.ndim == 2:
         psi = psi[None]

@@ -51,13 +51,13 @@ CLI_CASES = [
     (
         "eval-random-bytes-mp4",
         ["eval", "--pred=ours={bad}/mp4", "--ref={bad}/refs", "--metrics=psnr", "--no-progress"],
-        "random.mp4",
-    ),  # fmt: skip
+        "mp4/v0.mp4",
+    ),
     (
         "eval-truncated-npz",
         ["eval", "--pred=ours={bad}/npz", "--ref={bad}/refs", "--metrics=psnr", "--no-progress"],
-        "truncated.npz",
-    ),  # fmt: skip
+        "npz/v0.npz",
+    ),
     ("eval-psi-png", [*EVAL, "--metrics=physics", "--psi={bad}/psis_png"], "v0.npy"),
     ("eval-psi-nan", [*EVAL, "--metrics=physics", "--psi={bad}/psis_nan"], "finite"),
     ("eval-pred-not-a-dir", ["eval", "--pred=ours={bad}/good.png", "--ref={bad}/refs", "--no-progress"], "--pred"),
@@ -67,7 +67,7 @@ CLI_CASES = [
         "eval-names-differ",
         ["eval", "--pred=ours={bad}/preds", "--ref={bad}/refs_other", "--metrics=psnr", "--no-progress"],
         "missing",
-    ),  # fmt: skip
+    ),
     # -- unbounded numbers ------------------------------------------------------------------------------------
     ("sim-dt-1e6", [*SIM, "--dt=1e6"], "--dt"),
     ("sim-dt-nan", [*SIM, "--dt=nan"], "--dt"),
@@ -139,43 +139,43 @@ CLI_CASES = [
         "eval-i3d-torchscript-flag-on-state-dict",
         [*EVAL, "--metrics=fvd", "--i3d-torchscript={bad}/state_dict.pt"],
         "--i3d-torchscript",
-    ),  # fmt: skip
+    ),
     (
         "eval-i3d-both-flags",
         [*EVAL, "--metrics=fvd", "--i3d-torchscript={bad}/detector.pt", "--i3d-weights={bad}/state_dict.pt"],
         "at most one",
-    ),  # fmt: skip
+    ),
     (
         "eval-i3d-torchscript-without-opt-in",
         [*EVAL, "--metrics=fvd", "--i3d-weights={bad}/detector.pt"],
         "--i3d-torchscript",
-    ),  # fmt: skip
+    ),
     # -- broken datasets: the error names the scene and the file ------------------------------------------------
     (
         "eval-dataset-bad-crc",
         ["eval", "--ref={broken:crc}", "--pred=gt={data}", "--metrics=psnr", "--no-progress"],
         "rgb.zip",
-    ),  # fmt: skip
+    ),
     (
         "eval-dataset-truncated-manifest",
         ["eval", "--ref={broken:manifest}", "--pred=gt={data}", "--metrics=psnr", "--no-progress"],
         "manifest.jsonl: line",
-    ),  # fmt: skip
+    ),
     (
         "eval-dataset-psi-missing",
         ["eval", "--ref={broken:psi_missing}", "--pred=gt={data}", "--metrics=physics", "--no-progress"],
         "psi.npy",
-    ),  # fmt: skip
+    ),
     (
         "eval-dataset-psi-truncated",
         ["eval", "--ref={broken:psi_truncated}", "--pred=gt={data}", "--metrics=physics", "--no-progress"],
         "psi.npy",
-    ),  # fmt: skip
+    ),
     (
         "gen-dataset-bad-crc",
         ["generate", "--dataset={broken:sketch_crc}", "--steps=1", "--num-frames=2"],
         "sketch.zip",
-    ),  # fmt: skip
+    ),
     ("gen-dataset-truncated-manifest", ["generate", "--dataset={broken:manifest}", "--steps=1"], "line"),
     ("gen-dataset-not-a-dataset", ["generate", "--dataset={bad}", "--steps=1"], "--dataset"),
     ("gen-dataset-unknown-scene", ["generate", "--dataset={data}", "--scenes=s09999", "--steps=1"], "--scenes"),
@@ -278,8 +278,9 @@ def _sketch():
 
 
 def first_test_scene(root: Path) -> str:
-    return next(e["scene"] for e in map(json.loads, (root / "manifest.jsonl").read_text().splitlines())
-                if e["split"] == "test")  # fmt: skip
+    return next(
+        e["scene"] for e in map(json.loads, (root / "manifest.jsonl").read_text().splitlines()) if e["split"] == "test"
+    )
 
 
 def _call(pipe, **kwargs):
@@ -343,12 +344,12 @@ API_CASES = [
         "folder-missing-weights",
         lambda p, b, d, x: type(p).from_pretrained(x["pipes"]["missing_weights"]),
         "psi_unet",
-    ),  # fmt: skip
+    ),
     (
         "folder-missing-component",
         lambda p, b, d, x: type(p).from_pretrained(x["pipes"]["missing_component"]),
         "vae",
-    ),  # fmt: skip
+    ),
     ("folder-bad-index", lambda p, b, d, x: type(p).from_pretrained(x["pipes"]["bad_index"]), "model_index.json"),
     ("dataset-kind", lambda p, b, d, x: _dataset(d, "optical_flow"), "kind"),
     ("dataset-split", lambda p, b, d, x: _dataset(d, "video", split="holdout"), "split"),
@@ -359,12 +360,12 @@ API_CASES = [
         "dataset-psi-missing",
         lambda p, b, d, x: _all_items(_dataset(x["data"]["psi_missing"], "video", "test")),
         "psi.npy",
-    ),  # fmt: skip
+    ),
     (
         "dataset-psi-truncated",
         lambda p, b, d, x: _all_items(_dataset(x["data"]["psi_truncated"], "video", "test")),
         "psi.npy",
-    ),  # fmt: skip
+    ),
     ("read-video-random-bytes", lambda p, b, d, x: _read_video(b / "random.mp4"), "random.mp4"),
     ("read-video-truncated-npz", lambda p, b, d, x: _read_video(b / "truncated.npz"), "truncated.npz"),
     ("read-psi-png", lambda p, b, d, x: _read_psi(b / "psi_png.npy"), "psi_png.npy"),
@@ -443,8 +444,9 @@ def _dataset_config(**kwargs):
 
 
 @pytest.mark.parametrize("fn, needle", [pytest.param(f, n, id=i) for i, f, n in API_CASES])
-def test_api_bad_input_is_a_clear_value_error(fn, needle, pipe, eval_inputs, dataset, broken_datasets,
-                                             broken_pipelines, time_limit, monkeypatch):  # fmt: skip
+def test_api_bad_input_is_a_clear_value_error(
+    fn, needle, pipe, eval_inputs, dataset, broken_datasets, broken_pipelines, time_limit, monkeypatch
+):
     from smoke_video import budget
 
     monkeypatch.setattr(budget, "available_memory", lambda: 8 << 30)  # the same refusals on any machine

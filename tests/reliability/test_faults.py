@@ -140,8 +140,9 @@ def test_generate_on_a_full_disk_is_one_line_and_publishes_nothing(tiny_disk, sk
 
 
 @pytest.mark.parametrize("failing", ["video.mp4", "psi.npy", "generate.json"])
-def test_generate_with_a_writer_raising_enospc_publishes_none_of_its_files(failing, sketch_file, tmp_path, monkeypatch,
-                                                                          run_cli):  # fmt: skip
+def test_generate_with_a_writer_raising_enospc_publishes_none_of_its_files(
+    failing, sketch_file, tmp_path, monkeypatch, run_cli
+):
     """Whichever file hits the full disk, none of the six is published (they go out together)."""
     from smoke_video.video_file import VideoWriteError
 
