@@ -78,5 +78,5 @@ def test_simulate_from_psi_errors_are_readable(tmp_path):
     with pytest.raises(StudioInputError, match="generate first"):
         simulate_from_psi(tmp_path / "psi.npy", tmp_path / "sim")
     np.save(tmp_path / "psi.npy", np.zeros((8, 8), np.float32))
-    with pytest.raises(StudioInputError, match="Simulate from ψ: --size: expected a grid size >= 8, got 4"):
+    with pytest.raises(StudioInputError, match="Simulate from ψ: --size: expected an integer >= 8, got 4"):
         simulate_from_psi(tmp_path / "psi.npy", tmp_path / "sim", size=4, frames=2)
