@@ -192,12 +192,12 @@ def _dataset_jobs(args: argparse.Namespace, out: Path) -> list[Job]:
 def load_pipeline(spec: str | None):
     """The pipeline, with `provenance` set: the shipped one (None), a saved folder (its record), or random weights
     from a preset / config."""
+    from diffusers.utils import logging as diffusers_logging
+    from transformers.utils import logging as transformers_logging
+
     from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
     from smoke_video.pretrained import pipeline_path
     from smoke_video.provenance import Provenance
-
-    from diffusers.utils import logging as diffusers_logging
-    from transformers.utils import logging as transformers_logging
 
     diffusers_logging.disable_progress_bar()  # loading bars are library chatter on a one-line-errors CLI
     transformers_logging.disable_progress_bar()
