@@ -63,7 +63,7 @@ def test_none_means_unset_and_random_spells_it_on_the_command_line():
         simulate.scene_config(_args("simulate", ["--size", "4"]))
     with pytest.raises(CLIError, match=r"^--height: expected an integer >= 8"):
         build_dataset.resolve_config(_args("build-dataset", ["--size", "16", "--height", "4"]))
-    with pytest.raises(CLIError, match=r"^--dt: expected a time step > 0"):
+    with pytest.raises(CLIError, match=r"^--dt: expected a time step in \(0, "):
         simulate.scene_config(_args("simulate", ["--dt", "0"]))
 
 
