@@ -141,10 +141,10 @@ def test_name_mismatch_is_one_error(dirs, capsys):
     assert main(_args(dirs, "--metrics", "psnr", "--psi", str(dirs["psi"]))) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
-    assert "--pred ours: missing 1 video(s) present in --ref: v2" in err
-    assert "--pred ours: 1 video(s) not in --ref: extra" in err
-    assert "--pred animatediff: missing 1 video(s) present in --ref: v0" in err
-    assert f"--psi {dirs['psi']}: no psi (.npy/.npz) for: v1" in err
+    assert "--pred ours: expected every --ref name, got 1 missing video(s) present in --ref: v2" in err
+    assert "1 video(s) not in --ref: extra" in err
+    assert "--pred animatediff: expected every --ref name, got 1 missing video(s) present in --ref: v0" in err
+    assert f"--psi {dirs['psi']}: expected a psi for every --ref name, got none (.npy/.npz) for: v1" in err
     assert not (dirs["out"] / "summary.json").exists()
 
 

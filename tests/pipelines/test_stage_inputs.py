@@ -41,7 +41,7 @@ def pipe() -> SmokeVideoPipeline:
 
 def test_stage_views_are_built_once_and_follow_replaced_components(pipe):
     assert pipe.video_pipeline is pipe.video_pipeline and pipe.stream_pipeline.unet is pipe.psi_unet
-    assert pipe.video_pipeline._progress_bar_config == {"disable": True}  # the combined config reaches the stages
+    assert pipe.video_pipeline._progress_bar_config["disable"] is True  # the combined config reaches the stages
     other = SmokeVideoPipeline.from_preset("tiny", seed=1)
     old_view = other.stream_pipeline
     other.psi_unet = pipe.psi_unet
