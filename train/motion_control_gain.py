@@ -79,6 +79,8 @@ def window_indices(num_windows: int, max_windows: int) -> list[int]:
     """`max_windows` indices spread evenly over `num_windows` (all of them if there are fewer)."""
     if num_windows <= max_windows:
         return list(range(num_windows))
+    if max_windows <= 1:
+        return [num_windows // 2] if max_windows == 1 else []
     return sorted({round(i * (num_windows - 1) / (max_windows - 1)) for i in range(max_windows)})
 
 

@@ -88,12 +88,22 @@ def test_pearson_on_known_fields():
 def test_velocity_cosine_on_known_flows():
     rows, cols = _grid()
     rightward, downward = -rows, cols  # README: ψ = -row moves smoke right; ψ = col moves it down (image rows)
-    np.testing.assert_allclose(image_flow_from_psi(rightward)[..., 0], 1.0)
-    assert velocity_cosine(rightward, 3.0 * rightward + 7.0) == pytest.approx(1.0)  # scale and offset free
+    # ψ sits at each pixel's top-left node with ψ = 0 on the bottom/right walls (README), so the last row and
+    # column see the wall: compare the interior
+    np.testing.assert_allclose(image_flow_from_psi(rightward)[..., :-1, :-1, 0], 1.0)
+    assert velocity_cosine(rightward, 3.0 * rightward) == pytest.approx(
+        1.0
+    )  # scale free (an offset is not: ψ = 0 on the walls)
     assert velocity_cosine(rightward, -rightward) == pytest.approx(-1.0)
-    assert velocity_cosine(rightward, downward) == pytest.approx(0.0, abs=1e-12)
+
+    # ramps are not closed-box flows (ψ = 0 on the walls): the cosine is the whole-field one of the implied flows
+    def whole_field_cosine(a, b):
+        fa, fb = image_flow_from_psi(a).astype(np.float64), image_flow_from_psi(b).astype(np.float64)
+        return float((fa * fb).sum() / np.sqrt((fa * fa).sum() * (fb * fb).sum()))
+
     diagonal = rightward + downward
-    assert velocity_cosine(rightward, diagonal) == pytest.approx(np.cos(np.pi / 4))
+    for other in (downward, diagonal):
+        assert velocity_cosine(rightward, other) == pytest.approx(whole_field_cosine(rightward, other), abs=1e-9)
     assert velocity_cosine(rightward, np.zeros_like(rows)) == 0.0  # a field at rest
 
 

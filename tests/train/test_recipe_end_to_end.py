@@ -81,7 +81,7 @@ def test_reproduce_quick_writes_both_tables_the_figure_and_the_summary(micro_run
     assert "Table 7.1 layout" in tables and "Table 7.2 layout" in tables and "ground truth" in tables
     for method in ("Ours", "AnimateDiff", "VidSketch"):
         assert f"| {method} |" in tables
-    assert "149.53" in tables  # the paper's FVD of ours, beside our figure
+    assert "18.76" in tables  # the paper's PSNR of ours, beside our figure (--quick has no FVD column)
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["pipelines"]) == {"ours", "animatediff", "vidsketch"} and summary["seeds"] == [0]
     assert (out / "figure.png").stat().st_size > 0

@@ -62,7 +62,10 @@ def test_two_steps_frozen_autoencoders_and_the_final_pipeline(
     pipe.set_progress_bar_config(disable=True)
     sketch = torch.zeros(1, 1, 32, 32)
     sketch[:, :, 10:12, 4:28] = 1.0
-    out = pipe(sketch, num_inference_steps=2, generator=torch.Generator().manual_seed(0), output_type="pt")
+    text = (
+        {} if task == "stream" else {"prompt": "thick red smoke, white background"}
+    )  # the first frame takes a prompt
+    out = pipe(sketch, num_inference_steps=2, generator=torch.Generator().manual_seed(0), output_type="pt", **text)
     assert torch.isfinite(out.psi if task == "stream" else out.images).all()
     # The combined pipeline takes the stage from its folder.
     stage = "stream" if task == "stream" else "first_frame"
