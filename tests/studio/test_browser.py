@@ -223,19 +223,19 @@ def test_bad_input_shows_a_message_and_the_app_keeps_serving(open_page, tmp_path
     page = open_page()
     page.click("#generate")
     wait_status(page, "The canvas is empty")
-    upload("sketch.png")
-    wait_status(page, "Sketch loaded")
+    draw(page, WAVES[:1])
     page.get_by_role("button", name="Clear canvas").click()
-    page.click("#generate")
-    wait_status(page, "The canvas is empty")
     upload("notes.txt")
     wait_status(page, "expected an image file (PNG, JPEG, WebP, BMP, ...), got 'notes.txt'")
+    page.click("#generate")
+    wait_status(page, "The canvas is empty")  # cleared is empty
     upload("fake.png")
     wait_status(page, "got 'fake.png', which is not a readable image")
     upload("huge.png")
     wait_status(page, "expected an image of at most 16.8 megapixels, got 'huge.png' of 6000x6000 pixels")
     upload("sketch.png")
     wait_status(page, "Sketch loaded")
+    page.wait_for_timeout(2000)  # the editor draws the new background after the value arrives
 
     select_layer(page, "erase mask")  # paint over the right part of the uploaded sketch
     draw(page, [[(0.5 + 0.05 * k, 0.1 if k % 2 else 0.9) for k in range(9)]])
