@@ -55,9 +55,6 @@ LAYERS = {
     "cli": {"core", "sim", "pipelines", "eval", "train", "studio", "cli"},
 }
 SUBPACKAGES = ("sim", "pipelines", "eval", "train", "studio", "cli")
-# The LDM loss still lives in models/ until the training branch moves it to train/ (issue 7, point 3).
-PENDING_MOVE = {"smoke_video/models/conditional_ldm_loss.py"}
-
 
 SHIPPED_PIPELINES = ROOT / "smoke_video" / "pretrained"
 
@@ -71,7 +68,7 @@ def test_each_layer_imports_only_the_layers_below():
     bad = []
     for folder, allowed in LAYERS.items():
         for path in (ROOT / folder).rglob("*.py"):
-            if str(path.relative_to(ROOT)) in PENDING_MOVE or SHIPPED_PIPELINES in path.parents:
+            if SHIPPED_PIPELINES in path.parents:
                 continue  # a shipped pipeline folder's shim is diffusers' custom-code file, data of that folder
             for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
                 names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
