@@ -41,13 +41,14 @@ format: $(STAMP)
 	$(BIN)/ruff check --fix .
 	$(BIN)/ruff format .
 
-# All benchmarks (about 10 minutes on 2 cores; the SD1.5-sized video step alone takes 2-4 min).
+# All benchmarks (about 15 minutes on 2 cores; the SD1.5-sized video step alone takes 2-4 min).
 # Output goes into BENCHMARKS.md by hand, with the machine and date.
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_dataset.py --scenes 4 --workers 2
 	$(BIN)/python benchmarks/bench_video.py --threads 1 --repeats 7
 	$(BIN)/python benchmarks/bench_eval.py
+	$(BIN)/python benchmarks/bench_train.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

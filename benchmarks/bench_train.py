@@ -7,7 +7,7 @@ what one uncontended core reaches; `wall it/s` is measured from the long run's t
 and depends on the machine's load. The autoencoders run first (their finals feed the LDM and image U-Net runs),
 the image U-Net's final is the style LoRA's base. Output: a Markdown block for BENCHMARKS.md.
 
-    python benchmarks/bench_train.py --data DATA   # a built dataset (64² tiny: smoke-video build-dataset --preset tiny)
+    python benchmarks/bench_train.py [--data DATA]   # default: builds the tiny preset (24 scenes, 64²) first
 """
 
 from __future__ import annotations
@@ -92,12 +92,18 @@ def write_style_images(data: str, folder: Path, n: int = 4) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", required=True, help="a built dataset (smoke-video build-dataset)")
+    parser.add_argument("--data", default=None, help="a built dataset [the tiny preset, built into --out]")
     parser.add_argument("--model_preset", default="tiny")
     parser.add_argument("--out", default=None, help="work folder (default: a temporary directory)")
     args = parser.parse_args()
     work = Path(args.out or tempfile.mkdtemp(prefix="bench_train_"))
     env = {**os.environ, "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1"}
+    if args.data is None:
+        from smoke_video.sim.dataset_build import build_dataset
+        from smoke_video.sim.dataset_config import preset_config
+
+        args.data = str(work / "data")
+        build_dataset(preset_config("tiny"), args.data, progress=False)
     finals = {"style": str(work / "style")}
     write_style_images(args.data, work / "style")
     rows = []
