@@ -18,7 +18,7 @@ import pytest
 import torch
 
 
-GEN = ["generate", "--sketch={bad}/good.png", "--prompt=white smoke", "--steps=1", "--num-frames=2"]
+GEN = ["generate", "--sketch={bad}/good.png", "--prompt=white smoke", "--steps=1", "--num-frames=2", "--pipeline=tiny"]
 SIM = ["simulate", "--size=16", "--frames=2", "--quiet"]
 BUILD = ["build-dataset", "--size=16", "--n-scenes=1", "--n-frames=6", "--clip-start=1", "--clip-end=5"]
 BUILD += ["--sample-frames=2", "--pairs-per-scene=1", "--quiet"]

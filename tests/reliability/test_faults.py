@@ -128,7 +128,7 @@ def sketch_file(tmp_path_factory) -> Path:
     return folder / "sketch.png"
 
 
-GEN = ["--prompt=white smoke", "--steps=1", "--num-frames=2"]
+GEN = ["--prompt=white smoke", "--steps=1", "--num-frames=2", "--pipeline=tiny"]
 
 
 def test_generate_on_a_full_disk_is_one_line_and_publishes_nothing(tiny_disk, sketch_file, run_cli):
@@ -250,7 +250,14 @@ def test_state_dicts_in_the_hub_cache_come_before_torchscript(tmp_path, monkeypa
 def test_cli_warnings_are_one_line(sketch_file, tmp_path, capsys):
     """A 10,000-character prompt is cut to the text encoder's 77 tokens - and the CLI says so, in one line."""
     prompt = "white smoke " * 900
-    argv = ["generate", f"--sketch={sketch_file}", f"--prompt={prompt}", "--steps=1", "--num-frames=2"]
+    argv = [
+        "generate",
+        f"--sketch={sketch_file}",
+        f"--prompt={prompt}",
+        "--steps=1",
+        "--num-frames=2",
+        "--pipeline=tiny",
+    ]
     assert main([*argv, f"--out={tmp_path / 'gen'}"]) == 0
     err = capsys.readouterr().err
     warnings = [line for line in err.splitlines() if "warning:" in line]
