@@ -12,10 +12,10 @@ saved with the scheduler). The first-frame task also reads each sample's prompt:
 encoder (`frame_text_encoder` of the preset, random) gives the projected pooled embedding that the U-Net adds to
 its time embedding (see `pipeline_sketch_ldm`); it trains jointly with the U-Net unless `--freeze_text_encoder`,
 and `--prompt_dropout` (default 0.1) replaces prompts by the empty one so that classifier-free guidance works.
-Prefer `--prediction_type v_prediction` for it: what the prompt decides (colour, background) is fixed at high t,
+`--prediction_type v_prediction` learns the prompt faster: what it decides (colour, background) is fixed at high t,
 where the ε loss hardly weighs the clean frame (ᾱ/(1-ᾱ), the issue-10 finding for ψ); in a 2-prompt overfit
 (tests/train/test_first_frame_follows_the_prompt.py) ε left both prompts' samples the same colour after 60-150
-steps, v-prediction separated them within 100.
+steps, v-prediction separated them within 100. (On the cpu data, 10k ε steps already follow the background.)
 Validation samples the stage pipeline on validation sketches:
   stream       ψ Pearson and whole-field velocity cosine against the true ψ (and "another clip's ψ" baseline)
   first_frame  PSNR against the true first frame (and against another clip's frame); the mean-colour error
