@@ -92,6 +92,17 @@ def ensure_dataset(recipe, data: Path, workers: int) -> None:
         raise CLIError(f"--data: building the recipe's dataset into {str(data)!r} failed (exit {code})")
 
 
+def pipeline_stages(recipe) -> set[str]:
+    """The stages the assembled pipeline is made of, and everything they depend on (not e.g. a baseline's stage)."""
+    wanted, todo = set(), list(recipe.assemble_refs())
+    while todo:
+        name = todo.pop()
+        if name not in wanted:
+            wanted.add(name)
+            todo.extend(recipe.needs(name))
+    return wanted
+
+
 def run(args: argparse.Namespace) -> int:
     from smoke_video.cli.output_dir import prepare_output_dir
     from smoke_video.train.recipe import RecipeError, check_inputs, load_recipe, record_walls, run_stages
@@ -113,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     except RecipeError as err:
         raise CLIError(str(err)) from None
     walls = record_walls(out, walls)
-    if only is not None and not all((out / s / "final").is_dir() for s in recipe.stages):
+    if only is not None and not all((out / s / "final").is_dir() for s in pipeline_stages(recipe)):
         print(json.dumps({"recipe": recipe.name, "ran": only, "stages": walls}))
         return 0
     from diffusers.utils import logging as diffusers_logging

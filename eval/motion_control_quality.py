@@ -48,8 +48,14 @@ def run_video_stage(
     motion_scale: float,
     seed: int,
     config: QualityConfig,
+    psi: np.ndarray | None = None,
+    guide_scale: float | None = None,
 ) -> np.ndarray:
-    """One video (F, H, W, 3) in [0, 1] from a (3, H, W) first frame and a (3, H, W) ψ image, both in [0, 1]."""
+    """One video (F, H, W, 3) in [0, 1] from a (3, H, W) first frame and a (3, H, W) ψ image, both in [0, 1].
+
+    `psi` (H, W), the physical field of the ψ image, feeds a U-Net with the advected first-frame guide;
+    `guide_scale` its displacement (default `motion_scale`).
+    """
     height, width = first_frame.shape[-2:]
     return pipe.video_pipeline(
         prompt,
@@ -61,6 +67,8 @@ def run_video_stage(
         num_inference_steps=config.num_inference_steps,
         guidance_scale=config.guidance_scale,
         motion_scale=motion_scale,
+        psi=None if psi is None else torch.from_numpy(np.asarray(psi, np.float32))[None],
+        guide_scale=guide_scale,
         generator=generator(seed),
         output_type="np",
     ).frames[0]
@@ -77,18 +85,25 @@ def video_stage_quality(
     psi0 = [w["psi"][0, 0].numpy() for w in windows]  # (H, W) each: ψ of the conditioning frame
     images = [psi_image_tensor(p) for p in psi0]
     firsts = [unit_rgb(w["first_frame"]) for w in windows]  # (3, H, W) in [0, 1]
-    runs = {  # name -> (pipeline, motion_scale, index of the window whose ψ image is fed)
-        "model": (pipe, 1.0, list(range(len(windows)))),
-        "motion_scale_0": (pipe, 0.0, list(range(len(windows)))),
-        "shuffled_psi": (pipe, 1.0, partners),
-        "floor": (floor, 1.0, list(range(len(windows)))),
+    own = list(range(len(windows)))
+    runs = {  # name -> (pipeline, motion_scale, guide_scale, index of the window whose ψ (image) is fed)
+        "model": (pipe, 1.0, None, own),
+        "motion_scale_0": (pipe, 0.0, None, own),
+        "shuffled_psi": (pipe, 1.0, None, partners),
+        "floor": (floor, 1.0, None, own),
     }
+    advected = getattr(pipe.unet.config, "first_frame_guide", "static") == "advected"
+    if advected:  # ablations: which of the two ψ paths carries the motion
+        runs["guide_only"] = (pipe, 0.0, 1.0, own)
+        runs["omcm_only"] = (pipe, 1.0, 0.0, own)
     raw: dict[str, Any] = {}
-    for name, (source, scale, fed) in runs.items():
+    for name, (source, scale, guide_scale, fed) in runs.items():
         cosines, fed_cosines, frame0 = [], [], []
         for seed in config.seeds:
             for i, window in enumerate(windows):
-                video = run_video_stage(source, window["prompt"], firsts[i], images[fed[i]], scale, seed, config)
+                video = run_video_stage(
+                    source, window["prompt"], firsts[i], images[fed[i]], scale, seed, config, psi0[fed[i]], guide_scale
+                )
                 cosines.append(flow_cosine(video, psi0[i][None], config))
                 if fed[i] != i:
                     fed_cosines.append(flow_cosine(video, psi0[fed[i]][None], config))
@@ -128,6 +143,20 @@ def video_stage_quality(
             f"{mean(raw['ground_truth']['flow_cosine_per_frame_psi']):.3f}); videos without visible smoke score 0",
         ),
         QualityRow("motion control: same, motion_scale=0 (control)", off, n=n),
+        *(
+            [
+                QualityRow(
+                    "motion control ablation: advected guide alone (OMCM off)",
+                    mean(raw["guide_only"]["flow_cosine"]),
+                    n=n,
+                ),
+                QualityRow(
+                    "motion control ablation: OMCM alone (static guide)", mean(raw["omcm_only"]["flow_cosine"]), n=n
+                ),
+            ]
+            if advected
+            else []
+        ),
         QualityRow(
             "motion control: shuffled ψ, cosine vs the ψ it was fed",
             mean(raw["shuffled_psi"]["flow_cosine_vs_fed_psi"]),

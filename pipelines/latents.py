@@ -71,3 +71,29 @@ def initial_noise(
     else:
         latents = latents.to(device=device, dtype=dtype)
     return latents * scheduler.init_noise_sigma
+
+
+def mixed_video_noise(
+    shape: tuple[int, ...],
+    correlation: float,
+    generator: torch.Generator | list[torch.Generator] | None = None,
+    device: torch.device | str = "cpu",
+    dtype: torch.dtype = torch.float32,
+) -> torch.Tensor:
+    """Gaussian video noise `(B, C, F, h, w)` whose frames correlate by `correlation` (PYoCo's mixed noise prior).
+
+    ε_f = √c ε_shared + √(1 − c) ε_f,ind (Ge et al. 2023, "Preserve Your Own Correlation"): every frame is still
+    N(0, I), two frames correlate by c. With c = 0 it is i.i.d. noise drawn exactly as `randn_tensor(shape)` draws
+    it. The frame differences of the noisy latents then carry 1 / (1 − c) times the signal-to-noise ratio of
+    i.i.d. noise, so a model sees (and a sampler keeps) the small frame-to-frame motion of smoke instead of flicker.
+    """
+    if len(shape) != 5:
+        raise ValueError(f"mixed_video_noise: expected a video shape (B, C, F, h, w), got {tuple(shape)}")
+    if not 0.0 <= correlation < 1.0:
+        raise ValueError(f"mixed_video_noise: expected a correlation in [0, 1), got {correlation}")
+    independent = randn_tensor(tuple(shape), generator=generator, device=torch.device(device), dtype=dtype)
+    if correlation == 0.0:
+        return independent
+    b, c, _, h, w = shape
+    shared = randn_tensor((b, c, 1, h, w), generator=generator, device=torch.device(device), dtype=dtype)
+    return correlation**0.5 * shared + (1.0 - correlation) ** 0.5 * independent

@@ -12,6 +12,7 @@ from collections.abc import Callable
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from diffusers import AutoencoderKL, DiffusionPipeline, MotionAdapter, UNet2DConditionModel
 from diffusers.pipelines.animatediff.pipeline_output import AnimateDiffPipelineOutput
 from diffusers.schedulers import DDIMScheduler, KarrasDiffusionSchedulers
@@ -21,11 +22,18 @@ from transformers import CLIPTextModel, CLIPTokenizer
 from smoke_video import budget
 from smoke_video.models.motion_control_adapter import MotionControlAdapter
 from smoke_video.models.unet_motion_control import MOTION_CONTROL_TIMESTEP_THRESHOLD, UNetMotionControlModel
-from smoke_video.pipelines.latents import extra_step_kwargs, initial_noise, scale_latents, unscale_latents
+from smoke_video.pipelines.latents import (
+    extra_step_kwargs,
+    initial_noise,
+    mixed_video_noise,
+    scale_latents,
+    unscale_latents,
+)
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.presets import ANIMATEDIFF_DDIM_SETTINGS
 from smoke_video.pipelines.video_input import resize_images, rgb_to_tensor
 from smoke_video.provenance import Provenance
+from smoke_video.psi_advection import advect_image, flow_from_psi
 from smoke_video.text import warn_if_truncated
 
 
@@ -338,6 +346,52 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         latents = self.vae.encode(image).latent_dist.mode()  # the mean: a deterministic condition
         return scale_latents(self.vae, latents).to(dtype)
 
+    def encode_advected_guide(
+        self,
+        first_frame: Any,
+        psi: Any,
+        batch_size: int,
+        num_frames: int,
+        height: int,
+        width: int,
+        scale: float,
+        device: torch.device,
+        dtype: torch.dtype,
+    ) -> torch.Tensor:
+        """First frame carried along ψ's flow for `num_frames` frames -> scaled latent means `(B, C, F, h, w)`.
+
+        The displacement per frame is `scale` x the U-Net's `guide_frames_per_unit` x ψ's flow (`psi_advection`).
+        """
+        if psi is None:
+            raise ValueError(
+                "psi: expected the stream function (B, H, W) for this U-Net (first_frame_guide='advected'), got None"
+            )
+        field = torch.as_tensor(psi).detach().float().cpu()
+        field = field[None] if field.ndim == 2 else field[:, 0] if field.ndim == 4 and field.shape[1] == 1 else field
+        if field.ndim != 3 or field.shape[0] not in (1, batch_size) or not bool(torch.isfinite(field).all()):
+            raise ValueError(
+                f"psi: expected a finite stream function (B, H, W) with B in {{1, {batch_size}}}, got "
+                f"{tuple(torch.as_tensor(psi).shape)}"
+            )
+        h, w = field.shape[-2:]
+        if (h, w) != (height, width):
+            if abs(height / h - width / w) > 0.01 * max(height / h, width / w):
+                raise ValueError(f"psi: expected the video's aspect ratio, got {h}x{w} for a {height}x{width} video")
+            # ψ is velocity x cells: on a grid k times finer both grow k-fold
+            field = F.interpolate(field[:, None], size=(height, width), mode="bilinear", align_corners=False)[:, 0]
+            field = field * (height / h) * (width / w)
+        image = rgb_to_tensor(first_frame, "first_frame", sequence_axis="batch")
+        image = image.unsqueeze(0) if image.ndim == 3 else image
+        image = resize_images(image, height, width).expand(batch_size, -1, -1, -1).float()  # (B, 3, H, W) in [0, 1]
+        flow = flow_from_psi(field.expand(batch_size, -1, -1))  # (B, H, W, 2)
+        fpu = float(getattr(self.unet.config, "guide_frames_per_unit", 1.0)) * float(scale)
+        frames = advect_image(image * 2.0 - 1.0, flow, num_frames, fpu)  # (B, 3, F, H, W) in [-1, 1]
+        flat = frames.permute(0, 2, 1, 3, 4).reshape(batch_size * num_frames, 3, height, width)
+        flat = flat.clamp(-1.0, 1.0).to(device=device, dtype=self.vae.dtype)
+        latents = scale_latents(self.vae, self.vae.encode(flat).latent_dist.mode())  # (B * F, C, h, w)
+        latents = latents.reshape(batch_size, num_frames, *latents.shape[1:]).permute(0, 2, 1, 3, 4)
+        return latents.contiguous().to(dtype)
+
     def prepare_psi_images(
         self, psi_images: Any, batch_size: int, num_frames: int, height: int, width: int, device: torch.device
     ) -> torch.Tensor:
@@ -382,10 +436,16 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         device: torch.device,
         generator: torch.Generator | list[torch.Generator] | None,
         latents: torch.Tensor | None = None,
+        noise_correlation: float = 0.0,
     ) -> torch.Tensor:
-        """Initial noise `(B, C, F, h, w)` from `generator`, scaled by the scheduler's `init_noise_sigma`."""
+        """Initial noise `(B, C, F, h, w)` from `generator` (frames correlated by `noise_correlation`, see
+        `mixed_video_noise`), scaled by the scheduler's `init_noise_sigma`."""
         s = self.vae_scale_factor
         shape = (batch_size, self.unet.config.out_channels, num_frames, height // s, width // s)
+        if latents is None and noise_correlation > 0.0:
+            if isinstance(generator, list) and len(generator) != batch_size:
+                raise ValueError(f"generator: expected {batch_size} generators (one per sample), got {len(generator)}")
+            latents = mixed_video_noise(shape, noise_correlation, generator, device, dtype)
         return initial_noise(shape, self.scheduler, generator, latents, dtype, device)
 
     # Adapted from diffusers.pipelines.animatediff.AnimateDiffPipeline.decode_latents
@@ -417,6 +477,10 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         negative_prompt: str | list[str] | None = None,
         motion_scale: float = 1.0,
         motion_control_timestep_threshold: int | None = None,
+        noise_correlation: float | None = None,
+        first_frame_replacement: bool = True,
+        psi: Any = None,
+        guide_scale: float | None = None,
         eta: float = 0.0,
         generator: torch.Generator | list[torch.Generator] | None = None,
         latents: torch.Tensor | None = None,
@@ -440,6 +504,17 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             height, width: output size; default the first frame's size. Multiples of the VAE's scale factor.
             motion_scale: OMCM feature multiplier (0 disables motion control).
             motion_control_timestep_threshold: features apply for t >= this (default: the U-Net's config).
+            noise_correlation: frame correlation of the initial noise (PYoCo's mixed prior; default: the U-Net's
+                `noise_correlation`, the one it was trained with; 0 = i.i.d. noise). Ignored when `latents` is given.
+            psi: the physical stream function(s) `(B, H, W)` / `(H, W)` (tensor or array; any size with the video's
+                aspect ratio) for a U-Net with `first_frame_guide="advected"`: its first-frame channels then hold
+                the first frame carried along ψ's flow (`smoke_video.psi_advection`). Required by such a U-Net,
+                ignored by a "static" one.
+            guide_scale: multiplier of the guide's displacement (default `motion_scale`, so motion_scale=0 turns all
+                of ψ's control off; 0 with motion_scale=1 leaves the OMCM alone, an ablation).
+            first_frame_replacement: after every step, set frame 0 of the latents to the first frame's latent noised
+                to the next timestep (clean after the last), as inpainting samplers do for known pixels: frame 0
+                is then the first frame through the VAE, and the other frames are denoised beside it.
             prompt_embeds, negative_prompt_embeds: `(B, L, D)` text embeddings instead of `prompt` / `negative_prompt`
                 (pass `prompt=None`), as in `AnimateDiffPipeline`.
             The other arguments follow `AnimateDiffPipeline`.
@@ -475,6 +550,25 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             eta,
             decode_chunk_size,
         )
+        if noise_correlation is not None and (
+            isinstance(noise_correlation, bool)
+            or not isinstance(noise_correlation, (int, float))
+            or not 0.0 <= noise_correlation < 1.0
+        ):
+            raise ValueError(f"noise_correlation: expected a number in [0, 1) or None, got {noise_correlation!r}")
+        if guide_scale is not None and (
+            isinstance(guide_scale, bool)
+            or not isinstance(guide_scale, (int, float))
+            or not -MAX_MOTION_SCALE <= guide_scale <= MAX_MOTION_SCALE
+        ):
+            raise ValueError(
+                f"guide_scale: expected a number in [-{MAX_MOTION_SCALE}, {MAX_MOTION_SCALE}] or None, got {guide_scale!r}"
+            )
+        if first_frame_replacement and not hasattr(self.scheduler, "add_noise"):
+            raise ValueError(
+                f"first_frame_replacement: expected a scheduler with add_noise, got {type(self.scheduler).__name__}; "
+                "pass first_frame_replacement=False"
+            )
         self._guidance_scale = guidance_scale
         device = self._execution_device
         copies = 2 if self.do_classifier_free_guidance else 1
@@ -493,10 +587,17 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             prompt_embeds = torch.cat([negative_prompt_embeds, prompt_embeds])  # (2B, L, D)
         prompt_embeds = prompt_embeds.repeat_interleave(num_frames, dim=0)  # (copies * B * F, L, D)
 
-        # 3. Encode the first frame (the same condition in both guidance branches, as in PIA).
+        # 3. Encode the first frame (the same condition in both guidance branches, as in PIA); with an advected
+        # guide, the first frame carried along ψ for every frame (frame 0 of it is the first frame's latent).
         first_frame_latents = self.encode_first_frame(
             first_frame, batch_size, height, width, device, prompt_embeds.dtype
         )  # (B, C, h, w)
+        known_first = first_frame_latents
+        if getattr(self.unet.config, "first_frame_guide", "static") == "advected":
+            scale = motion_scale if guide_scale is None else guide_scale
+            first_frame_latents = self.encode_advected_guide(
+                first_frame, psi, batch_size, num_frames, height, width, scale, device, prompt_embeds.dtype
+            )  # (B, C, F, h, w)
         first_frame_latents = torch.cat([first_frame_latents] * copies)
 
         # 4. ψ colour maps -> OMCM features, once per video (they do not depend on t).
@@ -510,11 +611,19 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         timesteps = self.scheduler.timesteps
         self._num_timesteps = len(timesteps)
 
-        # 6. Initial noise.
+        # 6. Initial noise (frame 0 replaced by the noised first frame when asked).
+        if noise_correlation is None:
+            noise_correlation = float(getattr(self.unet.config, "noise_correlation", 0.0) or 0.0)
         latents = self.prepare_latents(
-            batch_size, num_frames, height, width, prompt_embeds.dtype, device, generator, latents
+            batch_size, num_frames, height, width, prompt_embeds.dtype, device, generator, latents, noise_correlation
         )
         step_kwargs = extra_step_kwargs(self.scheduler, generator, eta)
+        known = known_first if first_frame_replacement else None
+        if known is not None:
+            known_noise = latents[:, :, 0] / self.scheduler.init_noise_sigma
+            latents[:, :, 0] = (
+                self.scheduler.add_noise(known, known_noise, timesteps[:1]) * self.scheduler.init_noise_sigma
+            )
 
         # 7. Denoising loop.
         num_warmup_steps = len(timesteps) - num_inference_steps * self.scheduler.order
@@ -535,6 +644,12 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                     noise_uncond, noise_text = noise_pred.chunk(2)
                     noise_pred = noise_uncond + guidance_scale * (noise_text - noise_uncond)
                 latents = self.scheduler.step(noise_pred, t, latents, **step_kwargs).prev_sample
+                if known is not None:
+                    latents[:, :, 0] = (
+                        known
+                        if i == len(timesteps) - 1
+                        else self.scheduler.add_noise(known, known_noise, timesteps[i + 1 : i + 2])
+                    )
 
                 if callback_on_step_end is not None:
                     available = {"latents": latents, "prompt_embeds": prompt_embeds}

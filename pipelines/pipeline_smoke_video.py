@@ -477,6 +477,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             prompts,
             first_frame=styled if styled is not None else first_frame,
             psi_images=sketch_tensor if sketch_control else psi_image,
+            psi=psi,  # for a U-Net whose first-frame guide is carried along ψ
             num_frames=num_frames,
             height=height,
             width=width,

@@ -33,6 +33,7 @@ from torch.utils.data import DataLoader, Subset
 
 from smoke_video.models.motion_control_adapter import MotionControlAdapter
 from smoke_video.models.unet_motion_control import UNetMotionControlModel
+from smoke_video.pipelines.latents import mixed_video_noise
 from smoke_video.sim.dataset_reader import SmokeDataset
 from smoke_video.train.video_batch import encode_video_batch
 
@@ -54,6 +55,21 @@ class GainWindows:
 
     def __len__(self) -> int:
         return self.latents.shape[0]
+
+
+def training_noise(unet: torch.nn.Module, shape: Sequence[int], generator: torch.Generator) -> torch.Tensor:
+    """Noise of `shape` as the video U-Net was trained with it: frames correlated by its `noise_correlation`."""
+    correlation = float(getattr(getattr(unet, "module", unet).config, "noise_correlation", 0.0) or 0.0)
+    return mixed_video_noise(tuple(shape), correlation, generator)
+
+
+def guide_settings(unet: torch.nn.Module) -> dict:
+    """The first-frame guide a video U-Net was trained with, as `encode_video_batch` keywords."""
+    config = getattr(unet, "module", unet).config
+    return {
+        "guide": getattr(config, "first_frame_guide", "static") or "static",
+        "frames_per_unit": float(getattr(config, "guide_frames_per_unit", 1.0) or 1.0),
+    }
 
 
 def other_clip_index(scenes: Sequence[str]) -> torch.Tensor:
@@ -86,15 +102,29 @@ def window_indices(num_windows: int, max_windows: int) -> list[int]:
 
 @torch.no_grad()
 def prepare_gain_windows(
-    dataset: SmokeDataset, vae, tokenizer, text_encoder, condition: str, max_windows: int = 48, batch_size: int = 8
+    dataset: SmokeDataset,
+    vae,
+    tokenizer,
+    text_encoder,
+    condition: str,
+    max_windows: int = 48,
+    batch_size: int = 8,
+    guide: str = "static",
+    frames_per_unit: float = 1.0,
 ) -> GainWindows:
-    """Encode up to `max_windows` evenly spread windows of a "video" `SmokeDataset` (latent means, prompts, condition)."""
+    """Encode up to `max_windows` evenly spread windows of a "video" `SmokeDataset` (latent means, prompts, condition).
+
+    `guide` / `frames_per_unit`: the U-Net's first-frame guide (`encode_video_batch`); with "advected" the guide
+    follows each window's own ψ in both terms of G, so G measures what the OMCM adds beyond it.
+    """
     if dataset.kind != "video":
         raise ValueError(f"prepare_gain_windows: expected a 'video' SmokeDataset, got kind {dataset.kind!r}")
     subset = Subset(dataset, window_indices(len(dataset), max_windows))
     parts: dict[str, list] = {"latents": [], "first": [], "embeds": [], "conditions": [], "scenes": []}
     for batch in DataLoader(subset, batch_size=batch_size, shuffle=False, num_workers=0):
-        inputs = encode_video_batch(batch, vae, tokenizer, text_encoder, condition=condition)
+        inputs = encode_video_batch(
+            batch, vae, tokenizer, text_encoder, condition=condition, guide=guide, frames_per_unit=frames_per_unit
+        )
         frames = inputs.latents.shape[2]
         parts["latents"].append(inputs.latents)
         parts["first"].append(inputs.first_frame_latents)
@@ -154,7 +184,7 @@ def motion_control_gain(
         for seed in seeds:
             generator = torch.Generator().manual_seed(int(seed))
             for t in timesteps:
-                noise = torch.randn(windows.latents.shape, generator=generator).to(device)  # fixed for own and other
+                noise = training_noise(unet, windows.latents.shape, generator).to(device)  # fixed for own and other
                 timestep = torch.tensor([int(t)], device=device)
                 noisy = scheduler.add_noise(windows.latents, noise, timestep)  # (N, C, F, h, w)
                 for start in range(0, n, batch_size):
@@ -232,7 +262,14 @@ def main(argv: list[str] | None = None) -> dict:
     )
     condition = pipe.motion_control_adapter.config.condition
     windows = prepare_gain_windows(
-        dataset, pipe.vae, pipe.tokenizer, pipe.text_encoder, condition, args.max_windows, args.batch_size
+        dataset,
+        pipe.vae,
+        pipe.tokenizer,
+        pipe.text_encoder,
+        condition,
+        args.max_windows,
+        args.batch_size,
+        **guide_settings(pipe.unet),
     )
     result = motion_control_gain(
         pipe.unet, pipe.motion_control_adapter, pipe.scheduler, windows, args.timesteps, args.seeds, args.batch_size

@@ -39,6 +39,39 @@ def prediction_target(
     raise ValueError(f"prediction_type: expected one of {PREDICTION_TYPES}, got {prediction_type!r}")
 
 
+def predicted_sample(
+    noise_scheduler: SchedulerMixin, noisy: torch.Tensor, prediction: torch.Tensor, timesteps: torch.Tensor
+) -> torch.Tensor:
+    """The clean latents x̂0 that a prediction of `noise_scheduler.config.prediction_type` implies at x_t = `noisy`.
+
+    x̂0 = (x_t − √(1−ᾱ) ε̂) / √ᾱ (ε), √ᾱ x_t − √(1−ᾱ) v̂ (v, Salimans & Ho 2022), or the prediction itself (x0);
+    ᾱ is broadcast over every trailing dimension, so video latents (B, C, F, h, w) work as they are.
+    """
+    alphas = noise_scheduler.alphas_cumprod.to(device=noisy.device, dtype=torch.float32)[timesteps.long()]
+    shape = (-1,) + (1,) * (noisy.ndim - 1)
+    a, s = alphas.sqrt().reshape(shape), (1.0 - alphas).sqrt().reshape(shape)
+    prediction_type = noise_scheduler.config.prediction_type
+    if prediction_type == "epsilon":
+        return (noisy.float() - s * prediction.float()) / a
+    if prediction_type == "v_prediction":
+        return a * noisy.float() - s * prediction.float()
+    if prediction_type == "sample":
+        return prediction.float()
+    raise ValueError(f"prediction_type: expected one of {PREDICTION_TYPES}, got {prediction_type!r}")
+
+
+def motion_loss(predicted: torch.Tensor, latents: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
+    """MSE between the frame differences x̂0[f+1] − x̂0[f] and x0[f+1] − x0[f] of video latents (B, C, F, h, w).
+
+    The plain loss is almost all appearance (frames of a smoke clip differ by a few % of their content); this term
+    weighs what changes from frame to frame, the part motion control is about (cf. MotionDirector's
+    appearance-debiased temporal loss, Zhao et al. 2023).
+    """
+    if latents.ndim != 5 or latents.shape[2] < 2:
+        raise ValueError(f"motion_loss: expected latents (B, C, F >= 2, h, w), got {tuple(latents.shape)}")
+    return denoising_loss(predicted.diff(dim=2), latents.float().diff(dim=2), reduction)
+
+
 def denoising_loss(prediction: torch.Tensor, target: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
     """MSE in float32; `reduction="none"` gives one loss per sample (B,) (for per-clip comparisons such as G)."""
     if reduction not in ("mean", "none"):
@@ -103,12 +136,14 @@ def video_loss(
     noise: torch.Tensor | None = None,
     generator: torch.Generator | None = None,
     reduction: str = "mean",
+    motion_loss_weight: float = 0.0,
     **unet_kwargs,
 ) -> torch.Tensor:
     """Denoising loss of a video U-Net on scaled latents (B, C, F, h, w), one timestep per clip.
 
     `unet_kwargs` go to the U-Net's forward (`first_frame_latents`, `motion_control_features`, `motion_scale`,
     ...). Fixed `noise` and `timesteps` make the loss comparable across conditions (e.g. own vs another clip's ψ).
+    `motion_loss_weight` > 0 adds that multiple of `motion_loss` on the x̂0 the prediction implies.
     """
     if latents.ndim != 5:
         raise ValueError(f"video_loss: expected latents (B, C, F, h, w), got {tuple(latents.shape)}")
@@ -121,7 +156,11 @@ def video_loss(
     # Schedulers index their ᾱ table by timestep and broadcast over trailing dims, so 5-D latents work as they are.
     noisy = noise_scheduler.add_noise(latents, noise, timesteps)  # (B, C, F, h, w)
     prediction = unet(noisy, timesteps, encoder_hidden_states=encoder_hidden_states, **unet_kwargs).sample
-    return denoising_loss(prediction, prediction_target(noise_scheduler, latents, noise, timesteps), reduction)
+    loss = denoising_loss(prediction, prediction_target(noise_scheduler, latents, noise, timesteps), reduction)
+    if motion_loss_weight > 0.0:
+        predicted = predicted_sample(noise_scheduler, noisy, prediction, timesteps)
+        loss = loss + motion_loss_weight * motion_loss(predicted, latents, reduction)
+    return loss
 
 
 def sample_motion_control_timesteps(

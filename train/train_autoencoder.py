@@ -33,6 +33,7 @@ from diffusers.training_utils import EMAModel
 from torch.utils.data import DataLoader, Dataset
 from tqdm.auto import tqdm
 
+from smoke_video.eval.colour_match import classify_frame
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.pipelines import presets
 from smoke_video.sim.dataset_reader import SmokeDataset
@@ -93,12 +94,37 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         choices=["auto", "on", "off"],
         help="Store the latent mean as shift_factor [auto: on, except for frame: diffusers' SD pipelines ignore it].",
     )
+    group.add_argument(
+        "--smoke_weight",
+        type=float,
+        default=0.0,
+        help="frame: weight each pixel's error by 1 + this x its RGB distance from the frame's background "
+        "(the median of its border): the smoke, a few %% of the pixels, then counts [0: plain MSE].",
+    )
+    group.add_argument(
+        "--init_from", type=str, default=None, help="Start from this trained autoencoder folder (its config)."
+    )
+    group.add_argument(
+        "--train_decoder_only",
+        action="store_true",
+        help="With --init_from: train the decoder alone; the encoder, the latent space and its scale stay as they "
+        "are, so every model trained on these latents keeps working (SD's fine-tuned VAE decoders).",
+    )
     group.add_argument("--num_validation_samples", type=int, default=64, help="Validation split samples scored.")
     group.add_argument("--num_validation_images", type=int, default=4, help="Reconstructions saved per validation.")
     parser.set_defaults(
         train_batch_size=16, learning_rate=1e-3, max_train_steps=1000, checkpointing_steps=250, validation_steps=250
     )
-    return parse_with_config(parser, argv, required=("data", "output_dir", "target"))
+    args = parse_with_config(parser, argv, required=("data", "output_dir", "target"))
+    if not args.smoke_weight >= 0.0:
+        raise ValueError(f"--smoke_weight: expected >= 0, got {args.smoke_weight}")
+    if args.smoke_weight > 0.0 and args.target != "frame":
+        raise ValueError(f"--smoke_weight: expected --target frame (RGB smoke over a background), got {args.target!r}")
+    if args.train_decoder_only and args.init_from is None:
+        raise ValueError("--train_decoder_only: expected --init_from FOLDER (a trained autoencoder), got none")
+    if args.init_from is not None and not os.path.isfile(os.path.join(args.init_from, "config.json")):
+        raise ValueError(f"--init_from: expected an autoencoder folder with config.json, got {args.init_from!r}")
+    return args
 
 
 class AutoencoderInputs(Dataset):
@@ -125,8 +151,10 @@ class AutoencoderInputs(Dataset):
 
 
 def build_autoencoder(args: argparse.Namespace, psi_scale: float) -> AutoencoderKL:
-    """The preset's architecture with random weights (`torch.manual_seed(args.seed)` first)."""
+    """The preset's architecture with random weights (`torch.manual_seed(args.seed)` first), or `--init_from`'s."""
     spec = TARGETS[args.target]
+    if args.init_from is not None:
+        return spec.model_cls.from_pretrained(args.init_from)
     config = dict(presets.stage_config(spec.stage, presets.resolve_config(args.model_preset))[spec.key])
     if args.target == "psi":
         config["psi_scale"] = psi_scale
@@ -140,15 +168,46 @@ class AutoencoderLoss(torch.nn.Module):
     loss = MSE(D(z), x) with z ~ q(z | x) (reparameterised) + kl_weight * KL(q || N(0, I)) per latent element.
     """
 
-    def __init__(self, vae: AutoencoderKL, kl_weight: float) -> None:
+    def __init__(self, vae: AutoencoderKL, kl_weight: float, smoke_weight: float = 0.0) -> None:
         super().__init__()
-        self.vae, self.kl_weight = vae, kl_weight
+        self.vae, self.kl_weight, self.smoke_weight = vae, kl_weight, smoke_weight
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         posterior = self.vae.encode(x).latent_dist
         reconstruction = self.vae.decode(posterior.sample()).sample
         kl = posterior.kl().mean() / math.prod(posterior.mean.shape[1:])
-        return F.mse_loss(reconstruction.float(), x.float()) + self.kl_weight * kl
+        error = (reconstruction.float() - x.float()) ** 2
+        if self.smoke_weight > 0.0:
+            error = error * smoke_pixel_weights(x, self.smoke_weight)
+        return error.mean() + self.kl_weight * kl
+
+
+def smoke_pixel_weights(frames: torch.Tensor, smoke_weight: float) -> torch.Tensor:
+    """Per-pixel loss weights (B, 1, H, W) = 1 + `smoke_weight` x the RGB distance (in [0, 1] units) of each pixel of
+    frames (B, 3, H, W) in [-1, 1] from its frame's background, the per-channel median of the border pixels.
+
+    Smoke covers a few % of a frame, so plain MSE is mostly the background's: its colour is what an autoencoder
+    trained on it loses first (the round trip of true frames kept the prompt's smoke colour 10 % of the time).
+    """
+    border = torch.cat([frames[:, :, 0], frames[:, :, -1], frames[:, :, :, 0], frames[:, :, :, -1]], dim=-1)
+    background = border.median(dim=-1).values[:, :, None, None]  # (B, 3, 1, 1)
+    distance = ((frames.float() - background) / 2.0).pow(2).sum(dim=1, keepdim=True).sqrt()  # (B, 1, H, W)
+    return 1.0 + smoke_weight * distance
+
+
+def colour_agreement_of_round_trip(recon: torch.Tensor, inputs: torch.Tensor) -> dict[str, float]:
+    """Share of frames (N, 3, H, W) in [-1, 1] whose round trip shows the background / smoke colour (in the prompt's
+    words, `eval.colour_match.classify_frame`) that the input frame shows: the autoencoder's part of prompt fidelity."""
+
+    def unit(x: torch.Tensor) -> np.ndarray:
+        return ((x.clamp(-1, 1) + 1) / 2).permute(0, 2, 3, 1).numpy()
+
+    seen = [classify_frame(f) for f in unit(inputs)]
+    back = [classify_frame(f) for f in unit(recon)]
+    return {
+        "background_agreement": float(np.mean([a.background == b.background for a, b in zip(seen, back)])),
+        "smoke_colour_agreement": float(np.mean([a.smoke_colour == b.smoke_colour for a, b in zip(seen, back)])),
+    }
 
 
 def validation_batch(dataset: Dataset, n: int) -> torch.Tensor:
@@ -171,6 +230,7 @@ def log_validation(
         values["psi_pearson"] = float(metrics.pearson(recon, inputs).mean())
     elif target == "frame":
         values["psnr"] = float(metrics.psnr((recon + 1) / 2, (inputs + 1) / 2).mean())
+        values.update(colour_agreement_of_round_trip(recon, inputs))
     else:
         values["mse_all_background"] = float(F.mse_loss(torch.full_like(inputs, -1.0), inputs))  # the floor
     images = {}
@@ -220,10 +280,15 @@ def main(args: argparse.Namespace) -> None:
     # 2. Model, EMA, optimizer, schedule
     vae = build_autoencoder(args, psi_scale)
     vae.train()
+    if args.train_decoder_only:  # the encoder and quant_conv (the latent space) stay as loaded
+        vae.requires_grad_(False)
+        vae.decoder.requires_grad_(True)
+        vae.post_quant_conv.requires_grad_(True)
+        vae.encoder.eval()
     ema = None
     if args.use_ema:
         ema = EMAModel(vae.parameters(), decay=args.ema_decay, model_cls=type(vae), model_config=vae.config)
-    objective = AutoencoderLoss(vae, args.kl_weight)
+    objective = AutoencoderLoss(vae, args.kl_weight, args.smoke_weight)
     checkpointed = ckpt.CheckpointedModel(
         objective,
         save=lambda module, folder: module.vae.save_pretrained(folder),
@@ -231,7 +296,7 @@ def main(args: argparse.Namespace) -> None:
         ema=ema,
     )
     ckpt.register_checkpoint_hooks(accelerator, {"vae": checkpointed})
-    optimizer = make_optimizer(vae.parameters(), args)
+    optimizer = make_optimizer([p for p in vae.parameters() if p.requires_grad], args)
     lr_scheduler = make_lr_scheduler(optimizer, args, accelerator)
     objective, optimizer, train_dataloader, lr_scheduler = accelerator.prepare(
         objective, optimizer, train_dataloader, lr_scheduler
@@ -315,7 +380,8 @@ def main(args: argparse.Namespace) -> None:
     stat_loader = DataLoader(train_dataset, batch_size=32, shuffle=False)
     mean, std = measure_latent_statistics(unwrapped, stat_loader, args.latent_stat_samples, accelerator.device)
     use_shift = args.latent_shift == "on" or (args.latent_shift == "auto" and args.target != "frame")
-    unwrapped.register_to_config(scaling_factor=1.0 / std, shift_factor=mean if use_shift else None)
+    if not args.train_decoder_only:  # a kept encoder keeps its latent scale (the models trained on it use it)
+        unwrapped.register_to_config(scaling_factor=1.0 / std, shift_factor=mean if use_shift else None)
     final_metrics = validate(global_step) if accelerator.is_main_process else {}
     training = {
         "script": "train_autoencoder.py",

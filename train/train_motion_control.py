@@ -38,6 +38,7 @@ from diffusers.training_utils import EMAModel
 from tqdm.auto import tqdm
 
 from smoke_video.models.motion_control_adapter import CONDITIONS
+from smoke_video.pipelines.latents import mixed_video_noise
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
@@ -61,7 +62,15 @@ from smoke_video.train.validation import (
     record_validation,
 )
 from smoke_video.train.video_batch import drop_prompts, encode_video_batch
-from smoke_video.train.video_setup import add_video_data_args, check_video_data_args, new_omcm, video_datasets
+from smoke_video.train.video_setup import (
+    add_video_data_args,
+    add_video_model_args,
+    apply_video_model_args,
+    check_video_data_args,
+    check_video_model_args,
+    new_omcm,
+    video_datasets,
+)
 from smoke_video.train.video_validation import generate_validation_videos, validation_clips, validation_loss
 
 
@@ -100,11 +109,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=0,
         help="Apply the OMCM features in training only at t >= this (0: at every t; inference uses the U-Net's).",
     )
+    group.add_argument(
+        "--motion_control_timestep_threshold",
+        type=int,
+        default=None,
+        help="Set the saved U-Net's inference gate: features at t >= this (0: every step) [the U-Net's, 700].",
+    )
     gain = parser.add_argument_group("motion-control gain G")
     gain.add_argument("--gain_windows", type=int, default=48, help="Val windows in G (fewer on tiny data).")
     gain.add_argument("--gain_seeds", type=int, nargs="+", default=list(GAIN_SEEDS), help="Noise seeds of G.")
     gain.add_argument("--gain_timesteps", type=int, nargs="+", default=list(GAIN_TIMESTEPS))
     add_video_data_args(parser)
+    add_video_model_args(parser)
     parser.set_defaults(
         train_batch_size=4, learning_rate=3e-4, max_train_steps=2000, checkpointing_steps=500, validation_steps=500
     )
@@ -116,6 +132,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         raise ValueError(f"--high_timestep_probability: expected [0, 1], got {args.high_timestep_probability}")
     if args.gain_windows < 2:
         raise ValueError(f"--gain_windows: expected >= 2, got {args.gain_windows}")
+    check_video_model_args(args)
+    if args.motion_control_timestep_threshold is not None and not 0 <= args.motion_control_timestep_threshold < 1000:
+        raise ValueError(
+            f"--motion_control_timestep_threshold: expected [0, 1000), got {args.motion_control_timestep_threshold}"
+        )
     return args
 
 
@@ -167,6 +188,8 @@ def main(args: argparse.Namespace) -> None:
         unet.register_to_config(motion_control_mid_block=args.motion_control_mid_block)
     threshold = unet.config.motion_control_timestep_threshold
     high_threshold = threshold if args.high_timestep_threshold is None else args.high_timestep_threshold
+    if args.motion_control_timestep_threshold is not None:
+        unet.register_to_config(motion_control_timestep_threshold=args.motion_control_timestep_threshold)
     select_trainable(unet, args.trainable)
     adapter.requires_grad_(True)
     if args.gradient_checkpointing:
@@ -184,12 +207,14 @@ def main(args: argparse.Namespace) -> None:
     # 2. Data, the validation windows of G and the loss, the validation clips
     train_dataset, val_windows_dataset, val_clips_dataset = video_datasets(args, unet.config.motion_max_seq_length)
     train_dataloader = make_dataloader(train_dataset, args)
+    guide = apply_video_model_args(unet, args, train_dataset)
+    noise_correlation = float(unet.config.noise_correlation)
     with torch.no_grad():
         gain_windows = prepare_gain_windows(
-            val_windows_dataset, vae, tokenizer, text_encoder, args.condition, args.gain_windows
+            val_windows_dataset, vae, tokenizer, text_encoder, args.condition, args.gain_windows, **guide
         )
         loss_windows = prepare_gain_windows(
-            val_windows_dataset, vae, tokenizer, text_encoder, args.condition, args.num_validation_windows
+            val_windows_dataset, vae, tokenizer, text_encoder, args.condition, args.num_validation_windows, **guide
         )
     clips = validation_clips(val_clips_dataset, args.validation_videos) if args.validation_videos else []
 
@@ -287,8 +312,8 @@ def main(args: argparse.Namespace) -> None:
         for batch in active:
             with accelerator.accumulate(*trained):
                 prompts = drop_prompts(batch["prompt"], args.prompt_dropout)
-                inputs = encode_video_batch(batch, vae, tokenizer, text_encoder, args.condition, prompts)
-                noise = torch.randn_like(inputs.latents)
+                inputs = encode_video_batch(batch, vae, tokenizer, text_encoder, args.condition, prompts, **guide)
+                noise = mixed_video_noise(tuple(inputs.latents.shape), noise_correlation, device=inputs.latents.device)
                 timesteps = sample_motion_control_timesteps(
                     inputs.latents.shape[0],
                     None,  # the global RNG: restored on resume
@@ -308,6 +333,7 @@ def main(args: argparse.Namespace) -> None:
                     first_frame_latents=inputs.first_frame_latents,
                     motion_control_features=features,
                     motion_control_timestep_threshold=args.training_gate_threshold,
+                    motion_loss_weight=args.motion_loss_weight,
                 )
                 accelerator.backward(loss)
                 if accelerator.sync_gradients and args.max_grad_norm > 0:
@@ -356,6 +382,9 @@ def main(args: argparse.Namespace) -> None:
         "condition": args.condition,
         "prediction_type": prediction_type,
         "motion_control_mid_block": bool(unwrapped_unet.config.motion_control_mid_block),
+        "noise_correlation": noise_correlation,
+        "first_frame_guide": guide,
+        "motion_loss_weight": args.motion_loss_weight,
         "final_metrics": final_metrics,
     }
     ckpt.save_final(accelerator, args.output_dir, pipe.save_pretrained, training)

@@ -36,6 +36,7 @@ from transformers import CLIPTextModel, CLIPTokenizer
 
 from smoke_video.models.unet_motion_control import UNetMotionControlModel, zero_init_motion_modules
 from smoke_video.pipelines import presets
+from smoke_video.pipelines.latents import mixed_video_noise
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
@@ -60,7 +61,15 @@ from smoke_video.train.validation import (
     record_validation,
 )
 from smoke_video.train.video_batch import drop_prompts, encode_video_batch
-from smoke_video.train.video_setup import add_video_data_args, check_video_data_args, new_omcm, video_datasets
+from smoke_video.train.video_setup import (
+    add_video_data_args,
+    add_video_model_args,
+    apply_video_model_args,
+    check_video_data_args,
+    check_video_model_args,
+    new_omcm,
+    video_datasets,
+)
 from smoke_video.train.video_validation import generate_validation_videos, validation_clips, validation_loss
 
 
@@ -83,11 +92,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--prediction_type", type=str, default=None, choices=["epsilon", "v_prediction"], help="[the base's]"
     )
     add_video_data_args(parser)
+    add_video_model_args(parser)
     parser.set_defaults(
         train_batch_size=4, learning_rate=3e-4, max_train_steps=2000, checkpointing_steps=500, validation_steps=500
     )
     args = parse_with_config(parser, argv, required=("data", "output_dir", "image_unet"))
     check_video_data_args(args)
+    check_video_model_args(args)
     return args
 
 
@@ -174,9 +185,11 @@ def main(args: argparse.Namespace) -> None:
     # 2. Data and validation sets
     train_dataset, val_windows_dataset, val_clips_dataset = video_datasets(args, unet.config.motion_max_seq_length)
     train_dataloader = make_dataloader(train_dataset, args)
+    guide = apply_video_model_args(unet, args, train_dataset)
+    noise_correlation = float(unet.config.noise_correlation)
     with torch.no_grad():
         val_windows = prepare_gain_windows(
-            val_windows_dataset, vae, tokenizer, text_encoder, "psi_image", args.num_validation_windows
+            val_windows_dataset, vae, tokenizer, text_encoder, "psi_image", args.num_validation_windows, **guide
         )
     clips = validation_clips(val_clips_dataset, args.validation_videos) if args.validation_videos else []
 
@@ -245,8 +258,8 @@ def main(args: argparse.Namespace) -> None:
         for batch in active:
             with accelerator.accumulate(unet):
                 prompts = drop_prompts(batch["prompt"], args.prompt_dropout)
-                inputs = encode_video_batch(batch, vae, tokenizer, text_encoder, prompts=prompts)
-                noise = torch.randn_like(inputs.latents)
+                inputs = encode_video_batch(batch, vae, tokenizer, text_encoder, prompts=prompts, **guide)
+                noise = mixed_video_noise(tuple(inputs.latents.shape), noise_correlation, device=inputs.latents.device)
                 timesteps = sample_timesteps(inputs.latents.shape[0], noise_scheduler).to(inputs.latents.device)
                 loss = video_loss(
                     unet,
@@ -256,6 +269,7 @@ def main(args: argparse.Namespace) -> None:
                     timesteps,
                     noise=noise,
                     first_frame_latents=inputs.first_frame_latents,
+                    motion_loss_weight=args.motion_loss_weight,
                 )
                 accelerator.backward(loss)
                 if accelerator.sync_gradients and args.max_grad_norm > 0:
@@ -299,6 +313,9 @@ def main(args: argparse.Namespace) -> None:
         "wall_seconds": wall_before + time.perf_counter() - start,
         "trained_parameters": sum(p.numel() for p in params),
         "prediction_type": prediction_type,
+        "noise_correlation": noise_correlation,
+        "first_frame_guide": guide,
+        "motion_loss_weight": args.motion_loss_weight,
         "final_metrics": final_metrics,
     }
     ckpt.save_final(accelerator, args.output_dir, pipe.save_pretrained, training)

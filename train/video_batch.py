@@ -5,7 +5,9 @@ and validation see one encoding:
 
 - frames (B, F, 3, H, W) in [-1, 1] -> scaled VAE latents (B, C, F, h, w): the latent *mean* (no sampling noise;
   the pipelines encode their first-frame condition the same way), `scale_latents` (scaling and shift factors);
-- frame 0's latent (B, C, h, w) is the first-frame condition (PIA-style), taken from the same encoding;
+- frame 0's latent (B, C, h, w) is the first-frame condition (PIA-style), taken from the same encoding; with
+  `guide="advected"` the condition is (B, C, F, h, w) instead: frame 0 carried f frames along its ψ's flow
+  (`smoke_video.psi_advection`), encoded the same way (frame 0 of it is frame 0's latent);
 - prompts -> CLIP embeddings repeated per frame (B * F, L, D), the layout `UNetMotionModel` expects; an empty
   prompt is the unconditional embedding (classifier-free guidance dropout);
 - the OMCM condition -> (B, c, F, H, W) in [0, 1] through `adapter_input_from_frames`: `psi_image` (the reader's
@@ -22,6 +24,7 @@ from transformers import CLIPTextModel, CLIPTokenizer
 
 from smoke_video.models.motion_control_adapter import CONDITIONS, adapter_input_from_frames
 from smoke_video.pipelines.latents import scale_latents
+from smoke_video.psi_advection import advect_image, flow_from_psi
 
 
 READER_RANGES = {"psi_image": (-1.0, 1.0), "sketch": (0.0, 1.0)}  # value range of each condition in the reader
@@ -32,7 +35,7 @@ class VideoInputs:
     """Encoded inputs of one batch of clips."""
 
     latents: torch.Tensor  # (B, C, F, h, w) scaled VAE latents
-    first_frame_latents: torch.Tensor  # (B, C, h, w) = latents[:, :, 0]
+    first_frame_latents: torch.Tensor  # (B, C, h, w) = latents[:, :, 0], or (B, C, F, h, w): the advected guide
     prompt_embeds: torch.Tensor  # (B * F, L, D)
     conditions: torch.Tensor | None  # (B, c, F, H, W) in [0, 1], None when no condition was asked for
 
@@ -64,6 +67,15 @@ def encode_frames(vae: AutoencoderKL, video: torch.Tensor, chunk: int = 64) -> t
     return latents.reshape(batch, frames, *latents.shape[1:]).permute(0, 2, 1, 3, 4).contiguous()  # (B, C, F, h, w)
 
 
+@torch.no_grad()
+def advected_guide_latents(
+    vae: AutoencoderKL, first_frame: torch.Tensor, psi: torch.Tensor, num_frames: int, frames_per_unit: float
+) -> torch.Tensor:
+    """First frames (B, 3, H, W) in [-1, 1] carried along ψ (B, H, W)'s flow -> scaled latents (B, C, F, h, w)."""
+    frames = advect_image(first_frame, flow_from_psi(psi), num_frames, frames_per_unit)  # (B, 3, F, H, W)
+    return encode_frames(vae, frames.permute(0, 2, 1, 3, 4).clamp(-1.0, 1.0))
+
+
 def condition_images(batch: dict, condition: str) -> torch.Tensor:
     """The OMCM input of a reader batch: `batch[condition]` (B, F, c, H, W) -> (B, c, F, H, W) in [0, 1]."""
     if condition not in CONDITIONS:
@@ -91,16 +103,27 @@ def encode_video_batch(
     text_encoder: CLIPTextModel,
     condition: str | None = None,
     prompts: list[str] | None = None,
+    guide: str = "static",
+    frames_per_unit: float = 1.0,
 ) -> VideoInputs:
-    """Encode one reader batch; `prompts` overrides `batch["prompt"]` (e.g. after `drop_prompts`)."""
+    """Encode one reader batch; `prompts` overrides `batch["prompt"]` (e.g. after `drop_prompts`).
+
+    `guide` / `frames_per_unit`: the U-Net's `first_frame_guide` and `guide_frames_per_unit` (see the module doc).
+    """
     latents = encode_frames(vae, batch["video"])
     num_frames = latents.shape[2]
+    if guide == "static":
+        first = latents[:, :, 0].clone()
+    elif guide == "advected":
+        first = advected_guide_latents(vae, batch["video"][:, 0], batch["psi"][:, 0, 0], num_frames, frames_per_unit)
+    else:
+        raise ValueError(f"guide: expected 'static' or 'advected', got {guide!r}")
     prompts = list(batch["prompt"]) if prompts is None else prompts
     embeds = encode_prompts(tokenizer, text_encoder, prompts, latents.device)  # (B, L, D)
     conditions = None if condition is None else condition_images(batch, condition).to(latents.device)
     return VideoInputs(
         latents=latents,
-        first_frame_latents=latents[:, :, 0].clone(),
+        first_frame_latents=first,
         prompt_embeds=embeds.repeat_interleave(num_frames, dim=0),  # (B * F, L, D)
         conditions=conditions,
     )

@@ -6,6 +6,10 @@
 - `video_datasets`: train clips; val windows starting at every stored frame (the fixed-noise loss and G need
   many windows on small data); val clips for the generated videos.
 - `new_omcm`: a `MotionControlAdapter` fitted to a U-Net and VAE with zero-initialised output convolutions.
+- `add_video_model_args` / `apply_video_model_args`: what the video U-Net is trained with and records in its
+  config for inference: the noise prior (`--noise_correlation`), the first-frame guide (`--first_frame_guide`,
+  `--guide_frames_per_unit`, measured on the train clips by `measure_guide_frames_per_unit` when not given) and
+  the frame-difference loss (`--motion_loss_weight`).
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import torch
 from diffusers import AutoencoderKL
 
 from smoke_video.models.motion_control_adapter import CONDITIONS, MotionControlAdapter
-from smoke_video.models.unet_motion_control import UNetMotionControlModel
+from smoke_video.models.unet_motion_control import FIRST_FRAME_GUIDES, UNetMotionControlModel
 from smoke_video.sim.dataset_reader import SmokeDataset
 
 
@@ -35,6 +39,82 @@ def add_video_data_args(parser: argparse.ArgumentParser) -> None:
     val.add_argument("--validation_videos", type=int, default=2, help="Val clips generated as videos (0: none).")
     val.add_argument("--validation_inference_steps", type=int, default=25)
     val.add_argument("--validation_guidance_scale", type=float, default=3.0)
+
+
+def add_video_model_args(parser: argparse.ArgumentParser) -> None:
+    """Noise prior, first-frame guide and motion loss: the options both video scripts train with."""
+    group = parser.add_argument_group("video model: noise prior, first-frame guide, motion loss")
+    group.add_argument(
+        "--noise_correlation",
+        type=float,
+        default=None,
+        help="Frame correlation of the training noise (PYoCo's mixed prior), saved for inference [the U-Net's, 0].",
+    )
+    group.add_argument(
+        "--first_frame_guide",
+        type=str,
+        default=None,
+        choices=list(FIRST_FRAME_GUIDES),
+        help="First-frame channels: the first frame repeated (static, PIA) or carried along ψ (advected) "
+        "[the U-Net's, static].",
+    )
+    group.add_argument(
+        "--guide_frames_per_unit",
+        type=float,
+        default=None,
+        help="Advected guide: video pixels per frame per unit of ψ's flow [the U-Net's if it has an advected guide, "
+        "else measured on train clips].",
+    )
+    group.add_argument(
+        "--motion_loss_weight",
+        type=float,
+        default=0.0,
+        help="Weight of the frame-difference loss on x0 (objectives.motion_loss) added to the denoising loss.",
+    )
+
+
+def check_video_model_args(args: argparse.Namespace) -> None:
+    """Range checks of `add_video_model_args`' options."""
+    if args.noise_correlation is not None and not 0.0 <= args.noise_correlation < 1.0:
+        raise ValueError(f"--noise_correlation: expected [0, 1), got {args.noise_correlation}")
+    if not args.motion_loss_weight >= 0.0:
+        raise ValueError(f"--motion_loss_weight: expected >= 0, got {args.motion_loss_weight}")
+    if args.guide_frames_per_unit is not None and not 0.0 < args.guide_frames_per_unit < 100.0:
+        raise ValueError(f"--guide_frames_per_unit: expected (0, 100), got {args.guide_frames_per_unit}")
+
+
+def apply_video_model_args(unet: UNetMotionControlModel, args: argparse.Namespace, train: SmokeDataset) -> dict:
+    """Record the options in the U-Net's config (what the pipelines read); returns `encode_video_batch` keywords."""
+    if args.noise_correlation is not None:
+        unet.register_to_config(noise_correlation=args.noise_correlation)
+    if args.first_frame_guide is not None:
+        previous = getattr(unet.config, "first_frame_guide", "static")
+        unet.register_to_config(first_frame_guide=args.first_frame_guide)
+        if args.first_frame_guide == "advected" and args.guide_frames_per_unit is None and previous != "advected":
+            unet.register_to_config(guide_frames_per_unit=measure_guide_frames_per_unit(train))
+    if args.guide_frames_per_unit is not None:
+        unet.register_to_config(guide_frames_per_unit=args.guide_frames_per_unit)
+    return {
+        "guide": getattr(unet.config, "first_frame_guide", "static"),
+        "frames_per_unit": float(getattr(unet.config, "guide_frames_per_unit", 1.0)),
+    }
+
+
+def measure_guide_frames_per_unit(dataset: SmokeDataset, max_clips: int = 64) -> float:
+    """Video pixels per frame per unit of ψ's flow: optical flow of `max_clips` train clips fitted to their ψ's flow."""
+    from smoke_video.eval.motion import optical_flow, psi_flow_for_pairs, smoke_mask, to_gray_u8
+    from smoke_video.psi_advection import measure_frames_per_unit
+
+    flows, targets, masks = [], [], []
+    step = max(1, len(dataset) // max_clips)
+    for index in range(0, len(dataset), step)[:max_clips]:
+        sample = dataset[index]
+        video = ((sample["video"].permute(0, 2, 3, 1).numpy() + 1.0) / 2.0).clip(0.0, 1.0)  # (F, H, W, 3)
+        gray = to_gray_u8(video)
+        flows.append(optical_flow(gray))
+        targets.append(psi_flow_for_pairs(sample["psi"][:1, 0].numpy(), *gray.shape))
+        masks.append(smoke_mask(gray)[:-1])
+    return measure_frames_per_unit(flows, targets, masks)
 
 
 def check_video_data_args(args: argparse.Namespace) -> None:

@@ -30,7 +30,7 @@ from diffusers.schedulers.scheduling_utils import SchedulerMixin
 from smoke_video.eval.physics import video_physics
 from smoke_video.sim.dataset_reader import SmokeDataset
 from smoke_video.train.metrics import psnr
-from smoke_video.train.motion_control_gain import GainWindows, other_clip_index, window_indices
+from smoke_video.train.motion_control_gain import GainWindows, other_clip_index, training_noise, window_indices
 from smoke_video.train.objectives import video_loss
 from smoke_video.train.video_batch import READER_RANGES
 from smoke_video.video_file import write_mp4
@@ -57,7 +57,7 @@ def validation_loss(
     per_t = {}
     try:
         for t in timesteps:
-            noise = torch.randn(windows.latents.shape, generator=generator).to(windows.latents.device)
+            noise = training_noise(unet, windows.latents.shape, generator).to(windows.latents.device)
             total = 0.0
             for start in range(0, len(windows), batch_size):
                 rows = slice(start, min(len(windows), start + batch_size))
@@ -147,6 +147,7 @@ def generate_validation_videos(
                 clip["prompt"],
                 first_frame=first,
                 psi_images=_condition(source, condition),
+                psi=source["psi"][0, 0],
                 num_frames=frames,
                 height=height,
                 width=width,

@@ -47,6 +47,7 @@ from diffusers.models.unets.unet_motion_model import AnimateDiffTransformer3D, U
 # MotionCtrl's threshold (of 1000 training steps): the OMCM features apply for t >= it at inference, and training
 # biases its timesteps toward [it, 1000).
 MOTION_CONTROL_TIMESTEP_THRESHOLD = 700
+FIRST_FRAME_GUIDES = ("static", "advected")  # what the first-frame channels hold for frames f > 0 (see the class)
 
 
 class _EmptyFp32ListFilter(logging.Filter):
@@ -81,6 +82,15 @@ class UNetMotionControlModel(UNetMotionModel):
         motion_control_mid_block (`bool`, defaults to `False`): also add the last OMCM feature to the mid block's
             output (departs from MotionCtrl; the last down block has no downsampler, so the sizes agree). Read at
             every forward, so `register_to_config(motion_control_mid_block=...)` switches it on a loaded model.
+        noise_correlation (`float`, defaults to 0): the frame correlation of the noise the model was trained with
+            (PYoCo's mixed noise prior, `pipelines.latents.mixed_video_noise`); the video pipeline samples its
+            initial noise with it unless told otherwise. Not used by `forward`.
+        first_frame_guide (`str`, defaults to `"static"`): what the first-frame channels hold for frame f > 0:
+            "static" = the first frame's latent (PIA); "advected" = the latent of the first frame carried f frames
+            along ψ's flow (`smoke_video.psi_advection`), which the pipelines compute from ψ. `forward` takes either
+            layout of `first_frame_latents`; this records what the model was trained with.
+        guide_frames_per_unit (`float`, defaults to 1): video pixels per frame per unit of ψ's flow, for the
+            advected guide (measured on the training clips).
     """
 
     # Signature copied from diffusers.models.unets.unet_motion_model.UNetMotionModel.__init__, plus the
@@ -133,7 +143,14 @@ class UNetMotionControlModel(UNetMotionModel):
         first_frame_conditioning: bool = True,
         motion_control_timestep_threshold: int = MOTION_CONTROL_TIMESTEP_THRESHOLD,
         motion_control_mid_block: bool = False,
+        noise_correlation: float = 0.0,
+        first_frame_guide: str = "static",
+        guide_frames_per_unit: float = 1.0,
     ):
+        if not 0.0 <= noise_correlation < 1.0:
+            raise ValueError(f"noise_correlation: expected a value in [0, 1), got {noise_correlation}")
+        if first_frame_guide not in FIRST_FRAME_GUIDES:
+            raise ValueError(f"first_frame_guide: expected one of {FIRST_FRAME_GUIDES}, got {first_frame_guide!r}")
         expected_in = 2 * out_channels + 1 if first_frame_conditioning else out_channels
         if in_channels != expected_in:
             raise ValueError(
@@ -303,8 +320,9 @@ class UNetMotionControlModel(UNetMotionModel):
         r"""Predict noise for `sample` `(B, C, F, h, w)` (C = `out_channels`), conditioned on text, first frame and ψ.
 
         Args:
-            first_frame_latents (`torch.Tensor`, *optional*): `(B, C, h, w)` scaled VAE latent of frame 0; `None`
-                means "no first frame" (zeros and a zero mask — the unconditional case used for condition dropout).
+            first_frame_latents (`torch.Tensor`, *optional*): `(B, C, h, w)` scaled VAE latent of frame 0, repeated
+                for every frame, or `(B, C, F, h, w)`: one per frame (the ψ-advected guide, frame 0 = the first
+                frame); `None` means "no first frame" (zeros and a zero mask — the unconditional case).
             motion_control_features (`list[torch.Tensor]`, *optional*): `MotionControlAdapter` output, one
                 `(B * F, C_i, h_i, w_i)` map per down block; `None` runs without motion control.
             motion_scale (`float`): multiplier of the features.
@@ -321,13 +339,16 @@ class UNetMotionControlModel(UNetMotionModel):
             if first_frame_latents is None:
                 condition = sample.new_zeros(batch, latent_channels, num_frames, height, width)
             else:
-                if tuple(first_frame_latents.shape) != (batch, latent_channels, height, width):
+                static = (batch, latent_channels, height, width)
+                per_frame = (batch, latent_channels, num_frames, height, width)
+                if tuple(first_frame_latents.shape) not in (static, per_frame):
                     raise ValueError(
-                        f"first_frame_latents: expected {(batch, latent_channels, height, width)}, "
-                        f"got {tuple(first_frame_latents.shape)}"
+                        f"first_frame_latents: expected {static} or {per_frame}, got {tuple(first_frame_latents.shape)}"
                     )
                 mask[:, :, 0] = 1.0
-                condition = first_frame_latents.to(sample.dtype).unsqueeze(2).expand(-1, -1, num_frames, -1, -1)
+                condition = first_frame_latents.to(sample.dtype)
+                if condition.ndim == 4:
+                    condition = condition.unsqueeze(2).expand(-1, -1, num_frames, -1, -1)
             sample = torch.cat([sample, mask, condition], dim=1)  # (B, 2C + 1, F, h, w), PIA's channel order
 
         threshold = self.config.motion_control_timestep_threshold

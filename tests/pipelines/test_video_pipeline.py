@@ -175,7 +175,7 @@ def test_matches_diffusers_animatediff_without_motion_control(components):
     )  # fmt: skip
     for p in (ours, reference):
         p.set_progress_bar_config(disable=True)
-    inputs = _inputs(motion_scale=0.0)
+    inputs = _inputs(motion_scale=0.0, first_frame_replacement=False)  # AnimateDiff has no first frame to keep
     expected = reference(
         prompt=inputs["prompt"], num_frames=F, height=S, width=S, num_inference_steps=2, guidance_scale=7.5,
         generator=torch.Generator().manual_seed(0), output_type="pt",
@@ -250,3 +250,59 @@ def test_a_sketch_condition_omcm_takes_gray_sketches(components):
     torch.testing.assert_close(from_array, from_tensor)
     torch.testing.assert_close(from_rgb, from_tensor)
     assert (_frames(pipe, psi_images=1.0 - sketch) - from_tensor).abs().max() > 1e-4  # the sketch is the condition
+
+
+def test_first_frame_replacement_keeps_frame_0_the_first_frames_latent(pipe):
+    inputs = _inputs()
+    latents = _frames(pipe, output_type="latent")  # replacement is the default
+    expected = pipe.encode_first_frame(inputs["first_frame"], 1, S, S, torch.device("cpu"), torch.float32)
+    torch.testing.assert_close(latents[:, :, 0], expected)
+    kept_free = _frames(pipe, output_type="latent", first_frame_replacement=False)
+    assert not torch.allclose(kept_free[:, :, 0], expected, atol=1e-3)
+    torch.testing.assert_close(kept_free[:, :, 1:], kept_free[:, :, 1:])  # deterministic
+
+
+def test_noise_correlation_couples_the_initial_frames(pipe):
+    from smoke_video.pipelines.latents import mixed_video_noise
+
+    iid = pipe.prepare_latents(1, F, S, S, torch.float32, torch.device("cpu"), torch.Generator().manual_seed(3))
+    same = mixed_video_noise(tuple(iid.shape), 0.0, torch.Generator().manual_seed(3))
+    torch.testing.assert_close(iid, same)  # correlation 0: exactly the i.i.d. draw the pipeline always made
+    big = mixed_video_noise((64, 4, 2, 8, 8), 0.8, torch.Generator().manual_seed(0))
+    a, b = big[:, :, 0].flatten(), big[:, :, 1].flatten()
+    assert float(torch.corrcoef(torch.stack([a, b]))[0, 1]) == pytest.approx(0.8, abs=0.03)
+    assert float(big.std()) == pytest.approx(1.0, abs=0.03)
+    coupled = _frames(pipe, output_type="np", noise_correlation=0.9)
+    assert (
+        np.abs(np.diff(coupled[0], axis=0)).mean() < np.abs(np.diff(_frames(pipe, output_type="np")[0], axis=0)).mean()
+    )
+    with pytest.raises(ValueError, match=r"noise_correlation: expected a number in \[0, 1\)"):
+        _frames(pipe, noise_correlation=1.0)
+
+
+def test_an_advected_guide_needs_psi_and_follows_it(components):
+    from smoke_video.models.unet_motion_control import UNetMotionControlModel
+
+    unet = UNetMotionControlModel.from_unet2d(components["unet2d"], components["motion_adapter"])
+    unet.register_to_config(first_frame_guide="advected", guide_frames_per_unit=1.0)
+    torch.manual_seed(0)
+    with torch.no_grad():
+        unet.conv_in.weight.normal_(0, 0.1)  # make the first-frame channels matter
+    guided = MotionControlVideoPipeline(
+        components["vae"], components["text_encoder"], components["tokenizer"], unet,
+        components["motion_control_adapter"], components["scheduler"],
+    )  # fmt: skip
+    guided.set_progress_bar_config(disable=True)
+    with pytest.raises(ValueError, match="psi: expected the stream function"):
+        guided(**_inputs(), output_type="pt")
+    rows = torch.arange(S, dtype=torch.float32)[:, None].expand(S, S)
+    psi = 2.0 * (S - rows)  # u = dψ/dy = 2: everything moves right by 2 px per frame
+    moved = guided(**_inputs(psi=psi), output_type="pt").frames
+    other = guided(**_inputs(psi=-psi), output_type="pt").frames
+    still = guided(**_inputs(psi=psi, guide_scale=0.0), output_type="pt").frames
+    assert not torch.allclose(moved, other) and not torch.allclose(moved, still)
+    torch.testing.assert_close(
+        guided(**_inputs(psi=psi[::2, ::2] / 4), output_type="pt").frames, moved, atol=0.05, rtol=0
+    )
+    with pytest.raises(ValueError, match="psi: expected the video's aspect ratio"):
+        guided(**_inputs(psi=psi[:, :8]))

@@ -129,3 +129,24 @@ def test_motion_control_timesteps_are_biased_above_the_threshold():
     assert bool((sample_motion_control_timesteps(100, None, threshold=900, p_high=0.0) < 900).all())
     with pytest.raises(ValueError, match="0 < threshold < 1000"):
         sample_motion_control_timesteps(4, None, threshold=1000)
+
+
+def test_predicted_sample_inverts_each_parametrisation_and_motion_loss_weighs_frame_changes():
+    from diffusers import DDPMScheduler
+
+    from smoke_video.train.objectives import motion_loss, predicted_sample, prediction_target
+
+    g = torch.Generator().manual_seed(0)
+    x0 = torch.randn(2, 4, 5, 8, 8, generator=g)
+    noise = torch.randn(x0.shape, generator=g)
+    t = torch.tensor([10, 900])
+    for kind in ("epsilon", "v_prediction", "sample"):
+        scheduler = DDPMScheduler(prediction_type=kind)
+        noisy = scheduler.add_noise(x0, noise, t)
+        target = prediction_target(scheduler, x0, noise, t)
+        assert torch.allclose(predicted_sample(scheduler, noisy, target, t), x0, atol=1e-3), kind
+    static = x0[:, :, :1].expand_as(x0)
+    assert motion_loss(static, static) == 0  # no change, no loss, whatever the appearance
+    shifted = static + torch.arange(5.0).view(1, 1, 5, 1, 1)  # frames that change by 1 per frame
+    assert motion_loss(shifted, static) == pytest.approx(1.0)
+    assert motion_loss(static + 3.0, static) == 0  # an appearance error is not a motion error

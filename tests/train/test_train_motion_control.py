@@ -104,3 +104,41 @@ def test_bad_arguments(micro_dataset, video_final, tmp_path, run_script):
         run_script(
             train_motion_control, ["--video_pipeline", tmp_path, "--data", micro_dataset, "--output_dir", tmp_path]
         )
+
+
+def test_noise_prior_guide_and_motion_loss_are_trained_and_recorded(
+    micro_dataset, video_final, tmp_path, run_script, quick
+):
+    """The video-model options land in the saved U-Net config, which the pipeline then samples with."""
+    args = ["--video_pipeline", video_final, "--data", micro_dataset, "--output_dir", tmp_path, *quick, *SMALL]
+    args += ["--trainable", "all", "--validation_videos", 1, "--noise_correlation", 0.5, "--first_frame_guide"]
+    args += [
+        "advected",
+        "--guide_frames_per_unit",
+        0.8,
+        "--motion_loss_weight",
+        2,
+        "--motion_control_timestep_threshold",
+        0,
+    ]
+    run_script(train_motion_control, args)
+    pipe = MotionControlVideoPipeline.from_pretrained(tmp_path / "final")
+    config = pipe.unet.config
+    assert (config.noise_correlation, config.first_frame_guide, config.guide_frames_per_unit) == (0.5, "advected", 0.8)
+    assert config.motion_control_timestep_threshold == 0
+    training = json.loads((tmp_path / "final" / "training.json").read_text())
+    assert training["motion_loss_weight"] == 2 and training["noise_correlation"] == 0.5
+    assert training["first_frame_guide"] == {"guide": "advected", "frames_per_unit": 0.8}
+    record = read_jsonl(tmp_path / "validation.jsonl")[-1]
+    assert "motion_control_gain" in record and "motion_cosine" in record  # validation videos ran with ψ given
+    with pytest.raises(ValueError, match="psi: expected the stream function"):
+        pipe("smoke", first_frame=torch.rand(3, 32, 32), psi_images=torch.rand(3, 32, 32), num_frames=2,
+             num_inference_steps=1)  # fmt: skip
+
+
+def test_bad_video_model_arguments(micro_dataset, video_final, tmp_path, run_script):
+    args = ["--video_pipeline", video_final, "--data", micro_dataset, "--output_dir", tmp_path]
+    with pytest.raises(ValueError, match=r"--noise_correlation: expected \[0, 1\), got 1.0"):
+        run_script(train_motion_control, args + ["--noise_correlation", 1.0])
+    with pytest.raises(ValueError, match="--motion_loss_weight: expected >= 0, got -1.0"):
+        run_script(train_motion_control, args + ["--motion_loss_weight", -1])

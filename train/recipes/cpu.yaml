@@ -8,10 +8,12 @@ dataset: {preset: cpu}
 model_preset: cpu
 common: {threads: 1, seed: 0, checkpointing_steps: 500, checkpoints_total_limit: 1}
 stages:
+  # The frame autoencoder weighs each pixel's error by its distance from the background (`smoke_weight`): smoke
+  # covers a few % of a frame, and with plain MSE its colour was what the round trip lost (BENCHMARKS.md).
   ae_frame:
     script: train_autoencoder
     cost: 6
-    args: {target: frame, train_batch_size: 16, learning_rate: 2.0e-3, lr_warmup_steps: 100, max_train_steps: 2500, validation_steps: 1250}
+    args: {target: frame, smoke_weight: 20, train_batch_size: 16, learning_rate: 2.0e-3, lr_warmup_steps: 100, max_train_steps: 2500, validation_steps: 1250}
   ae_psi:
     script: train_autoencoder
     cost: 3
@@ -36,18 +38,22 @@ stages:
     script: train_image_unet
     cost: 8
     args: {vae: "{ae_frame}", prediction_type: v_prediction, prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 4000, validation_steps: 2000}
+  # The video U-Net trains with PYoCo's mixed noise prior (frames of the noise correlate by 0.9: coherent frames
+  # instead of flicker) and the ψ-advected first-frame guide (its first-frame channels hold the first frame carried
+  # along ψ's flow, `psi_advection`); the OMCM stage below inherits both from its config.
   video:
     script: train_video
     cost: 15
-    args: {image_unet: "{image_unet}", train_unet: all, prediction_type: v_prediction, prompt_dropout: 0.1, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 100, max_train_steps: 1800, validation_steps: 900, checkpointing_steps: 300}
+    args: {image_unet: "{image_unet}", train_unet: all, prediction_type: v_prediction, noise_correlation: 0.9, first_frame_guide: advected, prompt_dropout: 0.1, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 100, max_train_steps: 1800, validation_steps: 900, checkpointing_steps: 300}
   motion_control:
     script: train_motion_control
-    cost: 30
-    args: {video_pipeline: "{video}", condition: psi_image, trainable: all, adapter_lr_multiplier: 10, motion_control_mid_block: true, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 100, max_train_steps: 3000, validation_steps: 1000, checkpointing_steps: 300, gain_windows: 48, gain_seeds: [0, 1, 2, 3]}
+    cost: 22
+    args: {video_pipeline: "{video}", condition: psi_image, trainable: all, adapter_lr_multiplier: 10, motion_control_mid_block: true, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 100, max_train_steps: 2000, validation_steps: 1000, checkpointing_steps: 300, gain_windows: 48, gain_seeds: [0, 1, 2, 3]}
   # The VidSketch-style baseline of Table 7.1: the raw streamline sketch through the same adapter, same recipe and
   # budget (steps x batch) as `motion_control`; not part of the shipped pipeline (`smoke-video reproduce` uses it).
+  # VidSketch has no ψ, so its first-frame channels go back to the static first frame.
   motion_control_sketch:
     script: train_motion_control
-    cost: 30
-    args: {video_pipeline: "{video}", condition: sketch, trainable: all, adapter_lr_multiplier: 10, motion_control_mid_block: true, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 100, max_train_steps: 3000, validation_steps: 1000, checkpointing_steps: 300, gain_windows: 48, gain_seeds: [0, 1, 2, 3]}
+    cost: 22
+    args: {video_pipeline: "{video}", condition: sketch, first_frame_guide: static, trainable: all, adapter_lr_multiplier: 10, motion_control_mid_block: true, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 100, max_train_steps: 2000, validation_steps: 1000, checkpointing_steps: 300, gain_windows: 48, gain_seeds: [0, 1, 2, 3]}
 assemble: {stream: "{ldm_stream}", first_frame: "{ldm_first_frame}", video: "{motion_control}"}
