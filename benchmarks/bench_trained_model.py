@@ -38,7 +38,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     p.add_argument("--steps", type=int, default=25, help="denoising steps of every stage (default 25)")
     p.add_argument("--num-frames", type=int, default=16)
-    p.add_argument("--guidance-scale", type=float, default=7.5)
+    p.add_argument("--guidance-scale", type=float, default=1.0, help="video stage (default 1: generate's)")
     p.add_argument("--sample-stride", type=int, default=None, help="video windows' stride (default: the dataset's)")
     p.add_argument("--floor-seed", type=int, default=1234, help="weight seed of the random-weight floor")
     p.add_argument("--cost-runs", type=int, default=3)

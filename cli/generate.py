@@ -85,7 +85,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--negative-prompt", default=None, help="negative prompt for classifier-free guidance")
     parser.add_argument("--num-frames", type=int, default=16, help="frames (default: 16)")
     parser.add_argument("--steps", type=int, default=25, help=f"denoising steps of each stage, <= {MAX_STEPS} (25)")
-    parser.add_argument("--guidance-scale", type=float, default=7.5, help="classifier-free guidance (default: 7.5)")
+    parser.add_argument(
+        "--guidance-scale",
+        type=float,
+        default=1.0,
+        help="the video stage's classifier-free guidance (default: 1 = none, the shipped model's best: BENCHMARKS.md; "
+        "SD-sized models: 7.5)",
+    )
     parser.add_argument("--motion-scale", type=float, default=1.0, help="OMCM feature scale (default: 1.0)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     parser.add_argument("--fps", type=int, default=8, help="mp4 frame rate (default: 8)")

@@ -5,8 +5,9 @@ Stages, each skipped when its output exists (so the command resumes):
    `motion_control_sketch` beside ours with the same steps x batch), unless every method is given as a folder;
 2. pipelines — `OUT/pipelines/<method>`: ours = the recipe's assembled pipeline; AnimateDiff = the same stages
    with the video stage *before* motion-control training (`video/final`: the same video U-Net, prompt and
-   first-frame conditioning, its OMCM zero-initialised so it adds exactly nothing — the paper's AnimateDiff
-   baseline is the video model without motion control); VidSketch = the same stages with the sketch-trained
+   first-frame conditioning, its OMCM zero-initialised so it adds exactly nothing, and its first-frame channels
+   given the first frame repeated instead of the ψ-advected guide — the paper's AnimateDiff baseline is the video
+   model without motion control); VidSketch = the same stages with the sketch-trained
    OMCM (`motion_control_sketch/final`: the raw streamline sketch through the same T2I-style adapter);
 3. generate — every test-split scene for each method and seed (`smoke-video generate --dataset`);
 4. eval — one `smoke-video eval` per seed against the ground-truth clips (FVD/LPIPS with real weight files when
@@ -132,6 +133,7 @@ def method_pipelines(args: argparse.Namespace, out: Path) -> dict[str, Path]:
                 walls,
                 video_stage=TRAINED_STAGE[method],
                 target=out / "pipelines" / method,
+                static_guide=method == "animatediff",  # the video model without any of ψ's motion control
             )
     return pipes
 

@@ -46,7 +46,7 @@ class QualityConfig:
     seeds: tuple[int, ...] = (0, 1)  # generator seeds: every sample runs once per seed
     num_frames: int = 16  # frames per generated video
     num_inference_steps: int = 25  # denoising steps of every stage (as `smoke-video generate`)
-    guidance_scale: float = 7.5  # classifier-free guidance of the video stage
+    guidance_scale: float = 1.0  # classifier-free guidance of the video stage (1: none, the shipped default)
     sample_stride: int | None = None  # stored frames between video frames; None: the dataset's
     floor_seed: int = 1234  # weight seed of the random-weight floor
     cost_runs: int = 3  # timed `generate` calls (after one warm-up); the median is reported

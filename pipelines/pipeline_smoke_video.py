@@ -388,6 +388,9 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         negative_prompt: str | list[str] | None = None,
         motion_scale: float = 1.0,
         motion_control_timestep_threshold: int | None = None,
+        guide_scale: float | None = None,
+        noise_correlation: float | None = None,
+        first_frame_replacement: bool = True,
         generator: torch.Generator | list[torch.Generator] | None = None,
         latents: torch.Tensor | None = None,
         output_type: str = "pil",
@@ -406,7 +409,9 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                 sketch conditions the first frame.
             style: a `LoRAStyleStep` applied to the first frame before the video model.
             num_frames, guidance_scale, negative_prompt, motion_scale, motion_control_timestep_threshold,
-            latents, callback_on_step_end(_tensor_inputs): the video model's (`MotionControlVideoPipeline`);
+            guide_scale, noise_correlation, first_frame_replacement,
+            latents, callback_on_step_end(_tensor_inputs): the video model's (`MotionControlVideoPipeline`; the
+                generated ψ feeds its advected first-frame guide when its U-Net has one);
                 `negative_prompt` is also the first frame's when `first_frame_guidance_scale` > 1.
             first_frame_guidance_scale: the first-frame stage's classifier-free guidance (1 = none).
             num_inference_steps: video denoising steps; `sketch_num_inference_steps` those of the two LDMs
@@ -486,6 +491,9 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             negative_prompt=negative_prompt,
             motion_scale=motion_scale,
             motion_control_timestep_threshold=motion_control_timestep_threshold,
+            guide_scale=guide_scale,
+            noise_correlation=noise_correlation,
+            first_frame_replacement=first_frame_replacement,
             generator=generator,
             latents=latents,
             output_type=output_type,

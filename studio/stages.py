@@ -35,7 +35,7 @@ class GenerationSettings:
     seed: int = 0
     num_frames: int = 16
     steps: int = 25  # denoising steps of every stage
-    guidance_scale: float = 7.5
+    guidance_scale: float = 1.0  # the shipped model moves best without guidance (BENCHMARKS.md)
     motion_scale: float = 1.0  # OMCM feature scale (0 = no motion control)
 
     @classmethod
@@ -194,6 +194,7 @@ def run_stages(
             [settings.prompt],
             first_frame=first_frame,
             psi_images=stream.psi_image,
+            psi=stream.psi,  # the advected first-frame guide of a U-Net that has one
             num_frames=settings.num_frames,
             height=height,
             width=width,

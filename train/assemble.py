@@ -148,11 +148,13 @@ def assemble_pipeline(
     walls: dict[str, float],
     video_stage: str | None = None,
     target: Path | None = None,
+    static_guide: bool = False,
 ) -> Path:
     """Build, save and document the recipe's `SmokeVideoPipeline` in `out/pipeline` (skipped when it exists).
 
     `video_stage` swaps the video stage for another stage's final folder (the baselines of `smoke-video
-    reproduce`), saved to `target`.
+    reproduce`), saved to `target`. `static_guide` sets the video U-Net's first-frame channels back to the first
+    frame repeated (`first_frame_guide="static"`): a baseline that must not see ψ (AnimateDiff).
     """
     from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 
@@ -163,6 +165,8 @@ def assemble_pipeline(
     if video_stage is not None:
         pretrained["video"] = str(out / video_stage / "final")
     pipe = SmokeVideoPipeline.from_config({"preset": recipe.model_preset, "pretrained": pretrained})
+    if static_guide:
+        pipe.unet.register_to_config(first_frame_guide="static")
     tmp = target.with_name(target.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     pipe.save_pretrained(tmp)

@@ -12,6 +12,10 @@ is converted to ε̂ = √ᾱ v̂ + √(1−ᾱ) x_t first, so models of either 
 scene). Also reported: G per timestep and per seed (the spread says how far to trust one figure), and
 `output_change` = ||ε̂_own − ε̂_other|| / ||ε̂_own|| (how much the condition moves the prediction at all).
 
+A U-Net with the ψ-advected first-frame guide (`first_frame_guide="advected"`) gets ψ two ways; "another clip's
+ψ" then swaps both: the OMCM's image and the guide (the window's own first frame carried along the other ψ).
+`omcm_gain` swaps the OMCM's image alone (the guide kept): what the OMCM adds beyond the guide.
+
 Re-evaluate a saved `MotionControlVideoPipeline` folder with several seeds:
 
     python -m smoke_video.train.motion_control_gain --pipeline OUT/final --data DATA --sample_stride 4 \\
@@ -35,7 +39,7 @@ from smoke_video.models.motion_control_adapter import MotionControlAdapter
 from smoke_video.models.unet_motion_control import UNetMotionControlModel
 from smoke_video.pipelines.latents import mixed_video_noise
 from smoke_video.sim.dataset_reader import SmokeDataset
-from smoke_video.train.video_batch import encode_video_batch
+from smoke_video.train.video_batch import advected_guide_latents, encode_video_batch
 
 
 GAIN_TIMESTEPS = (750, 850, 950)
@@ -52,6 +56,9 @@ class GainWindows:
     conditions: torch.Tensor  # (N, c, F, H, W) in [0, 1]
     other: torch.Tensor  # (N,) int64: the window whose condition is "another clip's"
     scenes: list[str]
+    # With an advected guide: each window's first frame carried along the *other* window's ψ (N, C, F, h, w), so
+    # that "another clip's ψ" swaps everything ψ feeds; None for a static guide (the first frame has no ψ in it).
+    other_first_frame_latents: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return self.latents.shape[0]
@@ -115,13 +122,18 @@ def prepare_gain_windows(
     """Encode up to `max_windows` evenly spread windows of a "video" `SmokeDataset` (latent means, prompts, condition).
 
     `guide` / `frames_per_unit`: the U-Net's first-frame guide (`encode_video_batch`); with "advected" the guide
-    follows each window's own ψ in both terms of G, so G measures what the OMCM adds beyond it.
+    is built twice: along each window's own ψ and along the other window's ψ, so that G's "another clip's ψ"
+    swaps everything ψ feeds (the OMCM's image and the guide); `omcm_gain` then swaps the OMCM's image alone.
     """
     if dataset.kind != "video":
         raise ValueError(f"prepare_gain_windows: expected a 'video' SmokeDataset, got kind {dataset.kind!r}")
     subset = Subset(dataset, window_indices(len(dataset), max_windows))
     parts: dict[str, list] = {"latents": [], "first": [], "embeds": [], "conditions": [], "scenes": []}
+    frames0, psi0 = [], []  # for the guide carried along another window's ψ
     for batch in DataLoader(subset, batch_size=batch_size, shuffle=False, num_workers=0):
+        if guide == "advected":
+            frames0.append(batch["video"][:, 0])
+            psi0.append(batch["psi"][:, 0, 0])
         inputs = encode_video_batch(
             batch, vae, tokenizer, text_encoder, condition=condition, guide=guide, frames_per_unit=frames_per_unit
         )
@@ -131,13 +143,27 @@ def prepare_gain_windows(
         parts["embeds"].append(inputs.prompt_embeds[::frames])  # one per window
         parts["conditions"].append(inputs.conditions)
         parts["scenes"].extend(batch["scene"])
+    other = other_clip_index(parts["scenes"])
+    other_first = None
+    if guide == "advected":
+        first, fields = torch.cat(frames0), torch.cat(psi0)[other]
+        frames = torch.cat(parts["latents"]).shape[2]
+        other_first = torch.cat(
+            [
+                advected_guide_latents(
+                    vae, first[i : i + batch_size], fields[i : i + batch_size], frames, frames_per_unit
+                )
+                for i in range(0, len(first), batch_size)
+            ]
+        )
     return GainWindows(
         latents=torch.cat(parts["latents"]),
         first_frame_latents=torch.cat(parts["first"]),
         prompt_embeds=torch.cat(parts["embeds"]),
         conditions=torch.cat(parts["conditions"]),
-        other=other_clip_index(parts["scenes"]),
+        other=other,
         scenes=parts["scenes"],
+        other_first_frame_latents=other_first,
     )
 
 
@@ -179,6 +205,8 @@ def motion_control_gain(
     n = len(windows)
     own_sum = {(s, t): 0.0 for s in seeds for t in timesteps}
     other_sum = dict(own_sum)
+    omcm_sum = dict(own_sum)  # another clip's ψ image to the OMCM only, the guide kept (with an advected guide)
+    guided = windows.other_first_frame_latents is not None
     change_sq, own_sq = 0.0, 0.0
     try:
         for seed in seeds:
@@ -195,16 +223,32 @@ def motion_control_gain(
                         "motion_scale": motion_scale,
                     }
                     eps = {}
-                    for name, cond in (
-                        ("own", windows.conditions[rows]),
-                        ("other", windows.conditions[windows.other[rows]]),
-                    ):
+                    variants = [
+                        ("own", windows.conditions[rows], windows.first_frame_latents[rows]),
+                        (
+                            "other",
+                            windows.conditions[windows.other[rows]],
+                            windows.other_first_frame_latents[rows] if guided else windows.first_frame_latents[rows],
+                        ),
+                    ]
+                    if guided:
+                        variants.append(
+                            ("omcm", windows.conditions[windows.other[rows]], windows.first_frame_latents[rows])
+                        )
+                    for name, cond, first in variants:
                         features = adapter(cond.to(adapter.dtype))
-                        prediction = unet(noisy[rows], timestep, motion_control_features=features, **kwargs).sample
+                        prediction = unet(
+                            noisy[rows],
+                            timestep,
+                            motion_control_features=features,
+                            **{**kwargs, "first_frame_latents": first},
+                        ).sample
                         eps[name] = epsilon_from_prediction(scheduler, prediction, noisy[rows], int(t))
                     target = noise[rows].float()
                     own_sum[seed, t] += float((eps["own"] - target).square().flatten(1).mean(1).sum())
                     other_sum[seed, t] += float((eps["other"] - target).square().flatten(1).mean(1).sum())
+                    if guided:
+                        omcm_sum[seed, t] += float((eps["omcm"] - target).square().flatten(1).mean(1).sum())
                     change_sq += float((eps["own"] - eps["other"]).square().sum())
                     own_sq += float(eps["own"].square().sum())
     finally:
@@ -219,7 +263,11 @@ def motion_control_gain(
     seed_values = list(per_seed.values())
     mean = sum(seed_values) / len(seed_values)
     spread = math.sqrt(sum((g - mean) ** 2 for g in seed_values) / max(1, len(seed_values) - 1))
+    extra = {}
+    if guided:  # what the OMCM alone adds beyond the advected guide
+        extra["omcm_gain"] = sum(own_sum[k] for k in keys) / sum(omcm_sum[k] for k in keys)
     return {
+        **extra,
         "motion_control_gain": ratio(keys),
         "gain_per_timestep": {str(t): ratio([k for k in keys if k[1] == t]) for t in timesteps},
         "gain_per_seed": per_seed,

@@ -131,6 +131,7 @@ def test_noise_prior_guide_and_motion_loss_are_trained_and_recorded(
     assert training["first_frame_guide"] == {"guide": "advected", "frames_per_unit": 0.8}
     record = read_jsonl(tmp_path / "validation.jsonl")[-1]
     assert "motion_control_gain" in record and "motion_cosine" in record  # validation videos ran with ψ given
+    assert 0.0 < record["omcm_gain"] < 2.0  # G swaps the guide's ψ too; omcm_gain swaps the OMCM's image alone
     with pytest.raises(ValueError, match="psi: expected the stream function"):
         pipe("smoke", first_frame=torch.rand(3, 32, 32), psi_images=torch.rand(3, 32, 32), num_frames=2,
              num_inference_steps=1)  # fmt: skip

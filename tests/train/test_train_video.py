@@ -85,3 +85,25 @@ def test_a_frozen_base_cannot_switch_its_prediction_type(micro_dataset, image_un
         run_script(train_video, args + ["--prediction_type", "v_prediction", "--train_unet", "motion"])
     with pytest.raises(ValueError, match="--image_unet: expected a folder with unet/"):
         run_script(train_video, ["--image_unet", tmp_path, "--data", micro_dataset, "--output_dir", tmp_path])
+
+
+def test_noise_prior_advected_guide_and_motion_loss_resume_exactly_and_are_recorded(
+    micro_dataset, image_unet_final, tmp_path, run_script, quick
+):
+    """The recipe's video options; the guide's frames-per-unit scale is measured on the train clips when not given."""
+    args = ["--image_unet", image_unet_final, "--data", micro_dataset, "--output_dir", tmp_path, *quick]
+    args += ["--max_train_steps", 4, "--checkpoints_total_limit", 3, "--validation_steps", 100, "--train_unet", "all"]
+    args += ["--num_validation_windows", 2, "--validation_videos", 1, "--validation_inference_steps", 2]
+    args += ["--noise_correlation", 0.9, "--first_frame_guide", "advected", "--motion_loss_weight", 1.0]
+    run_script(train_video, args)
+    full = read_jsonl(tmp_path / "train_log.jsonl")
+    config = MotionControlVideoPipeline.from_pretrained(tmp_path / "final").unet.config
+    assert config.noise_correlation == 0.9 and config.first_frame_guide == "advected"
+    assert 0.05 < config.guide_frames_per_unit < 20.0  # measured: optical flow of the clips vs their ψ's flow
+    shutil.rmtree(tmp_path / "checkpoint-4")
+    shutil.rmtree(tmp_path / "final")
+    run_script(train_video, args + ["--resume_from_checkpoint", "latest"])
+    resumed = read_jsonl(tmp_path / "train_log.jsonl")
+    for a, b in zip(full, resumed, strict=True):
+        assert b["loss"] == pytest.approx(a["loss"], rel=1e-5), a["step"]
+    assert "motion_cosine" in read_jsonl(tmp_path / "validation.jsonl")[-1]

@@ -49,6 +49,13 @@ stages:
     script: train_motion_control
     cost: 22
     args: {video_pipeline: "{video}", condition: psi_image, trainable: all, adapter_lr_multiplier: 10, motion_control_mid_block: true, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 100, max_train_steps: 2000, validation_steps: 1000, checkpointing_steps: 300, gain_windows: 48, gain_seeds: [0, 1, 2, 3]}
+  # More training of the whole video model with its OMCM (continued from `motion_control`, a fresh schedule, half of
+  # the timesteps below 700): after 1800 + 2000 steps the videos still flicker (mean frame change 1.9/255 against
+  # 0.4/255 for true clips), which hides the motion ψ gives them. Two threads: it runs alone at the end.
+  motion_control_more:
+    script: train_motion_control
+    cost: 25
+    args: {video_pipeline: "{motion_control}", condition: psi_image, omcm_init: pipeline, trainable: all, adapter_lr_multiplier: 3, high_timestep_probability: 0.5, threads: 2, train_batch_size: 4, learning_rate: 2.0e-4, lr_warmup_steps: 50, max_train_steps: 2500, validation_steps: 100000, checkpointing_steps: 500, gain_windows: 48, gain_seeds: [0, 1, 2, 3]}
   # The VidSketch-style baseline of Table 7.1: the raw streamline sketch through the same adapter, same recipe and
   # budget (steps x batch) as `motion_control`; not part of the shipped pipeline (`smoke-video reproduce` uses it).
   # VidSketch has no ψ, so its first-frame channels go back to the static first frame.
@@ -56,4 +63,4 @@ stages:
     script: train_motion_control
     cost: 22
     args: {video_pipeline: "{video}", condition: sketch, first_frame_guide: static, trainable: all, adapter_lr_multiplier: 10, motion_control_mid_block: true, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 100, max_train_steps: 2000, validation_steps: 1000, checkpointing_steps: 300, gain_windows: 48, gain_seeds: [0, 1, 2, 3]}
-assemble: {stream: "{ldm_stream}", first_frame: "{ldm_first_frame}", video: "{motion_control}"}
+assemble: {stream: "{ldm_stream}", first_frame: "{ldm_first_frame}", video: "{motion_control_more}"}
