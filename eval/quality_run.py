@@ -28,8 +28,8 @@ G_NOT_MEASURED = QualityRow(
     "motion control: G = loss(own ψ) / loss(other clip's ψ), t ∈ {750, 850, 950}",
     None,
     target="≤ 0.90",
-    note="not measured by this run: the loss ratio comes from train/motion_control_gain.py (branch train-video), "
-    "which is not on main yet",
+    note="not measured by this run (a training signal on the val split): the OMCM stage logs it; re-evaluate a "
+    "video-stage folder with `python -m smoke_video.train.motion_control_gain --pipeline F --data D`",
 )
 
 
