@@ -92,7 +92,8 @@ def video_stage_quality(
         "shuffled_psi": (pipe, 1.0, None, partners),
         "floor": (floor, 1.0, None, own),
     }
-    advected = getattr(pipe.unet.config, "first_frame_guide", "static") == "advected"
+    unet = getattr(pipe, "unet", None)
+    advected = unet is not None and getattr(unet.config, "first_frame_guide", "static") == "advected"
     if advected:  # ablations: which of the two ψ paths carries the motion
         runs["guide_only"] = (pipe, 0.0, 1.0, own)
         runs["omcm_only"] = (pipe, 1.0, 0.0, own)

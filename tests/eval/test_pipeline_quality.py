@@ -314,7 +314,7 @@ def test_benchmark_script_end_to_end(data, tmp_path, capsys):
     ):
         assert any(expected in m for m in metrics), expected
     g_row = next(row for row in report["rows"] if row["metric"].startswith("motion control: G"))
-    assert g_row["model"] is None and "not on main" in g_row["note"]
+    assert g_row["model"] is None and "the OMCM stage logs it" in g_row["note"]
     assert report["pairing"]["video"]["scenes"] == 2
     assert (tmp_path / "out" / "quality.md").read_text().count("| metric |") == 1
     with pytest.raises(SystemExit):
