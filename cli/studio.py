@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import tempfile
 
@@ -95,6 +96,9 @@ def run(args: argparse.Namespace) -> int:
     if warning:
         print(f"warning: {warning}")
     print(f"smoke-video studio: {url}  (runs in {out}; Ctrl+C stops)", flush=True)
+    # Ctrl+C stops the studio even when it was started with SIGINT ignored (a disposition children inherit, e.g.
+    # from a parent that ignores it while it runs workers): restore Python's KeyboardInterrupt handler.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         demo.block_thread()
     finally:
