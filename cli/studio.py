@@ -6,9 +6,7 @@ The page is `smoke_video.studio.app`; this module loads the pipeline, serves the
 from __future__ import annotations
 
 import argparse
-import os
 import signal
-import sys
 import tempfile
 
 from smoke_video.cli.errors import CLIError
@@ -102,22 +100,5 @@ def run(args: argparse.Namespace) -> int:
     try:
         demo.block_thread()
     finally:
-        close_within(demo, CLOSE_SECONDS)
+        demo.close()
     return 0
-
-
-CLOSE_SECONDS = 10.0  # Ctrl+C must stop the studio even when a server thread does not finish
-
-
-def close_within(demo, seconds: float) -> None:
-    """`demo.close()` with a bound: Gradio's close can wait on its server and queue threads (seen under load in
-    CI: over 60 s); after `seconds` the process leaves without them (exit status 0, output flushed)."""
-    import threading
-
-    closer = threading.Thread(target=demo.close, daemon=True)
-    closer.start()
-    closer.join(seconds)
-    if closer.is_alive():
-        print("smoke-video studio: the server did not close in time; stopping anyway", flush=True)
-        sys.stdout.flush()
-        os._exit(0)

@@ -147,7 +147,7 @@ def prepare_gain_windows(
     other_first = None
     if guide == "advected":
         first, fields = torch.cat(frames0), torch.cat(psi0)[other]
-        frames = torch.cat(parts["latents"]).shape[2]
+        frames = parts["latents"][0].shape[2]
         other_first = torch.cat(
             [
                 advected_guide_latents(

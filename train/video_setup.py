@@ -22,6 +22,7 @@ from diffusers import AutoencoderKL
 from smoke_video.models.motion_control_adapter import CONDITIONS, MotionControlAdapter
 from smoke_video.models.unet_motion_control import FIRST_FRAME_GUIDES, UNetMotionControlModel
 from smoke_video.sim.dataset_reader import SmokeDataset
+from smoke_video.train.motion_control_gain import guide_settings
 
 
 def add_video_data_args(parser: argparse.ArgumentParser) -> None:
@@ -94,10 +95,7 @@ def apply_video_model_args(unet: UNetMotionControlModel, args: argparse.Namespac
             unet.register_to_config(guide_frames_per_unit=measure_guide_frames_per_unit(train))
     if args.guide_frames_per_unit is not None:
         unet.register_to_config(guide_frames_per_unit=args.guide_frames_per_unit)
-    return {
-        "guide": getattr(unet.config, "first_frame_guide", "static"),
-        "frames_per_unit": float(getattr(unet.config, "guide_frames_per_unit", 1.0)),
-    }
+    return guide_settings(unet)
 
 
 def measure_guide_frames_per_unit(dataset: SmokeDataset, max_clips: int = 64) -> float:
