@@ -21,7 +21,11 @@ from transformers import CLIPTextModel, CLIPTokenizer
 
 from smoke_video import budget
 from smoke_video.models.motion_control_adapter import MotionControlAdapter
-from smoke_video.models.unet_motion_control import MOTION_CONTROL_TIMESTEP_THRESHOLD, UNetMotionControlModel
+from smoke_video.models.unet_motion_control import (
+    MOTION_CONTROL_TIMESTEP_THRESHOLD,
+    UNetMotionControlModel,
+    default_noise_correlation,
+)
 from smoke_video.pipelines.latents import (
     extra_step_kwargs,
     initial_noise,
@@ -505,7 +509,8 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             motion_scale: OMCM feature multiplier (0 disables motion control).
             motion_control_timestep_threshold: features apply for t >= this (default: the U-Net's config).
             noise_correlation: frame correlation of the initial noise (PYoCo's mixed prior; default: the U-Net's
-                `noise_correlation`, the one it was trained with; 0 = i.i.d. noise). Ignored when `latents` is given.
+                `sampling_noise_correlation` if recorded, else its `noise_correlation`, the one it was trained
+                with; 0 = i.i.d. noise). Ignored when `latents` is given.
             psi: the physical stream function(s) `(B, H, W)` / `(H, W)` (tensor or array; any size with the video's
                 aspect ratio) for a U-Net with `first_frame_guide="advected"`: its first-frame channels then hold
                 the first frame carried along ψ's flow (`smoke_video.psi_advection`). Required by such a U-Net,
@@ -613,7 +618,7 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
 
         # 6. Initial noise (frame 0 replaced by the noised first frame when asked).
         if noise_correlation is None:
-            noise_correlation = float(getattr(self.unet.config, "noise_correlation", 0.0) or 0.0)
+            noise_correlation = default_noise_correlation(self.unet.config)
         latents = self.prepare_latents(
             batch_size, num_frames, height, width, prompt_embeds.dtype, device, generator, latents, noise_correlation
         )

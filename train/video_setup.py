@@ -7,7 +7,7 @@
   many windows on small data); val clips for the generated videos.
 - `new_omcm`: a `MotionControlAdapter` fitted to a U-Net and VAE with zero-initialised output convolutions.
 - `add_video_model_args` / `apply_video_model_args`: what the video U-Net is trained with and records in its
-  config for inference: the noise prior (`--noise_correlation`), the first-frame guide (`--first_frame_guide`,
+  config for inference: the noise prior (`--noise_correlation`, and `--sampling_noise_correlation` for inference), the first-frame guide (`--first_frame_guide`,
   `--guide_frames_per_unit`, measured on the train clips by `measure_guide_frames_per_unit` when not given) and
   the frame-difference loss (`--motion_loss_weight`).
 """
@@ -52,6 +52,13 @@ def add_video_model_args(parser: argparse.ArgumentParser) -> None:
         help="Frame correlation of the training noise (PYoCo's mixed prior), saved for inference [the U-Net's, 0].",
     )
     group.add_argument(
+        "--sampling_noise_correlation",
+        type=float,
+        default=None,
+        help="Frame correlation the pipelines sample with by default, saved in the U-Net's config, when it differs "
+        "from the training value (measured per model: BENCHMARKS.md) [the U-Net's, none: the training value].",
+    )
+    group.add_argument(
         "--first_frame_guide",
         type=str,
         default=None,
@@ -78,6 +85,9 @@ def check_video_model_args(args: argparse.Namespace) -> None:
     """Range checks of `add_video_model_args`' options."""
     if args.noise_correlation is not None and not 0.0 <= args.noise_correlation < 1.0:
         raise ValueError(f"--noise_correlation: expected [0, 1), got {args.noise_correlation}")
+    sampling = getattr(args, "sampling_noise_correlation", None)
+    if sampling is not None and not 0.0 <= sampling < 1.0:
+        raise ValueError(f"--sampling_noise_correlation: expected [0, 1), got {sampling}")
     if not args.motion_loss_weight >= 0.0:
         raise ValueError(f"--motion_loss_weight: expected >= 0, got {args.motion_loss_weight}")
     if args.guide_frames_per_unit is not None and not 0.0 < args.guide_frames_per_unit < 100.0:
@@ -88,6 +98,8 @@ def apply_video_model_args(unet: UNetMotionControlModel, args: argparse.Namespac
     """Record the options in the U-Net's config (what the pipelines read); returns `encode_video_batch` keywords."""
     if args.noise_correlation is not None:
         unet.register_to_config(noise_correlation=args.noise_correlation)
+    if getattr(args, "sampling_noise_correlation", None) is not None:
+        unet.register_to_config(sampling_noise_correlation=args.sampling_noise_correlation)
     if args.first_frame_guide is not None:
         previous = getattr(unet.config, "first_frame_guide", "static")
         unet.register_to_config(first_frame_guide=args.first_frame_guide)

@@ -35,6 +35,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import logging
+from typing import Any
 
 import torch
 from accelerate import init_empty_weights
@@ -85,6 +86,10 @@ class UNetMotionControlModel(UNetMotionModel):
         noise_correlation (`float`, defaults to 0): the frame correlation of the noise the model was trained with
             (PYoCo's mixed noise prior, `pipelines.latents.mixed_video_noise`); the video pipeline samples its
             initial noise with it unless told otherwise. Not used by `forward`.
+        sampling_noise_correlation (`float`, *optional*): the frame correlation the video pipeline samples its
+            initial noise with by default, when it differs from the training value (measured per set of weights:
+            the shipped model trains at 0.9 and flickers least, following ψ best, sampled at 0.995; BENCHMARKS.md).
+            `None`: `noise_correlation`. Not used by `forward`.
         first_frame_guide (`str`, defaults to `"static"`): what the first-frame channels hold for frame f > 0:
             "static" = the first frame's latent (PIA); "advected" = the latent of the first frame carried f frames
             along ψ's flow (`smoke_video.psi_advection`), which the pipelines compute from ψ. `forward` takes either
@@ -146,9 +151,14 @@ class UNetMotionControlModel(UNetMotionModel):
         noise_correlation: float = 0.0,
         first_frame_guide: str = "static",
         guide_frames_per_unit: float = 1.0,
+        sampling_noise_correlation: float | None = None,
     ):
         if not 0.0 <= noise_correlation < 1.0:
             raise ValueError(f"noise_correlation: expected a value in [0, 1), got {noise_correlation}")
+        if sampling_noise_correlation is not None and not 0.0 <= sampling_noise_correlation < 1.0:
+            raise ValueError(
+                f"sampling_noise_correlation: expected a value in [0, 1) or None, got {sampling_noise_correlation}"
+            )
         if first_frame_guide not in FIRST_FRAME_GUIDES:
             raise ValueError(f"first_frame_guide: expected one of {FIRST_FRAME_GUIDES}, got {first_frame_guide!r}")
         expected_in = 2 * out_channels + 1 if first_frame_conditioning else out_channels
@@ -385,3 +395,12 @@ def zero_init_motion_modules(model: torch.nn.Module) -> int:
                     module.proj_out.bias.zero_()
                 count += 1
     return count
+
+
+def default_noise_correlation(config: Any) -> float:
+    """The frame correlation a video pipeline samples with by default for a U-Net with this `config`:
+    `sampling_noise_correlation` when recorded, else the training `noise_correlation` (configs without either: 0)."""
+    sampling = getattr(config, "sampling_noise_correlation", None)
+    if sampling is not None:
+        return float(sampling)
+    return float(getattr(config, "noise_correlation", 0.0) or 0.0)

@@ -280,6 +280,24 @@ def test_noise_correlation_couples_the_initial_frames(pipe):
         _frames(pipe, noise_correlation=1.0)
 
 
+def test_the_unets_sampling_noise_correlation_is_the_default(pipe):
+    from smoke_video.models.unet_motion_control import default_noise_correlation
+
+    trained = pipe.unet.config.noise_correlation
+    assert default_noise_correlation(pipe.unet.config) == trained  # nothing recorded: the training value
+    default = _frames(pipe, output_type="latent")
+    try:
+        pipe.unet.register_to_config(sampling_noise_correlation=0.7)
+        assert default_noise_correlation(pipe.unet.config) == 0.7
+        torch.testing.assert_close(
+            _frames(pipe, output_type="latent"), _frames(pipe, output_type="latent", noise_correlation=0.7)
+        )
+        assert not torch.allclose(_frames(pipe, output_type="latent"), default)
+        torch.testing.assert_close(_frames(pipe, output_type="latent", noise_correlation=trained), default)
+    finally:
+        pipe.unet.register_to_config(sampling_noise_correlation=None)
+
+
 def test_an_advected_guide_needs_psi_and_follows_it(components):
     from smoke_video.models.unet_motion_control import UNetMotionControlModel
 

@@ -120,12 +120,14 @@ def test_noise_prior_guide_and_motion_loss_are_trained_and_recorded(
         2,
         "--motion_control_timestep_threshold",
         0,
+        "--sampling_noise_correlation",
+        0.7,
     ]
     run_script(train_motion_control, args)
     pipe = MotionControlVideoPipeline.from_pretrained(tmp_path / "final")
     config = pipe.unet.config
     assert (config.noise_correlation, config.first_frame_guide, config.guide_frames_per_unit) == (0.5, "advected", 0.8)
-    assert config.motion_control_timestep_threshold == 0
+    assert config.motion_control_timestep_threshold == 0 and config.sampling_noise_correlation == 0.7
     training = json.loads((tmp_path / "final" / "training.json").read_text())
     assert training["motion_loss_weight"] == 2 and training["noise_correlation"] == 0.5
     assert training["first_frame_guide"] == {"guide": "advected", "frames_per_unit": 0.8}
@@ -141,5 +143,7 @@ def test_bad_video_model_arguments(micro_dataset, video_final, tmp_path, run_scr
     args = ["--video_pipeline", video_final, "--data", micro_dataset, "--output_dir", tmp_path]
     with pytest.raises(ValueError, match=r"--noise_correlation: expected \[0, 1\), got 1.0"):
         run_script(train_motion_control, args + ["--noise_correlation", 1.0])
+    with pytest.raises(ValueError, match=r"--sampling_noise_correlation: expected \[0, 1\), got 1.0"):
+        run_script(train_motion_control, args + ["--sampling_noise_correlation", 1.0])
     with pytest.raises(ValueError, match="--motion_loss_weight: expected >= 0, got -1.0"):
         run_script(train_motion_control, args + ["--motion_loss_weight", -1])

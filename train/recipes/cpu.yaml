@@ -26,14 +26,15 @@ stages:
     script: train_autoencoder
     cost: 3
     args: {target: masked_sketch, train_batch_size: 16, learning_rate: 2.0e-3, lr_warmup_steps: 100, max_train_steps: 1200, validation_steps: 600}
+  # 20000 steps: at 12000 the loss was still falling and the test sketches' Pearson was 0.63 / 0.71 (seeds 0 / 1).
   ldm_stream:
     script: train_sketch_ldm
-    cost: 20
-    args: {task: stream, vae: "{ae_psi}", cond_vae: "{ae_sketch}", train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 12000, validation_steps: 4000}
+    cost: 25
+    args: {task: stream, vae: "{ae_psi}", cond_vae: "{ae_sketch}", train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 20000, validation_steps: 5000}
   ldm_first_frame:
     script: train_sketch_ldm
-    cost: 15
-    args: {task: first_frame, vae: "{ae_frame}", cond_vae: "{ae_masked_sketch}", prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 10000, validation_steps: 5000}
+    cost: 20
+    args: {task: first_frame, vae: "{ae_frame}", cond_vae: "{ae_masked_sketch}", prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 15000, validation_steps: 5000}
   image_unet:
     script: train_image_unet
     cost: 8
@@ -52,10 +53,13 @@ stages:
   # More training of the whole video model with its OMCM (continued from `motion_control`, a fresh schedule, half of
   # the timesteps below 700): after 1800 + 2000 steps the videos still flicker (mean frame change 1.9/255 against
   # 0.4/255 for true clips), which hides the motion ψ gives them. Two threads: it runs alone at the end.
+  # Sampled with frames of the noise correlated by 0.995 (`sampling_noise_correlation`, recorded in the U-Net's
+  # config): the model of 2026-12-18 flickered least and followed ψ best so (flow cosine 0.19 / 0.24 / 0.33 / 0.43 at
+  # 0.9 / 0.95 / 0.98 / 0.995, 10 test clips; BENCHMARKS.md).
   motion_control_more:
     script: train_motion_control
     cost: 25
-    args: {video_pipeline: "{motion_control}", condition: psi_image, omcm_init: pipeline, trainable: all, adapter_lr_multiplier: 3, high_timestep_probability: 0.5, threads: 2, train_batch_size: 4, learning_rate: 2.0e-4, lr_warmup_steps: 50, max_train_steps: 2500, validation_steps: 100000, checkpointing_steps: 500, gain_windows: 48, gain_seeds: [0, 1, 2, 3]}
+    args: {video_pipeline: "{motion_control}", condition: psi_image, omcm_init: pipeline, trainable: all, adapter_lr_multiplier: 3, high_timestep_probability: 0.5, sampling_noise_correlation: 0.995, threads: 2, train_batch_size: 4, learning_rate: 2.0e-4, lr_warmup_steps: 50, max_train_steps: 2500, validation_steps: 100000, checkpointing_steps: 500, gain_windows: 48, gain_seeds: [0, 1, 2, 3]}
   # The VidSketch-style baseline of Table 7.1: the raw streamline sketch through the same adapter, same recipe and
   # budget (steps x batch) as `motion_control`; not part of the shipped pipeline (`smoke-video reproduce` uses it).
   # VidSketch has no ψ, so its first-frame channels go back to the static first frame.
