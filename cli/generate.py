@@ -93,6 +93,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "SD-sized models: 7.5)",
     )
     parser.add_argument("--motion-scale", type=float, default=1.0, help="OMCM feature scale (default: 1.0)")
+    parser.add_argument(
+        "--noise-correlation",
+        type=float,
+        default=None,
+        help="frame correlation of the video's initial noise, in [0, 1) (default: the model's own, its U-Net's "
+        "sampling_noise_correlation; 0 = independent noise per frame)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     parser.add_argument("--fps", type=int, default=8, help="mp4 frame rate (default: 8)")
     parser.add_argument("--out", default="outputs/generate", help="output directory (default: outputs/generate)")
@@ -139,6 +146,10 @@ def _check_args(args: argparse.Namespace) -> None:
     ):
         if not (math.isfinite(value) and low <= value <= high):
             raise CLIError(f"{flag}: expected a number in [{low:g}, {high:g}], got {value}")
+    if args.noise_correlation is not None and not (
+        math.isfinite(args.noise_correlation) and 0.0 <= args.noise_correlation < 1.0
+    ):
+        raise CLIError(f"--noise-correlation: expected a number in [0, 1), got {args.noise_correlation}")
     if not 0 <= args.seed <= MAX_SEED:
         raise CLIError(f"--seed: expected an integer in [0, 2**63 - 1], got {args.seed}")
     if args.dataset is None:
@@ -328,6 +339,7 @@ def run(args: argparse.Namespace) -> int:
 
     import torch
 
+    from smoke_video.models.unet_motion_control import default_noise_correlation
     from smoke_video.pipelines.pipeline_smoke_video import RandomWeightsWarning
 
     _check_args(args)
@@ -355,6 +367,7 @@ def run(args: argparse.Namespace) -> int:
                 num_inference_steps=args.steps,
                 guidance_scale=args.guidance_scale,
                 motion_scale=args.motion_scale,
+                noise_correlation=args.noise_correlation,
                 generator=torch.Generator().manual_seed(args.seed),
                 output_type="np",
             )
@@ -362,6 +375,8 @@ def run(args: argparse.Namespace) -> int:
             prefix = f"{job.name}: " if args.dataset is not None else ""
             raise CLIError(prefix + " ".join(str(err).split())) from None
         settings = {k: v for k, v in vars(args).items() if k != "func"}
+        if settings["noise_correlation"] is None:  # record the value the model's config supplied
+            settings["noise_correlation"] = default_noise_correlation(pipe.unet.config)
         if args.dataset is not None:
             condition = "masked sketch of frame 0" if job.first_frame_sketch is not None else "the whole sketch"
             settings.update(scene=job.name, prompt=job.prompt, first_frame_condition=condition)

@@ -17,6 +17,22 @@ def scale_latents(vae: AutoencoderKL, latents: torch.Tensor) -> torch.Tensor:
     return (latents - shift) * vae.config.scaling_factor
 
 
+@torch.no_grad()
+def encode_video_frames(vae: AutoencoderKL, video: torch.Tensor, chunk: int = 64) -> torch.Tensor:
+    """Frames (B, F, 3, H, W) in [-1, 1] -> scaled latent means (B, C, F, h, w), `chunk` frames per VAE call.
+
+    The one frame encoding of the video model: its training clips, its first-frame condition and the advected
+    guide (pipelines and `train.video_batch` alike). The mean, not a posterior sample: a deterministic condition.
+    """
+    if video.ndim != 5 or video.shape[2] != 3:
+        raise ValueError(f"encode_video_frames: expected frames (B, F, 3, H, W), got {tuple(video.shape)}")
+    batch, frames = video.shape[:2]
+    flat = video.reshape(batch * frames, *video.shape[2:]).to(device=vae.device, dtype=vae.dtype)  # (B * F, 3, H, W)
+    means = torch.cat([vae.encode(flat[i : i + chunk]).latent_dist.mode() for i in range(0, flat.shape[0], chunk)])
+    latents = scale_latents(vae, means)  # (B * F, C, h, w)
+    return latents.reshape(batch, frames, *latents.shape[1:]).permute(0, 2, 1, 3, 4).contiguous()  # (B, C, F, h, w)
+
+
 def unscale_latents(vae: AutoencoderKL, latents: torch.Tensor) -> torch.Tensor:
     """Inverse of `scale_latents`: z / scaling_factor + shift."""
     shift = getattr(vae.config, "shift_factor", None) or 0.0

@@ -27,6 +27,7 @@ from smoke_video.models.unet_motion_control import (
     default_noise_correlation,
 )
 from smoke_video.pipelines.latents import (
+    encode_video_frames,
     extra_step_kwargs,
     initial_noise,
     mixed_video_noise,
@@ -390,11 +391,8 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         flow = flow_from_psi(field.expand(batch_size, -1, -1))  # (B, H, W, 2)
         fpu = float(getattr(self.unet.config, "guide_frames_per_unit", 1.0)) * float(scale)
         frames = advect_image(image * 2.0 - 1.0, flow, num_frames, fpu)  # (B, 3, F, H, W) in [-1, 1]
-        flat = frames.permute(0, 2, 1, 3, 4).reshape(batch_size * num_frames, 3, height, width)
-        flat = flat.clamp(-1.0, 1.0).to(device=device, dtype=self.vae.dtype)
-        latents = scale_latents(self.vae, self.vae.encode(flat).latent_dist.mode())  # (B * F, C, h, w)
-        latents = latents.reshape(batch_size, num_frames, *latents.shape[1:]).permute(0, 2, 1, 3, 4)
-        return latents.contiguous().to(dtype)
+        frames = frames.permute(0, 2, 1, 3, 4).clamp(-1.0, 1.0).to(device)  # (B, F, 3, H, W)
+        return encode_video_frames(self.vae, frames, chunk=max(1, batch_size * num_frames)).to(dtype)
 
     def prepare_psi_images(
         self, psi_images: Any, batch_size: int, num_frames: int, height: int, width: int, device: torch.device

@@ -23,7 +23,7 @@ from diffusers import AutoencoderKL
 from transformers import CLIPTextModel, CLIPTokenizer
 
 from smoke_video.models.motion_control_adapter import CONDITIONS, adapter_input_from_frames
-from smoke_video.pipelines.latents import scale_latents
+from smoke_video.pipelines.latents import encode_video_frames
 from smoke_video.psi_advection import advect_image, flow_from_psi
 
 
@@ -55,16 +55,9 @@ def encode_prompts(
     return text_encoder(tokens.input_ids.to(device))[0]
 
 
-@torch.no_grad()
 def encode_frames(vae: AutoencoderKL, video: torch.Tensor, chunk: int = 64) -> torch.Tensor:
-    """Frames (B, F, 3, H, W) in [-1, 1] -> scaled latent means (B, C, F, h, w), encoded `chunk` frames at a time."""
-    if video.ndim != 5 or video.shape[2] != 3:
-        raise ValueError(f"encode_frames: expected frames (B, F, 3, H, W), got {tuple(video.shape)}")
-    batch, frames = video.shape[:2]
-    flat = video.reshape(batch * frames, *video.shape[2:]).to(device=vae.device, dtype=vae.dtype)  # (B * F, 3, H, W)
-    means = torch.cat([vae.encode(flat[i : i + chunk]).latent_dist.mode() for i in range(0, flat.shape[0], chunk)])
-    latents = scale_latents(vae, means)  # (B * F, C, h, w)
-    return latents.reshape(batch, frames, *latents.shape[1:]).permute(0, 2, 1, 3, 4).contiguous()  # (B, C, F, h, w)
+    """Frames (B, F, 3, H, W) in [-1, 1] -> scaled latent means (B, C, F, h, w) (`latents.encode_video_frames`)."""
+    return encode_video_frames(vae, video, chunk)
 
 
 @torch.no_grad()

@@ -57,6 +57,10 @@ def test_generate_writes_video_and_intermediates(sketch_files, tmp_path, capsys)
     assert np.array_equal(np.load(again / "psi.npy"), psi)  # same seed, same result
     assert main([*argv, *FAST, f"--out={tmp_path / 'seed1'}", "--seed=1"]) == 0
     assert not np.array_equal(np.load(tmp_path / "seed1" / "psi.npy"), psi)
+    assert json.loads((again / "generate.json").read_text())["noise_correlation"] == 0.0  # the tiny U-Net's own
+    assert main([*argv, *FAST, f"--out={tmp_path / 'coupled'}", "--noise-correlation=0.9"]) == 0
+    assert json.loads((tmp_path / "coupled" / "generate.json").read_text())["noise_correlation"] == 0.9
+    assert not np.array_equal(iio.imread(tmp_path / "coupled" / "video.mp4"), video)  # the noise changed
 
 
 def test_generate_from_a_saved_pipeline_and_psi_drives_simulate(sketch_files, tmp_path, capsys):
@@ -89,6 +93,7 @@ def test_generate_from_a_saved_pipeline_and_psi_drives_simulate(sketch_files, tm
         (["--steps=0"], "--steps"),
         (["--guidance-scale=nan"], "--guidance-scale"),
         (["--seed=-1"], "--seed"),
+        (["--noise-correlation=1"], "--noise-correlation"),
         (["--pipeline=no-such-preset"], "--pipeline"),
         (["--erase-mask=/nonexistent.png"], "--erase-mask"),
         (["--out="], "--out"),
