@@ -91,3 +91,48 @@ def test_bad_arguments_say_what_was_expected(micro_dataset, tmp_path, run_script
             500,
         ]
         run_script(train_autoencoder, argv)
+
+
+def test_smoke_pixel_weights_count_the_smoke_not_the_background():
+    from smoke_video.train.train_autoencoder import smoke_pixel_weights
+
+    frames = torch.full((1, 3, 16, 16), -1.0)  # black background
+    frames[:, :, 6:9, 6:9] = 1.0  # a white puff: RGB distance 2 in [-1, 1] units = 1 in [0, 1] units
+    weights = smoke_pixel_weights(frames, 20.0)
+    assert weights.shape == (1, 1, 16, 16)
+    assert float(weights[0, 0, 0, 0]) == pytest.approx(1.0)  # background: plain MSE
+    assert float(weights[0, 0, 7, 7]) == pytest.approx(1.0 + 20.0 * 3**0.5)  # smoke: 1 + W x distance
+    assert torch.equal(smoke_pixel_weights(frames, 0.0), torch.ones_like(weights))
+
+
+def test_decoder_only_fine_tuning_keeps_the_latent_space(
+    trained_autoencoders, micro_dataset, tmp_path, run_script, quick
+):
+    """--init_from + --train_decoder_only: encoder, quant conv and latent scale bit-identical; the decoder moves."""
+    start = trained_autoencoders["frame"]
+    argv = ["--target", "frame", "--data", micro_dataset, "--output_dir", tmp_path, *quick, "--init_from", start]
+    argv += ["--train_decoder_only", "--smoke_weight", 20, "--num_validation_samples", 4, "--latent_stat_samples", 16]
+    run_script(train_autoencoder, argv)
+    before, after = AutoencoderKL.from_pretrained(start), AutoencoderKL.from_pretrained(tmp_path / "final")
+    old, new = before.state_dict(), after.state_dict()
+    for key in old:
+        if key.startswith(("encoder.", "quant_conv.")):
+            assert torch.equal(old[key], new[key]), key
+    assert any(not torch.equal(old[k], new[k]) for k in old if k.startswith("decoder."))
+    assert after.config.scaling_factor == before.config.scaling_factor  # models trained on these latents still fit
+    metrics = read_jsonl(tmp_path / "validation.jsonl")[-1]
+    assert 0.0 <= metrics["smoke_colour_agreement"] <= 1.0 and 0.0 <= metrics["background_agreement"] <= 1.0
+    training = json.loads((tmp_path / "final" / "training.json").read_text())
+    assert training["args"]["train_decoder_only"] is True and training["args"]["smoke_weight"] == 20
+
+
+def test_init_from_and_smoke_weight_are_checked(micro_dataset, tmp_path, run_script):
+    base = ["--data", micro_dataset, "--output_dir", tmp_path]
+    with pytest.raises(ValueError, match="--train_decoder_only: expected --init_from FOLDER"):
+        run_script(train_autoencoder, [*base, "--target", "frame", "--train_decoder_only"])
+    with pytest.raises(ValueError, match="--init_from: expected an autoencoder folder with config.json"):
+        run_script(train_autoencoder, [*base, "--target", "frame", "--init_from", tmp_path / "none"])
+    with pytest.raises(ValueError, match="--smoke_weight: expected --target frame"):
+        run_script(train_autoencoder, [*base, "--target", "psi", "--smoke_weight", 5])
+    with pytest.raises(ValueError, match="--smoke_weight: expected >= 0"):
+        run_script(train_autoencoder, [*base, "--target", "frame", "--smoke_weight", -1])
