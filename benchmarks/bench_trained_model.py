@@ -25,6 +25,7 @@ import torch
 from smoke_video.eval.pipeline_quality import QualityConfig
 from smoke_video.eval.quality_run import evaluate_pipeline
 from smoke_video.eval.quality_table import markdown_table, rows_json
+from smoke_video.models.unet_motion_control import default_noise_correlation
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 from smoke_video.pipelines.presets import PRESETS
 
@@ -39,6 +40,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=25, help="denoising steps of every stage (default 25)")
     p.add_argument("--num-frames", type=int, default=16)
     p.add_argument("--guidance-scale", type=float, default=1.0, help="video stage (default 1: generate's)")
+    p.add_argument(
+        "--noise-correlation",
+        type=float,
+        default=None,
+        help="frame correlation of the video's initial noise (default: the model's own, as generate)",
+    )
     p.add_argument("--sample-stride", type=int, default=None, help="video windows' stride (default: the dataset's)")
     p.add_argument("--floor-seed", type=int, default=1234, help="weight seed of the random-weight floor")
     p.add_argument("--cost-runs", type=int, default=3)
@@ -78,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         num_frames=args.num_frames,
         num_inference_steps=args.steps,
         guidance_scale=args.guidance_scale,
+        noise_correlation=args.noise_correlation,
         sample_stride=args.sample_stride,
         floor_seed=args.floor_seed,
         cost_runs=args.cost_runs,
@@ -85,6 +93,10 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     load_before = os.getloadavg()[0]
     pipe, source = load_pipeline(args.pipeline)
+    correlation = (
+        default_noise_correlation(pipe.unet.config) if args.noise_correlation is None else args.noise_correlation
+    )
+    origin = "the model's own" if args.noise_correlation is None else "given"
     report = evaluate_pipeline(pipe, args.data, config, log=lambda m: print(m, file=sys.stderr, flush=True))
     wall = time.perf_counter() - start
     load_after = os.getloadavg()[0]
@@ -94,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     header = (
         f"Pipeline: {source}. Data: {args.data} ({args.split} split); {pairing}. Seeds {list(config.seeds)}, "
-        f"{config.num_inference_steps} steps, {config.num_frames} frames, guidance {config.guidance_scale}. "
+        f"{config.num_inference_steps} steps, {config.num_frames} frames, guidance {config.guidance_scale}, "
+        f"noise correlation {correlation:g} ({origin}). "
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__} with "
         f"{args.threads} thread(s), load average {load_before:.1f} → {load_after:.1f}; "
         f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; whole run {wall:.0f} s "

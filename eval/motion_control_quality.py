@@ -66,6 +66,7 @@ def run_video_stage(
         width=width,
         num_inference_steps=config.num_inference_steps,
         guidance_scale=config.guidance_scale,
+        noise_correlation=config.noise_correlation,
         motion_scale=motion_scale,
         psi=None if psi is None else torch.from_numpy(np.asarray(psi, np.float32))[None],
         guide_scale=guide_scale,

@@ -47,6 +47,7 @@ class QualityConfig:
     num_frames: int = 16  # frames per generated video
     num_inference_steps: int = 25  # denoising steps of every stage (as `smoke-video generate`)
     guidance_scale: float = 1.0  # classifier-free guidance of the video stage (1: none, the shipped default)
+    noise_correlation: float | None = None  # frame correlation of the video's initial noise; None: the model's own
     sample_stride: int | None = None  # stored frames between video frames; None: the dataset's
     floor_seed: int = 1234  # weight seed of the random-weight floor
     cost_runs: int = 3  # timed `generate` calls (after one warm-up); the median is reported
@@ -303,6 +304,7 @@ def run_pipeline(pipe: SmokeVideoPipeline, sample: dict, seed: int, config: Qual
         width=width,
         num_inference_steps=config.num_inference_steps,
         guidance_scale=config.guidance_scale,
+        noise_correlation=config.noise_correlation,
         generator=generator(seed),
         output_type="np",
     )

@@ -2,6 +2,7 @@
 prompts, the sample pairing, and each runner wired so that a perfect stand-in scores its ceiling and the controls
 differ; the benchmark script end to end at micro size."""
 
+import dataclasses
 import json
 from types import SimpleNamespace
 
@@ -226,8 +227,11 @@ def test_motion_controls_differ_and_a_perfect_psi_follower_scores_the_ceiling(da
         assert j != i and float((images[i] - images[j]).abs().mean()) > 0.02
     videos = {im.numpy().tobytes(): unit_rgb(w["video"]).permute(0, 2, 3, 1).numpy() for im, w in zip(images, windows)}
 
+    seen = []
+
     def follower(prompt, first_frame, psi_images, motion_scale, **kwargs):
         """The ground-truth video of the window whose ψ image it is fed; motion_scale 0 holds frame 0 still."""
+        seen.append(kwargs["noise_correlation"])
         video = videos[psi_images[0].numpy().tobytes()]
         return SimpleNamespace(frames=(video if motion_scale else np.repeat(video[:1], len(video), axis=0))[None])
 
@@ -241,6 +245,9 @@ def test_motion_controls_differ_and_a_perfect_psi_follower_scores_the_ceiling(da
     motion = rows[0]
     assert motion.model == motion.ceiling and motion.floor is not None and motion.baseline is not None
     assert motion.met == (motion.model >= 0.35 and motion.model - max(motion.baseline, 0.0) >= 0.10)
+    assert set(seen) == {None}  # the model's own noise prior unless the config names one
+    video_stage_quality(pipe, tiny, windows, partners, dataclasses.replace(CONFIG, noise_correlation=0.3))
+    assert seen[-1] == 0.3
 
 
 def test_flow_cosine_floor_below_ceiling_on_synthetic_smoke():
@@ -301,6 +308,7 @@ def test_benchmark_script_end_to_end(data, tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "| metric | model | floor | baseline | ceiling | target | met? |" in printed
     assert "random weights" in printed and "```json" in printed
+    assert "noise correlation 0 (the model's own)" in printed  # the tiny U-Net samples with independent noise
     report = json.loads((tmp_path / "out" / "quality.json").read_text())
     metrics = [row["metric"] for row in report["rows"]]
     for expected in (
