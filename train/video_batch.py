@@ -3,8 +3,8 @@
 Shared by `train_video.py`, `train_motion_control.py` and `motion_control_gain.py`, so that training, the G metric
 and validation see one encoding:
 
-- frames (B, F, 3, H, W) in [-1, 1] -> scaled VAE latents (B, C, F, h, w): the latent *mean* (no sampling noise;
-  the pipelines encode their first-frame condition the same way), `scale_latents` (scaling and shift factors);
+- frames (B, F, 3, H, W) in [-1, 1] -> scaled VAE latents (B, C, F, h, w) through `latents.encode_video_frames`,
+  the pipelines' own encoding: the latent *mean* (no sampling noise), scaling and shift factors applied;
 - frame 0's latent (B, C, h, w) is the first-frame condition (PIA-style), taken from the same encoding; with
   `guide="advected"` the condition is (B, C, F, h, w) instead: frame 0 carried f frames along its ψ's flow
   (`smoke_video.psi_advection`), encoded the same way (frame 0 of it is frame 0's latent);
@@ -55,18 +55,13 @@ def encode_prompts(
     return text_encoder(tokens.input_ids.to(device))[0]
 
 
-def encode_frames(vae: AutoencoderKL, video: torch.Tensor, chunk: int = 64) -> torch.Tensor:
-    """Frames (B, F, 3, H, W) in [-1, 1] -> scaled latent means (B, C, F, h, w) (`latents.encode_video_frames`)."""
-    return encode_video_frames(vae, video, chunk)
-
-
 @torch.no_grad()
 def advected_guide_latents(
     vae: AutoencoderKL, first_frame: torch.Tensor, psi: torch.Tensor, num_frames: int, frames_per_unit: float
 ) -> torch.Tensor:
     """First frames (B, 3, H, W) in [-1, 1] carried along ψ (B, H, W)'s flow -> scaled latents (B, C, F, h, w)."""
     frames = advect_image(first_frame, flow_from_psi(psi), num_frames, frames_per_unit)  # (B, 3, F, H, W)
-    return encode_frames(vae, frames.permute(0, 2, 1, 3, 4).clamp(-1.0, 1.0))
+    return encode_video_frames(vae, frames.permute(0, 2, 1, 3, 4).clamp(-1.0, 1.0))
 
 
 def condition_images(batch: dict, condition: str) -> torch.Tensor:
@@ -103,7 +98,7 @@ def encode_video_batch(
 
     `guide` / `frames_per_unit`: the U-Net's `first_frame_guide` and `guide_frames_per_unit` (see the module doc).
     """
-    latents = encode_frames(vae, batch["video"])
+    latents = encode_video_frames(vae, batch["video"])
     num_frames = latents.shape[2]
     if guide == "static":
         first = latents[:, :, 0].clone()
