@@ -78,10 +78,8 @@ def animatediff_ddim() -> dict:
     return {"_class_name": "DDIMScheduler", **SD_BETAS, **ANIMATEDIFF_DDIM_SETTINGS}
 
 
-def _vae(
-    in_channels: int, block_out_channels: list[int], norm_num_groups: int, sample_size: int, latent_channels: int = 4
-) -> dict:
-    """`AutoencoderKL` kwargs: one encoder/decoder block per channel entry, 4 latent channels by default (SD's)."""
+def _vae(in_channels: int, block_out_channels: list[int], norm_num_groups: int, sample_size: int) -> dict:
+    """`AutoencoderKL` kwargs: one encoder/decoder block per channel entry, 4 latent channels (SD's layout)."""
     n = len(block_out_channels)
     return {
         "in_channels": in_channels,
@@ -90,7 +88,7 @@ def _vae(
         "up_block_types": ["UpDecoderBlock2D"] * n,
         "block_out_channels": list(block_out_channels),
         "layers_per_block": 1 if norm_num_groups < 32 else 2,
-        "latent_channels": latent_channels,
+        "latent_channels": 4,
         "norm_num_groups": norm_num_groups,
         "sample_size": sample_size,
     }
@@ -248,23 +246,15 @@ def sd15_config() -> dict:
 def cpu_config() -> dict:
     """The shipped model's architecture (train/recipes/cpu.yaml): `tiny` widened where the CPU budget allows.
 
-    Sized from measured speeds on 2 cores (BENCHMARKS.md, "Training"): wider frame autoencoder with 16 latent
-    channels (frame PSNR and the smoke's colour are bounded by it) and sketch LDM U-Nets (ψ quality); the video
-    U-Net keeps tiny's width, which is what the 2.5 h budget affords for 16-frame clips.
+    Sized from measured speeds on 2 cores (BENCHMARKS.md, "Training"): wider frame autoencoder (frame PSNR is
+    bounded by it) and sketch LDM U-Nets (ψ quality); the video U-Net keeps tiny's width, which is what the
+    2.5 h budget affords for 16-frame clips.
     """
     config = tiny_config()
-    # 16 latent channels at 8x8 (SD3's count; SD's 4 lose thin smoke's colour: on val, 16 kept the smoke colour
-    # in 64 % of round trips against 52 % for 4, at 29.9 vs 28.2 dB, both after 1250 steps; BENCHMARKS.md).
-    frame_vae = {
-        "block_out_channels": [16, 16, 16, 16],
-        "norm_num_groups": 4,
-        "sample_size": 64,
-        "latent_channels": 16,
-    }
+    frame_vae = {"block_out_channels": [16, 16, 16, 16], "norm_num_groups": 4, "sample_size": 64}
     ldm_unet = _ldm_unet([32, 64], 8, 8, 1, 8)
     config["frame_vae"] = _vae(3, **frame_vae)
     config["vae"] = _vae(3, **frame_vae)  # the video stage decodes with the same (trained) frame autoencoder
-    config["unet"]["unet2d"]["in_channels"] = config["unet"]["unet2d"]["out_channels"] = frame_vae["latent_channels"]
     config["psi_unet"] = copy.deepcopy(ldm_unet)
     config["frame_unet"] = _prompt_unet(ldm_unet)
     config["unet"]["condition_channels_init"] = "zeros"  # PIA: start as the plain video model

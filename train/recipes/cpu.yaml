@@ -26,15 +26,14 @@ stages:
     script: train_autoencoder
     cost: 3
     args: {target: masked_sketch, train_batch_size: 16, learning_rate: 2.0e-3, lr_warmup_steps: 100, max_train_steps: 1200, validation_steps: 600}
-  # 20000 steps: at 12000 the loss was still falling and the test sketches' Pearson was 0.63 / 0.71 (seeds 0 / 1).
   ldm_stream:
     script: train_sketch_ldm
-    cost: 25
-    args: {task: stream, vae: "{ae_psi}", cond_vae: "{ae_sketch}", train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 20000, validation_steps: 5000}
+    cost: 20
+    args: {task: stream, vae: "{ae_psi}", cond_vae: "{ae_sketch}", train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 12000, validation_steps: 4000}
   ldm_first_frame:
     script: train_sketch_ldm
-    cost: 20
-    args: {task: first_frame, vae: "{ae_frame}", cond_vae: "{ae_masked_sketch}", prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 15000, validation_steps: 5000}
+    cost: 15
+    args: {task: first_frame, vae: "{ae_frame}", cond_vae: "{ae_masked_sketch}", prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 10000, validation_steps: 5000}
   image_unet:
     script: train_image_unet
     cost: 8
@@ -54,8 +53,8 @@ stages:
   # the timesteps below 700): after 1800 + 2000 steps the videos still flicker (mean frame change 1.9/255 against
   # 0.4/255 for true clips), which hides the motion ψ gives them. Two threads: it runs alone at the end.
   # Sampled with frames of the noise correlated by 0.995 (`sampling_noise_correlation`, recorded in the U-Net's
-  # config): the model of 2026-12-18 flickered least and followed ψ best so (flow cosine 0.19 / 0.24 / 0.33 / 0.43 at
-  # 0.9 / 0.95 / 0.98 / 0.995, 10 test clips; BENCHMARKS.md).
+  # config; training keeps 0.9): the shipped model flickers least and follows ψ best so (flow cosine 0.19 / 0.24 /
+  # 0.33 / 0.43 at 0.9 / 0.95 / 0.98 / 0.995 on 10 test clips; the benchmark: BENCHMARKS.md "Trained model").
   motion_control_more:
     script: train_motion_control
     cost: 25
