@@ -57,6 +57,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="generation seeds (default: 0 1)")
     parser.add_argument("--num-frames", type=int, default=16, help="frames per video (default: 16)")
     parser.add_argument("--steps", type=int, default=25, help="denoising steps (default: 25)")
+    parser.add_argument(
+        "--noise-correlation",
+        type=float,
+        default=None,
+        help="frame correlation of every method's initial video noise, so all sample alike (default: each "
+        "model's own, its U-Net's sampling_noise_correlation)",
+    )
     parser.add_argument("--figure-rows", type=int, default=6, help="test sketches in figure.png (default: 6)")
     parser.add_argument("--quick", action="store_true", help="first look: 1 seed, 8 steps, PSNR/SSIM/physics only")
     parser.add_argument("--i3d-weights", default=None, help="I3D state dict for FVD (see `eval --help`)")
@@ -175,6 +182,7 @@ def generate_all(args: argparse.Namespace, pipes: dict[str, Path], out: Path, se
                         str(seed),
                     ]
                     + ["--num-frames", str(args.num_frames), "--steps", str(steps), "--out", str(folder)]
+                    + ([] if args.noise_correlation is None else ["--noise-correlation", str(args.noise_correlation)])
                 )
                 done.write_text("")
             folders.setdefault(method, {})[seed] = folder
@@ -250,6 +258,8 @@ def run(args: argparse.Namespace) -> int:
     ):
         if value < 1:
             raise CLIError(f"{flag}: expected an integer >= 1, got {value}")
+    if args.noise_correlation is not None and not 0.0 <= args.noise_correlation < 1.0:
+        raise CLIError(f"--noise-correlation: expected a number in [0, 1), got {args.noise_correlation}")
     out = prepare_output_dir(args.out)
     start = time.monotonic()
     seeds = args.seeds[:1] if args.quick else list(dict.fromkeys(args.seeds))
@@ -281,6 +291,7 @@ def run(args: argparse.Namespace) -> int:
         "settings": {
             "num_frames": args.num_frames,
             "steps": steps,
+            "noise_correlation": args.noise_correlation,  # None: each model's own (generate.json records it)
             "metrics": metrics,
             "quick": args.quick,
             "data": args.data,

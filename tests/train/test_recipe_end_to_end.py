@@ -76,7 +76,7 @@ def test_cpu_recipe_end_to_end_then_generate(micro_run, micro_dataset, tmp_path,
 def test_reproduce_quick_writes_both_tables_the_figure_and_the_summary(micro_run, micro_dataset, tmp_path):
     out = tmp_path / "repro"
     argv = ["reproduce", "--data", str(micro_dataset), "--runs", str(micro_run), "--out", str(out), "--quick"]
-    assert cli_main(argv + ["--num-frames", "4", "--no-train"]) == 0
+    assert cli_main(argv + ["--num-frames", "4", "--no-train", "--noise-correlation", "0.5"]) == 0
     tables = (out / "tables.md").read_text()
     assert "Table 7.1 layout" in tables and "Table 7.2 layout" in tables and "ground truth" in tables
     for method in ("Ours", "AnimateDiff", "VidSketch"):
@@ -84,6 +84,10 @@ def test_reproduce_quick_writes_both_tables_the_figure_and_the_summary(micro_run
     assert "18.76" in tables  # the paper's PSNR of ours, beside our figure (--quick has no FVD column)
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["pipelines"]) == {"ours", "animatediff", "vidsketch"} and summary["seeds"] == [0]
+    assert summary["settings"]["noise_correlation"] == 0.5
+    for method in ("ours", "animatediff", "vidsketch"):  # every method sampled alike
+        scene = next((out / "generated" / method / "seed-0").glob("*/generate.json"))
+        assert json.loads(scene.read_text())["noise_correlation"] == 0.5
     assert (out / "figure.png").stat().st_size > 0
 
 
@@ -94,3 +98,5 @@ def test_reproduce_names_a_method_missing_from_runs(micro_dataset, tmp_path, cap
     assert cli_main(argv) == 2
     err = capsys.readouterr().err
     assert "--runs: expected finished stages" in err and "vidsketch" in err and "motion_control_sketch" in err
+    assert cli_main(argv + ["--noise-correlation", "1"]) == 2
+    assert "--noise-correlation: expected a number in [0, 1), got 1.0" in capsys.readouterr().err
