@@ -61,8 +61,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--noise-correlation",
         type=float,
         default=None,
-        help="frame correlation of every method's initial video noise, so all sample alike (default: each "
-        "model's own, its U-Net's sampling_noise_correlation)",
+        help="frame correlation of every method's initial video noise, so all sample alike (default: ours' own, "
+        "its U-Net's sampling_noise_correlation)",
     )
     parser.add_argument("--figure-rows", type=int, default=6, help="test sketches in figure.png (default: 6)")
     parser.add_argument("--quick", action="store_true", help="first look: 1 seed, 8 steps, PSNR/SSIM/physics only")
@@ -161,8 +161,24 @@ def _cli(argv: list[str]) -> None:
         raise CLIError(f"`smoke-video {argv[0]}` failed (exit {code}); see its message above")
 
 
+def noise_correlation_of(pipeline: Path) -> float | None:
+    """The noise correlation a saved pipeline folder samples with by default (None: no video U-Net config there)."""
+    from types import SimpleNamespace
+
+    from smoke_video.models.unet_motion_control import default_noise_correlation
+
+    config = Path(pipeline) / "unet" / "config.json"
+    if not config.is_file():
+        return None
+    return default_noise_correlation(SimpleNamespace(**json.loads(config.read_text())))
+
+
 def generate_all(args: argparse.Namespace, pipes: dict[str, Path], out: Path, seeds: list[int], steps: int) -> dict:
-    """Stage 3: OUT/generated/<method>/seed-<s>/<scene>/ for every test scene (skipped when done)."""
+    """Stage 3: OUT/generated/<method>/seed-<s>/<scene>/ for every test scene (skipped when done).
+
+    Every method samples with one noise correlation: `--noise-correlation`, else ours' own."""
+    correlation = args.noise_correlation if args.noise_correlation is not None else noise_correlation_of(pipes["ours"])
+    args.noise_correlation = correlation  # recorded in summary.json
     folders: dict[str, dict[int, Path]] = {}
     for method, pipe in pipes.items():
         for seed in seeds:
@@ -291,7 +307,7 @@ def run(args: argparse.Namespace) -> int:
         "settings": {
             "num_frames": args.num_frames,
             "steps": steps,
-            "noise_correlation": args.noise_correlation,  # None: each model's own (generate.json records it)
+            "noise_correlation": args.noise_correlation,  # every method's (None: each model's own)
             "metrics": metrics,
             "quick": args.quick,
             "data": args.data,

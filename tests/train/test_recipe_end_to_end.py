@@ -88,6 +88,13 @@ def test_reproduce_quick_writes_both_tables_the_figure_and_the_summary(micro_run
     for method in ("ours", "animatediff", "vidsketch"):  # every method sampled alike
         scene = next((out / "generated" / method / "seed-0").glob("*/generate.json"))
         assert json.loads(scene.read_text())["noise_correlation"] == 0.5
+    default = tmp_path / "repro_default"  # without the flag: ours' own (the recipe records 0.995), for all three
+    argv = ["reproduce", "--data", str(micro_dataset), "--runs", str(micro_run), "--out", str(default), "--quick"]
+    assert cli_main(argv + ["--num-frames", "2", "--no-train"]) == 0
+    assert json.loads((default / "summary.json").read_text())["settings"]["noise_correlation"] == 0.995
+    for method in ("ours", "animatediff", "vidsketch"):
+        scene = next((default / "generated" / method / "seed-0").glob("*/generate.json"))
+        assert json.loads(scene.read_text())["noise_correlation"] == 0.995
     assert (out / "figure.png").stat().st_size > 0
 
 
