@@ -7,9 +7,10 @@
   many windows on small data); val clips for the generated videos.
 - `new_omcm`: a `MotionControlAdapter` fitted to a U-Net and VAE with zero-initialised output convolutions.
 - `add_video_model_args` / `apply_video_model_args`: what the video U-Net is trained with and records in its
-  config for inference: the noise prior (`--noise_correlation`, and `--sampling_noise_correlation` for inference), the first-frame guide (`--first_frame_guide`,
-  `--guide_frames_per_unit`, measured on the train clips by `measure_guide_frames_per_unit` when not given) and
-  the frame-difference loss (`--motion_loss_weight`).
+  config for inference: the noise prior (`--noise_correlation`; `--sampling_noise_correlation` when inference
+  should sample with another), the first-frame guide (`--first_frame_guide`, `--guide_frames_per_unit`, measured
+  on the train clips by `measure_guide_frames_per_unit` when not given) and the frame-difference loss
+  (`--motion_loss_weight`).
 """
 
 from __future__ import annotations
