@@ -173,12 +173,16 @@ def noise_correlation_of(pipeline: Path) -> float | None:
     return default_noise_correlation(SimpleNamespace(**json.loads(config.read_text())))
 
 
-def generate_all(args: argparse.Namespace, pipes: dict[str, Path], out: Path, seeds: list[int], steps: int) -> dict:
-    """Stage 3: OUT/generated/<method>/seed-<s>/<scene>/ for every test scene (skipped when done).
-
-    Every method samples with one noise correlation: `--noise-correlation`, else ours' own."""
-    correlation = args.noise_correlation if args.noise_correlation is not None else noise_correlation_of(pipes["ours"])
-    args.noise_correlation = correlation  # recorded in summary.json
+def generate_all(
+    args: argparse.Namespace,
+    pipes: dict[str, Path],
+    out: Path,
+    seeds: list[int],
+    steps: int,
+    noise_correlation: float | None,
+) -> dict:
+    """Stage 3: OUT/generated/<method>/seed-<s>/<scene>/ for every test scene (skipped when done), every method
+    sampled with `noise_correlation` (None: each model's own)."""
     folders: dict[str, dict[int, Path]] = {}
     for method, pipe in pipes.items():
         for seed in seeds:
@@ -198,7 +202,7 @@ def generate_all(args: argparse.Namespace, pipes: dict[str, Path], out: Path, se
                         str(seed),
                     ]
                     + ["--num-frames", str(args.num_frames), "--steps", str(steps), "--out", str(folder)]
-                    + ([] if args.noise_correlation is None else ["--noise-correlation", str(args.noise_correlation)])
+                    + ([] if noise_correlation is None else ["--noise-correlation", str(noise_correlation)])
                 )
                 done.write_text("")
             folders.setdefault(method, {})[seed] = folder
@@ -283,7 +287,9 @@ def run(args: argparse.Namespace) -> int:
     weighted = args.i3d_weights or args.alexnet_weights or args.allow_random_backbones
     metrics = "psnr,ssim,physics" if args.quick or not weighted else "fvd,lpips,psnr,ssim,physics"
     pipes = method_pipelines(args, out)
-    folders = generate_all(args, pipes, out, seeds, steps)
+    # One noise prior for every method: --noise-correlation, else ours' own.
+    correlation = args.noise_correlation if args.noise_correlation is not None else noise_correlation_of(pipes["ours"])
+    folders = generate_all(args, pipes, out, seeds, steps, correlation)
     summaries = evaluate_all(args, folders, out, seeds, metrics)
     agg = aggregate(summaries)
     weights = summaries[0].get("weights", {})
@@ -307,7 +313,7 @@ def run(args: argparse.Namespace) -> int:
         "settings": {
             "num_frames": args.num_frames,
             "steps": steps,
-            "noise_correlation": args.noise_correlation,  # every method's (None: each model's own)
+            "noise_correlation": correlation,  # every method's (None: each model's own)
             "metrics": metrics,
             "quick": args.quick,
             "data": args.data,

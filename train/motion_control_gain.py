@@ -66,9 +66,7 @@ class GainWindows:
 
 def training_noise(unet: torch.nn.Module, shape: Sequence[int], generator: torch.Generator) -> torch.Tensor:
     """Noise of `shape` as the video U-Net was trained with it: frames correlated by its `noise_correlation`."""
-    correlation = float(
-        getattr(getattr(unet, "module", unet).config, "noise_correlation", 0.0) or 0.0
-    )  # training value
+    correlation = float(getattr(getattr(unet, "module", unet).config, "noise_correlation", 0.0) or 0.0)
     return mixed_video_noise(tuple(shape), correlation, generator)
 
 

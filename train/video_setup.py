@@ -86,9 +86,8 @@ def check_video_model_args(args: argparse.Namespace) -> None:
     """Range checks of `add_video_model_args`' options."""
     if args.noise_correlation is not None and not 0.0 <= args.noise_correlation < 1.0:
         raise ValueError(f"--noise_correlation: expected [0, 1), got {args.noise_correlation}")
-    sampling = getattr(args, "sampling_noise_correlation", None)
-    if sampling is not None and not 0.0 <= sampling < 1.0:
-        raise ValueError(f"--sampling_noise_correlation: expected [0, 1), got {sampling}")
+    if args.sampling_noise_correlation is not None and not 0.0 <= args.sampling_noise_correlation < 1.0:
+        raise ValueError(f"--sampling_noise_correlation: expected [0, 1), got {args.sampling_noise_correlation}")
     if not args.motion_loss_weight >= 0.0:
         raise ValueError(f"--motion_loss_weight: expected >= 0, got {args.motion_loss_weight}")
     if args.guide_frames_per_unit is not None and not 0.0 < args.guide_frames_per_unit < 100.0:
@@ -99,7 +98,7 @@ def apply_video_model_args(unet: UNetMotionControlModel, args: argparse.Namespac
     """Record the options in the U-Net's config (what the pipelines read); returns `encode_video_batch` keywords."""
     if args.noise_correlation is not None:
         unet.register_to_config(noise_correlation=args.noise_correlation)
-    if getattr(args, "sampling_noise_correlation", None) is not None:
+    if args.sampling_noise_correlation is not None:
         unet.register_to_config(sampling_noise_correlation=args.sampling_noise_correlation)
     if args.first_frame_guide is not None:
         previous = getattr(unet.config, "first_frame_guide", "static")
