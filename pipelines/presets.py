@@ -246,17 +246,22 @@ def sd15_config() -> dict:
 def cpu_config() -> dict:
     """The shipped model's architecture (train/recipes/cpu.yaml): `tiny` widened where the CPU budget allows.
 
-    Sized from measured speeds on 2 cores (BENCHMARKS.md, "Training"): wider frame autoencoder (frame PSNR is
-    bounded by it) and sketch LDM U-Nets (ψ quality); the video U-Net keeps tiny's width, which is what the
-    2.5 h budget affords for 16-frame clips.
+    Sized from measured speeds on 2 cores (BENCHMARKS.md, "Training"): wider frame autoencoders (frame PSNR is
+    bounded by them) and sketch LDM U-Nets (ψ quality); the video U-Net keeps tiny's width, which is what the
+    2.5 h budget affords for 16-frame clips. The first-frame stage works on a finer latent than the video
+    (4x downsampling, 16x16x4 at 64², against the video's 8x, 8x8x4): the 8x round trip kept the smoke's colour
+    on about half of the frames (its thin first-frame smoke blurs into the background), the 4x one on most of
+    them (BENCHMARKS.md, "Trained model"). Its masked-sketch autoencoder follows (the LDM concatenates both
+    latents) and its U-Net gets a third level, so that it still reaches 4x4.
     """
     config = tiny_config()
-    frame_vae = {"block_out_channels": [16, 16, 16, 16], "norm_num_groups": 4, "sample_size": 64}
+    video_vae = {"block_out_channels": [16, 16, 16, 16], "norm_num_groups": 4, "sample_size": 64}
     ldm_unet = _ldm_unet([32, 64], 8, 8, 1, 8)
-    config["frame_vae"] = _vae(3, **frame_vae)
-    config["vae"] = _vae(3, **frame_vae)  # the video stage decodes with the same (trained) frame autoencoder
+    config["frame_cond_vae"] = _vae(1, [8, 8, 8], 2, 64)
+    config["frame_vae"] = _vae(3, [16, 16, 16], 4, 64)
+    config["vae"] = _vae(3, **video_vae)  # the video stage's own frame autoencoder (the base image U-Net's too)
     config["psi_unet"] = copy.deepcopy(ldm_unet)
-    config["frame_unet"] = _prompt_unet(ldm_unet)
+    config["frame_unet"] = _prompt_unet(_ldm_unet([16, 32, 64], 8, 16, 1, 8))
     config["unet"]["condition_channels_init"] = "zeros"  # PIA: start as the plain video model
     return config
 

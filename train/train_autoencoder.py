@@ -7,7 +7,11 @@
                                                           psi_scale = the train split's max |ψ|, in its config)
   sketch         streamline sketches, 2 s - 1          -> AutoencoderKL ("stream" `cond_vae`, the ψ LDM's condition)
   masked_sketch  masked sketches of the pairs, 2 s - 1  -> AutoencoderKL ("first_frame" `cond_vae`)
-  frame          every stored RGB frame in [-1, 1]      -> AutoencoderKL ("first_frame" `vae`; also the video `vae`)
+  frame          every stored RGB frame in [-1, 1]      -> AutoencoderKL ("first_frame" `vae`)
+  video_frame    the same frames                      -> AutoencoderKL (the video `vae`, also the base image
+                                                          U-Net's; one folder serves both when a preset gives the
+                                                          two the same architecture, as `tiny` does; `cpu` gives
+                                                          the first frame a finer latent)
 Loss: MSE of the reconstruction from a posterior sample + `kl_weight` x KL. At the end the latent statistics
 of the train split are measured (posterior modes, as the pipelines encode) and written into the config:
 `scaling_factor` = 1 / std and `shift_factor` = mean, so the LDMs see zero-mean unit-variance latents (SD's
@@ -75,7 +79,9 @@ TARGETS = {
     "sketch": Target("sketch_to_psi", "sketch", "stream", "cond_vae", AutoencoderKL),
     "masked_sketch": Target("masked_sketch_to_frame", "masked_sketch", "first_frame", "cond_vae", AutoencoderKL),
     "frame": Target("video", "video", "first_frame", "vae", AutoencoderKL),
+    "video_frame": Target("video", "video", "video", "vae", AutoencoderKL),
 }
+FRAME_TARGETS = ("frame", "video_frame")  # RGB smoke frames: PSNR and colour validation, `--smoke_weight`
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -92,13 +98,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=str,
         default="auto",
         choices=["auto", "on", "off"],
-        help="Store the latent mean as shift_factor [auto: on, except for frame: diffusers' SD pipelines ignore it].",
+        help="Store the latent mean as shift_factor [auto: on, except for the frame targets: diffusers' SD "
+        "pipelines ignore it].",
     )
     group.add_argument(
         "--smoke_weight",
         type=float,
         default=0.0,
-        help="frame: weight each pixel's error by 1 + this x its RGB distance from the frame's background "
+        help="frame targets: weight each pixel's error by 1 + this x its RGB distance from the frame's background "
         "(the median of its border): the smoke, a few %% of the pixels, then counts [0: plain MSE].",
     )
     group.add_argument(
@@ -118,8 +125,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = parse_with_config(parser, argv, required=("data", "output_dir", "target"))
     if not args.smoke_weight >= 0.0:
         raise ValueError(f"--smoke_weight: expected >= 0, got {args.smoke_weight}")
-    if args.smoke_weight > 0.0 and args.target != "frame":
-        raise ValueError(f"--smoke_weight: expected --target frame (RGB smoke over a background), got {args.target!r}")
+    if args.smoke_weight > 0.0 and args.target not in FRAME_TARGETS:
+        raise ValueError(
+            f"--smoke_weight: expected --target frame or video_frame (RGB smoke over a background), got {args.target!r}"
+        )
     if args.train_decoder_only and args.init_from is None:
         raise ValueError("--train_decoder_only: expected --init_from FOLDER (a trained autoencoder), got none")
     if args.init_from is not None and not os.path.isfile(os.path.join(args.init_from, "config.json")):
@@ -145,7 +154,7 @@ class AutoencoderInputs(Dataset):
         x = self.samples[index][self.field]
         if self.target == "psi":
             return x / self.psi_scale  # (1, H, W), in [-1, 1]
-        if self.target == "frame":
+        if self.target in FRAME_TARGETS:
             return x[0]  # (3, H, W) of the one-frame window
         return x * 2.0 - 1.0  # sketches: strokes 1, background -1
 
@@ -228,7 +237,7 @@ def log_validation(
     values = {"mse": float(F.mse_loss(recon, inputs))}
     if target == "psi":
         values["psi_pearson"] = float(metrics.pearson(recon, inputs).mean())
-    elif target == "frame":
+    elif target in FRAME_TARGETS:
         values["psnr"] = float(metrics.psnr((recon + 1) / 2, (inputs + 1) / 2).mean())
         values.update(colour_agreement_of_round_trip(recon, inputs))
     else:
@@ -379,7 +388,7 @@ def main(args: argparse.Namespace) -> None:
         ema.copy_to(unwrapped.parameters())
     stat_loader = DataLoader(train_dataset, batch_size=32, shuffle=False)
     mean, std = measure_latent_statistics(unwrapped, stat_loader, args.latent_stat_samples, accelerator.device)
-    use_shift = args.latent_shift == "on" or (args.latent_shift == "auto" and args.target != "frame")
+    use_shift = args.latent_shift == "on" or (args.latent_shift == "auto" and args.target not in FRAME_TARGETS)
     if not args.train_decoder_only:  # a kept encoder keeps its latent scale (the models trained on it use it)
         unwrapped.register_to_config(scaling_factor=1.0 / std, shift_factor=mean if use_shift else None)
     final_metrics = validate(global_step) if accelerator.is_main_process else {}

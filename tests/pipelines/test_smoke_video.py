@@ -172,6 +172,22 @@ def test_from_config_dict_file_and_seed(tmp_path):
     )
 
 
+def test_first_frame_stage_may_use_a_finer_latent_than_the_video():
+    """The cpu preset's layout: the first-frame LDM on 4x latents, the video on 8x; pixels pass between them."""
+    three = {
+        "down_block_types": ["DownEncoderBlock2D"] * 3,
+        "up_block_types": ["UpDecoderBlock2D"] * 3,
+        "block_out_channels": [8, 8, 8],
+    }
+    finer = SmokeVideoPipeline.from_config({"preset": "tiny", "frame_vae": three, "frame_cond_vae": three})
+    finer.set_progress_bar_config(disable=True)
+    assert finer.first_frame_pipeline.vae_scale_factor == 4 and finer.video_pipeline.vae_scale_factor == 8
+    out = finer(sketch(), "white smoke", generator=gen(), output_type="pt", **SIZE)
+    assert out.first_frame.shape == (1, 3, 32, 32) and out.frames.shape == (1, 2, 3, 32, 32)
+    with pytest.raises(ValueError, match="multiples of 16"):  # lcm of the stages' VAE x U-Net downsampling
+        finer(sketch(), "white smoke", generator=gen(), output_type="pt", **{**SIZE, "height": 24, "width": 24})
+
+
 def test_from_config_loads_pretrained_stage_folders_and_from_pipelines(pipe, tmp_path):
     stream = SmokeVideoPipeline.from_config("tiny", seed=7).stream_pipeline
     stream.save_pretrained(tmp_path / "stream")

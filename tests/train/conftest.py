@@ -69,7 +69,7 @@ def trained_autoencoders(micro_dataset, tmp_path_factory) -> dict[str, Path]:
     from smoke_video.train import train_autoencoder
 
     finals = {}
-    for target in ("psi", "sketch", "masked_sketch", "frame"):
+    for target in ("psi", "sketch", "masked_sketch", "frame", "video_frame"):
         out = tmp_path_factory.mktemp(f"ae_{target}")
         argv = ["--target", target, "--data", micro_dataset, "--output_dir", out, *QUICK]
         _run_script(train_autoencoder, argv + ["--num_validation_samples", 4, "--latent_stat_samples", 16])
@@ -83,7 +83,7 @@ def image_unet_final(micro_dataset, trained_autoencoders, tmp_path_factory) -> P
     from smoke_video.train import train_image_unet
 
     out = tmp_path_factory.mktemp("image_unet")
-    argv = ["--vae", trained_autoencoders["frame"], "--data", micro_dataset, "--output_dir", out, *QUICK]
+    argv = ["--vae", trained_autoencoders["video_frame"], "--data", micro_dataset, "--output_dir", out, *QUICK]
     _run_script(
         train_image_unet,
         argv + ["--num_validation_samples", 4, "--num_validation_images", 1, "--validation_inference_steps", 2],

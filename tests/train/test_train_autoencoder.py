@@ -31,7 +31,7 @@ def test_every_target_trains_and_stores_its_measured_latent_scale(trained_autoen
         shift = vae.config.shift_factor or 0.0
         scaled = (z - shift) * vae.config.scaling_factor
         assert float(scaled.std()) == pytest.approx(1.0, rel=1e-3)
-        if target == "frame":
+        if target in ("frame", "video_frame"):
             assert vae.config.shift_factor is None  # SD-layout pipelines ignore shift_factor
         else:
             assert abs(float(scaled.mean())) < 1e-3
@@ -39,7 +39,7 @@ def test_every_target_trains_and_stores_its_measured_latent_scale(trained_autoen
         logs = read_jsonl(out / "train_log.jsonl")
         assert [r["step"] for r in logs] == [1, 2] and all(r["loss"] > 0 and "lr" in r and "wall" in r for r in logs)
         metrics = read_jsonl(out / "validation.jsonl")[-1]
-        expected = {"psi": "psi_pearson", "frame": "psnr"}.get(target, "mse_all_background")
+        expected = {"psi": "psi_pearson", "frame": "psnr", "video_frame": "psnr"}.get(target, "mse_all_background")
         assert expected in metrics and "mse" in metrics
         assert (out / metrics["images"] / "sample_0.png").is_file()
         assert json.loads((out / "train_config.json").read_text())["target"] == target
@@ -136,3 +136,22 @@ def test_init_from_and_smoke_weight_are_checked(micro_dataset, tmp_path, run_scr
         run_script(train_autoencoder, [*base, "--target", "psi", "--smoke_weight", 5])
     with pytest.raises(ValueError, match="--smoke_weight: expected >= 0"):
         run_script(train_autoencoder, [*base, "--target", "frame", "--smoke_weight", -1])
+
+
+def test_frame_targets_build_their_own_stages_autoencoder():
+    """`frame` is the first-frame LDM's autoencoder, `video_frame` the video's: the cpu preset gives them 4x / 8x."""
+    from argparse import Namespace
+
+    from smoke_video.train.train_autoencoder import build_autoencoder
+
+    def built(target: str, preset: str) -> AutoencoderKL:
+        return build_autoencoder(Namespace(target=target, init_from=None, model_preset=preset, seed=0), 1.0)
+
+    first, video = built("frame", "cpu"), built("video_frame", "cpu")
+    assert len(first.config.block_out_channels) == 3 and len(video.config.block_out_channels) == 4
+    tiny_first, tiny_video = built("frame", "tiny"), built("video_frame", "tiny")
+    assert tiny_first.config == tiny_video.config  # one folder can serve both stages when the preset says so
+    x = torch.zeros(1, 3, 64, 64)
+    with torch.no_grad():
+        assert first.encode(x).latent_dist.mode().shape == (1, 4, 16, 16)
+        assert video.encode(x).latent_dist.mode().shape == (1, 4, 8, 8)

@@ -20,7 +20,7 @@ def test_final_is_an_sd15_layout_folder_with_frozen_text_encoder_and_vae(image_u
     expected = SmokeVideoPipeline.from_preset("tiny", seed=0).text_encoder
     saved = pipe.text_encoder.state_dict()
     assert all(torch.equal(saved[k], v) for k, v in expected.state_dict().items())
-    vae = AutoencoderKL.from_pretrained(trained_autoencoders["frame"]).state_dict()
+    vae = AutoencoderKL.from_pretrained(trained_autoencoders["video_frame"]).state_dict()
     assert all(torch.equal(pipe.vae.state_dict()[k], v) for k, v in vae.items())
     assert pipe.unet.config.cross_attention_dim == pipe.text_encoder.config.hidden_size
     assert [r["step"] for r in read_jsonl(out / "train_log.jsonl")] == [1, 2]
@@ -48,7 +48,7 @@ def test_prompts_condition_the_unet(image_unet_final):
 def test_resume_reproduces_the_uninterrupted_loss_sequence(
     micro_dataset, trained_autoencoders, tmp_path, run_script, quick
 ):
-    args = ["--vae", trained_autoencoders["frame"], "--data", micro_dataset, "--output_dir", tmp_path, *quick]
+    args = ["--vae", trained_autoencoders["video_frame"], "--data", micro_dataset, "--output_dir", tmp_path, *quick]
     args += ["--max_train_steps", 4, "--checkpoints_total_limit", 3, "--num_validation_samples", 2]
     args += ["--num_validation_images", 0, "--no-cache_latents", "--prompt_dropout", 0.5]
     run_script(train_image_unet, args)

@@ -8,9 +8,15 @@ dataset: {preset: cpu}
 model_preset: cpu
 common: {threads: 1, seed: 0, checkpointing_steps: 500, checkpoints_total_limit: 1}
 stages:
-  # The frame autoencoder weighs each pixel's error by its distance from the background (`smoke_weight`): smoke
+  # The frame autoencoders weigh each pixel's error by its distance from the background (`smoke_weight`): smoke
   # covers a few % of a frame, and with plain MSE its colour was what the round trip lost (BENCHMARKS.md).
+  # `ae_frame` is the video's (8x downsampling); `ae_first_frame` the first-frame LDM's, on a finer latent (4x):
+  # the 8x round trip loses the colour of the thin first-frame smoke on about half of the frames.
   ae_frame:
+    script: train_autoencoder
+    cost: 6
+    args: {target: video_frame, smoke_weight: 20, train_batch_size: 16, learning_rate: 2.0e-3, lr_warmup_steps: 100, max_train_steps: 2500, validation_steps: 1250}
+  ae_first_frame:
     script: train_autoencoder
     cost: 6
     args: {target: frame, smoke_weight: 20, train_batch_size: 16, learning_rate: 2.0e-3, lr_warmup_steps: 100, max_train_steps: 2500, validation_steps: 1250}
@@ -33,7 +39,7 @@ stages:
   ldm_first_frame:
     script: train_sketch_ldm
     cost: 15
-    args: {task: first_frame, vae: "{ae_frame}", cond_vae: "{ae_masked_sketch}", prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 10000, validation_steps: 5000}
+    args: {task: first_frame, vae: "{ae_first_frame}", cond_vae: "{ae_masked_sketch}", prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 10000, validation_steps: 5000}
   image_unet:
     script: train_image_unet
     cost: 8
