@@ -61,13 +61,17 @@ def machine_description() -> dict[str, Any]:
 
 
 def stage_facts(out: Path, recipe: Recipe) -> dict[str, dict[str, Any]]:
-    """Per stage: the script's own `final/training.json` and its last validation line."""
+    """Per stage: the script's own `final/training.json`, its last validation line and the commit it ran at."""
     facts: dict[str, dict[str, Any]] = {}
     for name in recipe.order():
         entry: dict[str, Any] = {"script": recipe.stages[name].script}
         training = out / name / "final" / "training.json"
         if training.is_file():
             entry["training"] = json.loads(training.read_text())
+            entry["finished"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(training.stat().st_mtime))
+        config = out / name / "train_config.json"  # the resolved arguments, with the source tree's commit
+        if config.is_file():
+            entry["commit"] = json.loads(config.read_text()).get("_git_commit")
         validation = out / name / "validation.jsonl"
         if validation.is_file():
             lines = [json.loads(x) for x in validation.read_text().splitlines() if x.strip()]
@@ -78,14 +82,18 @@ def stage_facts(out: Path, recipe: Recipe) -> dict[str, dict[str, Any]]:
 
 
 def metrics_table(facts: dict[str, dict[str, Any]]) -> list[str]:
-    lines = ["| stage | script | optimizer steps | wall (min) | last validation |", "|---|---|---|---|---|"]
+    lines = [
+        "| stage | script | commit, finished | optimizer steps | wall (min) | last validation |",
+        "|---|---|---|---|---|---|",
+    ]
     for name, entry in facts.items():
         training = entry.get("training", {})
         wall = training.get("wall_seconds")
         val = entry.get("last_validation", {})
         shown = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in val.items())
+        ran = f"{(entry.get('commit') or 'unknown')[:8]}, {entry.get('finished', '?')}"
         lines.append(
-            f"| {name} | {entry['script']} | {training.get('steps', '?')} | "
+            f"| {name} | {entry['script']} | {ran} | {training.get('steps', '?')} | "
             f"{'?' if wall is None else f'{wall / 60:.1f}'} | {shown or '-'} |"
         )
     return lines
@@ -107,8 +115,8 @@ def model_card(recipe: Recipe, data_config: dict, facts: dict, walls: dict, info
         "A `SmokeVideoPipeline` (sketch + prompt -> smoke video; Dissertation Ch. 7) trained from scratch by",
         f"`smoke-video train --recipe {recipe.name}`. Load it with `SmokeVideoPipeline.from_pretrained(folder)`.",
         "",
-        f"- Provenance: training run, smoke-video {info['version']}, commit {info['commit'] or 'unknown'}, "
-        f"finished {info['finished']}.",
+        f"- Provenance: training run, smoke-video {info['version']}, assembled at commit {info['commit'] or 'unknown'}, "
+        f"{info['finished']}; the commit each stage ran at and when it finished are in the stage table below.",
         f"- Machine: {info['machine']['cpus']} CPU cores ({info['machine']['cpu']}), "
         f"GPU: {info['machine']['gpu'] or 'none'}; torch {info['machine']['torch']}, Python {info['machine']['python']}.",
         f"- Wall time: {total / 60:.1f} min summed over the {len(facts)} stage runs (their own `training.json`); "

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from smoke_video.cli.main import main as cli_main
+from smoke_video.train.assemble import git_commit
 
 
 # The cpu recipe as shipped, shrunk: tiny architecture, 2 optimizer steps a stage, small validations.
@@ -34,11 +35,17 @@ def micro_run(micro_dataset, tmp_path_factory):
 
 @pytest.mark.slow
 def test_cpu_recipe_end_to_end_then_generate(micro_run, micro_dataset, tmp_path, capsys):
-    for stage in ("ae_psi", "ldm_stream", "ldm_first_frame", "image_unet", "video", "motion_control"):
+    stages = ("ae_psi", "ae_first_frame", "ldm_stream", "ldm_first_frame", "image_unet", "video", "motion_control")
+    for stage in stages:
         assert (micro_run / stage / "final").is_dir(), stage
     pipeline = micro_run / "pipeline"
     card = (pipeline / "README.md").read_text()
     assert "smoke-video train --recipe cpu" in card and "## Recipe" in card and "wall" in card.lower()
+    commit = (git_commit() or "unknown")[:8]  # each stage's row names the commit it ran at
+    assert (
+        all(f"| {stage} | " in card for stage in stages)
+        and f"| ae_first_frame | train_autoencoder | {commit}, " in card
+    )
     record = json.loads((pipeline / "smoke_video_provenance.json").read_text())
     assert record["source"] == "training-run" and record["details"]["recipe"] == "cpu"
     for name in ("report.md", "loss_curves.png", "samples.png", "samples.mp4"):

@@ -18,8 +18,8 @@ stages:
     args: {target: video_frame, smoke_weight: 20, train_batch_size: 16, learning_rate: 2.0e-3, lr_warmup_steps: 100, max_train_steps: 2500, validation_steps: 1250}
   ae_first_frame:
     script: train_autoencoder
-    cost: 6
-    args: {target: frame, smoke_weight: 20, train_batch_size: 16, learning_rate: 2.0e-3, lr_warmup_steps: 100, max_train_steps: 2500, validation_steps: 1250}
+    cost: 20
+    args: {target: frame, smoke_weight: 20, train_batch_size: 16, learning_rate: 2.0e-3, lr_warmup_steps: 100, max_train_steps: 5000, validation_steps: 2500}
   ae_psi:
     script: train_autoencoder
     cost: 3
@@ -36,10 +36,12 @@ stages:
     script: train_sketch_ldm
     cost: 20
     args: {task: stream, vae: "{ae_psi}", cond_vae: "{ae_sketch}", train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 12000, validation_steps: 4000}
+  # v-prediction: on the 16x16 latent an ε run of the same budget had not learned the frames at 5000 steps
+  # (val PSNR 11.2, v 26.4); the prompt's colour is decided at high t, where ε hardly weighs the clean frame.
   ldm_first_frame:
     script: train_sketch_ldm
-    cost: 15
-    args: {task: first_frame, vae: "{ae_first_frame}", cond_vae: "{ae_masked_sketch}", prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 10000, validation_steps: 5000}
+    cost: 26
+    args: {task: first_frame, vae: "{ae_first_frame}", cond_vae: "{ae_masked_sketch}", prediction_type: v_prediction, prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 10000, validation_steps: 5000}
   image_unet:
     script: train_image_unet
     cost: 8
