@@ -22,8 +22,10 @@ drops prompts with probability `--prompt_dropout` (default 0.1) so that it is le
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import PIL.Image
@@ -356,6 +358,12 @@ def pooled_prompt_embeds(text_encoder: CLIPTextModelWithProjection, input_ids: t
     return text_encoder(input_ids).text_embeds
 
 
+def check_guidance_scale(value: Any, name: str) -> None:
+    """A classifier-free guidance weight is a finite number >= 0 (1 = none)."""
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or value < 0:
+        raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}")
+
+
 class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
     r"""Masked sketch + prompt -> first smoke frame (Dissertation Sec. 7.1.2, 7.1.4, the first-frame generator).
 
@@ -367,6 +375,9 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
         tokenizer ([`CLIPTokenizer`]): the text encoder's tokenizer.
         unet ([`UNet2DModel`]): `class_embed_type="identity"`; in_channels = vae + cond_vae latent channels.
         scheduler ([`SchedulerMixin`]): any diffusers scheduler.
+        sampling_guidance_scale (`float`, default 1): the classifier-free guidance a call uses when it names none;
+            recorded in `model_index.json` by the training script (`--sampling_guidance_scale`), like SDXL's
+            `force_zeros_for_empty_prompt`, since the best value belongs to the trained weights.
     """
 
     model_cpu_offload_seq = "text_encoder->cond_vae->unet->vae"
@@ -379,9 +390,12 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
         tokenizer: CLIPTokenizer,
         unet: UNet2DModel,
         scheduler: SchedulerMixin,
+        sampling_guidance_scale: float = 1.0,
     ):
         super().__init__(cond_vae=cond_vae, vae=vae, unet=unet, scheduler=scheduler)
         self.register_modules(text_encoder=text_encoder, tokenizer=tokenizer)
+        check_guidance_scale(sampling_guidance_scale, "sampling_guidance_scale")
+        self.register_to_config(sampling_guidance_scale=float(sampling_guidance_scale))
         self._prompt_embeds: torch.Tensor | None = None  # during a call: (B, P), or (2B, P) [negative, positive]
         self._guidance_scale = 1.0
 
@@ -436,8 +450,7 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
                 raise ValueError(f"{name}: expected (B, {width}) (`encode_prompt`'s output), got {got}")
             if embeds.shape[0] not in (1, batch_size):
                 raise ValueError(f"{name}: expected 1 or {batch_size} rows (one per sketch), got {embeds.shape[0]}")
-        if not isinstance(guidance_scale, (int, float)) or isinstance(guidance_scale, bool) or guidance_scale < 0:
-            raise ValueError(f"guidance_scale: expected a number >= 0, got {guidance_scale!r}")
+        check_guidance_scale(guidance_scale, "guidance_scale")
 
     def encode_prompt(
         self,
@@ -485,7 +498,7 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
         height: int | None = None,
         width: int | None = None,
         num_inference_steps: int = 50,
-        guidance_scale: float = 1.0,
+        guidance_scale: float | None = None,
         negative_prompt: str | list[str] | None = None,
         eta: float = 0.0,
         generator: torch.Generator | list[torch.Generator] | None = None,
@@ -507,6 +520,7 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
                 (`encode_prompt`), as diffusers pipelines take them.
             guidance_scale: classifier-free guidance weight; > 1 also runs the U-Net on `negative_prompt` (default the
                 empty prompt, or `negative_prompt_embeds`). Meaningful for a U-Net trained with prompt dropout.
+                None: the pipeline's `sampling_guidance_scale` (1 unless its training recorded another).
             The rest as in [`SketchConditionedLDMPipeline.__call__`].
         """
         # 1. Check inputs; the condition first (it sets the batch size), then the prompt
@@ -524,6 +538,8 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
         if cond_latents is None:
             cond_latents = self.encode_condition(load_sketch(masked_sketch, height, width, name="masked_sketch"))
         batch_size = cond_latents.shape[0]
+        if guidance_scale is None:
+            guidance_scale = self.config.sampling_guidance_scale
         self.check_prompt_inputs(
             prompt, prompt_embeds, negative_prompt, negative_prompt_embeds, guidance_scale, batch_size
         )

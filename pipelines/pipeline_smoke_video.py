@@ -38,7 +38,12 @@ from smoke_video.pipelines import presets
 from smoke_video.pipelines.components import build_stage_components
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
-from smoke_video.pipelines.pipeline_sketch_ldm import OUTPUT_TYPES, SketchToFirstFramePipeline, SketchToStreamPipeline
+from smoke_video.pipelines.pipeline_sketch_ldm import (
+    OUTPUT_TYPES,
+    SketchToFirstFramePipeline,
+    SketchToStreamPipeline,
+    check_guidance_scale,
+)
 from smoke_video.pipelines.sketch_input import (
     MIN_STROKE_CONTRAST,
     SketchInput,
@@ -108,7 +113,9 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     generator); `frame_cond_vae`, `frame_vae`, `frame_text_encoder` ([`CLIPTextModelWithProjection`]),
     `frame_tokenizer`, `frame_unet`, `frame_scheduler` (the first-frame generator, prompt-conditioned);
     `vae`, `text_encoder`, `tokenizer`, `unet` ([`UNetMotionControlModel`]), `motion_control_adapter`,
-    `scheduler` (the video model, as in [`MotionControlVideoPipeline`]).
+    `scheduler` (the video model, as in [`MotionControlVideoPipeline`]). `first_frame_guidance_scale` (config, saved
+    in `model_index.json`): the first-frame stage's classifier-free guidance when a call names none; a pretrained
+    first-frame stage brings its own (`SketchToFirstFramePipeline`'s `sampling_guidance_scale`).
 
     `save_pretrained` folders load with `SmokeVideoPipeline.from_pretrained(path)`, or with
     `diffusers.DiffusionPipeline.from_pretrained(path, trust_remote_code=True)`: diffusers finds a class outside its
@@ -139,6 +146,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         motion_control_adapter: MotionControlAdapter,
         scheduler: SchedulerMixin,
         preset_config: dict | None = None,
+        first_frame_guidance_scale: float = 1.0,
     ):
         super().__init__()
         self.register_modules(
@@ -160,6 +168,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             scheduler=scheduler,
         )
         self.register_to_config(preset_config=preset_config)  # the resolved preset it was built from, or None
+        check_guidance_scale(first_frame_guidance_scale, "first_frame_guidance_scale")
+        self.register_to_config(first_frame_guidance_scale=float(first_frame_guidance_scale))
         # Intermediate images are in [0, 1] already: no [-1, 1] denormalisation, no resizing.
         self.image_processor = VaeImageProcessor(do_resize=False, do_normalize=False)
         # The stage views, built once like diffusers' combined Kandinsky pipelines (`prior_pipe`, `decoder_pipe`).
@@ -188,6 +198,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         )
         random = prov.Provenance("random-preset", {"preset": preset, "seed": resolved["seed"]})
         stages: dict[str, prov.Provenance | None] = {}
+        first_frame_guidance = 1.0  # a trained first-frame stage brings the guidance it was measured best with
         for stage, spec in presets.STAGES.items():
             if stage in pretrained:
                 folder = pretrained[stage]
@@ -197,10 +208,12 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                     )
                 stage_pipe = _STAGE_PIPELINES[stage].from_pretrained(folder, local_files_only=True)
                 parts, stages[stage] = stage_pipe.components, stage_pipe.provenance
+                if stage == "first_frame":
+                    first_frame_guidance = stage_pipe.config.sampling_guidance_scale
             else:
                 parts, stages[stage] = build_stage_components(stage, resolved), random
             components.update({spec.prefix + key: parts[key] for key in spec.keys})
-        pipe = cls(**components, preset_config=resolved)
+        pipe = cls(**components, preset_config=resolved, first_frame_guidance_scale=first_frame_guidance)
         pipe.provenance = prov.combine(stages) if pretrained else random
         return pipe
 
@@ -235,7 +248,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         for stage, pipe in (("stream", stream), ("first_frame", first_frame), ("video", video)):
             spec = presets.STAGES[stage]
             components.update({spec.prefix + key: pipe.components[key] for key in spec.keys})
-        composed = cls(**components)
+        composed = cls(**components, first_frame_guidance_scale=first_frame.config.sampling_guidance_scale)
         stages = {"stream": stream.provenance, "first_frame": first_frame.provenance, "video": video.provenance}
         composed.provenance = prov.combine(stages)
         return composed
@@ -243,7 +256,10 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     def _build_stage(self, stage: str) -> DiffusionPipeline:
         """The stage pipeline on this pipeline's components (the same objects: no copy); its bar says which stage."""
         spec = presets.STAGES[stage]
-        pipe = _STAGE_PIPELINES[stage](**{key: getattr(self, spec.prefix + key) for key in spec.keys})
+        settings = (
+            {"sampling_guidance_scale": self.config.first_frame_guidance_scale} if stage == "first_frame" else {}
+        )
+        pipe = _STAGE_PIPELINES[stage](**{key: getattr(self, spec.prefix + key) for key in spec.keys}, **settings)
         pipe.set_progress_bar_config(**{"desc": STAGE_LABELS[stage], **getattr(self, "_progress_bar_config", {})})
         return pipe
 
@@ -384,7 +400,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         num_inference_steps: int = 25,
         sketch_num_inference_steps: int | None = None,
         guidance_scale: float = 7.5,
-        first_frame_guidance_scale: float = 1.0,
+        first_frame_guidance_scale: float | None = None,
         negative_prompt: str | list[str] | None = None,
         motion_scale: float = 1.0,
         motion_control_timestep_threshold: int | None = None,
@@ -413,7 +429,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             latents, callback_on_step_end(_tensor_inputs): the video model's (`MotionControlVideoPipeline`; the
                 generated ψ feeds its advected first-frame guide when its U-Net has one);
                 `negative_prompt` is also the first frame's when `first_frame_guidance_scale` > 1.
-            first_frame_guidance_scale: the first-frame stage's classifier-free guidance (1 = none).
+            first_frame_guidance_scale: the first-frame stage's classifier-free guidance (1 = none); None: the
+                pipeline's `first_frame_guidance_scale` config (the trained stage's, 1 for a preset).
             num_inference_steps: video denoising steps; `sketch_num_inference_steps` those of the two LDMs
                 (default the same). generator: shared by all stages, in order.
             height, width: one size for every stage; default the video U-Net's sample size.
@@ -463,7 +480,11 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         first_frame = self.first_frame_pipeline(
             prompt=prompts,
             cond_latents=self.first_frame_pipeline.encode_condition(masked_sketch),
-            guidance_scale=first_frame_guidance_scale,
+            guidance_scale=(
+                self.config.first_frame_guidance_scale
+                if first_frame_guidance_scale is None
+                else first_frame_guidance_scale
+            ),
             negative_prompt=negative_prompt,
             height=height,
             width=width,

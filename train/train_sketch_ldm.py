@@ -49,6 +49,7 @@ from smoke_video.pipelines.latents import scale_latents
 from smoke_video.pipelines.pipeline_sketch_ldm import (
     SketchToFirstFramePipeline,
     SketchToStreamPipeline,
+    check_guidance_scale,
     pooled_prompt_embeds,
     tokenize_prompts,
 )
@@ -132,7 +133,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="first_frame: keep the stage's (random) text encoder fixed instead of training it with the U-Net.",
     )
     group.add_argument(
-        "--validation_guidance_scale", type=float, default=1.0, help="first_frame: guidance of validation samples."
+        "--sampling_guidance_scale",
+        type=float,
+        default=None,
+        help="first_frame: the classifier-free guidance the saved pipeline samples with by default (recorded as its "
+        "`sampling_guidance_scale` in model_index.json; needs --prompt_dropout > 0 to mean anything) [1 = none].",
+    )
+    group.add_argument(
+        "--validation_guidance_scale",
+        type=float,
+        default=None,
+        help="first_frame: guidance of validation samples [default: --sampling_guidance_scale].",
     )
     group.add_argument("--num_validation_samples", type=int, default=16, help="Validation sketches sampled.")
     group.add_argument("--validation_inference_steps", type=int, default=25, help="DDIM steps per validation sample.")
@@ -141,6 +152,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         train_batch_size=32, learning_rate=1e-3, max_train_steps=5000, checkpointing_steps=500, validation_steps=1000
     )
     args = parse_with_config(parser, argv, required=("data", "output_dir", "task", "vae", "cond_vae"))
+    for name in ("sampling_guidance_scale", "validation_guidance_scale"):
+        value = getattr(args, name)
+        if value is not None and args.task != "first_frame":
+            raise ValueError(f"--{name}: expected --task first_frame (the stage with a prompt), got {args.task!r}")
+        if value is not None:
+            check_guidance_scale(value, f"--{name}")
+    if args.task == "first_frame":
+        args.sampling_guidance_scale = 1.0 if args.sampling_guidance_scale is None else args.sampling_guidance_scale
+        if args.validation_guidance_scale is None:
+            args.validation_guidance_scale = args.sampling_guidance_scale
     if not 0.0 <= args.prompt_dropout < 1.0:
         raise ValueError(f"--prompt_dropout: expected 0 <= p < 1, got {args.prompt_dropout}")
     if args.task == "first_frame" and args.use_ema and not args.freeze_text_encoder:
@@ -284,6 +305,8 @@ def build_pipeline(args: argparse.Namespace, vae: AutoencoderKL, cond_vae: Autoe
     """The stage pipeline around the trained U-Net (validation, and final/); `text`: the first frame's
     `text_encoder` and `tokenizer`."""
     scheduler = inference_scheduler(args)
+    if args.task == "first_frame":
+        text = {**text, "sampling_guidance_scale": args.sampling_guidance_scale}
     pipe = TASKS[args.task].pipeline_cls(cond_vae=cond_vae, vae=vae, unet=unet, scheduler=scheduler, **text)
     pipe.set_progress_bar_config(disable=True)
     return pipe
