@@ -46,6 +46,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=None,
         help="frame correlation of the video's initial noise (default: the model's own, as generate)",
     )
+    p.add_argument(
+        "--first-frame-guidance-scale",
+        type=float,
+        default=None,
+        help="the first-frame stage's classifier-free guidance (default: the model's own first_frame_guidance_scale)",
+    )
     p.add_argument("--sample-stride", type=int, default=None, help="video windows' stride (default: the dataset's)")
     p.add_argument("--floor-seed", type=int, default=1234, help="weight seed of the random-weight floor")
     p.add_argument("--cost-runs", type=int, default=3)
@@ -86,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
         num_inference_steps=args.steps,
         guidance_scale=args.guidance_scale,
         noise_correlation=args.noise_correlation,
+        first_frame_guidance_scale=args.first_frame_guidance_scale,
         sample_stride=args.sample_stride,
         floor_seed=args.floor_seed,
         cost_runs=args.cost_runs,
@@ -97,6 +104,9 @@ def main(argv: list[str] | None = None) -> int:
         default_noise_correlation(pipe.unet.config) if args.noise_correlation is None else args.noise_correlation
     )
     origin = "the model's own" if args.noise_correlation is None else "given"
+    ff_guidance = args.first_frame_guidance_scale
+    ff_origin = "the model's own" if ff_guidance is None else "given"
+    ff_guidance = pipe.config.first_frame_guidance_scale if ff_guidance is None else ff_guidance
     report = evaluate_pipeline(pipe, args.data, config, log=lambda m: print(m, file=sys.stderr, flush=True))
     wall = time.perf_counter() - start
     load_after = os.getloadavg()[0]
@@ -107,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     header = (
         f"Pipeline: {source}. Data: {args.data} ({args.split} split); {pairing}. Seeds {list(config.seeds)}, "
         f"{config.num_inference_steps} steps, {config.num_frames} frames, guidance {config.guidance_scale}, "
-        f"noise correlation {correlation:g} ({origin}). "
+        f"noise correlation {correlation:g} ({origin}), first-frame guidance {ff_guidance:g} ({ff_origin}). "
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__} with "
         f"{args.threads} thread(s), load average {load_before:.1f} → {load_after:.1f}; "
         f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; whole run {wall:.0f} s "

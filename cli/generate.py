@@ -92,6 +92,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="the video stage's classifier-free guidance (default: 1 = none, the shipped model's best: BENCHMARKS.md; "
         "SD-sized models: 7.5)",
     )
+    parser.add_argument(
+        "--first-frame-guidance-scale",
+        type=float,
+        default=None,
+        help="the first-frame stage's classifier-free guidance (default: the model's own, its "
+        "first_frame_guidance_scale; 1 = none)",
+    )
     parser.add_argument("--motion-scale", type=float, default=1.0, help="OMCM feature scale (default: 1.0)")
     parser.add_argument(
         "--noise-correlation",
@@ -146,6 +153,11 @@ def _check_args(args: argparse.Namespace) -> None:
     ):
         if not (math.isfinite(value) and low <= value <= high):
             raise CLIError(f"{flag}: expected a number in [{low:g}, {high:g}], got {value}")
+    ff_guidance = args.first_frame_guidance_scale
+    if ff_guidance is not None and not (math.isfinite(ff_guidance) and 0.0 <= ff_guidance <= MAX_GUIDANCE_SCALE):
+        raise CLIError(
+            f"--first-frame-guidance-scale: expected a number in [0, {MAX_GUIDANCE_SCALE:g}], got {ff_guidance}"
+        )
     if args.noise_correlation is not None and not (
         math.isfinite(args.noise_correlation) and 0.0 <= args.noise_correlation < 1.0
     ):
@@ -366,6 +378,7 @@ def run(args: argparse.Namespace) -> int:
                 num_frames=args.num_frames,
                 num_inference_steps=args.steps,
                 guidance_scale=args.guidance_scale,
+                first_frame_guidance_scale=args.first_frame_guidance_scale,
                 motion_scale=args.motion_scale,
                 noise_correlation=args.noise_correlation,
                 generator=torch.Generator().manual_seed(args.seed),
@@ -377,6 +390,8 @@ def run(args: argparse.Namespace) -> int:
         settings = {k: v for k, v in vars(args).items() if k != "func"}
         if settings["noise_correlation"] is None:  # record the value the model's config supplied
             settings["noise_correlation"] = default_noise_correlation(pipe.unet.config)
+        if settings["first_frame_guidance_scale"] is None:  # likewise the first-frame stage's own guidance
+            settings["first_frame_guidance_scale"] = pipe.config.first_frame_guidance_scale
         if args.dataset is not None:
             condition = "masked sketch of frame 0" if job.first_frame_sketch is not None else "the whole sketch"
             settings.update(scene=job.name, prompt=job.prompt, first_frame_condition=condition)

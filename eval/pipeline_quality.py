@@ -48,6 +48,7 @@ class QualityConfig:
     num_inference_steps: int = 25  # denoising steps of every stage (as `smoke-video generate`)
     guidance_scale: float = 1.0  # classifier-free guidance of the video stage (1: none, the shipped default)
     noise_correlation: float | None = None  # frame correlation of the video's initial noise; None: the model's own
+    first_frame_guidance_scale: float | None = None  # the first-frame stage's guidance; None: the model's own
     sample_stride: int | None = None  # stored frames between video frames; None: the dataset's
     floor_seed: int = 1234  # weight seed of the random-weight floor
     cost_runs: int = 3  # timed `generate` calls (after one warm-up); the median is reported
@@ -72,7 +73,7 @@ def random_weights_like(pipe: SmokeVideoPipeline, seed: int) -> SmokeVideoPipeli
                 torch.manual_seed(seed)
                 component = type(component)(component.config).eval()
             components[name] = component
-    floor = type(pipe)(**components)
+    floor = type(pipe)(**components, first_frame_guidance_scale=pipe.config.first_frame_guidance_scale)
     floor.set_progress_bar_config(disable=True)
     return floor
 
@@ -304,6 +305,7 @@ def run_pipeline(pipe: SmokeVideoPipeline, sample: dict, seed: int, config: Qual
         width=width,
         num_inference_steps=config.num_inference_steps,
         guidance_scale=config.guidance_scale,
+        first_frame_guidance_scale=config.first_frame_guidance_scale,
         noise_correlation=config.noise_correlation,
         generator=generator(seed),
         output_type="np",

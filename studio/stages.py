@@ -174,7 +174,7 @@ def run_stages(
         # 2. Masked sketch -> first frame
         first_frame = pipe.first_frame_pipeline(
             prompt=[settings.prompt],  # the first frame follows the prompt's colour and background
-            guidance_scale=1.0,  # SmokeVideoPipeline's default first_frame_guidance_scale
+            guidance_scale=pipe.config.first_frame_guidance_scale,  # as SmokeVideoPipeline's call: the model's own
             negative_prompt=negative,
             cond_latents=pipe.first_frame_pipeline.encode_condition(masked_sketch),
             height=height,

@@ -61,17 +61,25 @@ def test_generate_writes_video_and_intermediates(sketch_files, tmp_path, capsys)
     assert main([*argv, *FAST, f"--out={tmp_path / 'coupled'}", "--noise-correlation=0.9"]) == 0
     assert json.loads((tmp_path / "coupled" / "generate.json").read_text())["noise_correlation"] == 0.9
     assert not np.array_equal(iio.imread(tmp_path / "coupled" / "video.mp4"), video)  # the noise changed
+    assert json.loads((again / "generate.json").read_text())["first_frame_guidance_scale"] == 1.0  # tiny's own
+    assert main([*argv, *FAST, f"--out={tmp_path / 'guided'}", "--first-frame-guidance-scale=3"]) == 0
+    assert json.loads((tmp_path / "guided" / "generate.json").read_text())["first_frame_guidance_scale"] == 3.0
+    first = cv2.imread(str(again / "first_frame.png"))
+    assert not np.array_equal(cv2.imread(str(tmp_path / "guided" / "first_frame.png")), first)
 
 
 def test_generate_from_a_saved_pipeline_and_psi_drives_simulate(sketch_files, tmp_path, capsys):
     from smoke_video import provenance
     from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 
-    SmokeVideoPipeline.from_config("tiny", seed=3).save_pretrained(tmp_path / "pipe")
+    saved = SmokeVideoPipeline.from_config("tiny", seed=3)
+    saved.register_to_config(first_frame_guidance_scale=2.0)  # a trained first frame's own guidance travels too
+    saved.save_pretrained(tmp_path / "pipe")
     out = tmp_path / "gen"
     argv = ["generate", f"--sketch={sketch_files / 'sketch.png'}", *FAST, f"--pipeline={tmp_path / 'pipe'}"]
     assert main([*argv, f"--out={out}"]) == 0
     settings = json.loads((out / "generate.json").read_text())
+    assert settings["first_frame_guidance_scale"] == 2.0
     # saved from a random preset: still random weights, and said so (the record travels with the folder)
     assert settings["trained_weights"] is False
     assert settings["weights"] == {"format": 1, "source": "random-preset", "details": {"preset": "tiny", "seed": 3}}
@@ -94,6 +102,7 @@ def test_generate_from_a_saved_pipeline_and_psi_drives_simulate(sketch_files, tm
         (["--guidance-scale=nan"], "--guidance-scale"),
         (["--seed=-1"], "--seed"),
         (["--noise-correlation=1"], "--noise-correlation"),
+        (["--first-frame-guidance-scale=-1"], "--first-frame-guidance-scale"),
         (["--pipeline=no-such-preset"], "--pipeline"),
         (["--erase-mask=/nonexistent.png"], "--erase-mask"),
         (["--out="], "--out"),

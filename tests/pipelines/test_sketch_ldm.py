@@ -1,5 +1,7 @@
 """Autoencoders, the conditional LDM U-Net (its loss: tests/train/test_objectives.py), and the sketch->ψ / masked sketch->first frame pipelines."""
 
+import json
+
 import numpy as np
 import PIL.Image
 import pytest
@@ -297,6 +299,25 @@ def test_classifier_free_guidance_extrapolates_from_the_empty_prompt():
     guided = pipe(sketch(), PROMPT, guidance_scale=3.0, **kwargs).images
     # One DDIM step is affine in the model output: guided = empty + 3 (plain - empty).
     assert torch.allclose(guided, empty + 3.0 * (plain - empty), atol=1e-5)
+
+
+def test_the_recorded_sampling_guidance_is_the_default_and_travels_with_the_folder(tmp_path):
+    """`sampling_guidance_scale` (model_index.json) is what a call without `guidance_scale` uses."""
+    components = get_dummy_components("frame")
+    pipe = SketchToFirstFramePipeline(**components, sampling_guidance_scale=3.0)
+    pipe.set_progress_bar_config(disable=True)
+    latents = torch.randn(1, 2, 8, 8, generator=gen(5))
+    kwargs = {"num_inference_steps": 1, "output_type": "latent", "latents": latents}
+    default = pipe(sketch(), PROMPT, **kwargs).images
+    assert torch.equal(default, pipe(sketch(), PROMPT, guidance_scale=3.0, **kwargs).images)
+    assert not torch.allclose(default, pipe(sketch(), PROMPT, guidance_scale=1.0, **kwargs).images)
+    pipe.save_pretrained(tmp_path)
+    assert json.loads((tmp_path / "model_index.json").read_text())["sampling_guidance_scale"] == 3.0
+    assert SketchToFirstFramePipeline.from_pretrained(tmp_path).config.sampling_guidance_scale == 3.0
+    assert frame_pipe().config.sampling_guidance_scale == 1.0  # untold: no guidance
+    for bad in (-1.0, float("nan"), "2"):
+        with pytest.raises(ValueError, match="sampling_guidance_scale: expected a finite number >= 0"):
+            SketchToFirstFramePipeline(**components, sampling_guidance_scale=bad)
 
 
 @pytest.mark.parametrize(

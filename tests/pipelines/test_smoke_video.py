@@ -188,6 +188,28 @@ def test_first_frame_stage_may_use_a_finer_latent_than_the_video():
         finer(sketch(), "white smoke", generator=gen(), output_type="pt", **{**SIZE, "height": 24, "width": 24})
 
 
+def test_first_frame_guidance_default_comes_from_the_trained_first_frame_stage(pipe, reference, tmp_path):
+    """A first-frame stage folder's `sampling_guidance_scale` becomes the combined pipeline's default."""
+    assert pipe.config.first_frame_guidance_scale == 1.0  # a preset: no guidance
+    stage = SmokeVideoPipeline.from_config("tiny").first_frame_pipeline
+    stage.register_to_config(sampling_guidance_scale=3.0)  # as train_sketch_ldm --sampling_guidance_scale 3 saves it
+    stage.save_pretrained(tmp_path / "first_frame")
+    built = SmokeVideoPipeline.from_config({"pretrained": {"first_frame": str(tmp_path / "first_frame")}})
+    composed = SmokeVideoPipeline.from_pipelines(pipe.stream_pipeline, built.first_frame_pipeline, pipe.video_pipeline)
+    for guided in (built, composed):
+        assert guided.config.first_frame_guidance_scale == 3.0
+        assert guided.first_frame_pipeline.config.sampling_guidance_scale == 3.0
+    built.set_progress_bar_config(disable=True)
+    default = built(sketch(), "white smoke", generator=gen(), output_type="pt", **SIZE)
+    told = built(sketch(), "white smoke", generator=gen(), output_type="pt", first_frame_guidance_scale=3.0, **SIZE)
+    plain = built(sketch(), "white smoke", generator=gen(), output_type="pt", first_frame_guidance_scale=1.0, **SIZE)
+    assert torch.equal(default.first_frame, told.first_frame)
+    assert not torch.allclose(default.first_frame, plain.first_frame)
+    assert torch.equal(plain.first_frame, reference.first_frame)  # guidance 1 is the preset's first frame
+    built.save_pretrained(tmp_path / "combined")
+    assert SmokeVideoPipeline.from_pretrained(tmp_path / "combined").config.first_frame_guidance_scale == 3.0
+
+
 def test_from_config_loads_pretrained_stage_folders_and_from_pipelines(pipe, tmp_path):
     stream = SmokeVideoPipeline.from_config("tiny", seed=7).stream_pipeline
     stream.save_pretrained(tmp_path / "stream")

@@ -32,7 +32,8 @@ def test_two_steps_frozen_autoencoders_and_the_final_pipeline(
 ):
     vae_name, cond_name = INPUTS[task]
     before = {n: AutoencoderKL.from_pretrained(trained_autoencoders[n]).state_dict() for n in (vae_name, cond_name)}
-    extra = ["--prediction_type", "v_prediction"] if task == "stream" else ["--no-cache_latents"]
+    extra = ["--prediction_type", "v_prediction"]
+    extra += [] if task == "stream" else ["--no-cache_latents", "--sampling_guidance_scale", 2.5]
     run_script(train_sketch_ldm, argv(task, trained_autoencoders, micro_dataset, tmp_path, quick) + extra)
 
     cls = SketchToStreamPipeline if task == "stream" else SketchToFirstFramePipeline
@@ -46,6 +47,8 @@ def test_two_steps_frozen_autoencoders_and_the_final_pipeline(
         )
     else:
         assert "psnr" in record
+        assert pipe.config.sampling_guidance_scale == 2.5  # recorded in model_index.json, the call's default
+        assert json.loads((tmp_path / "train_config.json").read_text())["validation_guidance_scale"] == 2.5
     assert (tmp_path / record["images"] / "sample_0.png").is_file()
     training = json.loads((tmp_path / "final" / "training.json").read_text())
     assert training["steps"] == 2 and training["final_metrics"]["step"] == 2
@@ -73,6 +76,7 @@ def test_two_steps_frozen_autoencoders_and_the_final_pipeline(
     prefix = "psi_" if task == "stream" else "frame_"
     loaded = getattr(combined, prefix + "unet").state_dict()
     assert all(torch.equal(loaded[k], v) for k, v in pipe.unet.state_dict().items())
+    assert combined.config.first_frame_guidance_scale == (1.0 if task == "stream" else 2.5)
 
 
 def test_resume_reproduces_the_uninterrupted_loss_sequence(
@@ -94,6 +98,17 @@ def test_resume_reproduces_the_uninterrupted_loss_sequence(
     again = read_jsonl(tmp_path / "validation.jsonl")
     assert [r["step"] for r in again] == [3, 5]  # the step-3 validation was not repeated or lost
     assert again[1]["psi_pearson"] == pytest.approx(validations[1]["psi_pearson"], rel=1e-4, abs=1e-6)
+
+
+def test_sampling_guidance_belongs_to_the_first_frame_task(
+    trained_autoencoders, micro_dataset, tmp_path, run_script, quick
+):
+    stream = argv("stream", trained_autoencoders, micro_dataset, tmp_path, quick)
+    with pytest.raises(ValueError, match="--sampling_guidance_scale: expected --task first_frame"):
+        run_script(train_sketch_ldm, [*stream, "--sampling_guidance_scale", 2])
+    first_frame = argv("first_frame", trained_autoencoders, micro_dataset, tmp_path, quick)
+    with pytest.raises(ValueError, match="--validation_guidance_scale: expected a finite number >= 0"):
+        run_script(train_sketch_ldm, [*first_frame, "--validation_guidance_scale", -1])
 
 
 def test_stream_needs_a_stream_function_autoencoder(trained_autoencoders, micro_dataset, tmp_path, run_script, quick):
