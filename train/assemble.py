@@ -149,6 +149,14 @@ def model_card(recipe: Recipe, data_config: dict, facts: dict, walls: dict, info
     return "\n".join(lines)
 
 
+def is_current(artifact: Path, sources: list[Path]) -> bool:
+    """`artifact` exists and is no older than any of `sources` (a stage retrained after it makes it stale)."""
+    if not artifact.exists():
+        return False
+    newest = max((source.stat().st_mtime for source in sources if source.exists()), default=0.0)
+    return artifact.stat().st_mtime >= newest
+
+
 def assemble_pipeline(
     recipe: Recipe,
     data: Path,
@@ -158,7 +166,8 @@ def assemble_pipeline(
     target: Path | None = None,
     static_guide: bool = False,
 ) -> Path:
-    """Build, save and document the recipe's `SmokeVideoPipeline` in `out/pipeline` (skipped when it exists).
+    """Build, save and document the recipe's `SmokeVideoPipeline` in `out/pipeline` (skipped when it exists and
+    is newer than every stage's `final/` that it is made of; rebuilt when one of them was retrained since).
 
     `video_stage` swaps the video stage for another stage's final folder (the baselines of `smoke-video
     reproduce`), saved to `target`. `static_guide` sets the video U-Net's first-frame channels back to the first
@@ -167,11 +176,11 @@ def assemble_pipeline(
     from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 
     target = target or out / PIPELINE_DIR
-    if (target / "model_index.json").is_file():
-        return target
     pretrained = {stage: str(out / _REF.findall(ref)[0] / "final") for stage, ref in recipe.assemble.items()}
     if video_stage is not None:
         pretrained["video"] = str(out / video_stage / "final")
+    if is_current(target / "model_index.json", [Path(folder) / "training.json" for folder in pretrained.values()]):
+        return target
     pipe = SmokeVideoPipeline.from_config({"preset": recipe.model_preset, "pretrained": pretrained})
     if static_guide:
         pipe.unet.register_to_config(first_frame_guide="static")

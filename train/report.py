@@ -134,13 +134,14 @@ def sample_sheet(
 def write_report(
     recipe, data: Path, out: Path, pipeline_dir: Path, n_samples: int = 4, num_frames: int = 16, steps: int = 25
 ) -> Path:
-    """Write `OUT/report/` (skipped when `report.md` exists): report.md, report.json, loss_curves.png, samples.*"""
+    """Write `OUT/report/` (skipped when `report.md` exists and is newer than the pipeline folder's
+    `model_index.json`): report.md, report.json, loss_curves.png, samples.*"""
     from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
-    from smoke_video.train.assemble import metrics_table, stage_facts
+    from smoke_video.train.assemble import is_current, metrics_table, stage_facts
     from smoke_video.video_file import write_mp4
 
     report = out / REPORT_DIR
-    if (report / "report.md").is_file():
+    if is_current(report / "report.md", [pipeline_dir / "model_index.json"]):
         return report
     report.mkdir(parents=True, exist_ok=True)
     stages = recipe.order()

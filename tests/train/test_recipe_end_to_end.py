@@ -1,6 +1,7 @@
 """The shipped cpu recipe end to end at micro size (2 steps a stage), then `generate` and `reproduce --quick` on it."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -52,8 +53,19 @@ def test_cpu_recipe_end_to_end_then_generate(micro_run, micro_dataset, tmp_path,
         assert (micro_run / "report" / name).is_file(), name
     # a resumed run finds every stage done and trains nothing
     walls = json.loads((micro_run / "walls.json").read_text())
+    assembled = (pipeline / "model_index.json").stat().st_mtime_ns
+    reported = (micro_run / "report" / "report.md").stat().st_mtime_ns
     assert cli_main(["train", "--recipe", "cpu", "--data", str(micro_dataset), "--out", str(micro_run)]) == 0
     assert json.loads((micro_run / "walls.json").read_text()) == walls
+    assert (pipeline / "model_index.json").stat().st_mtime_ns == assembled  # up to date: not rebuilt
+    # a stage retrained after the assembly (here: its final/ made newer) makes the pipeline and the report stale
+    retrained = micro_run / "ldm_first_frame" / "final" / "training.json"
+    later = (micro_run / "report" / "report.md").stat().st_mtime + 10
+    os.utime(retrained, (later, later))
+    assert cli_main(["train", "--recipe", "cpu", "--data", str(micro_dataset), "--out", str(micro_run)]) == 0
+    assert json.loads((micro_run / "walls.json").read_text()) == walls  # nothing trained
+    assert (pipeline / "model_index.json").stat().st_mtime_ns != assembled
+    assert (micro_run / "report" / "report.md").stat().st_mtime_ns != reported
     sketch = tmp_path / "sketch.png"
     from PIL import Image
 
