@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from smoke_video.cli.main import main as cli_main
-from smoke_video.train.assemble import git_commit
 
 
 # The cpu recipe as shipped, shrunk: tiny architecture, 2 optimizer steps a stage, small validations.
@@ -42,7 +41,9 @@ def test_cpu_recipe_end_to_end_then_generate(micro_run, micro_dataset, tmp_path,
     pipeline = micro_run / "pipeline"
     card = (pipeline / "README.md").read_text()
     assert "smoke-video train --recipe cpu" in card and "## Recipe" in card and "wall" in card.lower()
-    commit = (git_commit() or "unknown")[:8]  # each stage's row names the commit it ran at
+    # each stage's row names the commit it ran at (its train_config.json's, the checkout's when the run began)
+    commit = json.loads((micro_run / "ae_first_frame" / "train_config.json").read_text())["_git_commit"]
+    commit = (commit or "unknown")[:8]
     assert (
         all(f"| {stage} | " in card for stage in stages)
         and f"| ae_first_frame | train_autoencoder | {commit}, " in card
