@@ -12,6 +12,9 @@
                                                           U-Net's; one folder serves both when a preset gives the
                                                           two the same architecture, as `tiny` does; `cpu` gives
                                                           the first frame a finer latent)
+`--recolour_copies K` (frame targets) adds K recoloured versions of every training frame (`sim.recolour`: the same
+smoke in other named colours over other named backgrounds, the renderer's exact compositing), so the autoencoder sees
+every colour over every background, not only the pairs the scenes happened to draw; validation stays on real frames.
 Loss: MSE of the reconstruction from a posterior sample + `kl_weight` x KL. At the end the latent statistics
 of the train split are measured (posterior modes, as the pipelines encode) and written into the config:
 `scaling_factor` = 1 / std and `shift_factor` = mean, so the LDMs see zero-mean unit-variance latents (SD's
@@ -41,6 +44,7 @@ from smoke_video.eval.colour_match import classify_frame
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.pipelines import presets
 from smoke_video.sim.dataset_reader import SmokeDataset
+from smoke_video.sim.recolour import RecolouredDataset
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train import metrics
 from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
@@ -109,6 +113,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "(the median of its border): the smoke, a few %% of the pixels, then counts [0: plain MSE].",
     )
     group.add_argument(
+        "--recolour_copies",
+        type=int,
+        default=0,
+        help="frame targets: add this many recoloured versions of every training frame (sim/recolour.py: other "
+        "named smoke colours and backgrounds, composited exactly as the renderer does) [0: the frames as stored].",
+    )
+    group.add_argument(
         "--init_from", type=str, default=None, help="Start from this trained autoencoder folder (its config)."
     )
     group.add_argument(
@@ -129,6 +140,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         raise ValueError(
             f"--smoke_weight: expected --target frame or video_frame (RGB smoke over a background), got {args.target!r}"
         )
+    if args.recolour_copies < 0:
+        raise ValueError(f"--recolour_copies: expected >= 0, got {args.recolour_copies}")
+    if args.recolour_copies > 0 and args.target not in FRAME_TARGETS:
+        raise ValueError(
+            f"--recolour_copies: expected --target frame or video_frame (rendered smoke frames), got {args.target!r}"
+        )
     if args.train_decoder_only and args.init_from is None:
         raise ValueError("--train_decoder_only: expected --init_from FOLDER (a trained autoencoder), got none")
     if args.init_from is not None and not os.path.isfile(os.path.join(args.init_from, "config.json")):
@@ -139,12 +156,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 class AutoencoderInputs(Dataset):
     """The encoder inputs of one target: (C, H, W) tensors, ψ / psi_scale, sketches 2 s - 1, frames in [-1, 1]."""
 
-    def __init__(self, root: str, target: str, split: str, psi_scale: float = 1.0) -> None:
+    def __init__(
+        self, root: str, target: str, split: str, psi_scale: float = 1.0, recolour_copies: int = 0, seed: int = 0
+    ) -> None:
         spec = TARGETS[target]
         if spec.kind == "video":  # every stored frame: one-frame windows, one per frame
             self.samples = SmokeDataset(root, "video", split, sample_frames=1, sample_stride=1, window_step=1)
         else:
             self.samples = SmokeDataset(root, spec.kind, split)
+        if recolour_copies:
+            if target not in FRAME_TARGETS:
+                raise ValueError(f"AutoencoderInputs: recolouring needs a frame target, got {target!r}")
+            self.samples = RecolouredDataset(self.samples, recolour_copies, seed)
         self.target, self.field, self.psi_scale = target, spec.field, psi_scale
 
     def __len__(self) -> int:
@@ -280,7 +303,7 @@ def main(args: argparse.Namespace) -> None:
 
     # 1. Data: ψ is normalised by the train split's max |ψ|, the constant the autoencoder stores.
     psi_scale = SmokeDataset(args.data, "sketch_to_psi", "train").psi_abs_max if args.target == "psi" else 1.0
-    train_dataset = AutoencoderInputs(args.data, args.target, "train", psi_scale)
+    train_dataset = AutoencoderInputs(args.data, args.target, "train", psi_scale, args.recolour_copies, args.seed)
     val_inputs = validation_batch(
         AutoencoderInputs(args.data, args.target, "val", psi_scale), args.num_validation_samples
     )

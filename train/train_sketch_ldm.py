@@ -16,6 +16,10 @@ and `--prompt_dropout` (default 0.1) replaces prompts by the empty one so that c
 where the ε loss hardly weighs the clean frame (ᾱ/(1-ᾱ), the issue-10 finding for ψ); in a 2-prompt overfit
 (tests/train/test_first_frame_follows_the_prompt.py) ε left both prompts' samples the same colour after 60-150
 steps, v-prediction separated them within 100. (On the cpu data, 10k ε steps already follow the background.)
+`--recolour_copies K` (first_frame) adds K recoloured versions of every training pair (`sim.recolour`: the same
+smoke in other named colours over other named backgrounds, composited as the renderer does, the prompt's colour and
+background words rewritten), so that every colour x background pair of the prompt vocabulary is trained on, not only
+the ones the scenes drew; they are encoded with the rest when latents are cached. Validation stays on real pairs.
 Validation samples the stage pipeline on validation sketches:
   stream       ψ Pearson and whole-field velocity cosine against the true ψ (and "another clip's ψ" baseline)
   first_frame  PSNR against the true first frame (and against another clip's frame); the mean-colour error
@@ -55,6 +59,7 @@ from smoke_video.pipelines.pipeline_sketch_ldm import (
 )
 from smoke_video.pipelines.sketch_input import MIN_STROKE_CONTRAST
 from smoke_video.sim.dataset_reader import SmokeDataset
+from smoke_video.sim.recolour import RecolouredDataset
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train import metrics
 from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
@@ -133,6 +138,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="first_frame: keep the stage's (random) text encoder fixed instead of training it with the U-Net.",
     )
     group.add_argument(
+        "--recolour_copies",
+        type=int,
+        default=0,
+        help="first_frame: add this many recoloured versions of every training pair (sim/recolour.py: other named "
+        "smoke colours and backgrounds, the prompt rewritten to match) [0: the pairs as stored].",
+    )
+    group.add_argument(
         "--sampling_guidance_scale",
         type=float,
         default=None,
@@ -162,6 +174,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         args.sampling_guidance_scale = 1.0 if args.sampling_guidance_scale is None else args.sampling_guidance_scale
         if args.validation_guidance_scale is None:
             args.validation_guidance_scale = args.sampling_guidance_scale
+    if args.recolour_copies < 0:
+        raise ValueError(f"--recolour_copies: expected >= 0, got {args.recolour_copies}")
+    if args.recolour_copies > 0 and args.task != "first_frame":
+        raise ValueError(f"--recolour_copies: expected --task first_frame (rendered frames), got {args.task!r}")
     if not 0.0 <= args.prompt_dropout < 1.0:
         raise ValueError(f"--prompt_dropout: expected 0 <= p < 1, got {args.prompt_dropout}")
     if args.task == "first_frame" and args.use_ema and not args.freeze_text_encoder:
@@ -201,9 +217,18 @@ class SketchPairs(Dataset):
     and the prompt's token ids (L,) when a tokenizer is given (the first-frame task)."""
 
     def __init__(
-        self, root: str, task: str, split: str, vae: AutoencoderKL, tokenizer: CLIPTokenizer | None = None
+        self,
+        root: str,
+        task: str,
+        split: str,
+        vae: AutoencoderKL,
+        tokenizer: CLIPTokenizer | None = None,
+        recolour_copies: int = 0,
+        seed: int = 0,
     ) -> None:
         self.samples = SmokeDataset(root, TASKS[task].kind, split)
+        if recolour_copies:  # `RecolouredDataset`: the pairs, then `recolour_copies` recoloured versions of each
+            self.samples = RecolouredDataset(self.samples, recolour_copies, seed)
         self.task, self.vae, self.tokenizer = task, vae, tokenizer
 
     def __len__(self) -> int:
@@ -396,7 +421,7 @@ def main(args: argparse.Namespace) -> None:
         text_encoder.train(train_text)
         text_encoder.to(accelerator.device)
         empty_ids = tokenize_prompts(tokenizer, [""])  # (1, L): what a dropped prompt becomes
-    pairs = SketchPairs(args.data, args.task, "train", vae, tokenizer)
+    pairs = SketchPairs(args.data, args.task, "train", vae, tokenizer, args.recolour_copies, args.seed)
     train_dataset = cache_latents(pairs, vae, cond_vae, accelerator.device) if args.cache_latents else pairs
     val_samples = validation_samples(args.data, args.task, args.num_validation_samples)
     train_dataloader = make_dataloader(train_dataset, args)
