@@ -342,6 +342,8 @@ def run_stages(
             ready.sort(key=recipe.chain_cost, reverse=True)
             for name in ready[: max(0, parallel - len(running))]:
                 pending.remove(name)
+                if not any((out / name).glob("checkpoint-*")):  # a fresh start: an old wall is not this run's
+                    forget_wall(out, name)
                 cmd = stage_command(recipe, name, data, out, python, inputs)
                 (out / name).mkdir(parents=True, exist_ok=True)
                 handle = open(out / name / "run.log", "ab")
@@ -378,8 +380,20 @@ def run_stages(
     return walls
 
 
+def forget_wall(out: Path, name: str) -> None:
+    """Drop stage `name` from `out/walls.json`: it starts again from nothing (its folder was removed to retrain it),
+    so the wall of the run that made the old folder must not be added to the new one's."""
+    path = out / "walls.json"
+    if not path.is_file():
+        return
+    total = json.loads(path.read_text())
+    if total.pop(name, None) is not None:
+        atomic_write_text(path, json.dumps(total, indent=1, sort_keys=True) + "\n")
+
+
 def record_walls(out: Path, walls: dict[str, float]) -> dict[str, float]:
-    """Add this run's wall seconds per stage to `out/walls.json` (summed over resumed runs)."""
+    """Add this run's wall seconds per stage to `out/walls.json` (summed over resumed runs; a stage that started
+    from no checkpoint was dropped from it first, `forget_wall`)."""
     path = out / "walls.json"
     total = json.loads(path.read_text()) if path.is_file() else {}
     for name, seconds in walls.items():

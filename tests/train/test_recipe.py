@@ -239,3 +239,18 @@ def test_only_runs_the_selection_and_needs_its_dependencies_done(tmp_path):
     assert set(run_stages(recipe, tmp_path, out, only=["a"], poll_seconds=0.05, log=lambda s: None)) == {"a"}
     assert not (out / "b").exists()
     assert set(run_stages(recipe, tmp_path, out, only=["b"], poll_seconds=0.05, log=lambda s: None)) == {"b"}
+
+
+def test_a_retrained_stage_gets_its_own_wall_and_a_resumed_one_its_sum(tmp_path):
+    """A stage whose folder was removed starts afresh: walls.json forgets the old run's seconds; a stage resumed from a
+    checkpoint adds this run's seconds to what it had."""
+    recipe = _recipe(
+        tmp_path, {"a": {"script": "x", "args": {"sleep": 0.1}}, "b": {"script": "x", "args": {"sleep": 0.1}}}
+    )
+    out = tmp_path / "run"
+    (out / "b" / "checkpoint-5").mkdir(parents=True)  # b was interrupted after a checkpoint; a starts from nothing
+    (out / "walls.json").write_text(json.dumps({"a": 1000.0, "b": 100.0, "gone": 7.0}))
+    walls = record_walls(out, run_stages(recipe, tmp_path, out, parallel=2, poll_seconds=0.05, log=lambda s: None))
+    assert walls["a"] < 60.0  # this run's seconds only
+    assert 100.0 < walls["b"] < 160.0  # the interrupted run's 100 s plus this run's
+    assert walls["gone"] == 7.0  # stages that did not run keep their entry
