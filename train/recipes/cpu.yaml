@@ -12,6 +12,10 @@ stages:
   # covers a few % of a frame, and with plain MSE its colour was what the round trip lost (BENCHMARKS.md).
   # `ae_frame` is the video's (8x downsampling); `ae_first_frame` the first-frame LDM's, on a finer latent (4x):
   # the 8x round trip loses the colour of the thin first-frame smoke on about half of the frames.
+  # The first-frame stage also trains on recoloured copies of its frames (`recolour_copies`, sim/recolour.py: the
+  # same smoke in other named colours over other backgrounds, the renderer's exact blend, prompts rewritten): the
+  # 160 train scenes show 49 colour x background pairs, and pairs they never show (red smoke on black) came back in
+  # a neighbouring colour (red -> orange) from the autoencoder and the LDM alike.
   ae_frame:
     script: train_autoencoder
     cost: 6
@@ -19,7 +23,7 @@ stages:
   ae_first_frame:
     script: train_autoencoder
     cost: 20
-    args: {target: frame, smoke_weight: 20, train_batch_size: 16, learning_rate: 2.0e-3, lr_warmup_steps: 100, max_train_steps: 5000, validation_steps: 2500}
+    args: {target: frame, smoke_weight: 20, recolour_copies: 2, train_batch_size: 16, learning_rate: 2.0e-3, lr_warmup_steps: 100, max_train_steps: 5000, validation_steps: 2500}
   ae_psi:
     script: train_autoencoder
     cost: 3
@@ -43,7 +47,7 @@ stages:
   ldm_first_frame:
     script: train_sketch_ldm
     cost: 26
-    args: {task: first_frame, vae: "{ae_first_frame}", cond_vae: "{ae_masked_sketch}", prediction_type: v_prediction, sampling_guidance_scale: 2.0, prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 10000, validation_steps: 5000}
+    args: {task: first_frame, vae: "{ae_first_frame}", cond_vae: "{ae_masked_sketch}", prediction_type: v_prediction, sampling_guidance_scale: 2.0, recolour_copies: 4, prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 10000, validation_steps: 5000}
   image_unet:
     script: train_image_unet
     cost: 8
