@@ -46,8 +46,8 @@ stages:
   # a pilot of this stage kept the smoke colour on 0.54 / 0.67 of 48 val first frames at guidance 1 / 2.
   ldm_first_frame:
     script: train_sketch_ldm
-    cost: 26
-    args: {task: first_frame, vae: "{ae_first_frame}", cond_vae: "{ae_masked_sketch}", prediction_type: v_prediction, sampling_guidance_scale: 2.0, recolour_copies: 4, prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 10000, validation_steps: 5000}
+    cost: 52
+    args: {task: first_frame, vae: "{ae_first_frame}", cond_vae: "{ae_masked_sketch}", prediction_type: v_prediction, sampling_guidance_scale: 2.0, recolour_copies: 4, prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 20000, validation_steps: 5000}
   image_unet:
     script: train_image_unet
     cost: 8
