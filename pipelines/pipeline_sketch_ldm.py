@@ -364,6 +364,12 @@ def check_guidance_scale(value: Any, name: str) -> None:
         raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}")
 
 
+def check_num_inference_steps(value: Any, name: str) -> None:
+    """A recorded number of denoising steps is None (the call's default) or an int >= 1."""
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+        raise ValueError(f"{name}: expected None or an integer >= 1, got {value!r}")
+
+
 class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
     r"""Masked sketch + prompt -> first smoke frame (Dissertation Sec. 7.1.2, 7.1.4, the first-frame generator).
 
@@ -378,6 +384,9 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
         sampling_guidance_scale (`float`, default 1): the classifier-free guidance a call uses when it names none;
             recorded in `model_index.json` by the training script (`--sampling_guidance_scale`), like SDXL's
             `force_zeros_for_empty_prompt`, since the best value belongs to the trained weights.
+        sampling_num_inference_steps (`int`, optional): the denoising steps a call uses when it names none (None: 50);
+            recorded by the training script (`--sampling_num_inference_steps`) with the same reasoning: an ancestral
+            sampler (DDPMScheduler) keeps the prompt's colour better with more steps on the shipped weights.
     """
 
     model_cpu_offload_seq = "text_encoder->cond_vae->unet->vae"
@@ -391,11 +400,16 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
         unet: UNet2DModel,
         scheduler: SchedulerMixin,
         sampling_guidance_scale: float = 1.0,
+        sampling_num_inference_steps: int | None = None,
     ):
         super().__init__(cond_vae=cond_vae, vae=vae, unet=unet, scheduler=scheduler)
         self.register_modules(text_encoder=text_encoder, tokenizer=tokenizer)
         check_guidance_scale(sampling_guidance_scale, "sampling_guidance_scale")
-        self.register_to_config(sampling_guidance_scale=float(sampling_guidance_scale))
+        check_num_inference_steps(sampling_num_inference_steps, "sampling_num_inference_steps")
+        self.register_to_config(
+            sampling_guidance_scale=float(sampling_guidance_scale),
+            sampling_num_inference_steps=sampling_num_inference_steps,
+        )
         self._prompt_embeds: torch.Tensor | None = None  # during a call: (B, P), or (2B, P) [negative, positive]
         self._guidance_scale = 1.0
 
@@ -497,7 +511,7 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
         prompt: str | list[str] | None = None,
         height: int | None = None,
         width: int | None = None,
-        num_inference_steps: int = 50,
+        num_inference_steps: int | None = None,
         guidance_scale: float | None = None,
         negative_prompt: str | list[str] | None = None,
         eta: float = 0.0,
@@ -521,9 +535,12 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
             guidance_scale: classifier-free guidance weight; > 1 also runs the U-Net on `negative_prompt` (default the
                 empty prompt, or `negative_prompt_embeds`). Meaningful for a U-Net trained with prompt dropout.
                 None: the pipeline's `sampling_guidance_scale` (1 unless its training recorded another).
+            num_inference_steps: None: the pipeline's `sampling_num_inference_steps`, or 50 if it records none.
             The rest as in [`SketchConditionedLDMPipeline.__call__`].
         """
         # 1. Check inputs; the condition first (it sets the batch size), then the prompt
+        if num_inference_steps is None:
+            num_inference_steps = self.config.sampling_num_inference_steps or 50
         height, width = self.resolve_size(height, width, cond_latents)
         self.check_inputs(
             height,

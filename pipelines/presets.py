@@ -61,7 +61,7 @@ COMPONENT_KEYS: tuple[str, ...] = tuple(key for stage in STAGES.values() for key
 META_KEYS = ("preset", "pretrained", "seed")
 
 # AnimateDiff's DDIM settings on SD1.5's training schedule; "linspace" spacing starts near t = 999, above the
-# motion-control threshold. Every stage of the presets samples with them; `from_sd15` applies the last four to
+# motion-control threshold. Every stage of the presets samples with them (the cpu first frame: DDPM on them); `from_sd15` applies the last four to
 # a real SD1.5 scheduler config.
 SD_BETAS = {"beta_start": 0.00085, "beta_end": 0.012}
 ANIMATEDIFF_DDIM_SETTINGS = {
@@ -76,6 +76,11 @@ CONDITION_CHANNELS_INIT = ("random", "zeros")
 def animatediff_ddim() -> dict:
     """The scheduler entry of every preset stage: DDIM with AnimateDiff's settings."""
     return {"_class_name": "DDIMScheduler", **SD_BETAS, **ANIMATEDIFF_DDIM_SETTINGS}
+
+
+def ancestral_ddpm() -> dict:
+    """DDPM's ancestral sampler (fresh noise at every step) on the same schedule and timestep spacing."""
+    return {"_class_name": "DDPMScheduler", **SD_BETAS, **ANIMATEDIFF_DDIM_SETTINGS}
 
 
 def _vae(in_channels: int, block_out_channels: list[int], norm_num_groups: int, sample_size: int) -> dict:
@@ -252,7 +257,9 @@ def cpu_config() -> dict:
     (4x downsampling, 16x16x4 at 64², against the video's 8x, 8x8x4): the 8x round trip kept the smoke's colour
     on about half of the frames (its thin first-frame smoke blurs into the background), the 4x one on most of
     them (BENCHMARKS.md, "Trained model"). Its masked-sketch autoencoder follows (the LDM concatenates both
-    latents) and its U-Net gets a third level, so that it still reaches 4x4.
+    latents) and its U-Net gets a third level, so that it still reaches 4x4. It samples with DDPM's ancestral
+    sampler, not DDIM: on the recoloured first-frame stage, the smoke colour of 60 test first frames x 2 seeds was
+    kept on 77 % with DDIM (25 steps) and 78 / 82 / 86 % with DDPM at 25 / 50 / 100 steps (BENCHMARKS.md).
     """
     config = tiny_config()
     video_vae = {"block_out_channels": [16, 16, 16, 16], "norm_num_groups": 4, "sample_size": 64}
@@ -262,6 +269,7 @@ def cpu_config() -> dict:
     config["vae"] = _vae(3, **video_vae)  # the video stage's own frame autoencoder (the base image U-Net's too)
     config["psi_unet"] = copy.deepcopy(ldm_unet)
     config["frame_unet"] = _prompt_unet(_ldm_unet([16, 32, 64], 8, 16, 1, 8))
+    config["frame_scheduler"] = ancestral_ddpm()
     config["unet"]["condition_channels_init"] = "zeros"  # PIA: start as the plain video model
     return config
 

@@ -54,6 +54,7 @@ from smoke_video.pipelines.pipeline_sketch_ldm import (
     SketchToFirstFramePipeline,
     SketchToStreamPipeline,
     check_guidance_scale,
+    check_num_inference_steps,
     pooled_prompt_embeds,
     tokenize_prompts,
 )
@@ -158,7 +159,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="first_frame: guidance of validation samples [default: --sampling_guidance_scale].",
     )
     group.add_argument("--num_validation_samples", type=int, default=16, help="Validation sketches sampled.")
-    group.add_argument("--validation_inference_steps", type=int, default=25, help="DDIM steps per validation sample.")
+    group.add_argument(
+        "--sampling_num_inference_steps",
+        type=int,
+        default=None,
+        help="first_frame: the denoising steps the saved pipeline samples with by default (recorded as its "
+        "`sampling_num_inference_steps`) [none recorded: the pipeline's 50].",
+    )
+    group.add_argument(
+        "--validation_inference_steps",
+        type=int,
+        default=None,
+        help="Denoising steps per validation sample [--sampling_num_inference_steps if given, else 25].",
+    )
     group.add_argument("--num_validation_images", type=int, default=4, help="Samples saved as images per validation.")
     parser.set_defaults(
         train_batch_size=32, learning_rate=1e-3, max_train_steps=5000, checkpointing_steps=500, validation_steps=1000
@@ -170,6 +183,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
             raise ValueError(f"--{name}: expected --task first_frame (the stage with a prompt), got {args.task!r}")
         if value is not None:
             check_guidance_scale(value, f"--{name}")
+    if args.sampling_num_inference_steps is not None and args.task != "first_frame":
+        raise ValueError(
+            f"--sampling_num_inference_steps: expected --task first_frame (the stage that records it), got {args.task!r}"
+        )
+    check_num_inference_steps(args.sampling_num_inference_steps, "--sampling_num_inference_steps")
+    if args.validation_inference_steps is None:
+        args.validation_inference_steps = args.sampling_num_inference_steps or 25
+    check_num_inference_steps(args.validation_inference_steps, "--validation_inference_steps")
     if args.task == "first_frame":
         args.sampling_guidance_scale = 1.0 if args.sampling_guidance_scale is None else args.sampling_guidance_scale
         if args.validation_guidance_scale is None:
@@ -331,7 +352,11 @@ def build_pipeline(args: argparse.Namespace, vae: AutoencoderKL, cond_vae: Autoe
     `text_encoder` and `tokenizer`."""
     scheduler = inference_scheduler(args)
     if args.task == "first_frame":
-        text = {**text, "sampling_guidance_scale": args.sampling_guidance_scale}
+        text = {
+            **text,
+            "sampling_guidance_scale": args.sampling_guidance_scale,
+            "sampling_num_inference_steps": args.sampling_num_inference_steps,
+        }
     pipe = TASKS[args.task].pipeline_cls(cond_vae=cond_vae, vae=vae, unet=unet, scheduler=scheduler, **text)
     pipe.set_progress_bar_config(disable=True)
     return pipe
