@@ -107,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     ff_guidance = args.first_frame_guidance_scale
     ff_origin = "the model's own" if ff_guidance is None else "given"
     ff_guidance = pipe.config.first_frame_guidance_scale if ff_guidance is None else ff_guidance
+    ff_steps = pipe.config.get("first_frame_num_inference_steps") or config.num_inference_steps
     report = evaluate_pipeline(pipe, args.data, config, log=lambda m: print(m, file=sys.stderr, flush=True))
     wall = time.perf_counter() - start
     load_after = os.getloadavg()[0]
@@ -117,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     header = (
         f"Pipeline: {source}. Data: {args.data} ({args.split} split); {pairing}. Seeds {list(config.seeds)}, "
         f"{config.num_inference_steps} steps, {config.num_frames} frames, guidance {config.guidance_scale}, "
-        f"noise correlation {correlation:g} ({origin}), first-frame guidance {ff_guidance:g} ({ff_origin}). "
+        f"noise correlation {correlation:g} ({origin}), first-frame guidance {ff_guidance:g} ({ff_origin}), "
+        f"first frame sampled by {type(pipe.frame_scheduler).__name__} in {ff_steps} steps. "
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__} with "
         f"{args.threads} thread(s), load average {load_before:.1f} → {load_after:.1f}; "
         f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; whole run {wall:.0f} s "

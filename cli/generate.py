@@ -392,6 +392,9 @@ def run(args: argparse.Namespace) -> int:
             settings["noise_correlation"] = default_noise_correlation(pipe.unet.config)
         if settings["first_frame_guidance_scale"] is None:  # likewise the first-frame stage's own guidance
             settings["first_frame_guidance_scale"] = pipe.config.first_frame_guidance_scale
+        # the first frame's sampler: the model's own steps when it records them (SmokeVideoPipeline's rule)
+        settings["first_frame_steps"] = pipe.config.get("first_frame_num_inference_steps") or args.steps
+        settings["first_frame_scheduler"] = type(pipe.frame_scheduler).__name__
         if args.dataset is not None:
             condition = "masked sketch of frame 0" if job.first_frame_sketch is not None else "the whole sketch"
             settings.update(scene=job.name, prompt=job.prompt, first_frame_condition=condition)

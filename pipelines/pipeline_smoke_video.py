@@ -43,6 +43,7 @@ from smoke_video.pipelines.pipeline_sketch_ldm import (
     SketchToFirstFramePipeline,
     SketchToStreamPipeline,
     check_guidance_scale,
+    check_num_inference_steps,
 )
 from smoke_video.pipelines.sketch_input import (
     MIN_STROKE_CONTRAST,
@@ -72,6 +73,14 @@ STAGE_LABELS = {"stream": "1/3 sketch -> psi", "first_frame": "2/3 first frame",
 
 class RandomWeightsWarning(UserWarning):
     """The pipeline's weights are random (built from a preset): its output shows the mechanics, not smoke."""
+
+
+def first_frame_sampling_settings(first_frame: SketchToFirstFramePipeline) -> dict[str, Any]:
+    """The combined pipeline's first-frame sampling defaults from a (trained) first-frame stage's recorded ones."""
+    return {
+        "first_frame_guidance_scale": first_frame.config.sampling_guidance_scale,
+        "first_frame_num_inference_steps": first_frame.config.get("sampling_num_inference_steps"),
+    }
 
 
 def check_generator(generator: Any, batch_size: int) -> None:
@@ -115,7 +124,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     `vae`, `text_encoder`, `tokenizer`, `unet` ([`UNetMotionControlModel`]), `motion_control_adapter`,
     `scheduler` (the video model, as in [`MotionControlVideoPipeline`]). `first_frame_guidance_scale` (config, saved
     in `model_index.json`): the first-frame stage's classifier-free guidance when a call names none; a pretrained
-    first-frame stage brings its own (`SketchToFirstFramePipeline`'s `sampling_guidance_scale`).
+    first-frame stage brings its own (`SketchToFirstFramePipeline`'s `sampling_guidance_scale`);
+    `first_frame_num_inference_steps` (config, None = the LDMs' steps) likewise its `sampling_num_inference_steps`.
 
     `save_pretrained` folders load with `SmokeVideoPipeline.from_pretrained(path)`, or with
     `diffusers.DiffusionPipeline.from_pretrained(path, trust_remote_code=True)`: diffusers finds a class outside its
@@ -147,6 +157,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         scheduler: SchedulerMixin,
         preset_config: dict | None = None,
         first_frame_guidance_scale: float = 1.0,
+        first_frame_num_inference_steps: int | None = None,
     ):
         super().__init__()
         self.register_modules(
@@ -169,7 +180,11 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         )
         self.register_to_config(preset_config=preset_config)  # the resolved preset it was built from, or None
         check_guidance_scale(first_frame_guidance_scale, "first_frame_guidance_scale")
-        self.register_to_config(first_frame_guidance_scale=float(first_frame_guidance_scale))
+        check_num_inference_steps(first_frame_num_inference_steps, "first_frame_num_inference_steps")
+        self.register_to_config(
+            first_frame_guidance_scale=float(first_frame_guidance_scale),
+            first_frame_num_inference_steps=first_frame_num_inference_steps,
+        )
         # Intermediate images are in [0, 1] already: no [-1, 1] denormalisation, no resizing.
         self.image_processor = VaeImageProcessor(do_resize=False, do_normalize=False)
         # The stage views, built once like diffusers' combined Kandinsky pipelines (`prior_pipe`, `decoder_pipe`).
@@ -198,7 +213,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         )
         random = prov.Provenance("random-preset", {"preset": preset, "seed": resolved["seed"]})
         stages: dict[str, prov.Provenance | None] = {}
-        first_frame_guidance = 1.0  # a trained first-frame stage brings the guidance it was measured best with
+        # a trained first-frame stage brings the guidance and steps it was measured best with
+        first_frame_settings: dict[str, Any] = {}
         for stage, spec in presets.STAGES.items():
             if stage in pretrained:
                 folder = pretrained[stage]
@@ -209,11 +225,11 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                 stage_pipe = _STAGE_PIPELINES[stage].from_pretrained(folder, local_files_only=True)
                 parts, stages[stage] = stage_pipe.components, stage_pipe.provenance
                 if stage == "first_frame":
-                    first_frame_guidance = stage_pipe.config.sampling_guidance_scale
+                    first_frame_settings = first_frame_sampling_settings(stage_pipe)
             else:
                 parts, stages[stage] = build_stage_components(stage, resolved), random
             components.update({spec.prefix + key: parts[key] for key in spec.keys})
-        pipe = cls(**components, preset_config=resolved, first_frame_guidance_scale=first_frame_guidance)
+        pipe = cls(**components, preset_config=resolved, **first_frame_settings)
         pipe.provenance = prov.combine(stages) if pretrained else random
         return pipe
 
@@ -248,7 +264,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         for stage, pipe in (("stream", stream), ("first_frame", first_frame), ("video", video)):
             spec = presets.STAGES[stage]
             components.update({spec.prefix + key: pipe.components[key] for key in spec.keys})
-        composed = cls(**components, first_frame_guidance_scale=first_frame.config.sampling_guidance_scale)
+        composed = cls(**components, **first_frame_sampling_settings(first_frame))
         stages = {"stream": stream.provenance, "first_frame": first_frame.provenance, "video": video.provenance}
         composed.provenance = prov.combine(stages)
         return composed
@@ -257,7 +273,12 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         """The stage pipeline on this pipeline's components (the same objects: no copy); its bar says which stage."""
         spec = presets.STAGES[stage]
         settings = (
-            {"sampling_guidance_scale": self.config.first_frame_guidance_scale} if stage == "first_frame" else {}
+            {
+                "sampling_guidance_scale": self.config.first_frame_guidance_scale,
+                "sampling_num_inference_steps": self.config.get("first_frame_num_inference_steps"),
+            }
+            if stage == "first_frame"
+            else {}
         )
         pipe = _STAGE_PIPELINES[stage](**{key: getattr(self, spec.prefix + key) for key in spec.keys}, **settings)
         pipe.set_progress_bar_config(**{"desc": STAGE_LABELS[stage], **getattr(self, "_progress_bar_config", {})})
@@ -401,6 +422,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         sketch_num_inference_steps: int | None = None,
         guidance_scale: float = 7.5,
         first_frame_guidance_scale: float | None = None,
+        first_frame_num_inference_steps: int | None = None,
         negative_prompt: str | list[str] | None = None,
         motion_scale: float = 1.0,
         motion_control_timestep_threshold: int | None = None,
@@ -432,7 +454,9 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             first_frame_guidance_scale: the first-frame stage's classifier-free guidance (1 = none); None: the
                 pipeline's `first_frame_guidance_scale` config (the trained stage's, 1 for a preset).
             num_inference_steps: video denoising steps; `sketch_num_inference_steps` those of the two LDMs
-                (default the same). generator: shared by all stages, in order.
+                (default the same). first_frame_num_inference_steps: the first-frame LDM's; None: the pipeline's
+                `first_frame_num_inference_steps` config (the trained stage's `sampling_num_inference_steps`),
+                or the LDMs' steps when it records none. generator: shared by all stages, in order.
             height, width: one size for every stage; default the video U-Net's sample size.
             output_type: "pil", "np", "pt" or "latent" (video latents; intermediates as tensors).
         """
@@ -459,6 +483,10 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         video.check_memory(batch_size, num_frames, height, width, copies=2 if guidance_scale > 1 else 1)
         self._warn_if_random()
         ldm_steps = sketch_num_inference_steps or num_inference_steps
+        check_num_inference_steps(first_frame_num_inference_steps, "first_frame_num_inference_steps")
+        first_frame_steps = (
+            first_frame_num_inference_steps or self.config.get("first_frame_num_inference_steps") or ldm_steps
+        )
         sketch_sizes = [tuple(image.shape[:2]) for image in sketch_images]
         masked_sketch = self.prepare_masked_sketch(
             sketch_tensor, sketch_sizes, first_frame_sketch, erase_mask, height, width
@@ -488,7 +516,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             negative_prompt=negative_prompt,
             height=height,
             width=width,
-            num_inference_steps=ldm_steps,
+            num_inference_steps=first_frame_steps,
             generator=generator,
             output_type="pt",
         ).images  # (B, 3, H, W) in [0, 1]

@@ -171,7 +171,8 @@ def run_stages(
         )
         yield result
 
-        # 2. Masked sketch -> first frame
+        # 2. Masked sketch -> first frame, with the model's own steps when it records them (as SmokeVideoPipeline)
+        first_frame_steps = pipe.config.get("first_frame_num_inference_steps") or steps
         first_frame = pipe.first_frame_pipeline(
             prompt=[settings.prompt],  # the first frame follows the prompt's colour and background
             guidance_scale=pipe.config.first_frame_guidance_scale,  # as SmokeVideoPipeline's call: the model's own
@@ -179,10 +180,10 @@ def run_stages(
             cond_latents=pipe.first_frame_pipeline.encode_condition(masked_sketch),
             height=height,
             width=width,
-            num_inference_steps=steps,
+            num_inference_steps=first_frame_steps,
             generator=generator,
             output_type="pt",
-            callback_on_step_end=_step_callback(on_step, "first_frame", steps),
+            callback_on_step_end=_step_callback(on_step, "first_frame", first_frame_steps),
         ).images  # (1, 3, H, W) in [0, 1]
         result = dataclasses.replace(
             result, stage="first_frame", first_frame=first_frame[0].permute(1, 2, 0).float().numpy()

@@ -31,6 +31,7 @@ def test_generate_defaults_to_the_shipped_trained_pipeline(tmp_path, capsys):
     settings = json.loads((out / "generate.json").read_text())
     assert settings["trained_weights"] is True and settings["weights"]["source"] == "training-run"
     assert settings["prompt"] == "thick white smoke swirling upward, black background"  # the example's prompt
+    assert settings["first_frame_scheduler"] == "DDPMScheduler"  # the shipped model's first-frame sampler
     sheet = cv2.imread(str(out / "contact_sheet.png"))
     assert sheet is not None and sheet.shape[1] > 8 * 128  # sketch | psi | first frame | 6 frames
     assert main(["generate", "--example=nope", f"--out={tmp_path / 'x'}"]) == 2
@@ -74,12 +75,14 @@ def test_generate_from_a_saved_pipeline_and_psi_drives_simulate(sketch_files, tm
 
     saved = SmokeVideoPipeline.from_config("tiny", seed=3)
     saved.register_to_config(first_frame_guidance_scale=2.0)  # a trained first frame's own guidance travels too
+    saved.register_to_config(first_frame_num_inference_steps=3)  # and its own steps
     saved.save_pretrained(tmp_path / "pipe")
     out = tmp_path / "gen"
     argv = ["generate", f"--sketch={sketch_files / 'sketch.png'}", *FAST, f"--pipeline={tmp_path / 'pipe'}"]
     assert main([*argv, f"--out={out}"]) == 0
     settings = json.loads((out / "generate.json").read_text())
     assert settings["first_frame_guidance_scale"] == 2.0
+    assert settings["first_frame_steps"] == 3 and settings["first_frame_scheduler"] == "DDIMScheduler"
     # saved from a random preset: still random weights, and said so (the record travels with the folder)
     assert settings["trained_weights"] is False
     assert settings["weights"] == {"format": 1, "source": "random-preset", "details": {"preset": "tiny", "seed": 3}}

@@ -309,7 +309,7 @@ def test_benchmark_script_end_to_end(data, tmp_path, capsys):
     assert "| metric | model | floor | baseline | ceiling | target | met? |" in printed
     assert "random weights" in printed and "```json" in printed
     assert "noise correlation 0 (the model's own)" in printed  # the tiny U-Net samples with independent noise
-    assert "first-frame guidance 1 (the model's own)" in printed
+    assert "first-frame guidance 1 (the model's own), first frame sampled by DDIMScheduler in 1 steps" in printed
     report = json.loads((tmp_path / "out" / "quality.json").read_text())
     metrics = [row["metric"] for row in report["rows"]]
     for expected in (

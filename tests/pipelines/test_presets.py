@@ -13,6 +13,7 @@ from smoke_video.models.unet_motion_control import MOTION_CONTROL_TIMESTEP_THRES
 from smoke_video.pipelines import presets
 from smoke_video.pipelines.components import (
     build_components,
+    build_scheduler,
     build_stage_components,
     build_video_base,
     build_video_unet,
@@ -53,8 +54,14 @@ def test_a_resolved_config_resolves_to_itself(name):
     assert resolved["preset"] == name and set(resolved) == {"preset", *presets.COMPONENT_KEYS}
     assert presets.resolve_config(resolved) == resolved
     assert presets.resolve_config(json.loads(json.dumps(resolved))) == resolved  # survives model_index.json
-    # One scheduler setting for every stage; the threshold is the model's (not restated by the preset).
-    assert resolved["psi_scheduler"] == resolved["frame_scheduler"] == resolved["scheduler"]
+    # One schedule for every stage (cpu's first frame samples it with DDPM, the test below); the threshold is the
+    # model's (not restated by the preset).
+    without_class = [
+        {k: v for k, v in resolved[key].items() if k != "_class_name"}
+        for key in ("psi_scheduler", "frame_scheduler", "scheduler")
+    ]
+    assert all(entry == without_class[0] for entry in without_class)
+    assert resolved["psi_scheduler"] == resolved["scheduler"]
     assert "motion_control_timestep_threshold" not in resolved["unet"]
 
 
@@ -147,3 +154,15 @@ def test_generate_cli_lists_the_preset_table_without_importing_torch():
         "assert generate.PRESETS is presets.PRESETS; assert 'torch' not in sys.modules, 'torch imported'"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_the_cpu_first_frame_samples_ancestrally_on_the_same_schedule():
+    """cpu's `frame_scheduler` is DDPM (measured better for the shipped first frame); its betas, spacing and offset
+    are every other stage's, so training (always DDPM's forward process) and sampling share one schedule."""
+    config = presets.resolve_config("cpu")
+    scheduler = build_scheduler(config["frame_scheduler"])
+    assert type(scheduler).__name__ == "DDPMScheduler"
+    ddim = build_scheduler(config["scheduler"])
+    for key in ("beta_start", "beta_end", "beta_schedule", "timestep_spacing", "steps_offset", "num_train_timesteps"):
+        assert scheduler.config[key] == ddim.config[key], key
+    assert type(build_scheduler(presets.resolve_config("tiny")["frame_scheduler"])).__name__ == "DDIMScheduler"

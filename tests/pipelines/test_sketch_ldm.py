@@ -343,3 +343,31 @@ def test_a_unet_without_the_prompt_input_is_refused():
     components["unet"] = UNet2DModel(**{**components["unet"].config, "class_embed_type": None})
     with pytest.raises(ValueError, match="class_embed_type: expected 'identity'"):
         SketchToFirstFramePipeline(**components)(sketch(), PROMPT, num_inference_steps=1)
+
+
+def test_the_recorded_sampling_steps_are_the_default_and_travel_with_the_folder(tmp_path):
+    """`sampling_num_inference_steps` (model_index.json) is how many steps a call without `num_inference_steps` takes."""
+    components = get_dummy_components("frame")
+    pipe = SketchToFirstFramePipeline(**components, sampling_num_inference_steps=3)
+    pipe.set_progress_bar_config(disable=True)
+    seen = []
+
+    def count(p, i, t, kw):
+        seen.append(int(t))
+        return kw
+
+    pipe(sketch(), PROMPT, output_type="latent", generator=gen(), callback_on_step_end=count)
+    assert len(seen) == 3
+    seen.clear()
+    pipe(sketch(), PROMPT, num_inference_steps=2, output_type="latent", generator=gen(), callback_on_step_end=count)
+    assert len(seen) == 2  # a call that names its steps wins
+    pipe.save_pretrained(tmp_path)
+    assert json.loads((tmp_path / "model_index.json").read_text())["sampling_num_inference_steps"] == 3
+    assert SketchToFirstFramePipeline.from_pretrained(tmp_path).config.sampling_num_inference_steps == 3
+    untold = frame_pipe()
+    seen.clear()
+    untold(sketch(), PROMPT, output_type="latent", generator=gen(), callback_on_step_end=count)
+    assert untold.config.sampling_num_inference_steps is None and len(seen) == 50  # the call's old default
+    for bad in (0, 2.5, True, "3"):
+        with pytest.raises(ValueError, match="sampling_num_inference_steps: expected None or an integer >= 1"):
+            SketchToFirstFramePipeline(**components, sampling_num_inference_steps=bad)

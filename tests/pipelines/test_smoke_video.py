@@ -210,6 +210,30 @@ def test_first_frame_guidance_default_comes_from_the_trained_first_frame_stage(p
     assert SmokeVideoPipeline.from_pretrained(tmp_path / "combined").config.first_frame_guidance_scale == 3.0
 
 
+def test_first_frame_steps_come_from_the_trained_first_frame_stage(pipe, reference, tmp_path):
+    """A first-frame stage's `sampling_num_inference_steps` becomes the combined pipeline's first-frame steps."""
+    assert pipe.config.first_frame_num_inference_steps is None  # a preset: the LDMs' steps
+    stage = SmokeVideoPipeline.from_config("tiny").first_frame_pipeline
+    stage.register_to_config(sampling_num_inference_steps=3)  # as train_sketch_ldm --sampling_num_inference_steps 3
+    stage.save_pretrained(tmp_path / "first_frame")
+    built = SmokeVideoPipeline.from_config({"pretrained": {"first_frame": str(tmp_path / "first_frame")}})
+    composed = SmokeVideoPipeline.from_pipelines(pipe.stream_pipeline, built.first_frame_pipeline, pipe.video_pipeline)
+    for stepped in (built, composed):
+        assert stepped.config.first_frame_num_inference_steps == 3
+        assert stepped.first_frame_pipeline.config.sampling_num_inference_steps == 3
+    built.set_progress_bar_config(disable=True)
+    default = built(sketch(), "white smoke", generator=gen(), output_type="pt", **SIZE)
+    told = built(sketch(), "white smoke", generator=gen(), output_type="pt", first_frame_num_inference_steps=3, **SIZE)
+    assert torch.equal(default.first_frame, told.first_frame)
+    assert not torch.allclose(default.first_frame, reference.first_frame)  # 3 steps, not SIZE's 2
+    two = built(sketch(), "white smoke", generator=gen(), output_type="pt", first_frame_num_inference_steps=2, **SIZE)
+    assert torch.equal(two.first_frame, reference.first_frame)  # the LDMs' steps: the preset's first frame
+    with pytest.raises(ValueError, match="first_frame_num_inference_steps: expected None or an integer >= 1"):
+        built(sketch(), "white smoke", output_type="pt", first_frame_num_inference_steps=0, **SIZE)
+    built.save_pretrained(tmp_path / "combined")
+    assert SmokeVideoPipeline.from_pretrained(tmp_path / "combined").config.first_frame_num_inference_steps == 3
+
+
 def test_from_config_loads_pretrained_stage_folders_and_from_pipelines(pipe, tmp_path):
     stream = SmokeVideoPipeline.from_config("tiny", seed=7).stream_pipeline
     stream.save_pretrained(tmp_path / "stream")

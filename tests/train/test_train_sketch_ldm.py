@@ -34,6 +34,7 @@ def test_two_steps_frozen_autoencoders_and_the_final_pipeline(
     before = {n: AutoencoderKL.from_pretrained(trained_autoencoders[n]).state_dict() for n in (vae_name, cond_name)}
     extra = ["--prediction_type", "v_prediction"]
     extra += [] if task == "stream" else ["--no-cache_latents", "--sampling_guidance_scale", 2.5]
+    extra += [] if task == "stream" else ["--sampling_num_inference_steps", 3]
     run_script(train_sketch_ldm, argv(task, trained_autoencoders, micro_dataset, tmp_path, quick) + extra)
 
     cls = SketchToStreamPipeline if task == "stream" else SketchToFirstFramePipeline
@@ -48,6 +49,7 @@ def test_two_steps_frozen_autoencoders_and_the_final_pipeline(
     else:
         assert "psnr" in record
         assert pipe.config.sampling_guidance_scale == 2.5  # recorded in model_index.json, the call's default
+        assert pipe.config.sampling_num_inference_steps == 3
         assert json.loads((tmp_path / "train_config.json").read_text())["validation_guidance_scale"] == 2.5
     assert (tmp_path / record["images"] / "sample_0.png").is_file()
     training = json.loads((tmp_path / "final" / "training.json").read_text())
@@ -106,6 +108,14 @@ def test_sampling_guidance_belongs_to_the_first_frame_task(
     stream = argv("stream", trained_autoencoders, micro_dataset, tmp_path, quick)
     with pytest.raises(ValueError, match="--sampling_guidance_scale: expected --task first_frame"):
         run_script(train_sketch_ldm, [*stream, "--sampling_guidance_scale", 2])
+    with pytest.raises(ValueError, match="--sampling_num_inference_steps: expected --task first_frame"):
+        run_script(train_sketch_ldm, [*stream, "--sampling_num_inference_steps", 100])
+    vae, cond_vae = (str(trained_autoencoders[n]) for n in INPUTS["first_frame"])
+    plain = ["--task", "first_frame", "--vae", vae, "--cond_vae", cond_vae, "--data", str(micro_dataset)]
+    plain += ["--output_dir", str(tmp_path)]
+    assert train_sketch_ldm.parse_args(plain).validation_inference_steps == 25
+    stepped = train_sketch_ldm.parse_args([*plain, "--sampling_num_inference_steps", "7"])
+    assert stepped.validation_inference_steps == 7  # validation samples as the saved pipeline will
     first_frame = argv("first_frame", trained_autoencoders, micro_dataset, tmp_path, quick)
     with pytest.raises(ValueError, match="--validation_guidance_scale: expected a finite number >= 0"):
         run_script(train_sketch_ldm, [*first_frame, "--validation_guidance_scale", -1])
