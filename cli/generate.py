@@ -84,7 +84,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--erase-mask", default=None, help="image: white = part of the sketch hidden from frame 0")
     parser.add_argument("--negative-prompt", default=None, help="negative prompt for classifier-free guidance")
     parser.add_argument("--num-frames", type=int, default=16, help="frames (default: 16)")
-    parser.add_argument("--steps", type=int, default=25, help=f"denoising steps of each stage, <= {MAX_STEPS} (25)")
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=25,
+        help=f"denoising steps of the video and the sketch->ψ stage (the first frame: the model's own steps if it records them), <= {MAX_STEPS} (25)",
+    )
     parser.add_argument(
         "--guidance-scale",
         type=float,
