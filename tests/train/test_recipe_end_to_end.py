@@ -21,6 +21,7 @@ MICRO = [
     "stages.motion_control.args.gain_seeds=[0]",
     "stages.motion_control_sketch.args.gain_windows=2",
     "stages.motion_control_sketch.args.gain_seeds=[0]",
+    "stages.ldm_first_frame.args.sampling_num_inference_steps=3",  # the shipped 100, shrunk like the rest
 ]
 
 
@@ -48,6 +49,11 @@ def test_cpu_recipe_end_to_end_then_generate(micro_run, micro_dataset, tmp_path,
         all(f"| {stage} | " in card for stage in stages)
         and f"| ae_first_frame | train_autoencoder | {commit}, " in card
     )
+    # the first-frame stage's recorded sampling defaults reach the assembled pipeline
+    index = json.loads((pipeline / "model_index.json").read_text())
+    assert index["first_frame_guidance_scale"] == 1.5 and index["first_frame_num_inference_steps"] == 3
+    first_frame_args = json.loads((micro_run / "ldm_first_frame" / "final" / "training.json").read_text())["args"]
+    assert first_frame_args["recolour_copies"] == 4  # trained on recoloured copies, as shipped
     record = json.loads((pipeline / "smoke_video_provenance.json").read_text())
     assert record["source"] == "training-run" and record["details"]["recipe"] == "cpu"
     for name in ("report.md", "loss_curves.png", "samples.png", "samples.mp4"):
