@@ -328,3 +328,26 @@ def test_benchmark_script_end_to_end(data, tmp_path, capsys):
     assert (tmp_path / "out" / "quality.md").read_text().count("| metric |") == 1
     with pytest.raises(SystemExit):
         bench.main(["--pipeline", "tiny", "--data", str(tmp_path), "--n-sketches", "2"])  # not a dataset
+
+
+def test_first_frame_colour_benchmark_scores_truth_round_trip_and_each_sampler(data, tiny, tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[2] / "benchmarks" / "bench_first_frame_colour.py"
+    spec = importlib.util.spec_from_file_location("bench_first_frame_colour", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    tiny.save_pretrained(tmp_path / "pipe")  # a SmokeVideoPipeline folder: its first-frame stage is scored
+    argv = ["--stage", str(tmp_path / "pipe"), "--data", str(data), "--n", "3", "--seeds", "0", "1"]
+    argv += ["--sampler", "DDPMScheduler:2:1.5", "--sampler", "DDIMScheduler:1:1", "--out", str(tmp_path / "c.json")]
+    assert bench.main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "| true first frames (ceiling) | 1.000 |" in printed  # the renders show their prompt's colour
+    assert (
+        "samples: DDPMScheduler, 2 steps, guidance 1.5" in printed and "DDIMScheduler, 1 steps, guidance 1" in printed
+    )
+    rows = json.loads((tmp_path / "c.json").read_text())["rows"]
+    assert len(rows) == 4 and all(0.0 <= r["accuracy"] <= 1.0 for r in rows) and len(rows[2]["per_seed"]) == 2
+    with pytest.raises(SystemExit):
+        bench.main(["--stage", str(tmp_path), "--data", str(data), "--sampler", "NoScheduler:2:1"])
