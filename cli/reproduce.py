@@ -97,7 +97,7 @@ def method_pipelines(args: argparse.Namespace, out: Path) -> dict[str, Path]:
     """Stage 1 + 2: a pipeline folder per method (trained or assembled when missing)."""
     from smoke_video.eval.comparison import METHODS
     from smoke_video.train.assemble import assemble_pipeline
-    from smoke_video.train.recipe import RecipeError, is_done, load_recipe, record_walls, run_stages
+    from smoke_video.train.recipe import RecipeError, is_done, load_recipe, read_walls, run_stages
 
     pipes = _given_methods(args.method)
     missing = [m for m in METHODS if m not in pipes]
@@ -125,10 +125,10 @@ def method_pipelines(args: argparse.Namespace, out: Path) -> dict[str, Path]:
         want = sorted({s for m in missing for s in needed[m]} | {d for s in undone for d in _ancestors(recipe, s)})
         print(f"training the missing stages {undone} (recipe {recipe.name})")
         try:
-            record_walls(runs, run_stages(recipe, Path(args.data), runs, parallel=args.parallel, only=want))
+            run_stages(recipe, Path(args.data), runs, parallel=args.parallel, only=want)  # records its walls
         except RecipeError as err:
             raise CLIError(str(err)) from None
-    walls = json.loads((runs / "walls.json").read_text()) if (runs / "walls.json").is_file() else {}
+    walls = read_walls(runs)
     for method in missing:
         if method == "ours":
             pipes[method] = assemble_pipeline(recipe, Path(args.data), runs, walls)

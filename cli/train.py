@@ -105,7 +105,7 @@ def pipeline_stages(recipe) -> set[str]:
 
 def run(args: argparse.Namespace) -> int:
     from smoke_video.cli.output_dir import prepare_output_dir
-    from smoke_video.train.recipe import RecipeError, check_inputs, load_recipe, record_walls, run_stages
+    from smoke_video.train.recipe import RecipeError, check_inputs, load_recipe, read_walls, run_stages
 
     if args.parallel < 1:
         raise CLIError(f"--parallel: expected an integer >= 1, got {args.parallel}")
@@ -123,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
         walls = run_stages(recipe, data, out, parallel=args.parallel, inputs=inputs, only=only)
     except RecipeError as err:
         raise CLIError(str(err)) from None
-    walls = record_walls(out, walls)
+    walls = read_walls(out)  # run_stages recorded each stage's wall as it finished
     if only is not None and not all((out / s / "final").is_dir() for s in pipeline_stages(recipe)):
         print(json.dumps({"recipe": recipe.name, "ran": only, "stages": walls}))
         return 0

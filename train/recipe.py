@@ -300,6 +300,8 @@ def run_stages(
 ) -> dict[str, float]:
     """Run every unfinished stage (dependencies first, up to `parallel` at once); return wall seconds per stage run.
 
+    Each stage's wall goes into `out/walls.json` as the stage finishes (`record_walls`); `read_walls` gives the totals.
+
     `only` restricts the run to some stages; their dependencies outside `only` must be done already.
     """
     if parallel < 1:
@@ -335,6 +337,7 @@ def run_stages(
                         f"[{name}] FAILED (exit {proc.returncode}) after {walls[name]:.0f} s: see {out / name / 'run.log'}"
                     )
                 else:
+                    record_walls(out, {name: walls[name]})  # now, so a later kill of the runner keeps it
                     log(f"[{name}] finished in {walls[name]:.0f} s")
             if failed and not running:
                 break
@@ -378,6 +381,12 @@ def run_stages(
             tails.append(f"{name}: {lines[-1] if lines else '(empty log)'}")
         raise RecipeError(f"recipe {recipe.name!r}: stage(s) failed: " + "; ".join(tails))
     return walls
+
+
+def read_walls(out: Path) -> dict[str, float]:
+    """Wall seconds per stage of the run folder `out` (`walls.json`; summed over resumed runs), {} before any."""
+    path = out / "walls.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
 
 
 def forget_wall(out: Path, name: str) -> None:

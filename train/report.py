@@ -138,6 +138,7 @@ def write_report(
     `model_index.json`): report.md, report.json, loss_curves.png, samples.*"""
     from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
     from smoke_video.train.assemble import is_current, metrics_table, stage_facts
+    from smoke_video.train.recipe import read_walls
     from smoke_video.video_file import write_mp4
 
     report = out / REPORT_DIR
@@ -152,7 +153,7 @@ def write_report(
     write_png(report / "samples.png", sheet)
     write_mp4(report / "samples.mp4", video, fps=8)
     facts = stage_facts(out, recipe)
-    walls = json.loads((out / "walls.json").read_text()) if (out / "walls.json").is_file() else {}
+    walls = read_walls(out)
     summary = {"recipe": recipe.name, "stages": facts, "stage_wall_seconds": walls, "pipeline": str(pipeline_dir)}
     atomic_write_text(report / "report.json", json.dumps(summary, indent=1, sort_keys=True) + "\n")
     md = [

@@ -17,6 +17,7 @@ from smoke_video.train.recipe import (
     check_inputs,
     load_recipe,
     parse_recipe,
+    read_walls,
     record_walls,
     run_stages,
     stage_command,
@@ -171,7 +172,8 @@ def test_runs_in_dependency_order_two_at_a_time_and_resumes(tmp_path):
     assert start_c["args"]["--from_a"] == str(out / "a" / "final")
     # resume: everything done -> nothing runs again
     assert run_stages(recipe, tmp_path, out, parallel=2, poll_seconds=0.05, log=lambda s: None) == {}
-    assert record_walls(out, walls) == record_walls(out, {}) and (out / "walls.json").is_file()
+    assert read_walls(out) == {k: round(v, 1) for k, v in walls.items()}  # recorded as each stage finished
+    assert record_walls(out, {}) == read_walls(out) and (out / "walls.json").is_file()
 
 
 def test_a_failed_stage_stops_its_dependants_and_names_its_log(tmp_path):
@@ -250,7 +252,17 @@ def test_a_retrained_stage_gets_its_own_wall_and_a_resumed_one_its_sum(tmp_path)
     out = tmp_path / "run"
     (out / "b" / "checkpoint-5").mkdir(parents=True)  # b was interrupted after a checkpoint; a starts from nothing
     (out / "walls.json").write_text(json.dumps({"a": 1000.0, "b": 100.0, "gone": 7.0}))
-    walls = record_walls(out, run_stages(recipe, tmp_path, out, parallel=2, poll_seconds=0.05, log=lambda s: None))
+    run_stages(recipe, tmp_path, out, parallel=2, poll_seconds=0.05, log=lambda s: None)
+    walls = read_walls(out)
     assert walls["a"] < 60.0  # this run's seconds only
     assert 100.0 < walls["b"] < 160.0  # the interrupted run's 100 s plus this run's
     assert walls["gone"] == 7.0  # stages that did not run keep their entry
+
+
+def test_a_finished_stage_keeps_its_wall_when_the_runner_is_stopped_later(tmp_path):
+    """The runner killed (here: a later stage failing) after a stage finished: walls.json already has that stage."""
+    stages = {"a": {"script": "x", "args": {"sleep": 0.1}}, "b": {"script": "x", "args": {"after": "{a}", "fail": 1}}}
+    out = tmp_path / "run"
+    with pytest.raises(RecipeError):
+        run_stages(_recipe(tmp_path, stages), tmp_path, out, parallel=1, poll_seconds=0.05, log=lambda s: None)
+    assert set(read_walls(out)) == {"a"} and read_walls(out)["a"] > 0
