@@ -28,7 +28,7 @@ import torch
 from smoke_video.atomic import atomic_write_text
 from smoke_video.eval.colour_match import classify_frame, prompt_colours
 from smoke_video.eval.quality_samples import load_samples
-from smoke_video.pipelines.pipeline_sketch_ldm import SketchToFirstFramePipeline
+from smoke_video.pipelines.pipeline_sketch_ldm import DEFAULT_NUM_INFERENCE_STEPS, SketchToFirstFramePipeline
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 
 
@@ -91,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
         {"what": "autoencoder round trip", "accuracy": float(np.mean(colour_ok(unit_rgb(round_trip), wanted)))},
     ]
     own = type(stage.scheduler).__name__
-    recorded = (own, stage.config.get("sampling_num_inference_steps") or 50, stage.config.sampling_guidance_scale)
+    steps = stage.config.sampling_num_inference_steps or DEFAULT_NUM_INFERENCE_STEPS
+    recorded = (own, steps, stage.config.sampling_guidance_scale)
     config = stage.scheduler.config
     for name, steps, guidance in args.sampler or [recorded]:
         stage.scheduler = getattr(diffusers, name).from_config(config)

@@ -106,8 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     origin = "the model's own" if args.noise_correlation is None else "given"
     ff_guidance = args.first_frame_guidance_scale
     ff_origin = "the model's own" if ff_guidance is None else "given"
-    ff_guidance = pipe.config.first_frame_guidance_scale if ff_guidance is None else ff_guidance
-    ff_steps = pipe.config.get("first_frame_num_inference_steps") or config.num_inference_steps
+    ff_guidance, ff_steps = pipe.first_frame_sampling(ff_guidance, ldm_steps=config.num_inference_steps)
     report = evaluate_pipeline(pipe, args.data, config, log=lambda m: print(m, file=sys.stderr, flush=True))
     wall = time.perf_counter() - start
     load_after = os.getloadavg()[0]

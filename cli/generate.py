@@ -395,10 +395,10 @@ def run(args: argparse.Namespace) -> int:
         settings = {k: v for k, v in vars(args).items() if k != "func"}
         if settings["noise_correlation"] is None:  # record the value the model's config supplied
             settings["noise_correlation"] = default_noise_correlation(pipe.unet.config)
-        if settings["first_frame_guidance_scale"] is None:  # likewise the first-frame stage's own guidance
-            settings["first_frame_guidance_scale"] = pipe.config.first_frame_guidance_scale
-        # the first frame's sampler: the model's own steps when it records them (SmokeVideoPipeline's rule)
-        settings["first_frame_steps"] = pipe.config.get("first_frame_num_inference_steps") or args.steps
+        # likewise the first frame's guidance and steps (the model's own unless told; SmokeVideoPipeline's rule)
+        settings["first_frame_guidance_scale"], settings["first_frame_steps"] = pipe.first_frame_sampling(
+            args.first_frame_guidance_scale, ldm_steps=args.steps
+        )
         settings["first_frame_scheduler"] = type(pipe.frame_scheduler).__name__
         if args.dataset is not None:
             condition = "masked sketch of frame 0" if job.first_frame_sketch is not None else "the whole sketch"

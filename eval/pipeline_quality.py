@@ -76,7 +76,7 @@ def random_weights_like(pipe: SmokeVideoPipeline, seed: int) -> SmokeVideoPipeli
     floor = type(pipe)(
         **components,
         first_frame_guidance_scale=pipe.config.first_frame_guidance_scale,
-        first_frame_num_inference_steps=pipe.config.get("first_frame_num_inference_steps"),
+        first_frame_num_inference_steps=pipe.config.first_frame_num_inference_steps,
     )
     floor.set_progress_bar_config(disable=True)
     return floor

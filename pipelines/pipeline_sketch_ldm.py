@@ -358,6 +358,9 @@ def pooled_prompt_embeds(text_encoder: CLIPTextModelWithProjection, input_ids: t
     return text_encoder(input_ids).text_embeds
 
 
+DEFAULT_NUM_INFERENCE_STEPS = 50  # a first-frame call's steps when neither it nor the pipeline's config names any
+
+
 def check_guidance_scale(value: Any, name: str) -> None:
     """A classifier-free guidance weight is a finite number >= 0 (1 = none)."""
     if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or value < 0:
@@ -540,7 +543,7 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
         """
         # 1. Check inputs; the condition first (it sets the batch size), then the prompt
         if num_inference_steps is None:
-            num_inference_steps = self.config.sampling_num_inference_steps or 50
+            num_inference_steps = self.config.sampling_num_inference_steps or DEFAULT_NUM_INFERENCE_STEPS
         height, width = self.resolve_size(height, width, cond_latents)
         self.check_inputs(
             height,

@@ -79,7 +79,7 @@ def first_frame_sampling_settings(first_frame: SketchToFirstFramePipeline) -> di
     """The combined pipeline's first-frame sampling defaults from a (trained) first-frame stage's recorded ones."""
     return {
         "first_frame_guidance_scale": first_frame.config.sampling_guidance_scale,
-        "first_frame_num_inference_steps": first_frame.config.get("sampling_num_inference_steps"),
+        "first_frame_num_inference_steps": first_frame.config.sampling_num_inference_steps,
     }
 
 
@@ -269,13 +269,22 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         composed.provenance = prov.combine(stages)
         return composed
 
+    def first_frame_sampling(
+        self, guidance_scale: float | None = None, num_inference_steps: int | None = None, ldm_steps: int = 25
+    ) -> tuple[float, int]:
+        """The first frame's (guidance, steps) for a call: what the call names, else this pipeline's config
+        (`first_frame_guidance_scale`, `first_frame_num_inference_steps`), else (steps) the LDMs' `ldm_steps`."""
+        check_num_inference_steps(num_inference_steps, "first_frame_num_inference_steps")
+        guidance = self.config.first_frame_guidance_scale if guidance_scale is None else guidance_scale
+        return guidance, num_inference_steps or self.config.first_frame_num_inference_steps or ldm_steps
+
     def _build_stage(self, stage: str) -> DiffusionPipeline:
         """The stage pipeline on this pipeline's components (the same objects: no copy); its bar says which stage."""
         spec = presets.STAGES[stage]
         settings = (
             {
                 "sampling_guidance_scale": self.config.first_frame_guidance_scale,
-                "sampling_num_inference_steps": self.config.get("first_frame_num_inference_steps"),
+                "sampling_num_inference_steps": self.config.first_frame_num_inference_steps,
             }
             if stage == "first_frame"
             else {}
@@ -483,9 +492,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         video.check_memory(batch_size, num_frames, height, width, copies=2 if guidance_scale > 1 else 1)
         self._warn_if_random()
         ldm_steps = sketch_num_inference_steps or num_inference_steps
-        check_num_inference_steps(first_frame_num_inference_steps, "first_frame_num_inference_steps")
-        first_frame_steps = (
-            first_frame_num_inference_steps or self.config.get("first_frame_num_inference_steps") or ldm_steps
+        first_frame_guidance, first_frame_steps = self.first_frame_sampling(
+            first_frame_guidance_scale, first_frame_num_inference_steps, ldm_steps
         )
         sketch_sizes = [tuple(image.shape[:2]) for image in sketch_images]
         masked_sketch = self.prepare_masked_sketch(
@@ -508,11 +516,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         first_frame = self.first_frame_pipeline(
             prompt=prompts,
             cond_latents=self.first_frame_pipeline.encode_condition(masked_sketch),
-            guidance_scale=(
-                self.config.first_frame_guidance_scale
-                if first_frame_guidance_scale is None
-                else first_frame_guidance_scale
-            ),
+            guidance_scale=first_frame_guidance,
             negative_prompt=negative_prompt,
             height=height,
             width=width,

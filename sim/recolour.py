@@ -28,7 +28,7 @@ import torch
 from torch.utils.data import Dataset
 
 from smoke_video.sim import scene_files as sf
-from smoke_video.sim.dataset_reader import SmokeDataset
+from smoke_video.sim.dataset_reader import SmokeDataset, _image_tensor
 from smoke_video.sim.render import (
     BACKGROUNDS,
     MIN_CONTRAST,
@@ -103,10 +103,6 @@ def _to_uint8(image: torch.Tensor) -> np.ndarray:
     return ((image + 1.0) * 127.5).round().clamp(0, 255).to(torch.uint8).permute(1, 2, 0).numpy()
 
 
-def _from_uint8(image: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(image)).float().div_(127.5).sub_(1.0).permute(2, 0, 1).contiguous()
-
-
 class RecolouredDataset(Dataset):
     """A `SmokeDataset` followed by `copies` recoloured versions of each of its samples (see the module doc).
 
@@ -151,6 +147,6 @@ class RecolouredDataset(Dataset):
             if field in sample:
                 x = sample[field]
                 frames = x if x.ndim == 4 else x[None]
-                recoloured = [_from_uint8(recolour_render(_to_uint8(f), look, new_look)) for f in frames]
+                recoloured = [_image_tensor(recolour_render(_to_uint8(f), look, new_look)) for f in frames]
                 out[field] = torch.stack(recoloured) if x.ndim == 4 else recoloured[0]
         return out

@@ -172,10 +172,10 @@ def run_stages(
         yield result
 
         # 2. Masked sketch -> first frame, with the model's own steps when it records them (as SmokeVideoPipeline)
-        first_frame_steps = pipe.config.get("first_frame_num_inference_steps") or steps
+        first_frame_guidance, first_frame_steps = pipe.first_frame_sampling(ldm_steps=steps)
         first_frame = pipe.first_frame_pipeline(
             prompt=[settings.prompt],  # the first frame follows the prompt's colour and background
-            guidance_scale=pipe.config.first_frame_guidance_scale,  # as SmokeVideoPipeline's call: the model's own
+            guidance_scale=first_frame_guidance,  # as SmokeVideoPipeline's call: the model's own
             negative_prompt=negative,
             cond_latents=pipe.first_frame_pipeline.encode_condition(masked_sketch),
             height=height,

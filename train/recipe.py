@@ -392,19 +392,16 @@ def read_walls(out: Path) -> dict[str, float]:
 def forget_wall(out: Path, name: str) -> None:
     """Drop stage `name` from `out/walls.json`: it starts again from nothing (its folder was removed to retrain it),
     so the wall of the run that made the old folder must not be added to the new one's."""
-    path = out / "walls.json"
-    if not path.is_file():
-        return
-    total = json.loads(path.read_text())
+    total = read_walls(out)
     if total.pop(name, None) is not None:
-        atomic_write_text(path, json.dumps(total, indent=1, sort_keys=True) + "\n")
+        atomic_write_text(out / "walls.json", json.dumps(total, indent=1, sort_keys=True) + "\n")
 
 
 def record_walls(out: Path, walls: dict[str, float]) -> dict[str, float]:
     """Add this run's wall seconds per stage to `out/walls.json` (summed over resumed runs; a stage that started
     from no checkpoint was dropped from it first, `forget_wall`)."""
     path = out / "walls.json"
-    total = json.loads(path.read_text()) if path.is_file() else {}
+    total = read_walls(out)
     for name, seconds in walls.items():
         total[name] = round(total.get(name, 0.0) + seconds, 1)
     atomic_write_text(path, json.dumps(total, indent=1, sort_keys=True) + "\n")
