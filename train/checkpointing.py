@@ -78,8 +78,9 @@ def register_checkpoint_hooks(accelerator: Accelerator, models: dict[str, Checkp
                 name = match(prepared[i])
                 entry = models[name]
                 entry.save(accelerator.unwrap_model(prepared[i]), os.path.join(output_dir, name))
-                if entry.ema is not None:
-                    entry.ema.save_pretrained(os.path.join(output_dir, f"{name}_ema"))
+                if entry.ema is not None:  # builds a model (random init): keep the training RNG untouched
+                    with torch.random.fork_rng(devices=[]):
+                        entry.ema.save_pretrained(os.path.join(output_dir, f"{name}_ema"))
         for i in reversed(handled):  # accelerate writes what is left in `weights` itself
             if i < len(weights):
                 weights.pop(i)

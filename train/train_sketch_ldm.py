@@ -201,11 +201,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         raise ValueError(f"--recolour_copies: expected --task first_frame (rendered frames), got {args.task!r}")
     if not 0.0 <= args.prompt_dropout < 1.0:
         raise ValueError(f"--prompt_dropout: expected 0 <= p < 1, got {args.prompt_dropout}")
-    if args.task == "first_frame" and args.use_ema and not args.freeze_text_encoder:
-        raise ValueError(
-            "--use_ema: expected --freeze_text_encoder with --task first_frame (the EMA covers the U-Net only), got a "
-            "trained text encoder"
-        )
     return args
 
 
@@ -468,6 +463,11 @@ def main(args: argparse.Namespace) -> None:
         if args.use_ema
         else None
     )
+    # A trained text encoder gets its own EMA (a transformers model: no `from_config` for EMAModel.save_pretrained,
+    # so accelerate checkpoints its state as a custom object); final/ gets both averages.
+    text_ema = EMAModel(text_encoder.parameters(), decay=args.ema_decay) if args.use_ema and train_text else None
+    if text_ema is not None:
+        accelerator.register_for_checkpointing(text_ema)
     checkpointed = {"unet": ckpt.CheckpointedModel(unet, ema=ema)}
     parameters = list(unet.parameters())
     if train_text:
@@ -485,6 +485,8 @@ def main(args: argparse.Namespace) -> None:
         trained_models.append(text_encoder)
     if ema is not None:
         ema.to(accelerator.device)
+    if text_ema is not None:
+        text_ema.to(accelerator.device)
 
     # 3. Resume
     checkpoint = ckpt.find_checkpoint(args.output_dir, args.resume_from_checkpoint)
@@ -503,6 +505,7 @@ def main(args: argparse.Namespace) -> None:
         if text_encoder is None
         else {"text_encoder": accelerator.unwrap_model(text_encoder), "tokenizer": tokenizer}
     )
+    text_parameters = list(text["text_encoder"].parameters()) if text_ema is not None else []
     pipe = build_pipeline(args, vae, cond_vae, unwrapped, **text)
 
     def validate(step: int) -> dict:
@@ -544,6 +547,8 @@ def main(args: argparse.Namespace) -> None:
             global_step += 1
             if ema is not None:
                 ema.step(unet.parameters())
+            if text_ema is not None:
+                text_ema.step(text_parameters)
             wall = wall_before + time.perf_counter() - start
             train_log.append(
                 {"step": global_step, "loss": step_loss, "lr": lr_scheduler.get_last_lr()[0], "wall": wall}
@@ -556,8 +561,8 @@ def main(args: argparse.Namespace) -> None:
                 ckpt.save_checkpoint(accelerator, args.output_dir, global_step, position, args.checkpoints_total_limit)
             if global_step % args.validation_steps == 0 and global_step < args.max_train_steps:
                 if accelerator.is_main_process:
-                    with ema_weights(ema, unwrapped.parameters()):  # validate the weights final/ will get
-                        validate(global_step)
+                    with ema_weights(ema, unwrapped.parameters()), ema_weights(text_ema, text_parameters):
+                        validate(global_step)  # the weights final/ will get
             if global_step >= args.max_train_steps:
                 break
     progress.close()
@@ -566,6 +571,8 @@ def main(args: argparse.Namespace) -> None:
     accelerator.wait_for_everyone()
     if ema is not None:
         ema.copy_to(unwrapped.parameters())
+    if text_ema is not None:
+        text_ema.copy_to(text_parameters)
     final_metrics = validate(global_step) if accelerator.is_main_process else {}
     training = {
         "script": "train_sketch_ldm.py",

@@ -171,6 +171,14 @@ def test_resume_reproduces_the_uninterrupted_loss_sequence(tmp_path, accumulatio
         assert torch.allclose(a, b, atol=1e-6)
 
 
+def test_saving_a_checkpoint_with_an_ema_leaves_the_training_noise_alone(tmp_path):
+    # EMAModel.save_pretrained builds a model (a random init) inside the save hook: the losses after a checkpoint
+    # must still be those of a run with no EMA.
+    with_ema, _, _ = run(tmp_path / "ema", 6, use_ema=True)
+    without, _, _ = run(tmp_path / "plain", 6, use_ema=False)
+    assert with_ema == pytest.approx(without, rel=1e-6, abs=1e-9)
+
+
 def test_checkpoints_are_save_pretrained_folders_rotated_and_latest_is_found(tmp_path):
     run(tmp_path, 6, limit=2)
     assert [p.name for p in ckpt.list_checkpoints(tmp_path)] == ["checkpoint-4", "checkpoint-6"]

@@ -92,10 +92,33 @@ def test_resume_restores_the_text_encoder_and_the_loss_sequence(
     assert all(torch.allclose(v, again.state_dict()[k], atol=1e-6) for k, v in finished.state_dict().items())
 
 
+def test_ema_averages_the_trained_text_encoder_too_and_resumes_exactly(
+    trained_autoencoders, micro_dataset, tmp_path, run_script, quick
+):
+    args = argv(trained_autoencoders, micro_dataset, tmp_path / "plain", quick)
+    args += ["--max_train_steps", 4, "--checkpoints_total_limit", 3, "--validation_steps", 10]
+    run_script(train_sketch_ldm, args)
+    plain = SketchToFirstFramePipeline.from_pretrained(tmp_path / "plain" / "final")
+    out = tmp_path / "ema"
+    ema_args = [str(out) if a == str(tmp_path / "plain") else a for a in map(str, args)] + ["--use_ema"]
+    run_script(train_sketch_ldm, ema_args)
+    averaged = SketchToFirstFramePipeline.from_pretrained(out / "final")
+    # The average does not steer training (same losses) but is what final/ holds, for both trained models.
+    losses = [r["loss"] for r in read_jsonl(out / "train_log.jsonl")]
+    assert losses == pytest.approx([r["loss"] for r in read_jsonl(tmp_path / "plain" / "train_log.jsonl")], rel=1e-6)
+    assert not _equal(averaged.text_encoder, plain.text_encoder) and not _equal(averaged.unet, plain.unet)
+    # A resume from step 2 restores both averages: the same final weights as the uninterrupted run.
+    shutil.rmtree(out / "checkpoint-4")
+    shutil.rmtree(out / "final")
+    run_script(train_sketch_ldm, ema_args + ["--resume_from_checkpoint", "latest"])
+    again = SketchToFirstFramePipeline.from_pretrained(out / "final")
+    for model, other in ((averaged.text_encoder, again.text_encoder), (averaged.unet, again.unet)):
+        assert all(torch.allclose(v, other.state_dict()[k], atol=1e-6) for k, v in model.state_dict().items())
+
+
 @pytest.mark.parametrize(
     "extra, message",
     [
-        (["--use_ema"], "--use_ema: expected --freeze_text_encoder"),
         (["--prompt_dropout", 1.0], "--prompt_dropout: expected 0 <= p < 1"),
     ],
 )
