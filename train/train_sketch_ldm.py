@@ -173,6 +173,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="Denoising steps per validation sample [--sampling_num_inference_steps if given, else 25].",
     )
     group.add_argument("--num_validation_images", type=int, default=4, help="Samples saved as images per validation.")
+    group.add_argument(
+        "--init_pipeline",
+        type=str,
+        default=None,
+        help="Continue a trained stage: start from this stage folder's U-Net (and first_frame: text encoder) with a "
+        "fresh schedule; its autoencoders must be --vae / --cond_vae [a new U-Net]. A new --seed draws new "
+        "recoloured looks.",
+    )
     parser.set_defaults(
         train_batch_size=32, learning_rate=1e-3, max_train_steps=5000, checkpointing_steps=500, validation_steps=1000
     )
@@ -221,6 +229,40 @@ def load_autoencoders(args: argparse.Namespace) -> tuple[AutoencoderKL, Autoenco
         model.requires_grad_(False)
         model.eval()
     return vae, cond_vae
+
+
+def _same_weights(a: torch.nn.Module, b: torch.nn.Module) -> bool:
+    sa, sb = a.state_dict(), b.state_dict()
+    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k].to(sa[k].device)) for k in sa)
+
+
+def load_init_stage(args: argparse.Namespace, vae: AutoencoderKL, cond_vae: AutoencoderKL, unet_config: dict):
+    """`--init_pipeline`: the trained stage to continue, checked against this run's autoencoders and U-Net."""
+    task = TASKS[args.task]
+    folder = args.init_pipeline
+    if not os.path.isfile(os.path.join(folder, "model_index.json")):
+        raise ValueError(f"--init_pipeline: expected a {task.pipeline_cls.__name__} folder, got {folder!r}")
+    name = task.pipeline_cls.load_config(folder).get("_class_name")
+    if name != task.pipeline_cls.__name__:
+        raise ValueError(
+            f"--init_pipeline: expected a {task.pipeline_cls.__name__} folder (--task {args.task}), got {name}"
+        )
+    init = task.pipeline_cls.from_pretrained(folder)
+    for flag, mine, theirs in (("vae", vae, init.vae), ("cond_vae", cond_vae, init.cond_vae)):
+        if not _same_weights(mine, theirs):
+            raise ValueError(
+                f"--init_pipeline: expected the stage trained on --{flag} {getattr(args, flag)!r}, got other weights"
+            )
+    differ = {
+        k: (v, init.unet.config.get(k)) for k, v in unet_config.items() if _plain(init.unet.config.get(k)) != _plain(v)
+    }
+    if differ:
+        raise ValueError(f"--init_pipeline: expected a U-Net of the preset's architecture, got differences {differ}")
+    return init
+
+
+def _plain(value):
+    return list(value) if isinstance(value, (list, tuple)) else value
 
 
 def target_pixels(vae: AutoencoderKL, task: str, x: torch.Tensor) -> torch.Tensor:
@@ -454,6 +496,12 @@ def main(args: argparse.Namespace) -> None:
     unet_config["sample_size"] = pairs.samples.config.height // factor  # the saved pipeline's default size
     torch.manual_seed(args.seed)
     unet = UNet2DModel(**unet_config)
+    if args.init_pipeline:
+        init = load_init_stage(args, vae, cond_vae, unet_config)
+        unet.load_state_dict(init.unet.state_dict())
+        if text_encoder is not None:
+            text_encoder.load_state_dict(init.text_encoder.state_dict())
+        del init
     unet.train()
     noise_scheduler = DDPMScheduler.from_config(inference_scheduler(args).config)  # same betas and target
 

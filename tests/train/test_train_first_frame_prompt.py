@@ -126,3 +126,26 @@ def test_bad_prompt_options(extra, message, tmp_path):
     base = ["--task", "first_frame", "--vae", "v", "--cond_vae", "c", "--data", "d", "--output_dir", tmp_path]
     with pytest.raises(ValueError, match=message):
         train_sketch_ldm.parse_args([str(a) for a in base + extra])
+
+
+def test_init_pipeline_continues_a_trained_stage_and_refuses_other_autoencoders(
+    trained_autoencoders, micro_dataset, tmp_path, run_script, quick
+):
+    first = tmp_path / "first"
+    run_script(train_sketch_ldm, argv(trained_autoencoders, micro_dataset, first, quick))
+    trained = SketchToFirstFramePipeline.from_pretrained(first / "final")
+    # A learning rate of ~0: the continued stage is the one it started from (U-Net and text encoder), not a new one.
+    more = argv(trained_autoencoders, micro_dataset, tmp_path / "more", quick)
+    run_script(train_sketch_ldm, more + ["--init_pipeline", first / "final", "--learning_rate", 1e-12, "--seed", 1])
+    continued = SketchToFirstFramePipeline.from_pretrained(tmp_path / "more" / "final")
+    for a, b in ((trained.unet, continued.unet), (trained.text_encoder, continued.text_encoder)):
+        assert all(torch.allclose(v, b.state_dict()[k], atol=1e-8) for k, v in a.state_dict().items())
+    fresh = argv(trained_autoencoders, micro_dataset, tmp_path / "fresh", quick)
+    run_script(train_sketch_ldm, fresh + ["--learning_rate", 1e-12, "--seed", 1])
+    assert not _equal(SketchToFirstFramePipeline.from_pretrained(tmp_path / "fresh" / "final").unet, trained.unet)
+    other = argv(trained_autoencoders, micro_dataset, tmp_path / "other", quick)
+    other[other.index("--cond_vae") + 1] = trained_autoencoders["sketch"]  # same architecture, other weights
+    with pytest.raises(ValueError, match="--init_pipeline: expected the stage trained on --cond_vae"):
+        run_script(train_sketch_ldm, other + ["--init_pipeline", first / "final"])
+    with pytest.raises(ValueError, match="--init_pipeline: expected a SketchToFirstFramePipeline folder"):
+        run_script(train_sketch_ldm, other + ["--init_pipeline", tmp_path])
