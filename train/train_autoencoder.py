@@ -113,6 +113,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "(the median of its border): the smoke, a few %% of the pixels, then counts [0: plain MSE].",
     )
     group.add_argument(
+        "--smoke_weight_full_at",
+        type=float,
+        default=None,
+        help="frame targets: the RGB distance from the background at which a pixel gets the whole --smoke_weight; "
+        "nearer pixels get a proportional share, so thin smoke counts as much as thick [none: 1 + smoke_weight x "
+        "the distance itself].",
+    )
+    group.add_argument(
         "--recolour_copies",
         type=int,
         default=0,
@@ -136,6 +144,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = parse_with_config(parser, argv, required=("data", "output_dir", "target"))
     if not args.smoke_weight >= 0.0:
         raise ValueError(f"--smoke_weight: expected >= 0, got {args.smoke_weight}")
+    if args.smoke_weight_full_at is not None and not (args.smoke_weight_full_at > 0.0 and args.smoke_weight > 0.0):
+        raise ValueError(
+            f"--smoke_weight_full_at: expected a distance > 0 with --smoke_weight > 0, got {args.smoke_weight_full_at} "
+            f"with --smoke_weight {args.smoke_weight}"
+        )
     if args.smoke_weight > 0.0 and args.target not in FRAME_TARGETS:
         raise ValueError(
             f"--smoke_weight: expected --target frame or video_frame (RGB smoke over a background), got {args.target!r}"
@@ -200,9 +213,11 @@ class AutoencoderLoss(torch.nn.Module):
     loss = MSE(D(z), x) with z ~ q(z | x) (reparameterised) + kl_weight * KL(q || N(0, I)) per latent element.
     """
 
-    def __init__(self, vae: AutoencoderKL, kl_weight: float, smoke_weight: float = 0.0) -> None:
+    def __init__(
+        self, vae: AutoencoderKL, kl_weight: float, smoke_weight: float = 0.0, full_at: float | None = None
+    ) -> None:
         super().__init__()
-        self.vae, self.kl_weight, self.smoke_weight = vae, kl_weight, smoke_weight
+        self.vae, self.kl_weight, self.smoke_weight, self.full_at = vae, kl_weight, smoke_weight, full_at
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         posterior = self.vae.encode(x).latent_dist
@@ -210,13 +225,14 @@ class AutoencoderLoss(torch.nn.Module):
         kl = posterior.kl().mean() / math.prod(posterior.mean.shape[1:])
         error = (reconstruction.float() - x.float()) ** 2
         if self.smoke_weight > 0.0:
-            error = error * smoke_pixel_weights(x, self.smoke_weight)
+            error = error * smoke_pixel_weights(x, self.smoke_weight, self.full_at)
         return error.mean() + self.kl_weight * kl
 
 
-def smoke_pixel_weights(frames: torch.Tensor, smoke_weight: float) -> torch.Tensor:
-    """Per-pixel loss weights (B, 1, H, W) = 1 + `smoke_weight` x the RGB distance (in [0, 1] units) of each pixel of
-    frames (B, 3, H, W) in [-1, 1] from its frame's background, the per-channel median of the border pixels.
+def smoke_pixel_weights(frames: torch.Tensor, smoke_weight: float, full_at: float | None = None) -> torch.Tensor:
+    """Per-pixel loss weights (B, 1, H, W) = 1 + `smoke_weight` x the RGB distance d (in [0, 1] units) of each pixel
+    of frames (B, 3, H, W) in [-1, 1] from its frame's background, the per-channel median of the border pixels; with
+    `full_at`, 1 + `smoke_weight` x min(d / full_at, 1): thin smoke weighs as much as thick once it is visible.
 
     Smoke covers a few % of a frame, so plain MSE is mostly the background's: its colour is what an autoencoder
     trained on it loses first (the round trip of true frames kept the prompt's smoke colour 10 % of the time).
@@ -224,6 +240,8 @@ def smoke_pixel_weights(frames: torch.Tensor, smoke_weight: float) -> torch.Tens
     border = torch.cat([frames[:, :, 0], frames[:, :, -1], frames[:, :, :, 0], frames[:, :, :, -1]], dim=-1)
     background = border.median(dim=-1).values[:, :, None, None]  # (B, 3, 1, 1)
     distance = ((frames.float() - background) / 2.0).pow(2).sum(dim=1, keepdim=True).sqrt()  # (B, 1, H, W)
+    if full_at is not None:
+        distance = (distance / full_at).clamp(max=1.0)
     return 1.0 + smoke_weight * distance
 
 
@@ -320,7 +338,7 @@ def main(args: argparse.Namespace) -> None:
     ema = None
     if args.use_ema:
         ema = EMAModel(vae.parameters(), decay=args.ema_decay, model_cls=type(vae), model_config=vae.config)
-    objective = AutoencoderLoss(vae, args.kl_weight, args.smoke_weight)
+    objective = AutoencoderLoss(vae, args.kl_weight, args.smoke_weight, args.smoke_weight_full_at)
     checkpointed = ckpt.CheckpointedModel(
         objective,
         save=lambda module, folder: module.vae.save_pretrained(folder),

@@ -103,6 +103,24 @@ def test_smoke_pixel_weights_count_the_smoke_not_the_background():
     assert float(weights[0, 0, 0, 0]) == pytest.approx(1.0)  # background: plain MSE
     assert float(weights[0, 0, 7, 7]) == pytest.approx(1.0 + 20.0 * 3**0.5)  # smoke: 1 + W x distance
     assert torch.equal(smoke_pixel_weights(frames, 0.0), torch.ones_like(weights))
+    frames[:, :, 2:4, 2:4] = -0.8  # a thin grey wisp: distance 0.1 x sqrt(3)
+    linear, saturated = smoke_pixel_weights(frames, 20.0), smoke_pixel_weights(frames, 20.0, full_at=0.1)
+    assert float(linear[0, 0, 2, 2]) == pytest.approx(1.0 + 20.0 * 0.1 * 3**0.5)
+    assert float(saturated[0, 0, 2, 2]) == pytest.approx(21.0) == float(saturated[0, 0, 7, 7])  # thin = thick
+    assert float(saturated[0, 0, 0, 0]) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--smoke_weight_full_at", "0.1"], "--smoke_weight_full_at: expected a distance > 0 with --smoke_weight > 0"),
+        (["--smoke_weight", "5", "--smoke_weight_full_at", "0"], "--smoke_weight_full_at: expected a distance > 0"),
+    ],
+)
+def test_bad_smoke_weight_options(extra, message):
+    base = ["--target", "frame", "--data", "d", "--output_dir", "o"]
+    with pytest.raises(ValueError, match=message):
+        train_autoencoder.parse_args(base + extra)
 
 
 def test_decoder_only_fine_tuning_keeps_the_latent_space(
