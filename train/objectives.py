@@ -72,8 +72,47 @@ def motion_loss(predicted: torch.Tensor, latents: torch.Tensor, reduction: str =
     return denoising_loss(predicted.diff(dim=2), latents.float().diff(dim=2), reduction)
 
 
-def denoising_loss(prediction: torch.Tensor, target: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
-    """MSE in float32; `reduction="none"` gives one loss per sample (B,) (for per-clip comparisons such as G)."""
+def smoke_pixel_weights(frames: torch.Tensor, smoke_weight: float, full_at: float | None = None) -> torch.Tensor:
+    """Per-pixel loss weights (B, 1, H, W) = 1 + `smoke_weight` x the RGB distance d (in [0, 1] units) of each pixel
+    of frames (B, 3, H, W) in [-1, 1] from its frame's background, the per-channel median of the border pixels; with
+    `full_at`, 1 + `smoke_weight` x min(d / full_at, 1): thin smoke weighs as much as thick once it is visible.
+
+    Smoke covers a few % of a frame, so plain MSE is mostly the background's: its colour is what an autoencoder
+    trained on it loses first (the round trip of true frames kept the prompt's smoke colour 10 % of the time).
+    """
+    border = torch.cat([frames[:, :, 0], frames[:, :, -1], frames[:, :, :, 0], frames[:, :, :, -1]], dim=-1)
+    background = border.median(dim=-1).values[:, :, None, None]  # (B, 3, 1, 1)
+    distance = ((frames.float() - background) / 2.0).pow(2).sum(dim=1, keepdim=True).sqrt()  # (B, 1, H, W)
+    if full_at is not None:
+        distance = (distance / full_at).clamp(max=1.0)
+    return 1.0 + smoke_weight * distance
+
+
+def latent_weights(pixel_weights: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """Pixel loss weights (B, 1, H, W) -> the latent grid (B, 1, h, w): the mean over each latent's pixels."""
+    return F.interpolate(pixel_weights.float(), size=tuple(size), mode="area")
+
+
+def denoising_loss(
+    prediction: torch.Tensor, target: torch.Tensor, reduction: str = "mean", weights: torch.Tensor | None = None
+) -> torch.Tensor:
+    """MSE in float32; `reduction="none"` gives one loss per sample (B,) (for per-clip comparisons such as G).
+
+    `weights` (B, 1, h, w), positive: each sample's loss is its weighted mean over positions (all ones: the MSE).
+    """
+    if weights is not None:
+        if (
+            weights.shape[0] != prediction.shape[0]
+            or weights.shape[1] != 1
+            or weights.shape[2:] != prediction.shape[2:]
+        ):
+            raise ValueError(
+                f"denoising_loss: expected weights (B, 1, *spatial) = {(prediction.shape[0], 1, *prediction.shape[2:])}, "
+                f"got {tuple(weights.shape)}"
+            )
+        error = F.mse_loss(prediction.float(), target.float(), reduction="none") * weights.float()
+        per_sample = error.flatten(1).mean(1) / weights.float().flatten(1).mean(1)
+        return per_sample.mean() if reduction == "mean" else per_sample
     if reduction not in ("mean", "none"):
         raise ValueError(f"denoising_loss: expected reduction 'mean' or 'none', got {reduction!r}")
     if prediction.shape != target.shape:
@@ -104,11 +143,13 @@ def conditional_ldm_loss(
     noise: torch.Tensor | None = None,
     reduction: str = "mean",
     class_labels: torch.Tensor | None = None,
+    weights: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """DDPM loss (Ho et al. 2020, eq. 14) of a condition-concatenated U-Net on scaled latents (B, C, h, w).
 
     `noise` and `timesteps` default to draws from `generator` (the global RNG without one). `class_labels` is the
     U-Net's class input (the first-frame stage: the projected pooled prompt embedding (B, time-embedding width)).
+    `weights` (B, 1, h, w): per-position loss weights (`latent_weights`; `denoising_loss`).
     """
     expected = latents.shape[1] + cond_latents.shape[1]
     in_channels = getattr(unet, "module", unet).config.in_channels  # DDP wraps the model in `.module`
@@ -124,7 +165,8 @@ def conditional_ldm_loss(
     timesteps = timesteps.to(latents.device).long()
     noisy = noise_scheduler.add_noise(latents, noise, timesteps)
     prediction = unet(concat_condition(noisy, cond_latents), timesteps, class_labels=class_labels).sample
-    return denoising_loss(prediction, prediction_target(noise_scheduler, latents, noise, timesteps), reduction)
+    target = prediction_target(noise_scheduler, latents, noise, timesteps)
+    return denoising_loss(prediction, target, reduction, weights)
 
 
 def video_loss(

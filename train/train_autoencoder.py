@@ -48,6 +48,7 @@ from smoke_video.sim.recolour import RecolouredDataset
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train import metrics
 from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
+from smoke_video.train.objectives import smoke_pixel_weights
 from smoke_video.train.runtime import (
     ema_weights,
     make_accelerator,
@@ -227,22 +228,6 @@ class AutoencoderLoss(torch.nn.Module):
         if self.smoke_weight > 0.0:
             error = error * smoke_pixel_weights(x, self.smoke_weight, self.full_at)
         return error.mean() + self.kl_weight * kl
-
-
-def smoke_pixel_weights(frames: torch.Tensor, smoke_weight: float, full_at: float | None = None) -> torch.Tensor:
-    """Per-pixel loss weights (B, 1, H, W) = 1 + `smoke_weight` x the RGB distance d (in [0, 1] units) of each pixel
-    of frames (B, 3, H, W) in [-1, 1] from its frame's background, the per-channel median of the border pixels; with
-    `full_at`, 1 + `smoke_weight` x min(d / full_at, 1): thin smoke weighs as much as thick once it is visible.
-
-    Smoke covers a few % of a frame, so plain MSE is mostly the background's: its colour is what an autoencoder
-    trained on it loses first (the round trip of true frames kept the prompt's smoke colour 10 % of the time).
-    """
-    border = torch.cat([frames[:, :, 0], frames[:, :, -1], frames[:, :, :, 0], frames[:, :, :, -1]], dim=-1)
-    background = border.median(dim=-1).values[:, :, None, None]  # (B, 3, 1, 1)
-    distance = ((frames.float() - background) / 2.0).pow(2).sum(dim=1, keepdim=True).sqrt()  # (B, 1, H, W)
-    if full_at is not None:
-        distance = (distance / full_at).clamp(max=1.0)
-    return 1.0 + smoke_weight * distance
 
 
 def colour_agreement_of_round_trip(recon: torch.Tensor, inputs: torch.Tensor) -> dict[str, float]:

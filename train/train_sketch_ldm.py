@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,7 +65,7 @@ from smoke_video.sim.recolour import RecolouredDataset
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train import metrics
 from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
-from smoke_video.train.objectives import conditional_ldm_loss
+from smoke_video.train.objectives import conditional_ldm_loss, latent_weights, smoke_pixel_weights
 from smoke_video.train.runtime import (
     ema_weights,
     make_accelerator,
@@ -174,6 +175,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     group.add_argument("--num_validation_images", type=int, default=4, help="Samples saved as images per validation.")
     group.add_argument(
+        "--smoke_weight",
+        type=float,
+        default=0.0,
+        help="first_frame: weight each latent's loss by 1 + this x the RGB distance of its pixels from the frame's "
+        "background (train_autoencoder's rule, averaged over the pixels a latent covers): the smoke, a few %% of "
+        "the frame, then counts [0: plain MSE].",
+    )
+    group.add_argument(
+        "--smoke_weight_full_at",
+        type=float,
+        default=None,
+        help="first_frame: the RGB distance at which a pixel gets the whole --smoke_weight (thin smoke weighs as "
+        "much as thick) [none: in proportion to the distance].",
+    )
+    group.add_argument(
         "--init_pipeline",
         type=str,
         default=None,
@@ -207,6 +223,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         raise ValueError(f"--recolour_copies: expected >= 0, got {args.recolour_copies}")
     if args.recolour_copies > 0 and args.task != "first_frame":
         raise ValueError(f"--recolour_copies: expected --task first_frame (rendered frames), got {args.task!r}")
+    if args.smoke_weight < 0.0 or (args.smoke_weight > 0.0 and args.task != "first_frame"):
+        raise ValueError(f"--smoke_weight: expected >= 0 and --task first_frame (RGB frames), got {args.smoke_weight}")
+    if args.smoke_weight_full_at is not None and not (args.smoke_weight_full_at > 0.0 and args.smoke_weight > 0.0):
+        raise ValueError(
+            f"--smoke_weight_full_at: expected a distance > 0 with --smoke_weight > 0, got {args.smoke_weight_full_at} "
+            f"with --smoke_weight {args.smoke_weight}"
+        )
     if not 0.0 <= args.prompt_dropout < 1.0:
         raise ValueError(f"--prompt_dropout: expected 0 <= p < 1, got {args.prompt_dropout}")
     return args
@@ -231,9 +254,15 @@ def load_autoencoders(args: argparse.Namespace) -> tuple[AutoencoderKL, Autoenco
     return vae, cond_vae
 
 
-def _same_weights(a: torch.nn.Module, b: torch.nn.Module) -> bool:
-    sa, sb = a.state_dict(), b.state_dict()
-    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k].to(sa[k].device)) for k in sa)
+LATENT_SPACE_KEYS = ("encoder.", "quant_conv.")  # what fixes an autoencoder's latents (a decoder may be fine-tuned)
+
+
+def same_latent_space(a: AutoencoderKL, b: AutoencoderKL) -> bool:
+    """The two autoencoders encode alike: equal encoder and quant conv weights, equal latent scale and shift."""
+    sa = {k: v for k, v in a.state_dict().items() if k.startswith(LATENT_SPACE_KEYS)}
+    sb = {k: v for k, v in b.state_dict().items() if k.startswith(LATENT_SPACE_KEYS)}
+    scale = all(a.config.get(k) == b.config.get(k) for k in ("scaling_factor", "shift_factor"))
+    return scale and sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k].to(sa[k].device)) for k in sa)
 
 
 def load_init_stage(args: argparse.Namespace, vae: AutoencoderKL, cond_vae: AutoencoderKL, unet_config: dict):
@@ -249,9 +278,10 @@ def load_init_stage(args: argparse.Namespace, vae: AutoencoderKL, cond_vae: Auto
         )
     init = task.pipeline_cls.from_pretrained(folder)
     for flag, mine, theirs in (("vae", vae, init.vae), ("cond_vae", cond_vae, init.cond_vae)):
-        if not _same_weights(mine, theirs):
+        if not same_latent_space(mine, theirs):
             raise ValueError(
-                f"--init_pipeline: expected the stage trained on --{flag} {getattr(args, flag)!r}, got other weights"
+                f"--init_pipeline: expected the stage trained on --{flag} {getattr(args, flag)!r}'s latent space "
+                "(its encoder and latent scale; a fine-tuned decoder is fine), got another"
             )
     differ = {
         k: (v, init.unet.config.get(k)) for k, v in unet_config.items() if _plain(init.unet.config.get(k)) != _plain(v)
@@ -311,29 +341,51 @@ def encode_pair(
     return posterior.mean, posterior.std, cond_latents
 
 
+PixelWeights = Callable[[torch.Tensor], torch.Tensor]  # target pixels (B, C, H, W) -> loss weights (B, 1, H, W)
+
+
+def loss_weight_fn(args: argparse.Namespace) -> PixelWeights | None:
+    """`--smoke_weight`: the first frame's per-pixel loss weights (`objectives.smoke_pixel_weights`), else None."""
+    if args.smoke_weight <= 0.0:
+        return None
+    return lambda target: smoke_pixel_weights(target, args.smoke_weight, args.smoke_weight_full_at)
+
+
 @torch.no_grad()
 def cache_latents(
-    dataset: Dataset, vae: AutoencoderKL, cond_vae: AutoencoderKL, device: torch.device
+    dataset: Dataset,
+    vae: AutoencoderKL,
+    cond_vae: AutoencoderKL,
+    device: torch.device,
+    pixel_weights: PixelWeights | None = None,
 ) -> TensorDataset:
-    """Encode a split once: (target mean, target std, scaled condition latent[, prompt token ids]) per sample."""
+    """Encode a split once: (target mean, target std, scaled condition latent[, latent loss weights][, prompt token
+    ids]) per sample."""
     parts: list[tuple[torch.Tensor, ...]] = []
     for cond, target, *extra in DataLoader(dataset, batch_size=64, shuffle=False):
         encoded = encode_pair(vae, cond_vae, cond.to(device), target.to(device))
-        parts.append(tuple(t.cpu() for t in (*encoded, *extra)))
+        weights = () if pixel_weights is None else (latent_weights(pixel_weights(target), encoded[0].shape[-2:]),)
+        parts.append(tuple(t.cpu() for t in (*encoded, *weights, *extra)))
     return TensorDataset(*(torch.cat(column) for column in zip(*parts)))
 
 
 def training_latents(
-    batch, vae: AutoencoderKL, cond_vae: AutoencoderKL, cached: bool
-) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
-    """A batch -> (scaled target latents z ~ q(z | x), scaled condition latents, the rest: prompt token ids)."""
+    batch, vae: AutoencoderKL, cond_vae: AutoencoderKL, cached: bool, pixel_weights: PixelWeights | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, list[torch.Tensor]]:
+    """A batch -> (scaled target latents z ~ q(z | x), scaled condition latents, latent loss weights (None without
+    `pixel_weights`), the rest: prompt token ids)."""
+    weights = None
     if cached:
         mean, std, cond_latents, *extra = batch
+        if pixel_weights is not None:
+            weights, *extra = extra
     else:
         cond, target, *extra = batch
         mean, std, cond_latents = encode_pair(vae, cond_vae, cond, target)
+        if pixel_weights is not None:
+            weights = latent_weights(pixel_weights(target), mean.shape[-2:])
     z = mean + std * torch.randn_like(mean)  # the reparameterised posterior sample, from the global RNG
-    return scale_latents(vae, z), cond_latents, extra
+    return scale_latents(vae, z), cond_latents, weights, extra
 
 
 def drop_prompts(input_ids: torch.Tensor, empty_ids: torch.Tensor, p: float) -> torch.Tensor:
@@ -484,7 +536,10 @@ def main(args: argparse.Namespace) -> None:
         text_encoder.to(accelerator.device)
         empty_ids = tokenize_prompts(tokenizer, [""])  # (1, L): what a dropped prompt becomes
     pairs = SketchPairs(args.data, args.task, "train", vae, tokenizer, args.recolour_copies, args.seed)
-    train_dataset = cache_latents(pairs, vae, cond_vae, accelerator.device) if args.cache_latents else pairs
+    pixel_weights = loss_weight_fn(args)
+    train_dataset = (
+        cache_latents(pairs, vae, cond_vae, accelerator.device, pixel_weights) if args.cache_latents else pairs
+    )
     val_samples = validation_samples(args.data, args.task, args.num_validation_samples)
     train_dataloader = make_dataloader(train_dataset, args)
     unet_config = {
@@ -575,13 +630,17 @@ def main(args: argparse.Namespace) -> None:
         batch_in_epoch = skip
         for batch in active:
             with accelerator.accumulate(*trained_models):
-                latents, cond_latents, extra = training_latents(batch, vae, cond_vae, args.cache_latents)
+                latents, cond_latents, weights, extra = training_latents(
+                    batch, vae, cond_vae, args.cache_latents, pixel_weights
+                )
                 class_labels = None
                 if text_encoder is not None:  # the first frame: the (possibly dropped) prompt's embedding
                     input_ids = drop_prompts(extra[0], empty_ids, args.prompt_dropout)
                     with torch.set_grad_enabled(train_text):
                         class_labels = pooled_prompt_embeds(text_encoder, input_ids)
-                loss = conditional_ldm_loss(unet, noise_scheduler, latents, cond_latents, class_labels=class_labels)
+                loss = conditional_ldm_loss(
+                    unet, noise_scheduler, latents, cond_latents, class_labels=class_labels, weights=weights
+                )
                 accelerator.backward(loss)
                 if accelerator.sync_gradients and args.max_grad_norm > 0:
                     accelerator.clip_grad_norm_(parameters, args.max_grad_norm)

@@ -7,6 +7,8 @@ from diffusers import DDPMScheduler, UNet2DModel
 from smoke_video.pipelines.latents import concat_condition
 from smoke_video.train.objectives import (
     conditional_ldm_loss,
+    denoising_loss,
+    latent_weights,
     prediction_target,
     sample_motion_control_timesteps,
     video_loss,
@@ -150,3 +152,21 @@ def test_predicted_sample_inverts_each_parametrisation_and_motion_loss_weighs_fr
     shifted = static + torch.arange(5.0).view(1, 1, 5, 1, 1)  # frames that change by 1 per frame
     assert motion_loss(shifted, static) == pytest.approx(1.0)
     assert motion_loss(static + 3.0, static) == 0  # an appearance error is not a motion error
+
+
+def test_weighted_denoising_loss_is_each_samples_weighted_mean():
+    g = torch.Generator().manual_seed(0)
+    prediction, target = torch.randn(2, 4, 8, 8, generator=g), torch.randn(2, 4, 8, 8, generator=g)
+    ones = torch.ones(2, 1, 8, 8)
+    assert torch.allclose(denoising_loss(prediction, target, weights=ones), denoising_loss(prediction, target))
+    assert torch.allclose(denoising_loss(prediction, target, weights=3 * ones), denoising_loss(prediction, target))
+    only_corner = torch.full((2, 1, 8, 8), 1e-9)
+    only_corner[:, :, :2, :2] = 1.0  # all the weight on a 2x2 corner: the loss is that corner's MSE
+    corner = ((prediction - target)[:, :, :2, :2] ** 2).flatten(1).mean(1)
+    assert torch.allclose(denoising_loss(prediction, target, "none", only_corner), corner, rtol=1e-5)
+    with pytest.raises(ValueError, match=r"expected weights \(B, 1, \*spatial\)"):
+        denoising_loss(prediction, target, weights=torch.ones(2, 4, 8, 8))
+    # pixel weights -> the latent grid: the mean over each latent's pixels
+    pixels = torch.zeros(1, 1, 8, 8)
+    pixels[:, :, :4, :4] = 4.0
+    assert torch.equal(latent_weights(pixels, (2, 2)), torch.tensor([[[[4.0, 0.0], [0.0, 0.0]]]]))

@@ -94,7 +94,7 @@ def test_bad_arguments_say_what_was_expected(micro_dataset, tmp_path, run_script
 
 
 def test_smoke_pixel_weights_count_the_smoke_not_the_background():
-    from smoke_video.train.train_autoencoder import smoke_pixel_weights
+    from smoke_video.train.objectives import smoke_pixel_weights
 
     frames = torch.full((1, 3, 16, 16), -1.0)  # black background
     frames[:, :, 6:9, 6:9] = 1.0  # a white puff: RGB distance 2 in [-1, 1] units = 1 in [0, 1] units

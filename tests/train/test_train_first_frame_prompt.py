@@ -145,7 +145,54 @@ def test_init_pipeline_continues_a_trained_stage_and_refuses_other_autoencoders(
     assert not _equal(SketchToFirstFramePipeline.from_pretrained(tmp_path / "fresh" / "final").unet, trained.unet)
     other = argv(trained_autoencoders, micro_dataset, tmp_path / "other", quick)
     other[other.index("--cond_vae") + 1] = trained_autoencoders["sketch"]  # same architecture, other weights
-    with pytest.raises(ValueError, match="--init_pipeline: expected the stage trained on --cond_vae"):
+    with pytest.raises(ValueError, match="--init_pipeline: expected the stage trained on --cond_vae .*latent space"):
         run_script(train_sketch_ldm, other + ["--init_pipeline", first / "final"])
     with pytest.raises(ValueError, match="--init_pipeline: expected a SketchToFirstFramePipeline folder"):
         run_script(train_sketch_ldm, other + ["--init_pipeline", tmp_path])
+
+
+def test_smoke_weighted_loss_cached_or_not_gives_the_same_weights_and_changes_training(
+    trained_autoencoders, micro_dataset, tmp_path, run_script, quick
+):
+    from diffusers import AutoencoderKL
+    from torch.utils.data import TensorDataset
+
+    from smoke_video.train.objectives import latent_weights, smoke_pixel_weights
+
+    vae = AutoencoderKL.from_pretrained(trained_autoencoders["frame"])
+    cond_vae = AutoencoderKL.from_pretrained(trained_autoencoders["masked_sketch"])
+    target = torch.full((2, 3, 32, 32), -1.0)
+    target[:, :, 8:16, 8:16] = 0.5  # smoke over a black background
+    cond, ids = torch.rand(2, 1, 32, 32), torch.zeros(2, 7, dtype=torch.long)
+    fn = train_sketch_ldm.loss_weight_fn(train_sketch_ldm.parse_args(
+        [str(a) for a in ["--task", "first_frame", "--vae", "v", "--cond_vae", "c", "--data", "d", "--output_dir",
+                          tmp_path, "--smoke_weight", 20, "--smoke_weight_full_at", 0.1]]
+    ))  # fmt: skip
+    cache = train_sketch_ldm.cache_latents(TensorDataset(cond, target, ids), vae, cond_vae, torch.device("cpu"), fn)
+    mean, _, _, weights, cached_ids = cache.tensors
+    expected = latent_weights(smoke_pixel_weights(target, 20, 0.1), mean.shape[-2:])
+    assert torch.equal(weights, expected) and torch.equal(cached_ids, ids)
+    assert float(weights.max()) == pytest.approx(21.0) and float(weights.min()) == pytest.approx(1.0)
+    *_, batch_weights, extra = train_sketch_ldm.training_latents((cond, target, ids), vae, cond_vae, False, fn)
+    assert torch.equal(batch_weights, expected) and torch.equal(extra[0], ids)
+    *_, cached_weights, extra = train_sketch_ldm.training_latents(cache.tensors, vae, cond_vae, True, fn)
+    assert torch.equal(cached_weights, expected) and torch.equal(extra[0], ids)
+
+    def losses(name, extra):
+        run_script(train_sketch_ldm, argv(trained_autoencoders, micro_dataset, tmp_path / name, quick) + extra)
+        return [r["loss"] for r in read_jsonl(tmp_path / name / "train_log.jsonl")]
+
+    assert losses("weighted", ["--smoke_weight", 20]) != pytest.approx(losses("plain", []), rel=1e-3)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--smoke_weight", -1], "--smoke_weight: expected >= 0 and --task first_frame"),
+        (["--smoke_weight_full_at", 0.1], "--smoke_weight_full_at: expected a distance > 0 with --smoke_weight > 0"),
+    ],
+)
+def test_bad_smoke_weight_options(extra, message, tmp_path):
+    base = ["--task", "first_frame", "--vae", "v", "--cond_vae", "c", "--data", "d", "--output_dir", tmp_path]
+    with pytest.raises(ValueError, match=message):
+        train_sketch_ldm.parse_args([str(a) for a in base + extra])
