@@ -235,8 +235,14 @@ def test_save_and_load_round_trips(cls, make, tmp_path):
     for loaded in (cls.from_pretrained(tmp_path), DiffusionPipeline.from_pretrained(tmp_path, trust_remote_code=True)):
         assert type(loaded) is cls
         loaded.set_progress_bar_config(disable=True)
+        for name, module in pipe.components.items():  # the round trip itself: every weight bit for bit
+            if isinstance(module, torch.nn.Module):
+                mine, theirs = module.state_dict(), loaded.components[name].state_dict()
+                assert mine.keys() == theirs.keys() and all(torch.equal(mine[k], theirs[k]) for k in mine), name
         got = loaded(sketch(), generator=gen(), **kwargs).to_tuple()[0]
-        assert np.array_equal(got, expected)
+        # the same weights in other memory: on some CPUs (seen on an AMD EPYC VM) a float sum's last bit depends on
+        # the buffers' alignment, so the outputs agree to float32 rounding, not bit for bit
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-5)
     if cls is SketchToStreamPipeline:
         assert isinstance(cls.from_pretrained(tmp_path).vae, StreamFunctionAutoencoderKL)
 
