@@ -259,7 +259,11 @@ def cpu_config() -> dict:
     them (BENCHMARKS.md, "Trained model"). Its masked-sketch autoencoder follows (the LDM concatenates both
     latents) and its U-Net gets a third level, so that it still reaches 4x4. It samples with DDPM's ancestral
     sampler, not DDIM: on the recoloured first-frame stage, the smoke colour of 60 test first frames x 2 seeds was
-    kept on 77 % with DDIM (25 steps) and 78 / 82 / 86 % with DDPM at 25 / 50 / 100 steps (BENCHMARKS.md).
+    kept on 77 % with DDIM (25 steps) and 78 / 82 / 86 % with DDPM at 25 / 50 / 100 steps (BENCHMARKS.md). Its
+    prompt embedding scales and shifts every resnet's features (FiLM, `resnet_time_scale_shift="scale_shift"`)
+    instead of only shifting them: a colour is a gain on the smoke's density, which a shift alone cannot make; the
+    same 10000 steps kept the colour on 90 % of those first frames instead of 86 %, for 731 k parameters instead of
+    701 k (BENCHMARKS.md).
     """
     config = tiny_config()
     video_vae = {"block_out_channels": [16, 16, 16, 16], "norm_num_groups": 4, "sample_size": 64}
@@ -268,7 +272,10 @@ def cpu_config() -> dict:
     config["frame_vae"] = _vae(3, [16, 16, 16], 4, 64)
     config["vae"] = _vae(3, **video_vae)  # the video stage's own frame autoencoder (the base image U-Net's too)
     config["psi_unet"] = copy.deepcopy(ldm_unet)
-    config["frame_unet"] = _prompt_unet(_ldm_unet([16, 32, 64], 8, 16, 1, 8))
+    config["frame_unet"] = {
+        **_prompt_unet(_ldm_unet([16, 32, 64], 8, 16, 1, 8)),
+        "resnet_time_scale_shift": "scale_shift",
+    }
     config["frame_scheduler"] = ancestral_ddpm()
     config["unet"]["condition_channels_init"] = "zeros"  # PIA: start as the plain video model
     return config

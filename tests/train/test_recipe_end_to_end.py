@@ -5,6 +5,7 @@ import os
 
 import numpy as np
 import pytest
+import torch
 
 from smoke_video.cli.main import main as cli_main
 
@@ -36,7 +37,8 @@ def micro_run(micro_dataset, tmp_path_factory):
 
 @pytest.mark.slow
 def test_cpu_recipe_end_to_end_then_generate(micro_run, micro_dataset, tmp_path, capsys):
-    stages = ("ae_psi", "ae_first_frame", "ldm_stream", "ldm_first_frame", "image_unet", "video", "motion_control")
+    stages = ("ae_psi", "ae_first_frame", "ae_first_frame_decoder", "ldm_stream", "ldm_first_frame", "image_unet")
+    stages += ("video", "motion_control")
     for stage in stages:
         assert (micro_run / stage / "final").is_dir(), stage
     pipeline = micro_run / "pipeline"
@@ -54,6 +56,14 @@ def test_cpu_recipe_end_to_end_then_generate(micro_run, micro_dataset, tmp_path,
     assert index["first_frame_guidance_scale"] == 1.5 and index["first_frame_num_inference_steps"] == 3
     first_frame_args = json.loads((micro_run / "ldm_first_frame" / "final" / "training.json").read_text())["args"]
     assert first_frame_args["recolour_copies"] == 4  # trained on recoloured copies, as shipped
+    # the first frame decodes with the fine-tuned decoder, on the first-frame autoencoder's own latent space
+    from diffusers import AutoencoderKL
+
+    shipped = AutoencoderKL.from_pretrained(pipeline / "frame_vae").state_dict()
+    encoder = AutoencoderKL.from_pretrained(micro_run / "ae_first_frame" / "final").state_dict()
+    decoder = AutoencoderKL.from_pretrained(micro_run / "ae_first_frame_decoder" / "final").state_dict()
+    assert all(torch.equal(shipped[k], decoder[k]) for k in shipped)
+    assert all(torch.equal(shipped[k], encoder[k]) for k in shipped if k.startswith(("encoder.", "quant_conv.")))
     record = json.loads((pipeline / "smoke_video_provenance.json").read_text())
     assert record["source"] == "training-run" and record["details"]["recipe"] == "cpu"
     for name in ("report.md", "loss_curves.png", "samples.png", "samples.mp4"):

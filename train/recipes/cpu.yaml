@@ -47,10 +47,18 @@ stages:
   # model_index.json): a pilot of this stage kept the smoke colour of 60 test first frames x 2 seeds on 77 % with
   # DDIM (25 steps, guidance 2), on 78 / 82 / 86 % with DDPM at 25 / 50 / 100 steps (guidance 1.5), 80 % at 100
   # steps and guidance 2.
+  # The first-frame autoencoder's decoder fine-tuned alone (the latent space kept) with a smoke weight that saturates
+  # 0.1 from the background, so thin smoke counts as much as thick: its round trip then keeps the smoke colour as
+  # often as the true frames show it (0.9125 -> 0.95 on 320 test frames). The LDM trains on its latents (the
+  # encoder's, unchanged) and its stage folder carries this decoder.
+  ae_first_frame_decoder:
+    script: train_autoencoder
+    cost: 15
+    args: {target: frame, init_from: "{ae_first_frame}", train_decoder_only: true, smoke_weight: 20, smoke_weight_full_at: 0.1, recolour_copies: 4, seed: 1, train_batch_size: 16, learning_rate: 5.0e-4, lr_warmup_steps: 100, max_train_steps: 3000, validation_steps: 1000}
   ldm_first_frame:
     script: train_sketch_ldm
     cost: 30
-    args: {task: first_frame, vae: "{ae_first_frame}", cond_vae: "{ae_masked_sketch}", prediction_type: v_prediction, sampling_guidance_scale: 1.5, sampling_num_inference_steps: 100, recolour_copies: 4, prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 10000, validation_steps: 5000}
+    args: {task: first_frame, vae: "{ae_first_frame_decoder}", cond_vae: "{ae_masked_sketch}", prediction_type: v_prediction, sampling_guidance_scale: 1.5, sampling_num_inference_steps: 100, recolour_copies: 4, prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 10000, validation_steps: 5000}
   image_unet:
     script: train_image_unet
     cost: 8
