@@ -88,6 +88,17 @@ def smoke_pixel_weights(frames: torch.Tensor, smoke_weight: float, full_at: floa
     return 1.0 + smoke_weight * distance
 
 
+def check_smoke_weight(smoke_weight: float, full_at: float | None) -> None:
+    """`--smoke_weight` / `--smoke_weight_full_at` of the scripts that use `smoke_pixel_weights`."""
+    if not smoke_weight >= 0.0:
+        raise ValueError(f"--smoke_weight: expected >= 0, got {smoke_weight}")
+    if full_at is not None and not (full_at > 0.0 and smoke_weight > 0.0):
+        raise ValueError(
+            f"--smoke_weight_full_at: expected a distance > 0 with --smoke_weight > 0, got {full_at} "
+            f"with --smoke_weight {smoke_weight}"
+        )
+
+
 def latent_weights(pixel_weights: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """Pixel loss weights (B, 1, H, W) -> the latent grid (B, 1, h, w): the mean over each latent's pixels."""
     return F.interpolate(pixel_weights.float(), size=tuple(size), mode="area")
@@ -100,19 +111,6 @@ def denoising_loss(
 
     `weights` (B, 1, h, w), positive: each sample's loss is its weighted mean over positions (all ones: the MSE).
     """
-    if weights is not None:
-        if (
-            weights.shape[0] != prediction.shape[0]
-            or weights.shape[1] != 1
-            or weights.shape[2:] != prediction.shape[2:]
-        ):
-            raise ValueError(
-                f"denoising_loss: expected weights (B, 1, *spatial) = {(prediction.shape[0], 1, *prediction.shape[2:])}, "
-                f"got {tuple(weights.shape)}"
-            )
-        error = F.mse_loss(prediction.float(), target.float(), reduction="none") * weights.float()
-        per_sample = error.flatten(1).mean(1) / weights.float().flatten(1).mean(1)
-        return per_sample.mean() if reduction == "mean" else per_sample
     if reduction not in ("mean", "none"):
         raise ValueError(f"denoising_loss: expected reduction 'mean' or 'none', got {reduction!r}")
     if prediction.shape != target.shape:
@@ -121,6 +119,14 @@ def denoising_loss(
             f"and {tuple(target.shape)}"
         )
     error = F.mse_loss(prediction.float(), target.float(), reduction="none")
+    if weights is not None:
+        expected = (prediction.shape[0], 1, *prediction.shape[2:])
+        if tuple(weights.shape) != expected:
+            raise ValueError(
+                f"denoising_loss: expected weights (B, 1, *spatial) = {expected}, got {tuple(weights.shape)}"
+            )
+        per_sample = (error * weights.float()).flatten(1).mean(1) / weights.float().flatten(1).mean(1)
+        return per_sample.mean() if reduction == "mean" else per_sample
     return error.mean() if reduction == "mean" else error.flatten(1).mean(1)  # () or (B,)
 
 

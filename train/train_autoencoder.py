@@ -48,7 +48,7 @@ from smoke_video.sim.recolour import RecolouredDataset
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train import metrics
 from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
-from smoke_video.train.objectives import smoke_pixel_weights
+from smoke_video.train.objectives import check_smoke_weight, smoke_pixel_weights
 from smoke_video.train.runtime import (
     ema_weights,
     make_accelerator,
@@ -143,13 +143,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         train_batch_size=16, learning_rate=1e-3, max_train_steps=1000, checkpointing_steps=250, validation_steps=250
     )
     args = parse_with_config(parser, argv, required=("data", "output_dir", "target"))
-    if not args.smoke_weight >= 0.0:
-        raise ValueError(f"--smoke_weight: expected >= 0, got {args.smoke_weight}")
-    if args.smoke_weight_full_at is not None and not (args.smoke_weight_full_at > 0.0 and args.smoke_weight > 0.0):
-        raise ValueError(
-            f"--smoke_weight_full_at: expected a distance > 0 with --smoke_weight > 0, got {args.smoke_weight_full_at} "
-            f"with --smoke_weight {args.smoke_weight}"
-        )
+    check_smoke_weight(args.smoke_weight, args.smoke_weight_full_at)
     if args.smoke_weight > 0.0 and args.target not in FRAME_TARGETS:
         raise ValueError(
             f"--smoke_weight: expected --target frame or video_frame (RGB smoke over a background), got {args.target!r}"

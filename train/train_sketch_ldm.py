@@ -65,7 +65,12 @@ from smoke_video.sim.recolour import RecolouredDataset
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train import metrics
 from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
-from smoke_video.train.objectives import conditional_ldm_loss, latent_weights, smoke_pixel_weights
+from smoke_video.train.objectives import (
+    check_smoke_weight,
+    conditional_ldm_loss,
+    latent_weights,
+    smoke_pixel_weights,
+)
 from smoke_video.train.runtime import (
     ema_weights,
     make_accelerator,
@@ -225,11 +230,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         raise ValueError(f"--recolour_copies: expected --task first_frame (rendered frames), got {args.task!r}")
     if args.smoke_weight < 0.0 or (args.smoke_weight > 0.0 and args.task != "first_frame"):
         raise ValueError(f"--smoke_weight: expected >= 0 and --task first_frame (RGB frames), got {args.smoke_weight}")
-    if args.smoke_weight_full_at is not None and not (args.smoke_weight_full_at > 0.0 and args.smoke_weight > 0.0):
-        raise ValueError(
-            f"--smoke_weight_full_at: expected a distance > 0 with --smoke_weight > 0, got {args.smoke_weight_full_at} "
-            f"with --smoke_weight {args.smoke_weight}"
-        )
+    check_smoke_weight(args.smoke_weight, args.smoke_weight_full_at)
     if not 0.0 <= args.prompt_dropout < 1.0:
         raise ValueError(f"--prompt_dropout: expected 0 <= p < 1, got {args.prompt_dropout}")
     return args
