@@ -52,6 +52,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=None,
         help="the first-frame stage's classifier-free guidance (default: the model's own first_frame_guidance_scale)",
     )
+    p.add_argument(
+        "--psi-guidance-scale",
+        type=float,
+        default=None,
+        help="the sketch->psi stage's sketch guidance (default: the model's own psi_guidance_scale)",
+    )
     p.add_argument("--sample-stride", type=int, default=None, help="video windows' stride (default: the dataset's)")
     p.add_argument("--floor-seed", type=int, default=1234, help="weight seed of the random-weight floor")
     p.add_argument("--cost-runs", type=int, default=3)
@@ -93,6 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         guidance_scale=args.guidance_scale,
         noise_correlation=args.noise_correlation,
         first_frame_guidance_scale=args.first_frame_guidance_scale,
+        psi_guidance_scale=args.psi_guidance_scale,
         sample_stride=args.sample_stride,
         floor_seed=args.floor_seed,
         cost_runs=args.cost_runs,
@@ -107,6 +114,8 @@ def main(argv: list[str] | None = None) -> int:
     ff_guidance = args.first_frame_guidance_scale
     ff_origin = "the model's own" if ff_guidance is None else "given"
     ff_guidance, ff_steps = pipe.first_frame_sampling(ff_guidance, ldm_steps=config.num_inference_steps)
+    psi_guidance = pipe.config.psi_guidance_scale if args.psi_guidance_scale is None else args.psi_guidance_scale
+    psi_origin = "the model's own" if args.psi_guidance_scale is None else "given"
     report = evaluate_pipeline(pipe, args.data, config, log=lambda m: print(m, file=sys.stderr, flush=True))
     wall = time.perf_counter() - start
     load_after = os.getloadavg()[0]
@@ -118,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
         f"Pipeline: {source}. Data: {args.data} ({args.split} split); {pairing}. Seeds {list(config.seeds)}, "
         f"{config.num_inference_steps} steps, {config.num_frames} frames, guidance {config.guidance_scale}, "
         f"noise correlation {correlation:g} ({origin}), first-frame guidance {ff_guidance:g} ({ff_origin}), "
-        f"first frame sampled by {type(pipe.frame_scheduler).__name__} in {ff_steps} steps. "
+        f"first frame sampled by {type(pipe.frame_scheduler).__name__} in {ff_steps} steps, "
+        f"sketch guidance of ψ {psi_guidance:g} ({psi_origin}). "
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__} with "
         f"{args.threads} thread(s), load average {load_before:.1f} → {load_after:.1f}; "
         f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; whole run {wall:.0f} s "

@@ -104,6 +104,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="the first-frame stage's classifier-free guidance (default: the model's own, its "
         "first_frame_guidance_scale; 1 = none)",
     )
+    parser.add_argument(
+        "--psi-guidance-scale",
+        type=float,
+        default=None,
+        help="the sketch->psi stage's sketch guidance: > 1 follows the strokes more closely (default: the model's "
+        "own, its psi_guidance_scale; 1 = none)",
+    )
     parser.add_argument("--motion-scale", type=float, default=1.0, help="OMCM feature scale (default: 1.0)")
     parser.add_argument(
         "--noise-correlation",
@@ -158,11 +165,12 @@ def _check_args(args: argparse.Namespace) -> None:
     ):
         if not (math.isfinite(value) and low <= value <= high):
             raise CLIError(f"{flag}: expected a number in [{low:g}, {high:g}], got {value}")
-    ff_guidance = args.first_frame_guidance_scale
-    if ff_guidance is not None and not (math.isfinite(ff_guidance) and 0.0 <= ff_guidance <= MAX_GUIDANCE_SCALE):
-        raise CLIError(
-            f"--first-frame-guidance-scale: expected a number in [0, {MAX_GUIDANCE_SCALE:g}], got {ff_guidance}"
-        )
+    for flag, value in (
+        ("--first-frame-guidance-scale", args.first_frame_guidance_scale),
+        ("--psi-guidance-scale", args.psi_guidance_scale),
+    ):
+        if value is not None and not (math.isfinite(value) and 0.0 <= value <= MAX_GUIDANCE_SCALE):
+            raise CLIError(f"{flag}: expected a number in [0, {MAX_GUIDANCE_SCALE:g}], got {value}")
     if args.noise_correlation is not None and not (
         math.isfinite(args.noise_correlation) and 0.0 <= args.noise_correlation < 1.0
     ):
@@ -384,6 +392,7 @@ def run(args: argparse.Namespace) -> int:
                 num_inference_steps=args.steps,
                 guidance_scale=args.guidance_scale,
                 first_frame_guidance_scale=args.first_frame_guidance_scale,
+                psi_guidance_scale=args.psi_guidance_scale,
                 motion_scale=args.motion_scale,
                 noise_correlation=args.noise_correlation,
                 generator=torch.Generator().manual_seed(args.seed),
@@ -400,6 +409,8 @@ def run(args: argparse.Namespace) -> int:
             args.first_frame_guidance_scale, ldm_steps=args.steps
         )
         settings["first_frame_scheduler"] = type(pipe.frame_scheduler).__name__
+        if settings["psi_guidance_scale"] is None:  # the sketch guidance the model's config supplied
+            settings["psi_guidance_scale"] = pipe.config.psi_guidance_scale
         if args.dataset is not None:
             condition = "masked sketch of frame 0" if job.first_frame_sketch is not None else "the whole sketch"
             settings.update(scene=job.name, prompt=job.prompt, first_frame_condition=condition)

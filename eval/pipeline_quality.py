@@ -49,6 +49,7 @@ class QualityConfig:
     guidance_scale: float = 1.0  # classifier-free guidance of the video stage (1: none, the shipped default)
     noise_correlation: float | None = None  # frame correlation of the video's initial noise; None: the model's own
     first_frame_guidance_scale: float | None = None  # the first-frame stage's guidance; None: the model's own
+    psi_guidance_scale: float | None = None  # the sketch->ψ stage's sketch guidance; None: the model's own
     sample_stride: int | None = None  # stored frames between video frames; None: the dataset's
     floor_seed: int = 1234  # weight seed of the random-weight floor
     cost_runs: int = 3  # timed `generate` calls (after one warm-up); the median is reported
@@ -77,6 +78,7 @@ def random_weights_like(pipe: SmokeVideoPipeline, seed: int) -> SmokeVideoPipeli
         **components,
         first_frame_guidance_scale=pipe.config.first_frame_guidance_scale,
         first_frame_num_inference_steps=pipe.config.first_frame_num_inference_steps,
+        psi_guidance_scale=pipe.config.psi_guidance_scale,
     )
     floor.set_progress_bar_config(disable=True)
     return floor
@@ -123,14 +125,18 @@ def flow_cosine(video: np.ndarray, psi: np.ndarray, config: QualityConfig) -> fl
 
 
 @torch.no_grad()
-def generate_psi(pipe: SmokeVideoPipeline, sketches: torch.Tensor, seed: int, steps: int) -> np.ndarray:
-    """ψ (B, H, W) the stream stage generates from (B, 1, H, W) sketches, one `seed` generator per sketch."""
+def generate_psi(
+    pipe: SmokeVideoPipeline, sketches: torch.Tensor, seed: int, steps: int, guidance_scale: float | None = None
+) -> np.ndarray:
+    """ψ (B, H, W) the stream stage generates from (B, 1, H, W) sketches, one `seed` generator per sketch;
+    `guidance_scale` the sketch guidance (None: the pipeline's `psi_guidance_scale`)."""
     height, width = sketches.shape[-2:]
     out = pipe.stream_pipeline(
         sketches,
         height=height,
         width=width,
         num_inference_steps=steps,
+        guidance_scale=guidance_scale,
         generator=[generator(seed) for _ in range(len(sketches))],
         output_type="pt",
     )
@@ -154,7 +160,10 @@ def stream_quality(
     raw: dict[str, Any] = {"pearson": {}, "velocity_cosine": {}}
     for name, source in (("model", pipe), ("floor", floor)):
         generated = np.concatenate(
-            [generate_psi(source, sketches, s, config.num_inference_steps) for s in config.seeds]
+            [
+                generate_psi(source, sketches, s, config.num_inference_steps, config.psi_guidance_scale)
+                for s in config.seeds
+            ]
         )
         reference = np.concatenate([true] * len(config.seeds))
         raw["pearson"][name] = pearson(generated, reference).tolist()
@@ -310,6 +319,7 @@ def run_pipeline(pipe: SmokeVideoPipeline, sample: dict, seed: int, config: Qual
         num_inference_steps=config.num_inference_steps,
         guidance_scale=config.guidance_scale,
         first_frame_guidance_scale=config.first_frame_guidance_scale,
+        psi_guidance_scale=config.psi_guidance_scale,
         noise_correlation=config.noise_correlation,
         generator=generator(seed),
         output_type="np",

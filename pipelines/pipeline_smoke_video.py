@@ -83,6 +83,11 @@ def first_frame_sampling_settings(first_frame: SketchToFirstFramePipeline) -> di
     }
 
 
+def stream_sampling_settings(stream: SketchToStreamPipeline) -> dict[str, Any]:
+    """The combined pipeline's sketch-guidance default from a (trained) stream stage's recorded one."""
+    return {"psi_guidance_scale": stream.config.sampling_guidance_scale}
+
+
 def check_generator(generator: Any, batch_size: int) -> None:
     """None, a torch.Generator, or a list of `batch_size` of them; else a ValueError."""
     if generator is None or isinstance(generator, torch.Generator):
@@ -125,7 +130,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     `scheduler` (the video model, as in [`MotionControlVideoPipeline`]). `first_frame_guidance_scale` (config, saved
     in `model_index.json`): the first-frame stage's classifier-free guidance when a call names none; a pretrained
     first-frame stage brings its own (`SketchToFirstFramePipeline`'s `sampling_guidance_scale`);
-    `first_frame_num_inference_steps` (config, None = the LDMs' steps) likewise its `sampling_num_inference_steps`.
+    `first_frame_num_inference_steps` (config, None = the LDMs' steps) likewise its `sampling_num_inference_steps`;
+    `psi_guidance_scale` (config) the sketch->ψ stage's sketch guidance (`SketchToStreamPipeline`), likewise.
 
     `save_pretrained` folders load with `SmokeVideoPipeline.from_pretrained(path)`, or with
     `diffusers.DiffusionPipeline.from_pretrained(path, trust_remote_code=True)`: diffusers finds a class outside its
@@ -158,6 +164,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         preset_config: dict | None = None,
         first_frame_guidance_scale: float = 1.0,
         first_frame_num_inference_steps: int | None = None,
+        psi_guidance_scale: float = 1.0,
     ):
         super().__init__()
         self.register_modules(
@@ -181,9 +188,11 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         self.register_to_config(preset_config=preset_config)  # the resolved preset it was built from, or None
         check_guidance_scale(first_frame_guidance_scale, "first_frame_guidance_scale")
         check_num_inference_steps(first_frame_num_inference_steps, "first_frame_num_inference_steps")
+        check_guidance_scale(psi_guidance_scale, "psi_guidance_scale")
         self.register_to_config(
             first_frame_guidance_scale=float(first_frame_guidance_scale),
             first_frame_num_inference_steps=first_frame_num_inference_steps,
+            psi_guidance_scale=float(psi_guidance_scale),
         )
         # Intermediate images are in [0, 1] already: no [-1, 1] denormalisation, no resizing.
         self.image_processor = VaeImageProcessor(do_resize=False, do_normalize=False)
@@ -213,8 +222,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         )
         random = prov.Provenance("random-preset", {"preset": preset, "seed": resolved["seed"]})
         stages: dict[str, prov.Provenance | None] = {}
-        # a trained first-frame stage brings the guidance and steps it was measured best with
-        first_frame_settings: dict[str, Any] = {}
+        # a trained first-frame (stream) stage brings the guidance and steps (sketch guidance) it was measured best with
+        sampling_settings: dict[str, Any] = {}
         for stage, spec in presets.STAGES.items():
             if stage in pretrained:
                 folder = pretrained[stage]
@@ -225,11 +234,13 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                 stage_pipe = _STAGE_PIPELINES[stage].from_pretrained(folder, local_files_only=True)
                 parts, stages[stage] = stage_pipe.components, stage_pipe.provenance
                 if stage == "first_frame":
-                    first_frame_settings = first_frame_sampling_settings(stage_pipe)
+                    sampling_settings.update(first_frame_sampling_settings(stage_pipe))
+                if stage == "stream":
+                    sampling_settings.update(stream_sampling_settings(stage_pipe))
             else:
                 parts, stages[stage] = build_stage_components(stage, resolved), random
             components.update({spec.prefix + key: parts[key] for key in spec.keys})
-        pipe = cls(**components, preset_config=resolved, **first_frame_settings)
+        pipe = cls(**components, preset_config=resolved, **sampling_settings)
         pipe.provenance = prov.combine(stages) if pretrained else random
         return pipe
 
@@ -264,7 +275,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         for stage, pipe in (("stream", stream), ("first_frame", first_frame), ("video", video)):
             spec = presets.STAGES[stage]
             components.update({spec.prefix + key: pipe.components[key] for key in spec.keys})
-        composed = cls(**components, **first_frame_sampling_settings(first_frame))
+        composed = cls(**components, **first_frame_sampling_settings(first_frame), **stream_sampling_settings(stream))
         stages = {"stream": stream.provenance, "first_frame": first_frame.provenance, "video": video.provenance}
         composed.provenance = prov.combine(stages)
         return composed
@@ -281,14 +292,13 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     def _build_stage(self, stage: str) -> DiffusionPipeline:
         """The stage pipeline on this pipeline's components (the same objects: no copy); its bar says which stage."""
         spec = presets.STAGES[stage]
-        settings = (
-            {
+        settings = {
+            "stream": {"sampling_guidance_scale": self.config.psi_guidance_scale},
+            "first_frame": {
                 "sampling_guidance_scale": self.config.first_frame_guidance_scale,
                 "sampling_num_inference_steps": self.config.first_frame_num_inference_steps,
-            }
-            if stage == "first_frame"
-            else {}
-        )
+            },
+        }.get(stage, {})
         pipe = _STAGE_PIPELINES[stage](**{key: getattr(self, spec.prefix + key) for key in spec.keys}, **settings)
         pipe.set_progress_bar_config(**{"desc": STAGE_LABELS[stage], **getattr(self, "_progress_bar_config", {})})
         return pipe
@@ -432,6 +442,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         guidance_scale: float = 7.5,
         first_frame_guidance_scale: float | None = None,
         first_frame_num_inference_steps: int | None = None,
+        psi_guidance_scale: float | None = None,
         negative_prompt: str | list[str] | None = None,
         motion_scale: float = 1.0,
         motion_control_timestep_threshold: int | None = None,
@@ -466,6 +477,9 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                 (default the same). first_frame_num_inference_steps: the first-frame LDM's; None: the pipeline's
                 `first_frame_num_inference_steps` config (the trained stage's `sampling_num_inference_steps`),
                 or the LDMs' steps when it records none. generator: shared by all stages, in order.
+            psi_guidance_scale: the sketch->ψ stage's sketch guidance against the blank sketch (1 = none; > 1
+                follows the strokes more closely); None: the pipeline's `psi_guidance_scale` config (the trained
+                stage's, 1 for a preset).
             height, width: one size for every stage; default the video U-Net's sample size.
             output_type: "pil", "np", "pt" or "latent" (video latents; intermediates as tensors).
         """
@@ -506,6 +520,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             height=height,
             width=width,
             num_inference_steps=ldm_steps,
+            guidance_scale=self.config.psi_guidance_scale if psi_guidance_scale is None else psi_guidance_scale,
             generator=generator,
             output_type="pt",
         )

@@ -20,6 +20,9 @@ steps, v-prediction separated them within 100. (On the cpu data, 10k ε steps al
 smoke in other named colours over other named backgrounds, composited as the renderer does, the prompt's colour and
 background words rewritten), so that every colour x background pair of the prompt vocabulary is trained on, not only
 the ones the scenes drew; they are encoded with the rest when latents are cached. Validation stays on real pairs.
+`--condition_dropout p` (stream) trains on the blank sketch's latent instead of the sketch's with probability p,
+so that the saved pipeline can sample with sketch guidance (`SketchToStreamPipeline`, guidance_scale > 1: follow
+the strokes more closely than the plain conditional sample); `--sampling_guidance_scale` records its default.
 Validation samples the stage pipeline on validation sketches:
   stream       ψ Pearson and whole-field velocity cosine against the true ψ (and "another clip's ψ" baseline)
   first_frame  PSNR against the true first frame (and against another clip's frame); the mean-colour error
@@ -140,6 +143,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="first_frame: probability of training on the empty prompt instead (classifier-free guidance).",
     )
     group.add_argument(
+        "--condition_dropout",
+        type=float,
+        default=0.0,
+        help="stream: probability of training on the blank sketch instead (sketch guidance, "
+        "`SketchToStreamPipeline`'s guidance_scale) [0: never].",
+    )
+    group.add_argument(
         "--freeze_text_encoder",
         action="store_true",
         help="first_frame: keep the stage's (random) text encoder fixed instead of training it with the U-Net.",
@@ -155,14 +165,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--sampling_guidance_scale",
         type=float,
         default=None,
-        help="first_frame: the classifier-free guidance the saved pipeline samples with by default (recorded as its "
-        "`sampling_guidance_scale` in model_index.json; needs --prompt_dropout > 0 to mean anything) [1 = none].",
+        help="The classifier-free guidance the saved pipeline samples with by default (recorded as its "
+        "`sampling_guidance_scale` in model_index.json): first_frame the prompt's, needs --prompt_dropout > 0; stream "
+        "the sketch's, needs --condition_dropout > 0 [1 = none].",
     )
     group.add_argument(
         "--validation_guidance_scale",
         type=float,
         default=None,
-        help="first_frame: guidance of validation samples [default: --sampling_guidance_scale].",
+        help="Guidance of validation samples [default: --sampling_guidance_scale].",
     )
     group.add_argument("--num_validation_samples", type=int, default=16, help="Validation sketches sampled.")
     group.add_argument(
@@ -208,10 +219,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = parse_with_config(parser, argv, required=("data", "output_dir", "task", "vae", "cond_vae"))
     for name in ("sampling_guidance_scale", "validation_guidance_scale"):
         value = getattr(args, name)
-        if value is not None and args.task != "first_frame":
-            raise ValueError(f"--{name}: expected --task first_frame (the stage with a prompt), got {args.task!r}")
         if value is not None:
             check_guidance_scale(value, f"--{name}")
+            if value > 1.0 and args.task == "stream" and args.condition_dropout <= 0.0:
+                raise ValueError(
+                    f"--{name}: expected --condition_dropout > 0 for sketch guidance > 1 (the U-Net must also learn "
+                    f"the blank sketch), got {value} with --condition_dropout {args.condition_dropout}"
+                )
     if args.sampling_num_inference_steps is not None and args.task != "first_frame":
         raise ValueError(
             f"--sampling_num_inference_steps: expected --task first_frame (the stage that records it), got {args.task!r}"
@@ -220,10 +234,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.validation_inference_steps is None:
         args.validation_inference_steps = args.sampling_num_inference_steps or 25
     check_num_inference_steps(args.validation_inference_steps, "--validation_inference_steps")
-    if args.task == "first_frame":
-        args.sampling_guidance_scale = 1.0 if args.sampling_guidance_scale is None else args.sampling_guidance_scale
-        if args.validation_guidance_scale is None:
-            args.validation_guidance_scale = args.sampling_guidance_scale
+    args.sampling_guidance_scale = 1.0 if args.sampling_guidance_scale is None else args.sampling_guidance_scale
+    if args.validation_guidance_scale is None:
+        args.validation_guidance_scale = args.sampling_guidance_scale
     if args.recolour_copies < 0:
         raise ValueError(f"--recolour_copies: expected >= 0, got {args.recolour_copies}")
     if args.recolour_copies > 0 and args.task != "first_frame":
@@ -233,6 +246,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     check_smoke_weight(args.smoke_weight, args.smoke_weight_full_at)
     if not 0.0 <= args.prompt_dropout < 1.0:
         raise ValueError(f"--prompt_dropout: expected 0 <= p < 1, got {args.prompt_dropout}")
+    if not 0.0 <= args.condition_dropout < 1.0:
+        raise ValueError(f"--condition_dropout: expected 0 <= p < 1, got {args.condition_dropout}")
+    if args.condition_dropout > 0.0 and args.task != "stream":
+        raise ValueError(
+            f"--condition_dropout: expected --task stream (the stage with sketch guidance), got {args.task!r}"
+        )
     return args
 
 
@@ -389,6 +408,21 @@ def training_latents(
     return scale_latents(vae, z), cond_latents, weights, extra
 
 
+@torch.no_grad()
+def blank_condition_latent(cond_vae: AutoencoderKL, height: int, width: int, device: torch.device) -> torch.Tensor:
+    """(1, Cc, h, w): the condition latent of the blank sketch, encoded as `encode_condition` encodes a sketch."""
+    pixels = torch.full((1, 1, height, width), -1.0, device=device, dtype=cond_vae.dtype)  # no strokes, in [-1, 1]
+    return scale_latents(cond_vae, cond_vae.encode(pixels).latent_dist.mode())
+
+
+def drop_conditions(cond_latents: torch.Tensor, blank: torch.Tensor, p: float) -> torch.Tensor:
+    """Each row replaced by the blank sketch's latent with probability p (global RNG): the unconditional model."""
+    if p <= 0:
+        return cond_latents
+    drop = torch.rand(cond_latents.shape[0]) < p
+    return torch.where(drop.view(-1, 1, 1, 1).to(cond_latents.device), blank.to(cond_latents), cond_latents)
+
+
 def drop_prompts(input_ids: torch.Tensor, empty_ids: torch.Tensor, p: float) -> torch.Tensor:
     """Each row replaced by the empty prompt's ids with probability p (global RNG): the unconditional model."""
     if p <= 0:
@@ -441,12 +475,9 @@ def build_pipeline(args: argparse.Namespace, vae: AutoencoderKL, cond_vae: Autoe
     """The stage pipeline around the trained U-Net (validation, and final/); `text`: the first frame's
     `text_encoder` and `tokenizer`."""
     scheduler = inference_scheduler(args)
+    text = {**text, "sampling_guidance_scale": args.sampling_guidance_scale}
     if args.task == "first_frame":
-        text = {
-            **text,
-            "sampling_guidance_scale": args.sampling_guidance_scale,
-            "sampling_num_inference_steps": args.sampling_num_inference_steps,
-        }
+        text["sampling_num_inference_steps"] = args.sampling_num_inference_steps
     pipe = TASKS[args.task].pipeline_cls(cond_vae=cond_vae, vae=vae, unet=unet, scheduler=scheduler, **text)
     pipe.set_progress_bar_config(disable=True)
     return pipe
@@ -463,7 +494,9 @@ def log_validation(pipe, samples: dict, args: argparse.Namespace) -> tuple[dict,
     height, width = cond.shape[-2:]
 
     def sample(prompts: list[str] | None):
-        text = {} if prompts is None else {"prompt": prompts, "guidance_scale": args.validation_guidance_scale}
+        text = {"guidance_scale": args.validation_guidance_scale}
+        if prompts is not None:
+            text["prompt"] = prompts
         return pipe(
             list(cond),
             height=height,
@@ -542,6 +575,9 @@ def main(args: argparse.Namespace) -> None:
         cache_latents(pairs, vae, cond_vae, accelerator.device, pixel_weights) if args.cache_latents else pairs
     )
     val_samples = validation_samples(args.data, args.task, args.num_validation_samples)
+    blank = blank_condition_latent(
+        cond_vae, pairs.samples.config.height, pairs.samples.config.width, accelerator.device
+    )  # the dropped sketch (--condition_dropout)
     train_dataloader = make_dataloader(train_dataset, args)
     unet_config = {
         "in_channels": vae.config.latent_channels + cond_vae.config.latent_channels,
@@ -634,6 +670,7 @@ def main(args: argparse.Namespace) -> None:
                 latents, cond_latents, weights, extra = training_latents(
                     batch, vae, cond_vae, args.cache_latents, pixel_weights
                 )
+                cond_latents = drop_conditions(cond_latents, blank, args.condition_dropout)
                 class_labels = None
                 if text_encoder is not None:  # the first frame: the (possibly dropped) prompt's embedding
                     input_ids = drop_prompts(extra[0], empty_ids, args.prompt_dropout)

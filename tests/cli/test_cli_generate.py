@@ -64,6 +64,10 @@ def test_generate_writes_video_and_intermediates(sketch_files, tmp_path, capsys)
     assert not np.array_equal(iio.imread(tmp_path / "coupled" / "video.mp4"), video)  # the noise changed
     assert json.loads((again / "generate.json").read_text())["first_frame_guidance_scale"] == 1.0  # tiny's own
     assert main([*argv, *FAST, f"--out={tmp_path / 'guided'}", "--first-frame-guidance-scale=3"]) == 0
+    assert json.loads((again / "generate.json").read_text())["psi_guidance_scale"] == 1.0  # tiny's own
+    assert main([*argv, *FAST, f"--out={tmp_path / 'psi_guided'}", "--psi-guidance-scale=2"]) == 0
+    assert json.loads((tmp_path / "psi_guided" / "generate.json").read_text())["psi_guidance_scale"] == 2.0
+    assert not np.array_equal(np.load(tmp_path / "psi_guided" / "psi.npy"), psi)
     assert json.loads((tmp_path / "guided" / "generate.json").read_text())["first_frame_guidance_scale"] == 3.0
     first = cv2.imread(str(again / "first_frame.png"))
     assert not np.array_equal(cv2.imread(str(tmp_path / "guided" / "first_frame.png")), first)
@@ -106,6 +110,7 @@ def test_generate_from_a_saved_pipeline_and_psi_drives_simulate(sketch_files, tm
         (["--seed=-1"], "--seed"),
         (["--noise-correlation=1"], "--noise-correlation"),
         (["--first-frame-guidance-scale=-1"], "--first-frame-guidance-scale"),
+        (["--psi-guidance-scale=inf"], "--psi-guidance-scale"),
         (["--pipeline=no-such-preset"], "--pipeline"),
         (["--erase-mask=/nonexistent.png"], "--erase-mask"),
         (["--out="], "--out"),

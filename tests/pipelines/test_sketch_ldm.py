@@ -377,3 +377,39 @@ def test_the_recorded_sampling_steps_are_the_default_and_travel_with_the_folder(
     for bad in (0, 2.5, True, "3"):
         with pytest.raises(ValueError, match="sampling_num_inference_steps: expected None or an integer >= 1"):
             SketchToFirstFramePipeline(**components, sampling_num_inference_steps=bad)
+
+
+def test_sketch_guidance_extrapolates_from_the_blank_sketch():
+    """ψ's sketch guidance: ε̂(blank) + w (ε̂(sketch) − ε̂(blank)), the blank encoded as any sketch is."""
+    pipe = stream_pipe()
+    latents = torch.randn(1, 2, 8, 8, generator=gen(5))
+    kwargs = {"num_inference_steps": 1, "output_type": "latent", "latents": latents}
+    plain = pipe(sketch(), **kwargs).latents
+    blank = pipe(cond_latents=pipe.encode_condition(torch.zeros(1, 1, 16, 16)), **kwargs).latents  # no strokes
+    assert not torch.allclose(plain, blank)
+    assert torch.equal(pipe(sketch(), guidance_scale=1.0, **kwargs).latents, plain)  # 1 = none, one U-Net pass
+    guided = pipe(sketch(), guidance_scale=3.0, **kwargs).latents
+    # One DDIM step is affine in the model output: guided = blank + 3 (plain - blank).
+    assert torch.allclose(guided, blank + 3.0 * (plain - blank), atol=1e-5)
+    # Given encoded, the blank condition has the encoded latents' size and batch.
+    cond = pipe.encode_condition(torch.ones(2, 1, 16, 16))
+    assert torch.equal(pipe.blank_condition(cond)[1], pipe.encode_condition(torch.zeros(1, 1, 16, 16))[0])
+    with pytest.raises(ValueError, match="guidance_scale: expected a finite number >= 0"):
+        pipe(sketch(), guidance_scale=float("nan"), **kwargs)
+
+
+def test_the_recorded_sketch_guidance_is_the_default_and_travels_with_the_folder(tmp_path):
+    components = get_dummy_components("psi")
+    pipe = SketchToStreamPipeline(**components, sampling_guidance_scale=2.0)
+    pipe.set_progress_bar_config(disable=True)
+    latents = torch.randn(1, 2, 8, 8, generator=gen(5))
+    kwargs = {"num_inference_steps": 1, "output_type": "latent", "latents": latents}
+    default = pipe(sketch(), **kwargs).latents
+    assert torch.equal(default, pipe(sketch(), guidance_scale=2.0, **kwargs).latents)
+    assert not torch.allclose(default, pipe(sketch(), guidance_scale=1.0, **kwargs).latents)
+    pipe.save_pretrained(tmp_path)
+    assert json.loads((tmp_path / "model_index.json").read_text())["sampling_guidance_scale"] == 2.0
+    assert SketchToStreamPipeline.from_pretrained(tmp_path).config.sampling_guidance_scale == 2.0
+    assert stream_pipe().config.sampling_guidance_scale == 1.0  # untold: no guidance
+    with pytest.raises(ValueError, match="sampling_guidance_scale: expected a finite number >= 0"):
+        SketchToStreamPipeline(**components, sampling_guidance_scale=-1.0)

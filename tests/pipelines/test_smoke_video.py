@@ -210,6 +210,28 @@ def test_first_frame_guidance_default_comes_from_the_trained_first_frame_stage(p
     assert SmokeVideoPipeline.from_pretrained(tmp_path / "combined").config.first_frame_guidance_scale == 3.0
 
 
+def test_psi_guidance_default_comes_from_the_trained_stream_stage(pipe, reference, tmp_path):
+    """A stream stage folder's `sampling_guidance_scale` (its sketch guidance) becomes `psi_guidance_scale`."""
+    assert pipe.config.psi_guidance_scale == 1.0  # a preset: no guidance
+    stage = SmokeVideoPipeline.from_config("tiny").stream_pipeline
+    stage.register_to_config(sampling_guidance_scale=2.5)  # as train_sketch_ldm --sampling_guidance_scale 2.5 saves it
+    stage.save_pretrained(tmp_path / "stream")
+    built = SmokeVideoPipeline.from_config({"pretrained": {"stream": str(tmp_path / "stream")}})
+    composed = SmokeVideoPipeline.from_pipelines(built.stream_pipeline, pipe.first_frame_pipeline, pipe.video_pipeline)
+    for guided in (built, composed):
+        assert guided.config.psi_guidance_scale == 2.5 and guided.stream_pipeline.config.sampling_guidance_scale == 2.5
+    built.set_progress_bar_config(disable=True)
+    default = built(sketch(), "white smoke", generator=gen(), output_type="pt", **SIZE)
+    told = built(sketch(), "white smoke", generator=gen(), output_type="pt", psi_guidance_scale=2.5, **SIZE)
+    plain = built(sketch(), "white smoke", generator=gen(), output_type="pt", psi_guidance_scale=1.0, **SIZE)
+    assert torch.equal(default.psi, told.psi) and not torch.allclose(default.psi, plain.psi)
+    assert torch.equal(plain.psi, reference.psi)  # guidance 1 is the preset's ψ
+    built.save_pretrained(tmp_path / "combined")
+    assert SmokeVideoPipeline.from_pretrained(tmp_path / "combined").config.psi_guidance_scale == 2.5
+    with pytest.raises(ValueError, match="psi_guidance_scale: expected a finite number >= 0"):
+        SmokeVideoPipeline(**pipe.components, psi_guidance_scale=-1.0)
+
+
 def test_first_frame_steps_come_from_the_trained_first_frame_stage(pipe, reference, tmp_path):
     """A first-frame stage's `sampling_num_inference_steps` becomes the combined pipeline's first-frame steps."""
     assert pipe.config.first_frame_num_inference_steps is None  # a preset: the LDMs' steps

@@ -102,12 +102,12 @@ def test_resume_reproduces_the_uninterrupted_loss_sequence(
     assert again[1]["psi_pearson"] == pytest.approx(validations[1]["psi_pearson"], rel=1e-4, abs=1e-6)
 
 
-def test_sampling_guidance_belongs_to_the_first_frame_task(
-    trained_autoencoders, micro_dataset, tmp_path, run_script, quick
-):
+def test_sampling_guidance_and_what_it_needs(trained_autoencoders, micro_dataset, tmp_path, run_script, quick):
     stream = argv("stream", trained_autoencoders, micro_dataset, tmp_path, quick)
-    with pytest.raises(ValueError, match="--sampling_guidance_scale: expected --task first_frame"):
-        run_script(train_sketch_ldm, [*stream, "--sampling_guidance_scale", 2])
+    with pytest.raises(ValueError, match="--sampling_guidance_scale: expected --condition_dropout > 0"):
+        run_script(train_sketch_ldm, [*stream, "--sampling_guidance_scale", 2])  # never saw a blank sketch
+    with pytest.raises(ValueError, match="--condition_dropout: expected 0 <= p < 1, got 1.0"):
+        run_script(train_sketch_ldm, [*stream, "--condition_dropout", 1])
     with pytest.raises(ValueError, match="--sampling_num_inference_steps: expected --task first_frame"):
         run_script(train_sketch_ldm, [*stream, "--sampling_num_inference_steps", 100])
     vae, cond_vae = (str(trained_autoencoders[n]) for n in INPUTS["first_frame"])
@@ -119,6 +119,30 @@ def test_sampling_guidance_belongs_to_the_first_frame_task(
     first_frame = argv("first_frame", trained_autoencoders, micro_dataset, tmp_path, quick)
     with pytest.raises(ValueError, match="--validation_guidance_scale: expected a finite number >= 0"):
         run_script(train_sketch_ldm, [*first_frame, "--validation_guidance_scale", -1])
+    with pytest.raises(ValueError, match="--condition_dropout: expected --task stream"):
+        run_script(train_sketch_ldm, [*first_frame, "--condition_dropout", 0.1])
+
+
+def test_condition_dropout_trains_the_blank_sketch_and_records_the_sketch_guidance(
+    trained_autoencoders, micro_dataset, tmp_path, run_script, quick
+):
+    args = argv("stream", trained_autoencoders, micro_dataset, tmp_path, quick)
+    args += ["--condition_dropout", 0.5, "--sampling_guidance_scale", 2.0]
+    run_script(train_sketch_ldm, args)
+    pipe = SketchToStreamPipeline.from_pretrained(tmp_path / "final")
+    assert pipe.config.sampling_guidance_scale == 2.0
+    assert json.loads((tmp_path / "train_config.json").read_text())["validation_guidance_scale"] == 2.0
+    combined = SmokeVideoPipeline.from_config({"pretrained": {"stream": str(tmp_path / "final")}})
+    assert combined.config.psi_guidance_scale == 2.0 and combined.stream_pipeline.config.sampling_guidance_scale == 2.0
+    # The dropped rows are the blank sketch's latent, encoded as the pipeline encodes a sketch.
+    blank = train_sketch_ldm.blank_condition_latent(pipe.cond_vae, 32, 32, torch.device("cpu"))
+    assert torch.allclose(blank, pipe.encode_condition(torch.zeros(1, 1, 32, 32)), atol=1e-6)
+    cond = torch.randn(400, *blank.shape[1:])
+    torch.manual_seed(0)
+    dropped = train_sketch_ldm.drop_conditions(cond, blank, 0.25)
+    is_blank = (dropped == blank).flatten(1).all(1)
+    assert 60 < int(is_blank.sum()) < 140 and torch.equal(dropped[~is_blank], cond[~is_blank])
+    assert train_sketch_ldm.drop_conditions(cond, blank, 0.0) is cond
 
 
 def test_stream_needs_a_stream_function_autoencoder(trained_autoencoders, micro_dataset, tmp_path, run_script, quick):
