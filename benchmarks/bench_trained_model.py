@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 
 from smoke_video.eval.pipeline_quality import QualityConfig
-from smoke_video.eval.quality_run import evaluate_pipeline
+from smoke_video.eval.quality_run import SECTIONS, evaluate_pipeline
 from smoke_video.eval.quality_table import markdown_table, rows_json
 from smoke_video.models.unet_motion_control import default_noise_correlation
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
@@ -57,6 +57,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=float,
         default=None,
         help="the sketch->psi stage's sketch guidance (default: the model's own psi_guidance_scale)",
+    )
+    p.add_argument(
+        "--only",
+        nargs="+",
+        choices=SECTIONS,
+        default=list(SECTIONS),
+        metavar="SECTION",
+        help=f"measure only these sections (default all: {', '.join(repr(x) for x in SECTIONS)})",
     )
     p.add_argument("--sample-stride", type=int, default=None, help="video windows' stride (default: the dataset's)")
     p.add_argument("--floor-seed", type=int, default=1234, help="weight seed of the random-weight floor")
@@ -116,7 +124,9 @@ def main(argv: list[str] | None = None) -> int:
     ff_guidance, ff_steps = pipe.first_frame_sampling(ff_guidance, ldm_steps=config.num_inference_steps)
     psi_guidance = pipe.config.psi_guidance_scale if args.psi_guidance_scale is None else args.psi_guidance_scale
     psi_origin = "the model's own" if args.psi_guidance_scale is None else "given"
-    report = evaluate_pipeline(pipe, args.data, config, log=lambda m: print(m, file=sys.stderr, flush=True))
+    report = evaluate_pipeline(
+        pipe, args.data, config, log=lambda m: print(m, file=sys.stderr, flush=True), sections=tuple(args.only)
+    )
     wall = time.perf_counter() - start
     load_after = os.getloadavg()[0]
     pairing = "; ".join(

@@ -33,14 +33,19 @@ G_NOT_MEASURED = QualityRow(
 )
 
 
+SECTIONS = ("sketch->psi", "autoencoders", "whole pipeline", "video stage", "cost")  # in the order they run
+
+
 def evaluate_pipeline(
     pipe: SmokeVideoPipeline,
     data: str | Path,
     config: QualityConfig = QualityConfig(),
     floor: SmokeVideoPipeline | None = None,
     log: Any = None,
+    sections: tuple[str, ...] = SECTIONS,
 ) -> dict[str, Any]:
-    """Every measurement of `pipeline_quality` on `config.split` of the dataset at `data`.
+    """Every measurement of `pipeline_quality` on `config.split` of the dataset at `data` (or those of `sections`,
+    a subset of `SECTIONS`: e.g. the sketch->ψ stage alone on more sketches and seeds).
 
     `floor` defaults to `random_weights_like(pipe, config.floor_seed)`. `log(message)` reports progress.
     Returns {"rows": [QualityRow], "raw": per-sample values, "pairing": samples / scenes / same-scene partners per
@@ -48,6 +53,9 @@ def evaluate_pipeline(
     """
     if not config.seeds:
         raise ValueError("evaluate_pipeline: expected at least one seed, got none")
+    unknown = [name for name in sections if name not in SECTIONS]
+    if unknown or not sections:
+        raise ValueError(f"sections: expected a non-empty subset of {list(SECTIONS)}, got {list(sections)}")
     log = log or (lambda message: None)
     pipe.set_progress_bar_config(disable=True)
     floor = floor if floor is not None else random_weights_like(pipe, config.floor_seed)
@@ -80,12 +88,9 @@ def evaluate_pipeline(
     pairing = {kind: pairing_summary(scenes[kind], partners[kind]) for kind in samples}
     lap("load samples")
 
-    rows: list[QualityRow] = []
-    raw: dict[str, Any] = {}
-    with torch.no_grad():
-        stream_rows, raw["stream"] = stream_quality(pipe, floor, psi_samples, partners["sketch_to_psi"], config)
-        lap("sketch->psi")
-        ae_rows, raw["autoencoders"] = autoencoder_quality(
+    measurements = {
+        "sketch->psi": lambda: stream_quality(pipe, floor, psi_samples, partners["sketch_to_psi"], config),
+        "autoencoders": lambda: autoencoder_quality(
             pipe,
             floor,
             psi_samples,
@@ -93,15 +98,23 @@ def evaluate_pipeline(
             torch.stack([w["first_frame"] for w in windows]),
             partners["video"],
             torch.stack([p["masked_sketch"] for p in pairs]),
-        )
-        lap("autoencoders")
-        whole_rows, raw["whole_pipeline"] = whole_pipeline_quality(
+        ),
+        "whole pipeline": lambda: whole_pipeline_quality(
             pipe, floor, pairs, partners["masked_sketch_to_frame"], config
-        )
-        lap("whole pipeline")
-        video_rows, raw["video_stage"] = video_stage_quality(pipe, floor, windows, partners["video"], config)
-        lap("video stage")
-        cost_rows, raw["cost"] = generate_seconds(pipe, pairs[0], config)
-        lap("cost")
-    rows = stream_rows + ae_rows + whole_rows + video_rows + [G_NOT_MEASURED] + cost_rows
+        ),
+        "video stage": lambda: video_stage_quality(pipe, floor, windows, partners["video"], config),
+        "cost": lambda: generate_seconds(pipe, pairs[0], config),
+    }
+    raw_keys = {"sketch->psi": "stream", "whole pipeline": "whole_pipeline", "video stage": "video_stage"}
+    rows: list[QualityRow] = []
+    raw: dict[str, Any] = {}
+    with torch.no_grad():
+        for name in SECTIONS:
+            if name not in sections:
+                continue
+            section_rows, raw[raw_keys.get(name, name)] = measurements[name]()
+            rows += section_rows
+            if name == "video stage":
+                rows.append(G_NOT_MEASURED)
+            lap(name)
     return {"rows": rows, "raw": raw, "pairing": pairing, "seconds": seconds, "config": asdict(config)}

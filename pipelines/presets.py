@@ -263,15 +263,19 @@ def cpu_config() -> dict:
     prompt embedding scales and shifts every resnet's features (FiLM, `resnet_time_scale_shift="scale_shift"`)
     instead of only shifting them: a colour is a gain on the smoke's density, which a shift alone cannot make; the
     same 10000 steps kept the colour on 90 % of those first frames instead of 86 %, for 731 k parameters instead of
-    701 k (BENCHMARKS.md).
+    701 k (BENCHMARKS.md). The sketch -> ψ stage is on a 4x latent as well (its sketch and ψ autoencoders [8, 8, 8],
+    its U-Net a third level [32, 64, 64]): the 8x sketch latent lost the small loops that mark vortex cores (its
+    round trip kept the strokes' pixels on 60 % of test sketches, the 4x one on 82 %), and the generated ψ
+    followed the sketch more closely (BENCHMARKS.md, "Trained model").
     """
     config = tiny_config()
     video_vae = {"block_out_channels": [16, 16, 16, 16], "norm_num_groups": 4, "sample_size": 64}
-    ldm_unet = _ldm_unet([32, 64], 8, 8, 1, 8)
     config["frame_cond_vae"] = _vae(1, [8, 8, 8], 2, 64)
     config["frame_vae"] = _vae(3, [16, 16, 16], 4, 64)
     config["vae"] = _vae(3, **video_vae)  # the video stage's own frame autoencoder (the base image U-Net's too)
-    config["psi_unet"] = copy.deepcopy(ldm_unet)
+    config["psi_cond_vae"] = _vae(1, [8, 8, 8], 2, 64)  # the sketch -> ψ stage on a 4x latent too (16x16x4)
+    config["psi_vae"] = {**_vae(1, [8, 8, 8], 2, 64), "psi_scale": 1.0}
+    config["psi_unet"] = _ldm_unet([32, 64, 64], 8, 16, 1, 8)  # a third level, so that it still reaches 4x4
     config["frame_unet"] = {
         **_prompt_unet(_ldm_unet([16, 32, 64], 8, 16, 1, 8)),
         "resnet_time_scale_shift": "scale_shift",

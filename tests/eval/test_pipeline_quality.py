@@ -21,6 +21,7 @@ from smoke_video.eval.pipeline_quality import (
     whole_pipeline_quality,
 )
 from smoke_video.eval.psi_agreement import pearson, velocity_cosine
+from smoke_video.eval.quality_run import evaluate_pipeline
 from smoke_video.eval.quality_samples import load_samples, partner_indices, spread_indices
 from smoke_video.eval.quality_table import QualityRow, markdown_table, rows_json
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
@@ -328,6 +329,14 @@ def test_benchmark_script_end_to_end(data, tmp_path, capsys):
     assert (tmp_path / "out" / "quality.md").read_text().count("| metric |") == 1
     with pytest.raises(SystemExit):
         bench.main(["--pipeline", "tiny", "--data", str(tmp_path), "--n-sketches", "2"])  # not a dataset
+    # One section alone (the sketch->ψ stage on more sketches and seeds): its rows only, its time only.
+    assert bench.main([*argv, "--only", "sketch->psi", "--psi-guidance-scale", "2"]) == 0
+    report = json.loads((tmp_path / "out" / "quality.json").read_text())
+    assert {row["metric"].split(" ")[0] for row in report["rows"]} == {"sketch→ψ"}
+    assert list(report["seconds"]) == ["load samples", "sketch->psi"] and set(report["raw"]) == {"stream"}
+    assert "sketch guidance of ψ 2 (given)" in report["header"]
+    with pytest.raises(ValueError, match="sections: expected a non-empty subset"):
+        evaluate_pipeline(SmokeVideoPipeline.from_config("tiny"), data, sections=("video",))
 
 
 def test_first_frame_colour_benchmark_scores_truth_round_trip_and_each_sampler(data, tiny, tmp_path, capsys):

@@ -36,10 +36,15 @@ stages:
     script: train_autoencoder
     cost: 3
     args: {target: masked_sketch, train_batch_size: 16, learning_rate: 2.0e-3, lr_warmup_steps: 100, max_train_steps: 1200, validation_steps: 600}
+  # The sketch -> ψ stage works on a 4x latent (16x16x4): the 8x sketch latent kept the strokes' pixels on 60 % of
+  # test sketches (IoU of the round trip), the 4x one on 82 %, and it keeps the small loops that mark vortex cores.
+  # It also trains on the blank sketch 10 % of the time (`condition_dropout`) and samples with sketch guidance 3
+  # against it (`sampling_guidance_scale`, chosen on the validation split: ψ Pearson 0.736 / 0.786 / 0.795 / 0.799
+  # at guidance 1 / 2 / 3 / 4, 40 sketches x 4 seeds; BENCHMARKS.md).
   ldm_stream:
     script: train_sketch_ldm
-    cost: 20
-    args: {task: stream, vae: "{ae_psi}", cond_vae: "{ae_sketch}", train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 12000, validation_steps: 4000}
+    cost: 40
+    args: {task: stream, vae: "{ae_psi}", cond_vae: "{ae_sketch}", condition_dropout: 0.1, sampling_guidance_scale: 3, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 6000, validation_steps: 2000}
   # v-prediction: on the 16x16 latent an ε run of the same budget had not learned the frames at 5000 steps
   # (val PSNR 11.2, v 26.4); the prompt's colour is decided at high t, where ε hardly weighs the clean frame.
   # Sampled with DDPM's ancestral sampler (the cpu preset's `frame_scheduler`), 100 steps and classifier-free
