@@ -113,6 +113,37 @@ class Recipe:
         dependants = [s for s in self.stages if name in self.needs(s)]
         return self.stages[name].cost + max((self.chain_cost(d) for d in dependants), default=0.0)
 
+    def ready(self, pending: list[str], is_finished: Callable[[str], bool]) -> list[str]:
+        """The pending stages whose dependencies have finished, in the order the runner starts them: the longest
+        remaining chain (by `cost`) first."""
+        ready = [s for s in pending if all(is_finished(d) for d in self.needs(s))]
+        ready.sort(key=self.chain_cost, reverse=True)
+        return ready
+
+
+def replay_schedule(
+    recipe: Recipe, minutes: dict[str, float], parallel: int = 2
+) -> tuple[float, list[tuple[float, float, str]]]:
+    """`run_stages`' schedule replayed with given stage walls (e.g. the ones a run folder records): the recipe's
+    wall time had every stage run in one go, `(makespan, [(start, end, stage)])` in the walls' unit."""
+    if parallel < 1:
+        raise RecipeError(f"parallel: expected an integer >= 1, got {parallel}")
+    missing = [s for s in recipe.stages if s not in minutes]
+    if missing:
+        raise RecipeError(f"replay_schedule: expected a wall for every stage of {recipe.name!r}, missing {missing}")
+    pending, finished, running, spans, now = list(recipe.stages), set(), [], [], 0.0
+    while pending or running:
+        for name in recipe.ready(pending, finished.__contains__)[: parallel - len(running)]:
+            pending.remove(name)
+            running.append((now + minutes[name], name))
+            spans.append((now, now + minutes[name], name))
+        if not running:
+            raise RecipeError(f"recipe {recipe.name!r}: stages {pending} wait on stages that cannot run")
+        running.sort()
+        now, name = running.pop(0)
+        finished.add(name)
+    return now, spans
+
 
 def available_recipes() -> list[str]:
     """Names of the recipes shipped in `train/recipes/`."""
@@ -341,8 +372,7 @@ def run_stages(
                     log(f"[{name}] finished in {walls[name]:.0f} s")
             if failed and not running:
                 break
-            ready = [] if failed else [s for s in pending if all(is_done(out, d) for d in recipe.needs(s))]
-            ready.sort(key=recipe.chain_cost, reverse=True)
+            ready = [] if failed else recipe.ready(pending, lambda d: is_done(out, d))
             for name in ready[: max(0, parallel - len(running))]:
                 pending.remove(name)
                 if not any((out / name).glob("checkpoint-*")):  # a fresh start: an old wall is not this run's

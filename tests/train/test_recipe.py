@@ -19,6 +19,7 @@ from smoke_video.train.recipe import (
     parse_recipe,
     read_walls,
     record_walls,
+    replay_schedule,
     run_stages,
     stage_command,
 )
@@ -266,3 +267,49 @@ def test_a_finished_stage_keeps_its_wall_when_the_runner_is_stopped_later(tmp_pa
     with pytest.raises(RecipeError):
         run_stages(_recipe(tmp_path, stages), tmp_path, out, parallel=1, poll_seconds=0.05, log=lambda s: None)
     assert set(read_walls(out)) == {"a"} and read_walls(out)["a"] > 0
+
+
+def test_replay_schedule_starts_stages_as_the_runner_does(tmp_path):
+    """Two at once, the longest remaining chain first: a (10) -> c (5) waits for a; b (3) and d (4) fill the other
+    core. The replay is the runner's order (`Recipe.ready`), so its makespan is the recipe's wall in one go."""
+    stages = {
+        "a": {"script": "x", "cost": 10, "args": {}},
+        "b": {"script": "x", "cost": 3, "args": {}},
+        "d": {"script": "x", "cost": 4, "args": {}},
+        "c": {"script": "x", "cost": 5, "args": {"after": "{a}"}},
+    }
+    recipe = _recipe(tmp_path, stages)
+    makespan, spans = replay_schedule(recipe, {"a": 10.0, "b": 3.0, "c": 5.0, "d": 4.0})
+    assert makespan == 15.0  # a 0-10 then c 10-15 on one core; d 0-4 then b 4-7 on the other
+    assert spans == [(0.0, 10.0, "a"), (0.0, 4.0, "d"), (4.0, 7.0, "b"), (10.0, 15.0, "c")]
+    assert replay_schedule(recipe, {"a": 10.0, "b": 3.0, "c": 5.0, "d": 4.0}, parallel=1)[0] == 22.0
+    with pytest.raises(RecipeError, match="missing \\['d'\\]"):
+        replay_schedule(recipe, {"a": 1.0, "b": 1.0, "c": 1.0})
+    with pytest.raises(RecipeError, match="parallel: expected an integer >= 1"):
+        replay_schedule(recipe, {"a": 1.0, "b": 1.0, "c": 1.0, "d": 1.0}, parallel=0)
+
+
+def test_recipe_schedule_benchmark_reads_the_run_folder(tmp_path, capsys):
+    import importlib.util
+
+    path = Path(__file__).parents[2] / "benchmarks" / "bench_recipe_schedule.py"
+    spec = importlib.util.spec_from_file_location("bench_recipe_schedule", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    recipe = tmp_path / "r.yaml"
+    recipe.write_text(
+        "name: r\nmodel_preset: tiny\nstages:\n  a: {script: train_autoencoder, cost: 2, args: {}}\n"
+        "  b: {script: train_autoencoder, cost: 1, args: {x: '{a}'}}\nassemble: {video: '{b}'}\n"
+    )
+    runs = tmp_path / "runs"
+    for name, seconds in (("a", 600.0), ("b", 300.0)):
+        (runs / name / "final").mkdir(parents=True)
+        (runs / name / "final" / "training.json").write_text(json.dumps({"wall_seconds": seconds}))
+    assert bench.main(["--runs", str(runs), "--recipe", str(recipe), "--rescale", "b=2"]) == 0
+    printed = capsys.readouterr().out
+    assert "replayed wall 12.5 min" in printed and "| b | 10.0 | 12.5 | 2.5 |" in printed
+    with pytest.raises(SystemExit, match="--rescale: expected STAGE=FACTOR"):
+        bench.main(["--runs", str(runs), "--recipe", str(recipe), "--rescale", "b=0"])
+    (runs / "b" / "final" / "training.json").unlink()
+    with pytest.raises(SystemExit, match="every stage finished"):
+        bench.main(["--runs", str(runs), "--recipe", str(recipe)])
