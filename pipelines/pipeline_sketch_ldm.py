@@ -91,6 +91,15 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
         self.register_modules(cond_vae=cond_vae, vae=vae, unet=unet, scheduler=scheduler)
         self.vae_scale_factor = 2 ** (len(self.vae.config.block_out_channels) - 1) if vae is not None else 8
         self.image_processor = VaeImageProcessor(vae_scale_factor=self.vae_scale_factor, do_normalize=True)
+        self._guidance_scale = 1.0  # during a guided call of a subclass: its classifier-free guidance weight
+
+    @property
+    def guidance_scale(self) -> float:
+        return self._guidance_scale
+
+    @property
+    def do_classifier_free_guidance(self) -> bool:
+        return self._guidance_scale > 1.0
 
     @property
     def default_size(self) -> tuple[int, int]:
@@ -349,16 +358,7 @@ class SketchToStreamPipeline(SketchConditionedLDMPipeline):
         super().__init__(cond_vae=cond_vae, vae=vae, unet=unet, scheduler=scheduler)
         check_guidance_scale(sampling_guidance_scale, "sampling_guidance_scale")
         self.register_to_config(sampling_guidance_scale=float(sampling_guidance_scale))
-        self._guidance_scale = 1.0
         self._blank_latents: torch.Tensor | None = None  # during a guided call: E_s(blank sketch), (B, Cc, h, w)
-
-    @property
-    def guidance_scale(self) -> float:
-        return self._guidance_scale
-
-    @property
-    def do_classifier_free_guidance(self) -> bool:
-        return self._guidance_scale > 1.0
 
     def blank_condition(self, like: torch.Tensor) -> torch.Tensor:
         """E_s of the blank sketch (no strokes), broadcast like `like` (B, Cc, h, w): the unconditional input."""
@@ -515,15 +515,6 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
             sampling_num_inference_steps=sampling_num_inference_steps,
         )
         self._prompt_embeds: torch.Tensor | None = None  # during a call: (B, P), or (2B, P) [negative, positive]
-        self._guidance_scale = 1.0
-
-    @property
-    def guidance_scale(self) -> float:
-        return self._guidance_scale
-
-    @property
-    def do_classifier_free_guidance(self) -> bool:
-        return self._guidance_scale > 1.0
 
     def check_prompt_inputs(
         self,
