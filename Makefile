@@ -22,7 +22,8 @@ demo: $(STAMP)
 	$(BIN)/smoke-video generate --example swirl --contact-sheet --out outputs/demo/swirl
 	$(BIN)/smoke-video generate --example plume --contact-sheet --out outputs/demo/plume
 
-# The CPU training recipe that made the shipped pipeline (about 1.5-2.5 h on 2 cores; resumable).
+# The CPU training recipe that made the shipped pipeline (about 1.9 h on the 2-core development VM, 3.2 h on a
+# 1.7x slower one: benchmarks/bench_recipe_schedule.py; resumable).
 train: $(STAMP)
 	$(BIN)/smoke-video train --recipe cpu --data data/cpu --out runs/cpu
 

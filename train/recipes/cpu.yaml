@@ -3,7 +3,8 @@ description: >
   The whole stack on a 2-core CPU from our own simulated data (the `cpu` dataset preset, 64x64), at the `cpu`
   model preset. Two chains run side by side, one single-threaded process per core: autoencoders -> sketch LDMs,
   and frame autoencoder -> base image U-Net -> video U-Net -> OMCM. Step counts are set from measured speeds so
-  that the recipe ends within 2.5 h wall on 2 cores.
+  that the recipe ends within 2.5 h wall on 2 cores (the runner's schedule replayed with the stage walls: 1.9 h on
+  the development VM, 3.2 h on a 1.7x slower VM; benchmarks/bench_recipe_schedule.py, BENCHMARKS.md).
 dataset: {preset: cpu}
 model_preset: cpu
 common: {threads: 1, seed: 0, checkpointing_steps: 500, checkpoints_total_limit: 1}
