@@ -370,6 +370,8 @@ class SketchToStreamPipeline(SketchConditionedLDMPipeline):
         """The U-Net's output; sketch-guided against the blank sketch when guidance_scale > 1."""
         if not self.do_classifier_free_guidance:
             return super().predict_noise(latents, t, cond_latents)
+        if self._blank_latents is None:  # once per call: E_s(blank sketch) at this call's size and batch
+            self._blank_latents = self.blank_condition(cond_latents)
         both = torch.cat([self._blank_latents, cond_latents])
         unconditional, conditional = super().predict_noise(torch.cat([latents] * 2), t, both).chunk(2)
         return unconditional + self.guidance_scale * (conditional - unconditional)
@@ -399,23 +401,10 @@ class SketchToStreamPipeline(SketchConditionedLDMPipeline):
         if guidance_scale is None:
             guidance_scale = self.config.sampling_guidance_scale
         check_guidance_scale(guidance_scale, "guidance_scale")
-        height, width = self.resolve_size(height, width, cond_latents)
-        self.check_inputs(
-            height,
-            width,
-            num_inference_steps,
-            output_type,
-            latents,
-            callback_on_step_end_tensor_inputs,
-            sketch=sketch,
-            cond_latents=cond_latents,
-        )
-        if cond_latents is None:
-            cond_latents = self.encode_condition(load_sketch(sketch, height, width))
-        self._guidance_scale = float(guidance_scale)
-        self._blank_latents = self.blank_condition(cond_latents) if self.do_classifier_free_guidance else None
+        self._guidance_scale = float(guidance_scale)  # the blank condition is encoded at the first guided step
         try:
             return super().__call__(
+                sketch,
                 height=height,
                 width=width,
                 num_inference_steps=num_inference_steps,

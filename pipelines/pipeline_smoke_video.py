@@ -88,6 +88,9 @@ def stream_sampling_settings(stream: SketchToStreamPipeline) -> dict[str, Any]:
     return {"psi_guidance_scale": stream.config.sampling_guidance_scale}
 
 
+_STAGE_SAMPLING_SETTINGS = {"stream": stream_sampling_settings, "first_frame": first_frame_sampling_settings}
+
+
 def check_generator(generator: Any, batch_size: int) -> None:
     """None, a torch.Generator, or a list of `batch_size` of them; else a ValueError."""
     if generator is None or isinstance(generator, torch.Generator):
@@ -222,7 +225,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         )
         random = prov.Provenance("random-preset", {"preset": preset, "seed": resolved["seed"]})
         stages: dict[str, prov.Provenance | None] = {}
-        # a trained first-frame (stream) stage brings the guidance and steps (sketch guidance) it was measured best with
+        # a trained stage brings the sampling defaults it was measured best with (guidance, steps)
         sampling_settings: dict[str, Any] = {}
         for stage, spec in presets.STAGES.items():
             if stage in pretrained:
@@ -233,10 +236,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                     )
                 stage_pipe = _STAGE_PIPELINES[stage].from_pretrained(folder, local_files_only=True)
                 parts, stages[stage] = stage_pipe.components, stage_pipe.provenance
-                if stage == "first_frame":
-                    sampling_settings.update(first_frame_sampling_settings(stage_pipe))
-                if stage == "stream":
-                    sampling_settings.update(stream_sampling_settings(stage_pipe))
+                if stage in _STAGE_SAMPLING_SETTINGS:
+                    sampling_settings.update(_STAGE_SAMPLING_SETTINGS[stage](stage_pipe))
             else:
                 parts, stages[stage] = build_stage_components(stage, resolved), random
             components.update({spec.prefix + key: parts[key] for key in spec.keys})
@@ -520,7 +521,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             height=height,
             width=width,
             num_inference_steps=ldm_steps,
-            guidance_scale=self.config.psi_guidance_scale if psi_guidance_scale is None else psi_guidance_scale,
+            guidance_scale=psi_guidance_scale,  # None: the stage view's own, built from psi_guidance_scale
             generator=generator,
             output_type="pt",
         )
