@@ -10,6 +10,8 @@ from diffusers import AutoencoderKL
 from diffusers.schedulers.scheduling_utils import SchedulerMixin
 from diffusers.utils.torch_utils import randn_tensor
 
+from smoke_video.psi_advection import flow_from_psi
+
 
 def scale_latents(vae: AutoencoderKL, latents: torch.Tensor) -> torch.Tensor:
     """Raw VAE latents -> the diffusion model's scale: (z - shift) * scaling_factor (Rombach et al. 2022)."""
@@ -113,3 +115,81 @@ def mixed_video_noise(
     b, c, _, h, w = shape
     shared = randn_tensor((b, c, 1, h, w), generator=generator, device=torch.device(device), dtype=dtype)
     return correlation**0.5 * shared + (1.0 - correlation) ** 0.5 * independent
+
+
+def trace_back(flow: torch.Tensor, num_frames: int) -> torch.Tensor:
+    """Positions (B, F, h, w, 2) = (x, row) from which each cell's content came f frames earlier in a steady `flow`.
+
+    flow (B, h, w, 2): cells per frame (dx, drow). One Euler step per frame backwards, the flow sampled bilinearly
+    at the traced point (border repeated); frame 0 is the grid itself.
+    """
+    if flow.ndim != 4 or flow.shape[-1] != 2:
+        raise ValueError(f"trace_back: expected a flow (B, h, w, 2), got {tuple(flow.shape)}")
+    batch, height, width, _ = flow.shape
+    flow = flow.float()
+    rows, cols = torch.meshgrid(
+        torch.arange(height, dtype=torch.float32, device=flow.device),
+        torch.arange(width, dtype=torch.float32, device=flow.device),
+        indexing="ij",
+    )
+    position = torch.stack([cols, rows], dim=-1).expand(batch, -1, -1, -1).clone()
+    scale = torch.tensor([2.0 / width, 2.0 / height], device=flow.device)
+    channels = flow.permute(0, 3, 1, 2)  # (B, 2, h, w)
+    positions = [position]
+    for _ in range(1, num_frames):
+        grid = (position + 0.5) * scale - 1.0
+        local = torch.nn.functional.grid_sample(
+            channels, grid, mode="bilinear", padding_mode="border", align_corners=False
+        ).permute(0, 2, 3, 1)
+        position = position - local
+        positions.append(position)
+    return torch.stack(positions, dim=1)
+
+
+def warped_video_noise(
+    shape: tuple[int, ...],
+    correlation: float,
+    flow: torch.Tensor,
+    generator: torch.Generator | list[torch.Generator] | None = None,
+    device: torch.device | str = "cpu",
+    dtype: torch.dtype = torch.float32,
+) -> torch.Tensor:
+    """`mixed_video_noise` whose shared part moves along `flow` (B, h, w, 2), cells per frame: noise warped by the flow.
+
+    The idea of Go-with-the-Flow (Burgert et al., CVPR 2025): the noise of frame f is the noise of frame 0 carried
+    along the motion, so the sampler's starting point already moves as the video should. Here the carrying is a
+    nearest-cell copy from the back-traced position (`trace_back`), wrapped periodically at the borders: every value
+    is still one N(0, 1) draw, so each frame keeps unit variance exactly, and a uniform flow of whole cells moves the
+    shared noise by exactly that many cells per frame. (Go-with-the-Flow's own warping also keeps neighbouring cells
+    independent where the flow compresses; the nearest-cell copy repeats a value there.) Drawn as `mixed_video_noise`
+    draws, so a zero flow gives exactly its noise.
+    """
+    if len(shape) != 5:
+        raise ValueError(f"warped_video_noise: expected a video shape (B, C, F, h, w), got {tuple(shape)}")
+    if not 0.0 <= correlation < 1.0:
+        raise ValueError(f"warped_video_noise: expected a correlation in [0, 1), got {correlation}")
+    b, c, f, h, w = shape
+    if tuple(flow.shape) != (b, h, w, 2) or not bool(torch.isfinite(flow).all()):
+        raise ValueError(f"warped_video_noise: expected a finite flow {(b, h, w, 2)}, got {tuple(flow.shape)}")
+    independent = randn_tensor(tuple(shape), generator=generator, device=torch.device(device), dtype=dtype)
+    if correlation == 0.0:
+        return independent
+    shared = randn_tensor((b, c, 1, h, w), generator=generator, device=torch.device(device), dtype=dtype)
+    positions = trace_back(flow.to(torch.device(device)), f)  # (B, F, h, w, 2)
+    cols = torch.round(positions[..., 0]).long() % w
+    rows = torch.round(positions[..., 1]).long() % h
+    index = (rows * w + cols).reshape(b, 1, f * h * w).expand(-1, c, -1)  # (B, C, F * h * w)
+    moved = torch.gather(shared.reshape(b, c, h * w), 2, index).reshape(b, c, f, h, w)
+    return correlation**0.5 * moved + (1.0 - correlation) ** 0.5 * independent
+
+
+def latent_flow(psi: torch.Tensor, pixels_per_frame: float, scale_factor: int) -> torch.Tensor:
+    """ψ (B, H, W) (physical, image layout) -> its flow in latent cells per video frame (B, h, w, 2) = (dx, drow).
+
+    The image flow (`psi_advection.flow_from_psi`, pixels per unit of ψ's time) averaged over each latent cell's
+    `scale_factor` x `scale_factor` pixels, times `pixels_per_frame`, divided by `scale_factor`: what
+    `warped_video_noise` moves the noise with, in training and in the pipeline alike.
+    """
+    flow = flow_from_psi(psi).permute(0, 3, 1, 2)  # (B, 2, H, W)
+    flow = torch.nn.functional.avg_pool2d(flow, scale_factor) * (float(pixels_per_frame) / scale_factor)
+    return flow.permute(0, 2, 3, 1).contiguous()
