@@ -11,6 +11,7 @@ import os
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from diffusers import AutoencoderKL, DiffusionPipeline, MotionAdapter, UNet2DConditionModel
@@ -30,15 +31,18 @@ from smoke_video.pipelines.latents import (
     encode_video_frames,
     extra_step_kwargs,
     initial_noise,
+    latent_flow,
     mixed_video_noise,
     scale_latents,
     unscale_latents,
+    warped_video_noise,
 )
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.presets import ANIMATEDIFF_DDIM_SETTINGS
 from smoke_video.pipelines.video_input import resize_images, rgb_to_tensor
 from smoke_video.provenance import Provenance
 from smoke_video.psi_advection import advect_image, flow_from_psi
+from smoke_video.sim.video_guide import PhysicsGuideSettings, physics_guide_frames
 from smoke_video.text import warn_if_truncated
 
 
@@ -336,40 +340,32 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             negative_prompt_embeds = embed(negatives)
         return prompt_embeds, negative_prompt_embeds.to(dtype=self.text_encoder.dtype, device=device)
 
-    def encode_first_frame(
-        self, first_frame: Any, batch_size: int, height: int, width: int, device: torch.device, dtype: torch.dtype
-    ) -> torch.Tensor:
-        """First frame (PIL / array / tensor, see `video_input`) -> scaled VAE latent mean `(B, C, h, w)`."""
+    def prepare_first_frame(self, first_frame: Any, batch_size: int, height: int, width: int) -> torch.Tensor:
+        """First frame (PIL / array / tensor, see `video_input`) -> `(B, 3, H, W)` float32 in [0, 1], on the CPU."""
         image = rgb_to_tensor(first_frame, "first_frame", sequence_axis="batch")
         image = image.unsqueeze(0) if image.ndim == 3 else image  # (N, 3, H, W)
         if image.ndim != 4 or image.shape[0] not in (1, batch_size):
             raise ValueError(
                 f"first_frame: expected one image or {batch_size} (one per prompt), got shape {tuple(image.shape)}"
             )
-        image = resize_images(image, height, width).expand(batch_size, -1, -1, -1)  # (B, 3, H, W)
+        return resize_images(image, height, width).expand(batch_size, -1, -1, -1).float()
+
+    def encode_first_frame(self, image: torch.Tensor, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
+        """`prepare_first_frame`'s `(B, 3, H, W)` in [0, 1] -> scaled VAE latent means `(B, C, h, w)`."""
         image = (2.0 * image - 1.0).to(device=device, dtype=self.vae.dtype)
         latents = self.vae.encode(image).latent_dist.mode()  # the mean: a deterministic condition
         return scale_latents(self.vae, latents).to(dtype)
 
-    def encode_advected_guide(
-        self,
-        first_frame: Any,
-        psi: Any,
-        batch_size: int,
-        num_frames: int,
-        height: int,
-        width: int,
-        scale: float,
-        device: torch.device,
-        dtype: torch.dtype,
-    ) -> torch.Tensor:
-        """First frame carried along ψ's flow for `num_frames` frames -> scaled latent means `(B, C, F, h, w)`.
+    def prepare_psi_field(self, psi: Any, batch_size: int, height: int, width: int) -> torch.Tensor:
+        """The physical stream function(s) -> `(B, H, W)` float32 on the CPU, at the video's size.
 
-        The displacement per frame is `scale` x the U-Net's `guide_frames_per_unit` x ψ's flow (`psi_advection`).
+        ψ is velocity x cells: resized to a grid k times finer, its values grow k-fold (flows in pixels are kept).
         """
         if psi is None:
+            guide = getattr(self.unet.config, "first_frame_guide", "static")
             raise ValueError(
-                "psi: expected the stream function (B, H, W) for this U-Net (first_frame_guide='advected'), got None"
+                f"psi: expected the stream function (B, H, W) for this call (the U-Net's "
+                f"first_frame_guide={guide!r}, or noise_warp), got None"
             )
         field = torch.as_tensor(psi).detach().float().cpu()
         field = field[None] if field.ndim == 2 else field[:, 0] if field.ndim == 4 and field.shape[1] == 1 else field
@@ -382,17 +378,43 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         if (h, w) != (height, width):
             if abs(height / h - width / w) > 0.01 * max(height / h, width / w):
                 raise ValueError(f"psi: expected the video's aspect ratio, got {h}x{w} for a {height}x{width} video")
-            # ψ is velocity x cells: on a grid k times finer both grow k-fold
             field = F.interpolate(field[:, None], size=(height, width), mode="bilinear", align_corners=False)[:, 0]
             field = field * (height / h) * (width / w)
-        image = rgb_to_tensor(first_frame, "first_frame", sequence_axis="batch")
-        image = image.unsqueeze(0) if image.ndim == 3 else image
-        image = resize_images(image, height, width).expand(batch_size, -1, -1, -1).float()  # (B, 3, H, W) in [0, 1]
-        flow = flow_from_psi(field.expand(batch_size, -1, -1))  # (B, H, W, 2)
-        fpu = float(getattr(self.unet.config, "guide_frames_per_unit", 1.0)) * float(scale)
-        frames = advect_image(image * 2.0 - 1.0, flow, num_frames, fpu)  # (B, 3, F, H, W) in [-1, 1]
-        frames = frames.permute(0, 2, 1, 3, 4).clamp(-1.0, 1.0).to(device)  # (B, F, 3, H, W)
-        return encode_video_frames(self.vae, frames, chunk=max(1, batch_size * num_frames)).to(dtype)
+        return field.expand(batch_size, -1, -1)
+
+    def physics_guide_settings(self) -> PhysicsGuideSettings:
+        """The U-Net's recorded physics-guide settings (`physics_guide`; the defaults where none are recorded)."""
+        return PhysicsGuideSettings.from_dict(dict(getattr(self.unet.config, "physics_guide", None) or {}))
+
+    def pixels_per_frame(self) -> float:
+        """Pixels a frame of the guide moves per unit of ψ's flow: the advected guide's `guide_frames_per_unit`, the
+        physics guide's simulator steps per frame (dt = 1)."""
+        if getattr(self.unet.config, "first_frame_guide", "static") == "physics":
+            return float(self.physics_guide_settings().steps_per_frame)
+        return float(getattr(self.unet.config, "guide_frames_per_unit", 1.0))
+
+    def guide_frames(
+        self, image: torch.Tensor, psi_field: torch.Tensor | None, num_frames: int, scale: float
+    ) -> torch.Tensor:
+        """The guide the U-Net was trained with, `(B, F, 3, H, W)` in [-1, 1] (frame 0 = the first frame):
+
+        "static" (or `scale` 0): the first frame repeated; "advected": carried along `scale` x ψ's steady flow
+        (`psi_advection`); "physics": its smoke simulated under the guidance of `scale` x ψ and buoyancy
+        (`sim.video_guide`, the U-Net's `physics_guide` settings).
+        """
+        guide = getattr(self.unet.config, "first_frame_guide", "static")
+        if guide == "static" or scale == 0.0:
+            return (image * 2.0 - 1.0)[:, None].expand(-1, num_frames, -1, -1, -1)
+        if guide == "advected":
+            flow = flow_from_psi(psi_field)  # (B, H, W, 2)
+            frames = advect_image(image * 2.0 - 1.0, flow, num_frames, self.pixels_per_frame() * float(scale))
+            return frames.permute(0, 2, 1, 3, 4).clamp(-1.0, 1.0)  # (B, F, 3, H, W)
+        settings = self.physics_guide_settings()
+        videos = [
+            physics_guide_frames(frame.permute(1, 2, 0).numpy(), field.numpy() * float(scale), num_frames, settings)
+            for frame, field in zip(image, psi_field)
+        ]  # each (F, H, W, 3) in [0, 1]
+        return torch.from_numpy(np.stack(videos)).permute(0, 1, 4, 2, 3) * 2.0 - 1.0
 
     def prepare_psi_images(
         self, psi_images: Any, batch_size: int, num_frames: int, height: int, width: int, device: torch.device
@@ -439,15 +461,20 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         generator: torch.Generator | list[torch.Generator] | None,
         latents: torch.Tensor | None = None,
         noise_correlation: float = 0.0,
+        flow: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Initial noise `(B, C, F, h, w)` from `generator` (frames correlated by `noise_correlation`, see
-        `mixed_video_noise`), scaled by the scheduler's `init_noise_sigma`."""
+        `mixed_video_noise`; its shared part moved along `flow` (B, h, w, 2) latent cells per frame when given,
+        `warped_video_noise`), scaled by the scheduler's `init_noise_sigma`."""
         s = self.vae_scale_factor
         shape = (batch_size, self.unet.config.out_channels, num_frames, height // s, width // s)
         if latents is None and noise_correlation > 0.0:
             if isinstance(generator, list) and len(generator) != batch_size:
                 raise ValueError(f"generator: expected {batch_size} generators (one per sample), got {len(generator)}")
-            latents = mixed_video_noise(shape, noise_correlation, generator, device, dtype)
+            if flow is not None:
+                latents = warped_video_noise(shape, noise_correlation, flow, generator, device, dtype)
+            else:
+                latents = mixed_video_noise(shape, noise_correlation, generator, device, dtype)
         return initial_noise(shape, self.scheduler, generator, latents, dtype, device)
 
     # Adapted from diffusers.pipelines.animatediff.AnimateDiffPipeline.decode_latents
@@ -483,6 +510,8 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         first_frame_replacement: bool = True,
         psi: Any = None,
         guide_scale: float | None = None,
+        strength: float | None = None,
+        noise_warp: bool | None = None,
         eta: float = 0.0,
         generator: torch.Generator | list[torch.Generator] | None = None,
         latents: torch.Tensor | None = None,
@@ -513,8 +542,17 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                 aspect ratio) for a U-Net with `first_frame_guide="advected"`: its first-frame channels then hold
                 the first frame carried along ψ's flow (`smoke_video.psi_advection`). Required by such a U-Net,
                 ignored by a "static" one.
-            guide_scale: multiplier of the guide's displacement (default `motion_scale`, so motion_scale=0 turns all
-                of ψ's control off; 0 with motion_scale=1 leaves the OMCM alone, an ablation).
+            guide_scale: multiplier of ψ in the guide (default `motion_scale`, so motion_scale=0 turns all of ψ's
+                control off; 0 with motion_scale=1 leaves the OMCM alone, an ablation): the guide is then the
+                first frame repeated.
+            strength: how far the guide (the first frame repeated for a "static" U-Net) is noised to start from
+                (SDEdit, Meng et al. 2022; `strength` in diffusers' video-to-video pipelines): the last
+                round(strength x num_inference_steps) steps run, from the guide's latents noised to the first of
+                them. 1 = from pure noise; 0 = no step at all: the guide through the VAE. Default: the U-Net's
+                `sampling_strength`, else 1.
+            noise_warp: move the shared part of the initial noise along ψ's flow from frame to frame
+                (`warped_video_noise`, the idea of Go-with-the-Flow) instead of keeping it in place (PYoCo's mixed
+                prior). Needs `psi`. Default: the U-Net's `noise_warp` (what it was trained with).
             first_frame_replacement: after every step, set frame 0 of the latents to the first frame's latent noised
                 to the next timestep (clean after the last), as inpainting samplers do for known pixels: frame 0
                 is then the first frame through the VAE, and the other frames are denoised beside it.
@@ -567,10 +605,17 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             raise ValueError(
                 f"guide_scale: expected a number in [-{MAX_MOTION_SCALE}, {MAX_MOTION_SCALE}] or None, got {guide_scale!r}"
             )
-        if first_frame_replacement and not hasattr(self.scheduler, "add_noise"):
+        strength = getattr(self.unet.config, "sampling_strength", None) if strength is None else strength
+        strength = 1.0 if strength is None else strength
+        if isinstance(strength, bool) or not isinstance(strength, (int, float)) or not 0.0 <= strength <= 1.0:
+            raise ValueError(f"strength: expected a number in [0, 1] or None, got {strength!r}")
+        noise_warp = bool(getattr(self.unet.config, "noise_warp", False)) if noise_warp is None else noise_warp
+        if not isinstance(noise_warp, bool):
+            raise ValueError(f"noise_warp: expected True, False or None, got {noise_warp!r}")
+        if (first_frame_replacement or strength < 1.0) and not hasattr(self.scheduler, "add_noise"):
             raise ValueError(
-                f"first_frame_replacement: expected a scheduler with add_noise, got {type(self.scheduler).__name__}; "
-                "pass first_frame_replacement=False"
+                f"first_frame_replacement / strength: expected a scheduler with add_noise, got "
+                f"{type(self.scheduler).__name__}; pass first_frame_replacement=False and strength=1"
             )
         self._guidance_scale = guidance_scale
         device = self._execution_device
@@ -590,47 +635,72 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             prompt_embeds = torch.cat([negative_prompt_embeds, prompt_embeds])  # (2B, L, D)
         prompt_embeds = prompt_embeds.repeat_interleave(num_frames, dim=0)  # (copies * B * F, L, D)
 
-        # 3. Encode the first frame (the same condition in both guidance branches, as in PIA); with an advected
-        # guide, the first frame carried along ψ for every frame (frame 0 of it is the first frame's latent).
-        first_frame_latents = self.encode_first_frame(
-            first_frame, batch_size, height, width, device, prompt_embeds.dtype
-        )  # (B, C, h, w)
-        known_first = first_frame_latents
-        if getattr(self.unet.config, "first_frame_guide", "static") == "advected":
-            scale = motion_scale if guide_scale is None else guide_scale
-            first_frame_latents = self.encode_advected_guide(
-                first_frame, psi, batch_size, num_frames, height, width, scale, device, prompt_embeds.dtype
-            )  # (B, C, F, h, w)
+        # 3. The first frame and the guide (the same condition in both guidance branches, as in PIA): the first
+        # frame's latent, and for an advected or physics guide the guide's frames encoded (frame 0 = the first
+        # frame's latent). The guide's latents are also where sampling starts when strength < 1.
+        guide_type = getattr(self.unet.config, "first_frame_guide", "static")
+        scale = float(motion_scale if guide_scale is None else guide_scale)
+        image = self.prepare_first_frame(first_frame, batch_size, height, width)  # (B, 3, H, W) in [0, 1]
+        known_first = self.encode_first_frame(image, device, prompt_embeds.dtype)  # (B, C, h, w)
+        needs_psi = (guide_type != "static" and scale != 0.0) or noise_warp
+        psi_field = self.prepare_psi_field(psi, batch_size, height, width) if needs_psi else None
+        guide_latents = None
+        if guide_type != "static" or strength < 1.0:
+            frames = self.guide_frames(image, psi_field, num_frames, scale)  # (B, F, 3, H, W)
+            guide_latents = encode_video_frames(self.vae, frames.to(device), chunk=max(1, batch_size * num_frames))
+            guide_latents = guide_latents.to(prompt_embeds.dtype)  # (B, C, F, h, w)
+        first_frame_latents = known_first if guide_type == "static" else guide_latents
         first_frame_latents = torch.cat([first_frame_latents] * copies)
 
         # 4. ψ colour maps -> OMCM features, once per video (they do not depend on t).
-        psi = self.prepare_psi_images(psi_images, batch_size, num_frames, height, width, device)
+        psi_maps = self.prepare_psi_images(psi_images, batch_size, num_frames, height, width, device)
         # A (B, 3, H, W) image for all frames is encoded once and its features repeated (see the adapter).
-        features = self.motion_control_adapter(psi, num_frames=num_frames)  # each (B * F, C_i, h_i, w_i)
+        features = self.motion_control_adapter(psi_maps, num_frames=num_frames)  # each (B * F, C_i, h_i, w_i)
         features = [torch.cat([f] * copies).to(prompt_embeds.dtype) for f in features]
 
-        # 5. Timesteps.
+        # 5. Timesteps: the last round(strength x steps) of the schedule (SDEdit; all of them at strength 1).
         self.scheduler.set_timesteps(num_inference_steps, device=device)
         timesteps = self.scheduler.timesteps
+        if strength < 1.0:
+            kept = min(int(round(num_inference_steps * strength)), num_inference_steps)
+            timesteps = timesteps[(num_inference_steps - kept) * self.scheduler.order :]
+            if hasattr(self.scheduler, "set_begin_index"):
+                self.scheduler.set_begin_index((num_inference_steps - kept) * self.scheduler.order)
         self._num_timesteps = len(timesteps)
 
-        # 6. Initial noise (frame 0 replaced by the noised first frame when asked).
+        # 6. Initial noise (warped along ψ when asked), added to the guide when strength < 1; frame 0 replaced by
+        # the noised first frame when asked.
         if noise_correlation is None:
             noise_correlation = default_noise_correlation(self.unet.config)
+        flow = latent_flow(psi_field, self.pixels_per_frame() * scale, self.vae_scale_factor) if noise_warp else None
         latents = self.prepare_latents(
-            batch_size, num_frames, height, width, prompt_embeds.dtype, device, generator, latents, noise_correlation
+            batch_size,
+            num_frames,
+            height,
+            width,
+            prompt_embeds.dtype,
+            device,
+            generator,
+            latents,
+            noise_correlation,
+            flow,
         )
+        noise = latents / self.scheduler.init_noise_sigma
+        if strength < 1.0:
+            latents = (
+                self.scheduler.add_noise(guide_latents, noise, timesteps[:1]) if len(timesteps) else guide_latents
+            )
         step_kwargs = extra_step_kwargs(self.scheduler, generator, eta)
         known = known_first if first_frame_replacement else None
         if known is not None:
-            known_noise = latents[:, :, 0] / self.scheduler.init_noise_sigma
-            latents[:, :, 0] = (
-                self.scheduler.add_noise(known, known_noise, timesteps[:1]) * self.scheduler.init_noise_sigma
-            )
+            known_noise = noise[:, :, 0]
+            frame0 = self.scheduler.add_noise(known, known_noise, timesteps[:1]) if len(timesteps) else known
+            latents = latents.clone()
+            latents[:, :, 0] = frame0 if strength < 1.0 else frame0 * self.scheduler.init_noise_sigma
 
         # 7. Denoising loop.
-        num_warmup_steps = len(timesteps) - num_inference_steps * self.scheduler.order
-        with self.progress_bar(total=num_inference_steps) as progress_bar:
+        num_warmup_steps = max(len(timesteps) - num_inference_steps * self.scheduler.order, 0)
+        with self.progress_bar(total=len(timesteps) // self.scheduler.order) as progress_bar:
             for i, t in enumerate(timesteps):
                 latent_model_input = torch.cat([latents] * copies)
                 latent_model_input = self.scheduler.scale_model_input(latent_model_input, t)

@@ -448,6 +448,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         motion_scale: float = 1.0,
         motion_control_timestep_threshold: int | None = None,
         guide_scale: float | None = None,
+        strength: float | None = None,
+        noise_warp: bool | None = None,
         noise_correlation: float | None = None,
         first_frame_replacement: bool = True,
         generator: torch.Generator | list[torch.Generator] | None = None,
@@ -468,9 +470,10 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                 sketch conditions the first frame.
             style: a `LoRAStyleStep` applied to the first frame before the video model.
             num_frames, guidance_scale, negative_prompt, motion_scale, motion_control_timestep_threshold,
-            guide_scale, noise_correlation, first_frame_replacement,
+            guide_scale, strength, noise_warp, noise_correlation, first_frame_replacement,
             latents, callback_on_step_end(_tensor_inputs): the video model's (`MotionControlVideoPipeline`; the
-                generated ψ feeds its advected first-frame guide when its U-Net has one);
+                generated ψ feeds its advected or physics first-frame guide when its U-Net has one, and the warped
+                noise; `strength` and `noise_warp` default to what the video U-Net records);
                 `negative_prompt` is also the first frame's when `first_frame_guidance_scale` > 1.
             first_frame_guidance_scale: the first-frame stage's classifier-free guidance (1 = none); None: the
                 pipeline's `first_frame_guidance_scale` config (the trained stage's, 1 for a preset).
@@ -561,6 +564,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             motion_scale=motion_scale,
             motion_control_timestep_threshold=motion_control_timestep_threshold,
             guide_scale=guide_scale,
+            strength=strength,
+            noise_warp=noise_warp,
             noise_correlation=noise_correlation,
             first_frame_replacement=first_frame_replacement,
             generator=generator,

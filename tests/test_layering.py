@@ -43,12 +43,12 @@ def test_light_modules_stay_light(module, absent):
 
 
 # Layer -> the smoke_video sub-packages it may import. smoke_video/ is the shared core (conventions, models);
-# sim/, pipelines/ and eval/ build on it independently; train/ on those; studio/ (the web app) on the pipelines;
+# sim/ builds on it; pipelines/ on it and sim/ (the physics guide); eval/ on those; train/ on those; studio/ (the web app) on the pipelines;
 # cli/ on everything.
 LAYERS = {
     "smoke_video": {"core"},
     "sim": {"core", "sim"},
-    "pipelines": {"core", "pipelines"},
+    "pipelines": {"core", "sim", "pipelines"},  # the video stage's physics guide runs our simulator
     "eval": {"core", "sim", "pipelines", "eval"},  # eval reads our datasets and measures pipelines
     "train": {"core", "sim", "pipelines", "eval", "train"},
     "studio": {"core", "sim", "pipelines", "studio"},  # the web app; it runs `simulate` as a child process

@@ -48,7 +48,11 @@ from diffusers.models.unets.unet_motion_model import AnimateDiffTransformer3D, U
 # MotionCtrl's threshold (of 1000 training steps): the OMCM features apply for t >= it at inference, and training
 # biases its timesteps toward [it, 1000).
 MOTION_CONTROL_TIMESTEP_THRESHOLD = 700
-FIRST_FRAME_GUIDES = ("static", "advected")  # what the first-frame channels hold for frames f > 0 (see the class)
+FIRST_FRAME_GUIDES = (
+    "static",
+    "advected",
+    "physics",
+)  # what the first-frame channels hold for frames f > 0 (see the class)
 
 
 class _EmptyFp32ListFilter(logging.Filter):
@@ -92,10 +96,18 @@ class UNetMotionControlModel(UNetMotionModel):
             `None`: `noise_correlation`. Not used by `forward`.
         first_frame_guide (`str`, defaults to `"static"`): what the first-frame channels hold for frame f > 0:
             "static" = the first frame's latent (PIA); "advected" = the latent of the first frame carried f frames
-            along ψ's flow (`smoke_video.psi_advection`), which the pipelines compute from ψ. `forward` takes either
-            layout of `first_frame_latents`; this records what the model was trained with.
+            along ψ's flow (`smoke_video.psi_advection`), which the pipelines compute from ψ; "physics" = the latent
+            of the first frame's smoke simulated f frames under ψ guidance and buoyancy (`sim.video_guide`, with the
+            settings `physics_guide`). `forward` takes either layout of `first_frame_latents`; this records what
+            the model was trained with.
         guide_frames_per_unit (`float`, defaults to 1): video pixels per frame per unit of ψ's flow, for the
             advected guide (measured on the training clips).
+        physics_guide (`dict`, *optional*): the physics guide's settings (`sim.video_guide.PhysicsGuideSettings`
+            fields), used when `first_frame_guide="physics"`; `None`: that class's defaults.
+        noise_warp (`bool`, defaults to `False`): the shared part of the mixed noise prior moves along ψ's flow
+            from frame to frame (`pipelines.latents.warped_video_noise`) in training and, by default, in sampling.
+        sampling_strength (`float`, *optional*): how far the video pipeline noises the guide it starts from by
+            default (SDEdit; 1 = start from pure noise, the guide only in the first-frame channels). `None`: 1.
     """
 
     # Signature copied from diffusers.models.unets.unet_motion_model.UNetMotionModel.__init__, plus the
@@ -152,6 +164,9 @@ class UNetMotionControlModel(UNetMotionModel):
         first_frame_guide: str = "static",
         guide_frames_per_unit: float = 1.0,
         sampling_noise_correlation: float | None = None,
+        physics_guide: dict | None = None,
+        noise_warp: bool = False,
+        sampling_strength: float | None = None,
     ):
         if not 0.0 <= noise_correlation < 1.0:
             raise ValueError(f"noise_correlation: expected a value in [0, 1), got {noise_correlation}")
@@ -161,6 +176,14 @@ class UNetMotionControlModel(UNetMotionModel):
             )
         if first_frame_guide not in FIRST_FRAME_GUIDES:
             raise ValueError(f"first_frame_guide: expected one of {FIRST_FRAME_GUIDES}, got {first_frame_guide!r}")
+        if physics_guide is not None and not isinstance(physics_guide, dict):
+            raise ValueError(f"physics_guide: expected a dict of settings or None, got {type(physics_guide).__name__}")
+        if not isinstance(noise_warp, bool):
+            raise ValueError(f"noise_warp: expected a bool, got {noise_warp!r}")
+        if sampling_strength is not None and not (
+            isinstance(sampling_strength, (int, float)) and 0.0 <= sampling_strength <= 1.0
+        ):
+            raise ValueError(f"sampling_strength: expected a number in [0, 1] or None, got {sampling_strength!r}")
         expected_in = 2 * out_channels + 1 if first_frame_conditioning else out_channels
         if in_channels != expected_in:
             raise ValueError(

@@ -255,7 +255,8 @@ def test_a_sketch_condition_omcm_takes_gray_sketches(components):
 def test_first_frame_replacement_keeps_frame_0_the_first_frames_latent(pipe):
     inputs = _inputs()
     latents = _frames(pipe, output_type="latent")  # replacement is the default
-    expected = pipe.encode_first_frame(inputs["first_frame"], 1, S, S, torch.device("cpu"), torch.float32)
+    image = pipe.prepare_first_frame(inputs["first_frame"], 1, S, S)
+    expected = pipe.encode_first_frame(image, torch.device("cpu"), torch.float32)
     torch.testing.assert_close(latents[:, :, 0], expected)
     kept_free = _frames(pipe, output_type="latent", first_frame_replacement=False)
     assert not torch.allclose(kept_free[:, :, 0], expected, atol=1e-3)
@@ -323,3 +324,81 @@ def test_an_advected_guide_needs_psi_and_follows_it(components):
     assert (half - moved).abs().mean() < (other - moved).abs().mean()
     with pytest.raises(ValueError, match="psi: expected the video's aspect ratio"):
         guided(**_inputs(psi=psi[:, :8]))
+
+
+def _guided_pipe(components, **config) -> MotionControlVideoPipeline:
+    from smoke_video.models.unet_motion_control import UNetMotionControlModel
+
+    unet = UNetMotionControlModel.from_unet2d(components["unet2d"], components["motion_adapter"])
+    unet.register_to_config(**config)
+    torch.manual_seed(0)
+    with torch.no_grad():
+        unet.conv_in.weight.normal_(0, 0.1)  # make the first-frame channels matter
+    guided = MotionControlVideoPipeline(
+        components["vae"], components["text_encoder"], components["tokenizer"], unet,
+        components["motion_control_adapter"], components["scheduler"],
+    )  # fmt: skip
+    guided.set_progress_bar_config(disable=True)
+    return guided
+
+
+def _uniform_psi(speed: float = 2.0) -> torch.Tensor:
+    rows = torch.arange(S, dtype=torch.float32)[:, None].expand(S, S)
+    return speed * (S - rows)  # u = dψ/dy = speed: everything moves right
+
+
+def test_a_physics_guide_needs_psi_and_follows_it(components):
+    guided = _guided_pipe(components, first_frame_guide="physics", physics_guide={"guidance": 1.0, "buoyancy": 0.0})
+    with pytest.raises(ValueError, match="psi: expected the stream function"):
+        guided(**_inputs())
+    psi = _uniform_psi(0.5)
+    moved = guided(**_inputs(psi=psi)).frames
+    other = guided(**_inputs(psi=-psi)).frames
+    still = guided(**_inputs(psi=psi, guide_scale=0.0)).frames
+    assert not torch.allclose(moved, other) and not torch.allclose(moved, still)
+    image = guided.prepare_first_frame(_inputs()["first_frame"], 1, S, S)
+    frames = guided.guide_frames(image, guided.prepare_psi_field(psi, 1, S, S), F, 1.0)
+    assert frames.shape == (1, F, 3, S, S) and torch.allclose(frames[:, 0], image * 2 - 1, atol=1e-6)
+
+
+def test_strength_0_returns_the_guide_through_the_vae_and_below_1_runs_the_last_steps(components):
+    from smoke_video.pipelines.latents import encode_video_frames
+
+    guided = _guided_pipe(components, first_frame_guide="physics")
+    psi = _uniform_psi(0.5)
+    image = guided.prepare_first_frame(_inputs()["first_frame"], 1, S, S)
+    frames = guided.guide_frames(image, guided.prepare_psi_field(psi, 1, S, S), F, 1.0)
+    guide_latents = encode_video_frames(guided.vae, frames)
+    latents = guided(**_inputs(psi=psi, strength=0.0, output_type="latent")).frames
+    assert torch.allclose(latents, guide_latents, atol=1e-5)
+    steps = []
+    guided(
+        **_inputs(
+            psi=psi,
+            num_inference_steps=10,
+            strength=0.5,
+            callback_on_step_end=lambda p, i, t, k: steps.append(int(t)) or k,
+        )
+    )
+    assert len(steps) == 5 and max(steps) < 600  # the last half of a 10-step schedule over 1000 timesteps
+    # The U-Net's recorded strength is the default; an explicit one wins; bad values are named.
+    guided.unet.register_to_config(sampling_strength=0.0)
+    assert torch.allclose(guided(**_inputs(psi=psi, output_type="latent")).frames, latents)
+    guided.unet.register_to_config(sampling_strength=None)
+    assert not torch.allclose(guided(**_inputs(psi=psi, output_type="latent")).frames, latents)
+    for bad in (-0.1, 1.5, float("nan"), "0.5"):
+        with pytest.raises(ValueError, match="strength: expected a number in \\[0, 1\\]"):
+            guided(**_inputs(psi=psi, strength=bad))
+
+
+def test_noise_warp_moves_the_initial_noise_with_psi(components):
+    guided = _guided_pipe(components, first_frame_guide="physics", noise_correlation=0.9)
+    psi = _uniform_psi(2.0)
+    warped = guided(**_inputs(psi=psi, noise_warp=True, output_type="latent")).frames
+    plain = guided(**_inputs(psi=psi, noise_warp=False, output_type="latent")).frames
+    assert not torch.allclose(warped, plain)
+    with pytest.raises(ValueError, match="noise_warp: expected True, False or None"):
+        guided(**_inputs(psi=psi, noise_warp="yes"))
+    static = _guided_pipe(components, noise_correlation=0.9)
+    with pytest.raises(ValueError, match="psi: expected the stream function"):
+        static(**_inputs(noise_warp=True))
