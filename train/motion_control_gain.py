@@ -39,7 +39,8 @@ from smoke_video.models.motion_control_adapter import MotionControlAdapter
 from smoke_video.models.unet_motion_control import UNetMotionControlModel
 from smoke_video.pipelines.latents import mixed_video_noise
 from smoke_video.sim.dataset_reader import SmokeDataset
-from smoke_video.train.video_batch import advected_guide_latents, encode_video_batch
+from smoke_video.sim.video_guide import PhysicsGuideSettings
+from smoke_video.train.video_batch import advected_guide_latents, encode_video_batch, physics_guide_latents
 
 
 GAIN_TIMESTEPS = (750, 850, 950)
@@ -76,6 +77,7 @@ def guide_settings(unet: torch.nn.Module) -> dict:
     return {
         "guide": getattr(config, "first_frame_guide", "static") or "static",
         "frames_per_unit": float(getattr(config, "guide_frames_per_unit", 1.0) or 1.0),
+        "physics": dict(getattr(config, "physics_guide", None) or {}),
     }
 
 
@@ -118,11 +120,13 @@ def prepare_gain_windows(
     batch_size: int = 8,
     guide: str = "static",
     frames_per_unit: float = 1.0,
+    physics: dict | None = None,
 ) -> GainWindows:
     """Encode up to `max_windows` evenly spread windows of a "video" `SmokeDataset` (latent means, prompts, condition).
 
     `guide` / `frames_per_unit`: the U-Net's first-frame guide (`encode_video_batch`); with "advected" the guide
-    is built twice: along each window's own ψ and along the other window's ψ, so that G's "another clip's ψ"
+    (or "physics", with the `physics` settings) is built twice: along each window's own ψ and along the other
+    window's ψ, so that G's "another clip's ψ"
     swaps everything ψ feeds (the OMCM's image and the guide); `omcm_gain` then swaps the OMCM's image alone.
     """
     if dataset.kind != "video":
@@ -131,11 +135,18 @@ def prepare_gain_windows(
     parts: dict[str, list] = {"latents": [], "first": [], "embeds": [], "conditions": [], "scenes": []}
     frames0, psi0 = [], []  # for the guide carried along another window's ψ
     for batch in DataLoader(subset, batch_size=batch_size, shuffle=False, num_workers=0):
-        if guide == "advected":
+        if guide in ("advected", "physics"):
             frames0.append(batch["video"][:, 0])
             psi0.append(batch["psi"][:, 0, 0])
         inputs = encode_video_batch(
-            batch, vae, tokenizer, text_encoder, condition=condition, guide=guide, frames_per_unit=frames_per_unit
+            batch,
+            vae,
+            tokenizer,
+            text_encoder,
+            condition=condition,
+            guide=guide,
+            frames_per_unit=frames_per_unit,
+            physics=physics,
         )
         frames = inputs.latents.shape[2]
         parts["latents"].append(inputs.latents)
@@ -145,13 +156,18 @@ def prepare_gain_windows(
         parts["scenes"].extend(batch["scene"])
     other = other_clip_index(parts["scenes"])
     other_first = None
-    if guide == "advected":
+    if guide in ("advected", "physics"):
         first, fields = torch.cat(frames0), torch.cat(psi0)[other]
         frames = parts["latents"][0].shape[2]
+        settings = PhysicsGuideSettings.from_dict(dict(physics or {}))
         other_first = torch.cat(
             [
                 advected_guide_latents(
                     vae, first[i : i + batch_size], fields[i : i + batch_size], frames, frames_per_unit
+                )
+                if guide == "advected"
+                else physics_guide_latents(
+                    vae, first[i : i + batch_size], fields[i : i + batch_size], frames, settings
                 )
                 for i in range(0, len(first), batch_size)
             ]

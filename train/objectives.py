@@ -131,12 +131,16 @@ def denoising_loss(
 
 
 def sample_timesteps(
-    batch_size: int, noise_scheduler: SchedulerMixin, generator: torch.Generator | None = None
+    batch_size: int,
+    noise_scheduler: SchedulerMixin,
+    generator: torch.Generator | None = None,
+    high: int | None = None,
 ) -> torch.Tensor:
-    """t ~ U{0, ..., T-1} (Ho et al. 2020), int64 (batch_size,) on the generator's device (CPU without one)."""
+    """t ~ U{0, ..., T-1} (Ho et al. 2020), or U{0, ..., high-1}, int64 (batch_size,) on the generator's device."""
     device = generator.device if generator is not None else torch.device("cpu")
     num_train = noise_scheduler.config.num_train_timesteps
-    return torch.randint(0, num_train, (batch_size,), generator=generator, device=device)
+    high = num_train if high is None else min(int(high), num_train)
+    return torch.randint(0, high, (batch_size,), generator=generator, device=device)
 
 
 def conditional_ldm_loss(

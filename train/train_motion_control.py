@@ -38,7 +38,6 @@ from diffusers.training_utils import EMAModel
 from tqdm.auto import tqdm
 
 from smoke_video.models.motion_control_adapter import CONDITIONS
-from smoke_video.pipelines.latents import mixed_video_noise
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
@@ -68,8 +67,11 @@ from smoke_video.train.video_setup import (
     apply_video_model_args,
     check_video_data_args,
     check_video_model_args,
+    guide_dropout_rows,
     new_omcm,
+    training_noise,
     video_datasets,
+    wrap_physics_guide,
 )
 from smoke_video.train.video_validation import generate_validation_videos, validation_clips, validation_loss
 
@@ -206,8 +208,8 @@ def main(args: argparse.Namespace) -> None:
 
     # 2. Data, the validation windows of G and the loss, the validation clips
     train_dataset, val_windows_dataset, val_clips_dataset = video_datasets(args, unet.config.motion_max_seq_length)
-    train_dataloader = make_dataloader(train_dataset, args)
     guide = apply_video_model_args(unet, args, train_dataset)
+    train_dataloader = make_dataloader(wrap_physics_guide(train_dataset, guide, args.output_dir), args)
     noise_correlation = float(unet.config.noise_correlation)
     with torch.no_grad():
         gain_windows = prepare_gain_windows(
@@ -312,12 +314,16 @@ def main(args: argparse.Namespace) -> None:
         for batch in active:
             with accelerator.accumulate(*trained):
                 prompts = drop_prompts(batch["prompt"], args.prompt_dropout)
-                inputs = encode_video_batch(batch, vae, tokenizer, text_encoder, args.condition, prompts, **guide)
-                noise = mixed_video_noise(tuple(inputs.latents.shape), noise_correlation, device=inputs.latents.device)
+                static_rows = guide_dropout_rows(len(prompts), args.guide_dropout)
+                inputs = encode_video_batch(
+                    batch, vae, tokenizer, text_encoder, args.condition, prompts, static_rows=static_rows, **guide
+                )
+                scale_factor = 2 ** (len(vae.config.block_out_channels) - 1)
+                noise = training_noise(unet, inputs.latents, batch["psi"][:, 0, 0], scale_factor)
                 timesteps = sample_motion_control_timesteps(
                     inputs.latents.shape[0],
                     None,  # the global RNG: restored on resume
-                    num_train_timesteps,
+                    num_train_timesteps if args.max_timestep is None else args.max_timestep,
                     high_threshold,
                     args.high_timestep_probability,
                     device=inputs.latents.device,

@@ -36,7 +36,6 @@ from transformers import CLIPTextModel, CLIPTokenizer
 
 from smoke_video.models.unet_motion_control import UNetMotionControlModel, zero_init_motion_modules
 from smoke_video.pipelines import presets
-from smoke_video.pipelines.latents import mixed_video_noise
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
@@ -67,8 +66,11 @@ from smoke_video.train.video_setup import (
     apply_video_model_args,
     check_video_data_args,
     check_video_model_args,
+    guide_dropout_rows,
     new_omcm,
+    training_noise,
     video_datasets,
+    wrap_physics_guide,
 )
 from smoke_video.train.video_validation import generate_validation_videos, validation_clips, validation_loss
 
@@ -184,8 +186,8 @@ def main(args: argparse.Namespace) -> None:
 
     # 2. Data and validation sets
     train_dataset, val_windows_dataset, val_clips_dataset = video_datasets(args, unet.config.motion_max_seq_length)
-    train_dataloader = make_dataloader(train_dataset, args)
     guide = apply_video_model_args(unet, args, train_dataset)
+    train_dataloader = make_dataloader(wrap_physics_guide(train_dataset, guide, args.output_dir), args)
     noise_correlation = float(unet.config.noise_correlation)
     with torch.no_grad():
         val_windows = prepare_gain_windows(
@@ -258,9 +260,13 @@ def main(args: argparse.Namespace) -> None:
         for batch in active:
             with accelerator.accumulate(unet):
                 prompts = drop_prompts(batch["prompt"], args.prompt_dropout)
-                inputs = encode_video_batch(batch, vae, tokenizer, text_encoder, prompts=prompts, **guide)
-                noise = mixed_video_noise(tuple(inputs.latents.shape), noise_correlation, device=inputs.latents.device)
-                timesteps = sample_timesteps(inputs.latents.shape[0], noise_scheduler).to(inputs.latents.device)
+                static_rows = guide_dropout_rows(len(prompts), args.guide_dropout)
+                inputs = encode_video_batch(
+                    batch, vae, tokenizer, text_encoder, prompts=prompts, static_rows=static_rows, **guide
+                )
+                noise = training_noise(unet, inputs.latents, batch["psi"][:, 0, 0], pipe.vae_scale_factor)
+                timesteps = sample_timesteps(inputs.latents.shape[0], noise_scheduler, high=args.max_timestep)
+                timesteps = timesteps.to(inputs.latents.device)
                 loss = video_loss(
                     unet,
                     noise_scheduler,

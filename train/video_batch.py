@@ -7,7 +7,9 @@ and validation see one encoding:
   the pipelines' own encoding: the latent *mean* (no sampling noise), scaling and shift factors applied;
 - frame 0's latent (B, C, h, w) is the first-frame condition (PIA-style), taken from the same encoding; with
   `guide="advected"` the condition is (B, C, F, h, w) instead: frame 0 carried f frames along its ψ's flow
-  (`smoke_video.psi_advection`), encoded the same way (frame 0 of it is frame 0's latent);
+  (`smoke_video.psi_advection`), encoded the same way (frame 0 of it is frame 0's latent); with `guide="physics"`
+  frame 0's smoke simulated under its ψ's guidance and buoyancy (`sim.video_guide`), taken from the batch's
+  `guide` frames when a `PhysicsGuideCache` put them there, else simulated here;
 - prompts -> CLIP embeddings repeated per frame (B * F, L, D), the layout `UNetMotionModel` expects; an empty
   prompt is the unconditional embedding (classifier-free guidance dropout);
 - the OMCM condition -> (B, c, F, H, W) in [0, 1] through `adapter_input_from_frames`: `psi_image` (the reader's
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from diffusers import AutoencoderKL
 from transformers import CLIPTextModel, CLIPTokenizer
@@ -25,6 +28,7 @@ from transformers import CLIPTextModel, CLIPTokenizer
 from smoke_video.models.motion_control_adapter import CONDITIONS, adapter_input_from_frames
 from smoke_video.pipelines.latents import encode_video_frames
 from smoke_video.psi_advection import advect_image, flow_from_psi
+from smoke_video.sim.video_guide import PhysicsGuideSettings, physics_guide_frames
 
 
 READER_RANGES = {"psi_image": (-1.0, 1.0), "sketch": (0.0, 1.0)}  # value range of each condition in the reader
@@ -64,6 +68,25 @@ def advected_guide_latents(
     return encode_video_frames(vae, frames.permute(0, 2, 1, 3, 4).clamp(-1.0, 1.0))
 
 
+def physics_guide_video(
+    first_frame: torch.Tensor, psi: torch.Tensor, num_frames: int, settings: PhysicsGuideSettings
+) -> torch.Tensor:
+    """First frames (B, 3, H, W) in [-1, 1] simulated under ψ (B, H, W) -> guide frames (B, F, 3, H, W) in [-1, 1]."""
+    images = ((first_frame.float().cpu() + 1.0) / 2.0).clamp(0.0, 1.0).permute(0, 2, 3, 1).numpy()
+    videos = [
+        physics_guide_frames(image, field.cpu().numpy(), num_frames, settings) for image, field in zip(images, psi)
+    ]
+    return torch.from_numpy(np.stack(videos)).permute(0, 1, 4, 2, 3) * 2.0 - 1.0
+
+
+@torch.no_grad()
+def physics_guide_latents(
+    vae: AutoencoderKL, first_frame: torch.Tensor, psi: torch.Tensor, num_frames: int, settings: PhysicsGuideSettings
+) -> torch.Tensor:
+    """`physics_guide_video` -> scaled latents (B, C, F, h, w)."""
+    return encode_video_frames(vae, physics_guide_video(first_frame, psi, num_frames, settings))
+
+
 def condition_images(batch: dict, condition: str) -> torch.Tensor:
     """The OMCM input of a reader batch: `batch[condition]` (B, F, c, H, W) -> (B, c, F, H, W) in [0, 1]."""
     if condition not in CONDITIONS:
@@ -93,10 +116,14 @@ def encode_video_batch(
     prompts: list[str] | None = None,
     guide: str = "static",
     frames_per_unit: float = 1.0,
+    physics: dict | None = None,
+    static_rows: torch.Tensor | None = None,
 ) -> VideoInputs:
     """Encode one reader batch; `prompts` overrides `batch["prompt"]` (e.g. after `drop_prompts`).
 
-    `guide` / `frames_per_unit`: the U-Net's `first_frame_guide` and `guide_frames_per_unit` (see the module doc).
+    `guide` / `frames_per_unit` / `physics`: the U-Net's `first_frame_guide`, `guide_frames_per_unit` and
+    `physics_guide` settings (see the module doc). `static_rows` (B,) bool: clips whose guide is replaced by the
+    first frame repeated (guide dropout: the OMCM must then give the motion alone).
     """
     latents = encode_video_frames(vae, batch["video"])
     num_frames = latents.shape[2]
@@ -104,8 +131,19 @@ def encode_video_batch(
         first = latents[:, :, 0].clone()
     elif guide == "advected":
         first = advected_guide_latents(vae, batch["video"][:, 0], batch["psi"][:, 0, 0], num_frames, frames_per_unit)
+    elif guide == "physics":
+        if "guide" in batch:
+            first = encode_video_frames(vae, batch["guide"])
+        else:
+            settings = PhysicsGuideSettings.from_dict(dict(physics or {}))
+            first = physics_guide_latents(vae, batch["video"][:, 0], batch["psi"][:, 0, 0], num_frames, settings)
     else:
-        raise ValueError(f"guide: expected 'static' or 'advected', got {guide!r}")
+        raise ValueError(f"guide: expected 'static', 'advected' or 'physics', got {guide!r}")
+    if static_rows is not None and guide != "static" and bool(static_rows.any()):
+        first = first.clone()
+        first[static_rows.to(first.device)] = latents[static_rows.to(latents.device), :, :1].expand(
+            -1, -1, num_frames, -1, -1
+        )
     prompts = list(batch["prompt"]) if prompts is None else prompts
     embeds = encode_prompts(tokenizer, text_encoder, prompts, latents.device)  # (B, L, D)
     conditions = None if condition is None else condition_images(batch, condition).to(latents.device)

@@ -8,9 +8,13 @@
 - `new_omcm`: a `MotionControlAdapter` fitted to a U-Net and VAE with zero-initialised output convolutions.
 - `add_video_model_args` / `apply_video_model_args`: what the video U-Net is trained with and records in its
   config for inference: the noise prior (`--noise_correlation`; `--sampling_noise_correlation` when inference
-  should sample with another), the first-frame guide (`--first_frame_guide`, `--guide_frames_per_unit`, measured
-  on the train clips by `measure_guide_frames_per_unit` when not given) and the frame-difference loss
-  (`--motion_loss_weight`).
+  should sample with another; `--noise_warp`: its shared part moving along ψ), the first-frame guide
+  (`--first_frame_guide`, `--guide_frames_per_unit` measured on the train clips by `measure_guide_frames_per_unit`
+  when not given, the physics guide's `--physics_*` settings), the default SDEdit strength of sampling
+  (`--sampling_strength`) and the frame-difference loss (`--motion_loss_weight`). What only shapes training:
+  `--max_timestep` (timesteps drawn below it: a model sampled from its guide at strength s never sees t > s x T)
+  and `--guide_dropout` (clips whose guide is the first frame repeated, so the OMCM must give their motion).
+- `wrap_physics_guide`: the train set with each clip's physics guide cached on disk (`PhysicsGuideCache`).
 """
 
 from __future__ import annotations
@@ -19,11 +23,15 @@ import argparse
 
 import torch
 from diffusers import AutoencoderKL
+from torch.utils.data import Dataset
 
 from smoke_video.models.motion_control_adapter import CONDITIONS, MotionControlAdapter
 from smoke_video.models.unet_motion_control import FIRST_FRAME_GUIDES, UNetMotionControlModel
+from smoke_video.pipelines.latents import latent_flow, mixed_video_noise, warped_video_noise
 from smoke_video.sim.dataset_reader import SmokeDataset
+from smoke_video.sim.video_guide import PhysicsGuideSettings
 from smoke_video.train.motion_control_gain import guide_settings
+from smoke_video.train.physics_guide_cache import PhysicsGuideCache
 
 
 def add_video_data_args(parser: argparse.ArgumentParser) -> None:
@@ -75,6 +83,44 @@ def add_video_model_args(parser: argparse.ArgumentParser) -> None:
         "else measured on train clips].",
     )
     group.add_argument(
+        "--physics_guidance", type=float, default=None, help="Physics guide: c of eq. 5.12 [the U-Net's, 0.1]."
+    )
+    group.add_argument(
+        "--physics_buoyancy",
+        type=float,
+        default=None,
+        help="Physics guide: buoyancy per unit |E| [the U-Net's, 0.02].",
+    )
+    group.add_argument(
+        "--physics_steps_per_frame",
+        type=int,
+        default=None,
+        help="Physics guide: simulator steps per video frame [the U-Net's, else the data's sample stride x its "
+        "steps per stored frame].",
+    )
+    group.add_argument(
+        "--noise_warp",
+        type=str,
+        default=None,
+        choices=["true", "false"],
+        help="Move the shared noise along ψ's flow (training and the sampling default) [the U-Net's, false].",
+    )
+    group.add_argument(
+        "--sampling_strength",
+        type=float,
+        default=None,
+        help="SDEdit strength the pipelines sample with by default, saved in the U-Net's config [the U-Net's, 1].",
+    )
+    group.add_argument(
+        "--max_timestep", type=int, default=None, help="Draw training timesteps below this [all of them]."
+    )
+    group.add_argument(
+        "--guide_dropout",
+        type=float,
+        default=0.0,
+        help="Probability that a clip's guide is the first frame repeated (the OMCM alone gives its motion).",
+    )
+    group.add_argument(
         "--motion_loss_weight",
         type=float,
         default=0.0,
@@ -92,6 +138,15 @@ def check_video_model_args(args: argparse.Namespace) -> None:
         raise ValueError(f"--motion_loss_weight: expected >= 0, got {args.motion_loss_weight}")
     if args.guide_frames_per_unit is not None and not 0.0 < args.guide_frames_per_unit < 100.0:
         raise ValueError(f"--guide_frames_per_unit: expected (0, 100), got {args.guide_frames_per_unit}")
+    if args.sampling_strength is not None and not 0.0 < args.sampling_strength <= 1.0:
+        raise ValueError(f"--sampling_strength: expected (0, 1], got {args.sampling_strength}")
+    if args.max_timestep is not None and not 1 <= args.max_timestep <= 1000:
+        raise ValueError(f"--max_timestep: expected an integer in [1, 1000], got {args.max_timestep}")
+    if not 0.0 <= args.guide_dropout <= 1.0:
+        raise ValueError(f"--guide_dropout: expected [0, 1], got {args.guide_dropout}")
+    physics = {"guidance": args.physics_guidance, "buoyancy": args.physics_buoyancy}
+    physics["steps_per_frame"] = args.physics_steps_per_frame
+    PhysicsGuideSettings(**{k: v for k, v in physics.items() if v is not None})  # range checks, named
 
 
 def apply_video_model_args(unet: UNetMotionControlModel, args: argparse.Namespace, train: SmokeDataset) -> dict:
@@ -107,7 +162,56 @@ def apply_video_model_args(unet: UNetMotionControlModel, args: argparse.Namespac
             unet.register_to_config(guide_frames_per_unit=measure_guide_frames_per_unit(train))
     if args.guide_frames_per_unit is not None:
         unet.register_to_config(guide_frames_per_unit=args.guide_frames_per_unit)
+    if unet.config.first_frame_guide == "physics":
+        settings = dict(getattr(unet.config, "physics_guide", None) or {})
+        if "steps_per_frame" not in settings:
+            settings["steps_per_frame"] = train.sample_stride * int(train.config.steps_per_frame)
+        for key, value in (
+            ("guidance", args.physics_guidance),
+            ("buoyancy", args.physics_buoyancy),
+            ("steps_per_frame", args.physics_steps_per_frame),
+        ):
+            if value is not None:
+                settings[key] = value
+        unet.register_to_config(physics_guide=PhysicsGuideSettings.from_dict(settings).to_dict())
+    if args.noise_warp is not None:
+        unet.register_to_config(noise_warp=args.noise_warp == "true")
+    if args.sampling_strength is not None:
+        unet.register_to_config(sampling_strength=args.sampling_strength)
     return guide_settings(unet)
+
+
+def wrap_physics_guide(dataset: SmokeDataset, guide: dict, output_dir: str) -> Dataset:
+    """`dataset` itself, or for a physics guide the same clips with their guide cached under `output_dir`."""
+    if guide["guide"] != "physics":
+        return dataset
+    settings = PhysicsGuideSettings.from_dict(dict(guide["physics"]))
+    return PhysicsGuideCache(dataset, settings, output_dir, dataset.sample_frames)
+
+
+def training_noise(
+    unet: UNetMotionControlModel, latents: torch.Tensor, psi: torch.Tensor, scale_factor: int
+) -> torch.Tensor:
+    """The noise a training step adds: the U-Net's mixed prior, warped along the clip's ψ (B, H, W) if `noise_warp`."""
+    config = getattr(unet, "module", unet).config
+    correlation = float(config.noise_correlation)
+    shape = tuple(latents.shape)
+    if not getattr(config, "noise_warp", False):
+        return mixed_video_noise(shape, correlation, device=latents.device)
+    guide = getattr(config, "first_frame_guide", "static")
+    if guide == "physics":
+        per_frame = float(PhysicsGuideSettings.from_dict(dict(config.physics_guide or {})).steps_per_frame)
+    else:
+        per_frame = float(getattr(config, "guide_frames_per_unit", 1.0))
+    flow = latent_flow(psi.float().cpu(), per_frame, scale_factor)
+    return warped_video_noise(shape, correlation, flow, device=latents.device)
+
+
+def guide_dropout_rows(batch_size: int, probability: float) -> torch.Tensor | None:
+    """(B,) bool: clips whose guide is dropped this step (from the global RNG, restored on resume)."""
+    if probability <= 0.0:
+        return None
+    return torch.rand(batch_size) < probability
 
 
 def measure_guide_frames_per_unit(dataset: SmokeDataset, max_clips: int = 64) -> float:

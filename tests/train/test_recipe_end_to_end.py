@@ -18,8 +18,7 @@ MICRO = [
     "stages.*.args.checkpointing_steps=2",
     "stages.*.args.train_batch_size=2",
     "stages.*.args.lr_warmup_steps=0",
-    "stages.motion_control.args.gain_windows=2",
-    "stages.motion_control.args.gain_seeds=[0]",
+    "stages.video.args.num_validation_windows=2",
     "stages.motion_control_sketch.args.gain_windows=2",
     "stages.motion_control_sketch.args.gain_seeds=[0]",
     "stages.ldm_first_frame.args.sampling_num_inference_steps=3",  # the shipped 100, shrunk like the rest
@@ -38,7 +37,7 @@ def micro_run(micro_dataset, tmp_path_factory):
 @pytest.mark.slow
 def test_cpu_recipe_end_to_end_then_generate(micro_run, micro_dataset, tmp_path, capsys):
     stages = ("ae_psi", "ae_first_frame", "ae_first_frame_decoder", "ldm_stream", "ldm_first_frame", "image_unet")
-    stages += ("video", "motion_control")
+    stages += ("video",)
     for stage in stages:
         assert (micro_run / stage / "final").is_dir(), stage
     pipeline = micro_run / "pipeline"
@@ -124,13 +123,13 @@ def test_reproduce_quick_writes_both_tables_the_figure_and_the_summary(micro_run
     for method in ("ours", "animatediff", "vidsketch"):  # every method sampled alike
         scene = next((out / "generated" / method / "seed-0").glob("*/generate.json"))
         assert json.loads(scene.read_text())["noise_correlation"] == 0.5
-    default = tmp_path / "repro_default"  # without the flag: ours' own (the recipe records 0.995), for all three
+    default = tmp_path / "repro_default"  # without the flag: ours' own (the recipe trains at 0.9), for all three
     argv = ["reproduce", "--data", str(micro_dataset), "--runs", str(micro_run), "--out", str(default), "--quick"]
     assert cli_main(argv + ["--num-frames", "2", "--no-train"]) == 0
-    assert json.loads((default / "summary.json").read_text())["settings"]["noise_correlation"] == 0.995
+    assert json.loads((default / "summary.json").read_text())["settings"]["noise_correlation"] == 0.9
     for method in ("ours", "animatediff", "vidsketch"):
         scene = next((default / "generated" / method / "seed-0").glob("*/generate.json"))
-        assert json.loads(scene.read_text())["noise_correlation"] == 0.995
+        assert json.loads(scene.read_text())["noise_correlation"] == 0.9
     assert (out / "figure.png").stat().st_size > 0
 
 

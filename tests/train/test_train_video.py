@@ -107,3 +107,23 @@ def test_noise_prior_advected_guide_and_motion_loss_resume_exactly_and_are_recor
     for a, b in zip(full, resumed, strict=True):
         assert b["loss"] == pytest.approx(a["loss"], rel=1e-5), a["step"]
     assert "motion_cosine" in read_jsonl(tmp_path / "validation.jsonl")[-1]
+
+
+def test_a_physics_guided_run_records_its_sampling_defaults_and_caches_each_clips_guide(
+    micro_dataset, image_unet_final, tmp_path, run_script, quick
+):
+    out = tmp_path / "physics"
+    argv = ["--image_unet", image_unet_final, "--data", micro_dataset, "--output_dir", out, *quick]
+    argv += ["--num_validation_windows", 2, "--validation_videos", 0, "--train_unet", "all"]
+    argv += ["--first_frame_guide", "physics", "--physics_buoyancy", 0.03, "--noise_correlation", 0.5]
+    argv += ["--noise_warp", "true", "--sampling_strength", 0.4, "--max_timestep", 500, "--guide_dropout", 0.5]
+    run_script(train_video, argv)
+    config = MotionControlVideoPipeline.from_pretrained(out / "final").unet.config
+    assert config.first_frame_guide == "physics" and config.noise_warp is True and config.sampling_strength == 0.4
+    assert config.physics_guide["buoyancy"] == 0.03 and config.physics_guide["steps_per_frame"] >= 1
+    cached = sorted((out / "physics_guide").glob("*/*.npy"))
+    assert cached, "each clip's physics guide is simulated once and kept"
+    stamps = [p.stat().st_mtime_ns for p in cached]
+    shutil.rmtree(out / "final")
+    run_script(train_video, argv + ["--resume_from_checkpoint", "latest"])
+    assert [p.stat().st_mtime_ns for p in cached] == stamps  # read back, not simulated again
