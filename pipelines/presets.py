@@ -269,10 +269,14 @@ def cpu_config() -> dict:
     followed the sketch more closely (BENCHMARKS.md, "Trained model").
     """
     config = tiny_config()
-    video_vae = {"block_out_channels": [16, 16, 16, 16], "norm_num_groups": 4, "sample_size": 64}
     config["frame_cond_vae"] = _vae(1, [8, 8, 8], 2, 64)
     config["frame_vae"] = _vae(3, [16, 16, 16], 4, 64)
-    config["vae"] = _vae(3, **video_vae)  # the video stage's own frame autoencoder (the base image U-Net's too)
+    # The video stage works on the first frame's 4x latent (16x16x4): its autoencoder is the first-frame stage's
+    # (frame 0 of a video is then exactly the first frame's latent), its U-Net one resnet per level.
+    config["vae"] = _vae(3, [16, 16, 16], 4, 64)
+    config["unet"]["unet2d"].update(sample_size=16, layers_per_block=1)
+    config["unet"]["motion_adapter"].update(motion_layers_per_block=1)
+    config["motion_control_adapter"]["downscale_factor"] = 4
     config["psi_cond_vae"] = _vae(1, [8, 8, 8], 2, 64)  # the sketch -> ψ stage on a 4x latent too (16x16x4)
     config["psi_vae"] = {**_vae(1, [8, 8, 8], 2, 64), "psi_scale": 1.0}
     config["psi_unet"] = _ldm_unet([32, 64, 64], 8, 16, 1, 8)  # a third level, so that it still reaches 4x4

@@ -1,0 +1,84 @@
+"""The video stage against the truth, beside the non-learned baselines it is given (`eval.video_truth_quality`).
+
+Run: python benchmarks/bench_video_stage.py --pipeline FOLDER --data DATASET_DIR
+         [--split test] [--n-scenes 20] [--seeds 0 1] [--steps 25] [--threads 1] [--out FILE.json]
+
+FOLDER is a `SmokeVideoPipeline` folder (its video stage is measured) or a `MotionControlVideoPipeline` folder
+(a trained video stage alone, e.g. `train_video.py`'s final/). Prints a markdown table (rows: learned ways of
+making the video and the baselines; columns: PSNR and SSIM of frames 1..F-1 vs the truth, flow direction vs the
+truth's own flow, speed ratio, last-frame smoke colour error, frame 0 vs the first frame) with each seed's row,
+then the issue's targets, for BENCHMARKS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from smoke_video.atomic import atomic_write_text
+from smoke_video.eval.video_truth_quality import (
+    VideoTruthConfig,
+    first_windows,
+    markdown_table,
+    summarise,
+    video_truth_quality,
+)
+from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
+from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
+
+
+def load_video_stage(folder: str) -> MotionControlVideoPipeline:
+    """The video stage of a combined folder, or a video-stage folder itself."""
+    index = Path(folder) / "model_index.json"
+    if not index.is_file():
+        raise SystemExit(f"--pipeline: expected a pipeline folder with model_index.json, got {folder!r}")
+    class_name = json.loads(index.read_text())["_class_name"]
+    name = class_name[-1] if isinstance(class_name, list) else class_name
+    if name == "MotionControlVideoPipeline":
+        return MotionControlVideoPipeline.from_pretrained(folder)
+    return SmokeVideoPipeline.from_pretrained(folder).video_pipeline
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--pipeline", required=True)
+    parser.add_argument("--data", required=True)
+    parser.add_argument("--split", default="test")
+    parser.add_argument("--n-scenes", type=int, default=20)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--steps", type=int, default=25)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", default=None, help="write the per-window values and the summary as JSON")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    config = VideoTruthConfig(
+        split=args.split, n_scenes=args.n_scenes, seeds=tuple(args.seeds), num_inference_steps=args.steps
+    )
+    pipe = load_video_stage(args.pipeline)
+    start = time.perf_counter()
+    windows = first_windows(args.data, config)
+    results = video_truth_quality(pipe, windows, config, log=lambda m: print(m, file=sys.stderr, flush=True))
+    summary = summarise(results)
+    unet = pipe.unet.config
+    print(
+        f"# video stage vs the truth: {args.pipeline}, {len(windows)} {args.split} windows x seeds {args.seeds}, "
+        f"{args.steps} steps, guide {unet.first_frame_guide}, strength {getattr(unet, 'sampling_strength', None)}, "
+        f"noise warp {getattr(unet, 'noise_warp', False)}; {platform.node()} {platform.processor() or platform.machine()}, "
+        f"{torch.get_num_threads()} thread(s), {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, "
+        f"{time.perf_counter() - start:.0f} s\n"
+    )
+    print(markdown_table(summary))
+    if args.out:
+        atomic_write_text(args.out, json.dumps({"summary": summary, "per_window": results}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
