@@ -138,8 +138,8 @@ def check_video_model_args(args: argparse.Namespace) -> None:
         raise ValueError(f"--motion_loss_weight: expected >= 0, got {args.motion_loss_weight}")
     if args.guide_frames_per_unit is not None and not 0.0 < args.guide_frames_per_unit < 100.0:
         raise ValueError(f"--guide_frames_per_unit: expected (0, 100), got {args.guide_frames_per_unit}")
-    if args.sampling_strength is not None and not 0.0 < args.sampling_strength <= 1.0:
-        raise ValueError(f"--sampling_strength: expected (0, 1], got {args.sampling_strength}")
+    if args.sampling_strength is not None and not 0.0 <= args.sampling_strength <= 1.0:
+        raise ValueError(f"--sampling_strength: expected [0, 1], got {args.sampling_strength}")
     if args.max_timestep is not None and not 1 <= args.max_timestep <= 1000:
         raise ValueError(f"--max_timestep: expected an integer in [1, 1000], got {args.max_timestep}")
     if not 0.0 <= args.guide_dropout <= 1.0:
