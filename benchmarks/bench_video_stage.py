@@ -20,12 +20,15 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from smoke_video.atomic import atomic_write_text
+from smoke_video.contact_sheet import contact_sheet, write_png
 from smoke_video.eval.video_truth_quality import (
     VideoTruthConfig,
     first_windows,
+    learned_video,
     markdown_table,
     summarise,
     video_truth_quality,
@@ -46,6 +49,18 @@ def load_video_stage(folder: str) -> MotionControlVideoPipeline:
     return SmokeVideoPipeline.from_pretrained(folder).video_pipeline
 
 
+def truth_sheet(pipe: MotionControlVideoPipeline, windows: list[dict], config: VideoTruthConfig) -> np.ndarray:
+    """Rows: one per window; columns: the truth's frames 0, 5, 10, 15, then the shipped video's (seed 0)."""
+    picks = [f for f in (0, 5, 10, 15) if f < config.num_frames]
+    rows = []
+    for window in windows:
+        truth = ((window["video"].float() + 1) / 2).clamp(0, 1).permute(0, 2, 3, 1).numpy()
+        ours = learned_video("shipped", pipe, window, config.seeds[0], config)
+        rows.append([truth[f] for f in picks] + [ours[f] for f in picks])
+    labels = [f"truth {f}" for f in picks] + [f"ours {f}" for f in picks]
+    return contact_sheet(rows, labels, cell=96)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pipeline", required=True)
@@ -56,6 +71,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=25)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", default=None, help="write the per-window values and the summary as JSON")
+    parser.add_argument(
+        "--contact-sheet",
+        default=None,
+        help="write a PNG: for six windows, the truth's frames 0/5/10/15 then the shipped video's (seed 0)",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     config = VideoTruthConfig(
@@ -77,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     print(markdown_table(summary))
     if args.out:
         atomic_write_text(args.out, json.dumps({"summary": summary, "per_window": results}, indent=1))
+    if args.contact_sheet:
+        write_png(args.contact_sheet, truth_sheet(pipe, windows[:6], config))
     return 0
 
 

@@ -20,6 +20,13 @@ from smoke_video.eval.pipeline_quality import (
 )
 from smoke_video.eval.quality_samples import load_samples, pairing_summary, partner_indices
 from smoke_video.eval.quality_table import QualityRow
+from smoke_video.eval.video_truth_quality import (
+    VideoTruthConfig,
+    first_windows,
+    quality_rows,
+    summarise,
+    video_truth_quality,
+)
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 
 
@@ -33,7 +40,23 @@ G_NOT_MEASURED = QualityRow(
 )
 
 
-SECTIONS = ("sketch->psi", "autoencoders", "whole pipeline", "video stage", "cost")  # in the order they run
+SECTIONS = ("sketch->psi", "autoencoders", "whole pipeline", "video stage", "video vs truth", "cost")  # run order
+
+
+def video_vs_truth(pipe: SmokeVideoPipeline, data: str | Path, config: QualityConfig) -> tuple[list[QualityRow], dict]:
+    """The video stage on the first window of each of `n_sketches` test scenes against the truth (`video_truth_quality`)."""
+    truth_config = VideoTruthConfig(
+        split=config.split,
+        n_scenes=config.n_sketches,
+        seeds=config.seeds,
+        num_frames=config.num_frames,
+        num_inference_steps=config.num_inference_steps,
+        guidance_scale=config.guidance_scale,
+    )
+    windows = first_windows(str(data), truth_config)
+    results = video_truth_quality(pipe.video_pipeline, windows, truth_config)
+    summary = summarise(results)
+    return quality_rows(summary, config.seeds, len(windows)), {"summary": summary, "per_window": results}
 
 
 def evaluate_pipeline(
@@ -103,9 +126,15 @@ def evaluate_pipeline(
             pipe, floor, pairs, partners["masked_sketch_to_frame"], config
         ),
         "video stage": lambda: video_stage_quality(pipe, floor, windows, partners["video"], config),
+        "video vs truth": lambda: video_vs_truth(pipe, data, config),
         "cost": lambda: generate_seconds(pipe, pairs[0], config),
     }
-    raw_keys = {"sketch->psi": "stream", "whole pipeline": "whole_pipeline", "video stage": "video_stage"}
+    raw_keys = {
+        "sketch->psi": "stream",
+        "whole pipeline": "whole_pipeline",
+        "video stage": "video_stage",
+        "video vs truth": "video_vs_truth",
+    }
     rows: list[QualityRow] = []
     raw: dict[str, Any] = {}
     with torch.no_grad():

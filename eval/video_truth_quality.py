@@ -18,12 +18,14 @@ The learned rows run once per seed; the others do not depend on one.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
+from smoke_video.eval.quality_table import QualityRow, at_least
 from smoke_video.eval.video_fidelity import FIDELITY_KEYS, video_fidelity
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.psi_advection import advect_image, flow_from_psi
@@ -166,3 +168,51 @@ def markdown_table(summary: dict[str, dict[str, float]]) -> str:
     bar = targets(summary)
     notes = "\n".join(f"- target {k}: {v}" for k, v in bar.items())
     return header + "\n".join(lines) + "\n\n" + notes + "\n"
+
+
+def quality_rows(summary: dict[str, dict[str, float]], seeds: tuple[int, ...], n: int) -> list[QualityRow]:
+    """`bench_trained_model.py`'s rows for this section, one set per seed: the shipped video against the issue's
+    targets, with the first frame frozen as its floor, the better guide as its baseline and the autoencoder's round
+    trip of the truth as its ceiling."""
+    frozen, round_trip = summary["frozen"], summary["autoencoder round trip"]
+    guide = max(("advected guide", "physics guide"), key=lambda name: summary[name]["psnr"])
+    bar = max(frozen["psnr"], summary["advected guide"]["psnr"], summary["physics guide"]["psnr"]) + 0.5
+    note = f"floor: the first frame frozen; baseline: the {guide} (the better guide by PSNR); ceiling: the truth "
+    note += "through the stage's autoencoder; the other rows: benchmarks/bench_video_stage.py"
+    rows = []
+    for seed in seeds:
+        ours = summary[f"shipped (seed {seed})"]
+        gap = (
+            summary[f"OMCM alone (seed {seed})"]["flow_direction"]
+            - summary[f"motion off (seed {seed})"]["flow_direction"]
+        )
+        speed = ours["speed_ratio"]
+        rows += [
+            QualityRow(
+                f"video vs truth, seed {seed}: PSNR of frames 1..F-1 (dB)",
+                ours["psnr"], frozen["psnr"], summary[guide]["psnr"], round_trip["psnr"],
+                f"≥ {bar:.2f}", at_least(ours["psnr"], bar), n, note,
+            ),
+            QualityRow(
+                f"video vs truth, seed {seed}: flow direction vs the truth's flow",
+                ours["flow_direction"], frozen["flow_direction"], summary[guide]["flow_direction"],
+                round_trip["flow_direction"], "≥ 0.85", at_least(ours["flow_direction"], 0.85), n,
+            ),
+            QualityRow(
+                f"video vs truth, seed {seed}: speed / the truth's",
+                speed, frozen["speed_ratio"], summary[guide]["speed_ratio"], round_trip["speed_ratio"],
+                "0.8–1.25", None if math.isnan(speed) else 0.8 <= speed <= 1.25, n,
+            ),
+            QualityRow(
+                f"video vs truth, seed {seed}: last-frame smoke colour error",
+                ours["colour_error"], frozen["colour_error"], summary[guide]["colour_error"],
+                round_trip["colour_error"], "≤ 0.08",
+                None if math.isnan(ours["colour_error"]) else ours["colour_error"] <= 0.08, n,
+            ),
+            QualityRow(
+                f"video vs truth, seed {seed}: OMCM alone − motion off, flow direction",
+                gap, target="≥ 0.15", met=at_least(gap, 0.15), n=n,
+                note="OMCM alone: guide_scale 0 (the guide is the first frame repeated); motion off: motion_scale 0",
+            ),
+        ]  # fmt: skip
+    return rows

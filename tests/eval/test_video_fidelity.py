@@ -1,0 +1,62 @@
+"""video_fidelity: the video stage's measures against the truth, on renders whose answers are known."""
+
+import numpy as np
+import pytest
+
+from smoke_video.eval.video_fidelity import video_fidelity
+from smoke_video.eval.video_truth_quality import markdown_table, quality_rows
+
+
+def _moving_blob(frames: int = 6, speed: float = 1.0, colour=(0.9, 0.2, 0.1)) -> np.ndarray:
+    rows, cols = np.mgrid[0:48, 0:48]
+    video = np.zeros((frames, 48, 48, 3), np.float32)
+    for f in range(frames):
+        alpha = np.exp(-((rows - 24.0) ** 2 + (cols - 14.0 - speed * f) ** 2) / 18.0)
+        video[f] = alpha[..., None] * np.asarray(colour, np.float32)
+    return video
+
+
+def test_the_truth_against_itself_is_perfect():
+    truth = _moving_blob()
+    scores = video_fidelity(truth, truth)
+    assert scores["psnr"] >= 99 and scores["ssim"] > 0.999
+    assert scores["flow_direction"] > 0.99 and abs(scores["speed_ratio"] - 1.0) < 1e-6
+    assert scores["colour_error"] == 0.0 and scores["frame0_psnr"] >= 99
+
+
+def test_a_frozen_video_has_no_direction_and_no_speed():
+    truth = _moving_blob()
+    frozen = np.repeat(truth[:1], len(truth), axis=0)
+    scores = video_fidelity(frozen, truth)
+    assert scores["flow_direction"] == 0.0 and scores["speed_ratio"] == 0.0 and scores["psnr"] < 40
+
+
+def test_half_the_speed_and_another_colour_are_measured():
+    truth = _moving_blob(speed=2.0)
+    slow = _moving_blob(speed=1.0)
+    scores = video_fidelity(slow, truth)
+    assert 0.3 < scores["speed_ratio"] < 0.7 and scores["flow_direction"] > 0.8
+    green = _moving_blob(speed=2.0, colour=(0.2, 0.8, 0.3))
+    assert video_fidelity(green, truth)["colour_error"] > 0.2
+
+
+def test_shapes_are_checked():
+    with pytest.raises(ValueError, match="expected the truth's shape"):
+        video_fidelity(_moving_blob(4), _moving_blob(6))
+
+
+def test_the_table_and_the_rows_carry_the_targets():
+    keys = ("psnr", "ssim", "flow_direction", "speed_ratio", "colour_error", "frame0_psnr")
+    row = lambda p, f, s, c: dict(zip(keys, (p, 0.9, f, s, c, 40.0)))  # noqa: E731
+    summary = {
+        "frozen": row(27.0, 0.0, 0.0, 0.05),
+        "advected guide": row(27.5, 0.9, 0.4, 0.04),
+        "physics guide": row(28.0, 0.95, 1.0, 0.09),
+        "autoencoder round trip": row(38.0, 0.99, 1.0, 0.01),
+        "shipped (seed 0)": row(28.6, 0.93, 1.1, 0.07),
+        "OMCM alone (seed 0)": row(27.0, 0.3, 0.2, 0.05),
+        "motion off (seed 0)": row(27.0, 0.1, 0.1, 0.05),
+    }
+    assert "≥ 28.50" in markdown_table(summary)
+    rows = quality_rows(summary, (0,), 1)
+    assert [r.met for r in rows] == [True, True, True, True, True]
