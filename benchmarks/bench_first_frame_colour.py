@@ -28,7 +28,10 @@ import torch
 from smoke_video.atomic import atomic_write_text
 from smoke_video.eval.colour_match import classify_frame, prompt_colours
 from smoke_video.eval.quality_samples import load_samples
-from smoke_video.pipelines.pipeline_sketch_ldm import DEFAULT_NUM_INFERENCE_STEPS, SketchToFirstFramePipeline
+from smoke_video.pipelines.pipeline_sketch_to_first_frame import (
+    DEFAULT_NUM_INFERENCE_STEPS,
+    SketchToFirstFramePipeline,
+)
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 
 

@@ -1,5 +1,5 @@
 """Latent conventions shared by our latent diffusion pipelines and their training: the VAE latent scale, the
-condition concatenation, the scheduler step's extra kwargs and the initial noise."""
+sketch condition encoding, the condition concatenation, the scheduler step's extra kwargs and the initial noise."""
 
 from __future__ import annotations
 
@@ -15,6 +15,18 @@ def scale_latents(vae: AutoencoderKL, latents: torch.Tensor) -> torch.Tensor:
     """Raw VAE latents -> the diffusion model's scale: (z - shift) * scaling_factor (Rombach et al. 2022)."""
     shift = getattr(vae.config, "shift_factor", None) or 0.0  # absent from older configs
     return (latents - shift) * vae.config.scaling_factor
+
+
+def encode_sketch_condition(
+    cond_vae: AutoencoderKL, sketch: torch.Tensor, device: torch.device | str | None = None
+) -> torch.Tensor:
+    """Sketch (B, 1, H, W) in [0, 1] -> scaled condition latent (B, Cc, h, w): E_s's posterior mode of 2 x - 1.
+
+    The one condition encoding of the sketch stages: their pipelines, their training and its blank sketch (zeros).
+    `device`: where the sketch is encoded (default the condition autoencoder's).
+    """
+    pixels = (sketch * 2.0 - 1.0).to(device=cond_vae.device if device is None else device, dtype=cond_vae.dtype)
+    return scale_latents(cond_vae, cond_vae.encode(pixels).latent_dist.mode())
 
 
 @torch.no_grad()

@@ -38,13 +38,13 @@ from smoke_video.pipelines import presets
 from smoke_video.pipelines.components import build_stage_components
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
-from smoke_video.pipelines.pipeline_sketch_ldm import (
+from smoke_video.pipelines.pipeline_sketch_conditioned_ldm import (
     OUTPUT_TYPES,
-    SketchToFirstFramePipeline,
-    SketchToStreamPipeline,
     check_guidance_scale,
     check_num_inference_steps,
 )
+from smoke_video.pipelines.pipeline_sketch_to_first_frame import SketchToFirstFramePipeline
+from smoke_video.pipelines.pipeline_sketch_to_stream import SketchToStreamPipeline
 from smoke_video.pipelines.sketch_input import (
     MIN_STROKE_CONTRAST,
     SketchInput,
