@@ -9,7 +9,7 @@ and how their final folders assemble into one `SmokeVideoPipeline`:
     common: {threads: 1, seed: 0}        # arguments given to every stage
     stages:
       ae_psi: {script: train_autoencoder, cost: 4, args: {target: psi, max_train_steps: 1500}}
-      ldm_stream: {script: train_sketch_ldm, cost: 20, args: {task: stream, vae: "{ae_psi}", cond_vae: "{ae_sketch}"}}
+      ldm_stream: {script: train_stream_ldm, cost: 20, args: {vae: "{ae_psi}", cond_vae: "{ae_sketch}"}}
       ...
     assemble: {stream: "{ldm_stream}", first_frame: "{ldm_first_frame}", video: "{motion_control}"}
 

@@ -123,3 +123,21 @@ def ema_weights(ema: Any | None, parameters: Iterable[torch.nn.Parameter]) -> It
         yield
     finally:
         ema.restore(parameters)
+
+
+def optimizer_step(
+    accelerator: Accelerator,
+    loss: torch.Tensor,
+    parameters: Iterable[torch.nn.Parameter],
+    optimizer: torch.optim.Optimizer,
+    lr_scheduler: Any,
+    max_grad_norm: float,
+) -> None:
+    """Inside `accelerator.accumulate`: backward, clip the gradients at a sync step (max_grad_norm > 0), step the
+    optimizer and the schedule, zero the gradients."""
+    accelerator.backward(loss)
+    if accelerator.sync_gradients and max_grad_norm > 0:
+        accelerator.clip_grad_norm_(parameters, max_grad_norm)
+    optimizer.step()
+    lr_scheduler.step()
+    optimizer.zero_grad()

@@ -38,7 +38,6 @@ from accelerate.utils import set_seed
 from diffusers import AutoencoderKL
 from diffusers.training_utils import EMAModel
 from torch.utils.data import DataLoader, Dataset
-from tqdm.auto import tqdm
 
 from smoke_video.eval.colour_match import classify_frame
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
@@ -47,7 +46,8 @@ from smoke_video.sim.dataset_reader import SmokeDataset
 from smoke_video.sim.recolour import RecolouredDataset
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train import metrics
-from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
+from smoke_video.train.args import add_common_args, parse_with_config
+from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import check_smoke_weight, smoke_pixel_weights
 from smoke_video.train.runtime import (
     ema_weights,
@@ -56,15 +56,10 @@ from smoke_video.train.runtime import (
     make_lr_scheduler,
     make_optimizer,
     num_epochs,
-    resume_position,
+    optimizer_step,
 )
 from smoke_video.train.validation import (
-    TRAIN_LOG,
-    VALIDATION_LOG,
-    JsonlLog,
     isolated_rng,
-    record_validation,
-    start_trackers,
 )
 
 
@@ -333,74 +328,33 @@ def main(args: argparse.Namespace) -> None:
     if ema is not None:
         ema.to(accelerator.device)
 
-    # 3. Resume
-    checkpoint = ckpt.find_checkpoint(args.output_dir, args.resume_from_checkpoint)
-    state = ckpt.load_checkpoint(accelerator, checkpoint) if checkpoint else None
-    global_step, first_epoch, resume_batches = resume_position(state)
-    wall_before = float(state.get("wall_seconds", 0.0)) if state else 0.0
-    start_trackers(accelerator, args, "train_autoencoder")
-    if accelerator.is_main_process:
-        save_resolved_config(args, "train_autoencoder.py", psi_scale=psi_scale, resumed_from=str(checkpoint))
-    train_log = JsonlLog(
-        os.path.join(args.output_dir, TRAIN_LOG), global_step if state else None, accelerator.is_main_process
-    )
-    val_log = JsonlLog(
-        os.path.join(args.output_dir, VALIDATION_LOG), global_step if state else None, accelerator.is_main_process
-    )
+    # 3. Resume, logs
+    run = Bookkeeping(accelerator, args, "train_autoencoder.py", start, psi_scale=psi_scale)
     unwrapped = accelerator.unwrap_model(objective).vae
 
     def validate(step: int) -> dict:
-        with isolated_rng(accelerator.device):
+        with isolated_rng(accelerator.device), ema_weights(ema, unwrapped.parameters()):  # the weights final/ gets
             values, images = log_validation(
                 unwrapped, val_inputs, args.target, args.num_validation_images, accelerator.device
             )
-        return record_validation(accelerator, val_log, args.output_dir, step, values, images)
+        return run.record_validation(step, values, images)
 
     # 4. Train
-    progress = tqdm(
-        range(args.max_train_steps), initial=global_step, desc="steps", disable=not accelerator.is_local_main_process
-    )
-    step_loss = 0.0
-    for epoch in range(first_epoch, num_epochs(args, len(train_dataloader))):
-        if global_step >= args.max_train_steps:
+    for epoch in range(run.first_epoch, num_epochs(args, len(train_dataloader))):
+        if run.done:
             break
-        train_dataloader.set_epoch(epoch)
-        skip = resume_batches if epoch == first_epoch else 0
-        active = accelerator.skip_first_batches(train_dataloader, skip) if skip else train_dataloader
-        batch_in_epoch = skip
-        for x in active:
+        for x in run.epoch_batches(train_dataloader, epoch):
             with accelerator.accumulate(objective):
                 loss = objective(x)
-                accelerator.backward(loss)
-                if accelerator.sync_gradients and args.max_grad_norm > 0:
-                    accelerator.clip_grad_norm_(objective.parameters(), args.max_grad_norm)
-                optimizer.step()
-                lr_scheduler.step()
-                optimizer.zero_grad()
-            step_loss += accelerator.gather(loss.detach().reshape(1)).mean().item() / args.gradient_accumulation_steps
-            batch_in_epoch += 1
-            if not accelerator.sync_gradients:
+                optimizer_step(accelerator, loss, objective.parameters(), optimizer, lr_scheduler, args.max_grad_norm)
+            if not run.end_batch(loss):
                 continue
-            global_step += 1
             if ema is not None:
                 ema.step(unwrapped.parameters())
-            wall = wall_before + time.perf_counter() - start
-            train_log.append(
-                {"step": global_step, "loss": step_loss, "lr": lr_scheduler.get_last_lr()[0], "wall": wall}
-            )
-            progress.update(1)
-            progress.set_postfix(loss=f"{step_loss:.4g}")
-            step_loss = 0.0
-            if global_step % args.checkpointing_steps == 0:
-                position = {"epoch": epoch, "batch_in_epoch": batch_in_epoch, "wall_seconds": wall}
-                ckpt.save_checkpoint(accelerator, args.output_dir, global_step, position, args.checkpoints_total_limit)
-            if global_step % args.validation_steps == 0 and global_step < args.max_train_steps:
-                if accelerator.is_main_process:
-                    with ema_weights(ema, unwrapped.parameters()):  # validate the weights final/ will get
-                        validate(global_step)
-            if global_step >= args.max_train_steps:
+            run.end_step(lr_scheduler.get_last_lr()[0], validate)
+            if run.done:
                 break
-    progress.close()
+    run.close()
 
     # 5. Final: EMA weights, the measured latent scale, a last validation, final/ (written last)
     accelerator.wait_for_everyone()
@@ -411,13 +365,13 @@ def main(args: argparse.Namespace) -> None:
     use_shift = args.latent_shift == "on" or (args.latent_shift == "auto" and args.target not in FRAME_TARGETS)
     if not args.train_decoder_only:  # a kept encoder keeps its latent scale (the models trained on it use it)
         unwrapped.register_to_config(scaling_factor=1.0 / std, shift_factor=mean if use_shift else None)
-    final_metrics = validate(global_step) if accelerator.is_main_process else {}
+    final_metrics = validate(run.step) if accelerator.is_main_process else {}
     training = {
         "script": "train_autoencoder.py",
         "target": args.target,
         "args": dict(vars(args)),
-        "steps": global_step,
-        "wall_seconds": wall_before + time.perf_counter() - start,
+        "steps": run.step,
+        "wall_seconds": run.wall(),
         "final_metrics": final_metrics,
         "latent_mean": mean,
         "latent_std": std,

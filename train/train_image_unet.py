@@ -18,7 +18,6 @@ text_encoder/, tokenizer/, scheduler/, model_index.json of `StableDiffusionPipel
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
 import numpy as np
@@ -27,7 +26,6 @@ from accelerate.utils import set_seed
 from diffusers import AutoencoderKL, DDPMScheduler, StableDiffusionPipeline, UNet2DConditionModel
 from diffusers.training_utils import EMAModel
 from torch.utils.data import DataLoader, Dataset, TensorDataset
-from tqdm.auto import tqdm
 from transformers import CLIPTextModel, CLIPTokenizer
 
 from smoke_video.pipelines import presets
@@ -35,7 +33,8 @@ from smoke_video.pipelines.components import build_scheduler, build_stage_compon
 from smoke_video.pipelines.latents import scale_latents
 from smoke_video.sim.dataset_reader import SmokeDataset
 from smoke_video.train import checkpointing as ckpt
-from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
+from smoke_video.train.args import add_common_args, parse_with_config
+from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import denoising_loss, prediction_target, sample_timesteps
 from smoke_video.train.runtime import (
     ema_weights,
@@ -44,15 +43,10 @@ from smoke_video.train.runtime import (
     make_lr_scheduler,
     make_optimizer,
     num_epochs,
-    resume_position,
+    optimizer_step,
 )
 from smoke_video.train.validation import (
-    TRAIN_LOG,
-    VALIDATION_LOG,
-    JsonlLog,
     isolated_rng,
-    record_validation,
-    start_trackers,
 )
 
 
@@ -253,16 +247,7 @@ def main(args: argparse.Namespace) -> None:
         ema.to(accelerator.device)
 
     # 3. Resume
-    checkpoint = ckpt.find_checkpoint(args.output_dir, args.resume_from_checkpoint)
-    state = ckpt.load_checkpoint(accelerator, checkpoint) if checkpoint else None
-    global_step, first_epoch, resume_batches = resume_position(state)
-    wall_before = float(state.get("wall_seconds", 0.0)) if state else 0.0
-    start_trackers(accelerator, args, "train_image_unet")
-    if accelerator.is_main_process:
-        save_resolved_config(args, "train_image_unet.py", resumed_from=str(checkpoint))
-    keep = global_step if state else None
-    train_log = JsonlLog(os.path.join(args.output_dir, TRAIN_LOG), keep, accelerator.is_main_process)
-    val_log = JsonlLog(os.path.join(args.output_dir, VALIDATION_LOG), keep, accelerator.is_main_process)
+    run = Bookkeeping(accelerator, args, "train_image_unet.py", start)
     unwrapped = accelerator.unwrap_model(unet)
     pipe = StableDiffusionPipeline(
         vae=vae,
@@ -277,23 +262,15 @@ def main(args: argparse.Namespace) -> None:
     pipe.set_progress_bar_config(disable=True)
 
     def validate(step: int) -> dict:
-        with isolated_rng(accelerator.device):
+        with isolated_rng(accelerator.device), ema_weights(ema, unwrapped.parameters()):  # the weights final/ gets
             values, images = log_validation(pipe, noise_scheduler, val, args)
-        return record_validation(accelerator, val_log, args.output_dir, step, values, images)
+        return run.record_validation(step, values, images)
 
     # 4. Train
-    progress = tqdm(
-        range(args.max_train_steps), initial=global_step, desc="steps", disable=not accelerator.is_local_main_process
-    )
-    step_loss = 0.0
-    for epoch in range(first_epoch, num_epochs(args, len(train_dataloader))):
-        if global_step >= args.max_train_steps:
+    for epoch in range(run.first_epoch, num_epochs(args, len(train_dataloader))):
+        if run.done:
             break
-        train_dataloader.set_epoch(epoch)
-        skip = resume_batches if epoch == first_epoch else 0
-        active = accelerator.skip_first_batches(train_dataloader, skip) if skip else train_dataloader
-        batch_in_epoch = skip
-        for batch in active:
+        for batch in run.epoch_batches(train_dataloader, epoch):
             with accelerator.accumulate(unet):
                 latents, encoder_hidden_states = training_inputs(batch, vae, prompt_embeds, args.prompt_dropout)
                 noise = torch.randn_like(latents)
@@ -301,47 +278,26 @@ def main(args: argparse.Namespace) -> None:
                 noisy = noise_scheduler.add_noise(latents, noise, timesteps)
                 prediction = unet(noisy, timesteps, encoder_hidden_states=encoder_hidden_states).sample
                 loss = denoising_loss(prediction, prediction_target(noise_scheduler, latents, noise, timesteps))
-                accelerator.backward(loss)
-                if accelerator.sync_gradients and args.max_grad_norm > 0:
-                    accelerator.clip_grad_norm_(unet.parameters(), args.max_grad_norm)
-                optimizer.step()
-                lr_scheduler.step()
-                optimizer.zero_grad()
-            step_loss += accelerator.gather(loss.detach().reshape(1)).mean().item() / args.gradient_accumulation_steps
-            batch_in_epoch += 1
-            if not accelerator.sync_gradients:
+                optimizer_step(accelerator, loss, unet.parameters(), optimizer, lr_scheduler, args.max_grad_norm)
+            if not run.end_batch(loss):
                 continue
-            global_step += 1
             if ema is not None:
                 ema.step(unet.parameters())
-            wall = wall_before + time.perf_counter() - start
-            train_log.append(
-                {"step": global_step, "loss": step_loss, "lr": lr_scheduler.get_last_lr()[0], "wall": wall}
-            )
-            progress.update(1)
-            progress.set_postfix(loss=f"{step_loss:.4g}")
-            step_loss = 0.0
-            if global_step % args.checkpointing_steps == 0:
-                position = {"epoch": epoch, "batch_in_epoch": batch_in_epoch, "wall_seconds": wall}
-                ckpt.save_checkpoint(accelerator, args.output_dir, global_step, position, args.checkpoints_total_limit)
-            if global_step % args.validation_steps == 0 and global_step < args.max_train_steps:
-                if accelerator.is_main_process:
-                    with ema_weights(ema, unwrapped.parameters()):  # validate the weights final/ will get
-                        validate(global_step)
-            if global_step >= args.max_train_steps:
+            run.end_step(lr_scheduler.get_last_lr()[0], validate)
+            if run.done:
                 break
-    progress.close()
+    run.close()
 
     # 5. Final: EMA weights, a last validation, the SD1.5-layout folder (written last)
     accelerator.wait_for_everyone()
     if ema is not None:
         ema.copy_to(unwrapped.parameters())
-    final_metrics = validate(global_step) if accelerator.is_main_process else {}
+    final_metrics = validate(run.step) if accelerator.is_main_process else {}
     training = {
         "script": "train_image_unet.py",
         "args": dict(vars(args)),
-        "steps": global_step,
-        "wall_seconds": wall_before + time.perf_counter() - start,
+        "steps": run.step,
+        "wall_seconds": run.wall(),
         "final_metrics": final_metrics,
         "text_encoder": f"random CLIP of preset {args.model_preset!r}, seed {args.seed}, frozen",
     }

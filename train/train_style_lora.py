@@ -17,7 +17,6 @@ saved with `save_lora_weights` (pytorch_lora_weights.safetensors), for `LoRAStyl
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 
@@ -30,11 +29,11 @@ from diffusers.training_utils import EMAModel
 from diffusers.utils import convert_state_dict_to_diffusers, convert_unet_state_dict_to_peft
 from peft import LoraConfig, get_peft_model_state_dict, set_peft_model_state_dict
 from torch.utils.data import TensorDataset
-from tqdm.auto import tqdm
 
 from smoke_video.pipelines.latents import scale_latents
 from smoke_video.train import checkpointing as ckpt
-from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
+from smoke_video.train.args import add_common_args, parse_with_config
+from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import denoising_loss, prediction_target, sample_timesteps
 from smoke_video.train.runtime import (
     ema_weights,
@@ -43,16 +42,11 @@ from smoke_video.train.runtime import (
     make_lr_scheduler,
     make_optimizer,
     num_epochs,
-    resume_position,
+    optimizer_step,
     trainable_parameters,
 )
 from smoke_video.train.validation import (
-    TRAIN_LOG,
-    VALIDATION_LOG,
-    JsonlLog,
     isolated_rng,
-    record_validation,
-    start_trackers,
 )
 
 
@@ -231,40 +225,23 @@ def main(args: argparse.Namespace) -> None:
         accelerator.register_for_checkpointing(ema)
 
     # 4. Resume
-    checkpoint = ckpt.find_checkpoint(args.output_dir, args.resume_from_checkpoint)
-    state = ckpt.load_checkpoint(accelerator, checkpoint) if checkpoint else None
-    global_step, first_epoch, resume_batches = resume_position(state)
-    wall_before = float(state.get("wall_seconds", 0.0)) if state else 0.0
-    start_trackers(accelerator, args, "train_style_lora")
-    if accelerator.is_main_process:
-        save_resolved_config(args, "train_style_lora.py", captions=captions, resumed_from=str(checkpoint))
-    keep = global_step if state else None
-    train_log = JsonlLog(os.path.join(args.output_dir, TRAIN_LOG), keep, accelerator.is_main_process)
-    val_log = JsonlLog(os.path.join(args.output_dir, VALIDATION_LOG), keep, accelerator.is_main_process)
+    run = Bookkeeping(accelerator, args, "train_style_lora.py", start, captions=captions)
     unwrapped = accelerator.unwrap_model(unet)
     pipe.unet = unwrapped
 
     def validate(step: int) -> dict:
-        with isolated_rng(accelerator.device):
+        with isolated_rng(accelerator.device), ema_weights(ema, lora_params()):  # the weights final/ gets
             values, images = log_validation(pipe, val, args)
-        return record_validation(accelerator, val_log, args.output_dir, step, values, images)
+        return run.record_validation(step, values, images)
 
     def lora_params() -> list[torch.nn.Parameter]:
         return trainable_parameters(unwrapped)
 
     # 5. Train
-    progress = tqdm(
-        range(args.max_train_steps), initial=global_step, desc="steps", disable=not accelerator.is_local_main_process
-    )
-    step_loss = 0.0
-    for epoch in range(first_epoch, num_epochs(args, len(train_dataloader))):
-        if global_step >= args.max_train_steps:
+    for epoch in range(run.first_epoch, num_epochs(args, len(train_dataloader))):
+        if run.done:
             break
-        train_dataloader.set_epoch(epoch)
-        skip = resume_batches if epoch == first_epoch else 0
-        active = accelerator.skip_first_batches(train_dataloader, skip) if skip else train_dataloader
-        batch_in_epoch = skip
-        for (batch_index,) in active:
+        for (batch_index,) in run.epoch_batches(train_dataloader, epoch):
             with accelerator.accumulate(unet):
                 i = batch_index.to(posterior.mean.device)
                 mean, std = posterior.mean[i], posterior.std[i]
@@ -278,47 +255,26 @@ def main(args: argparse.Namespace) -> None:
                 noisy = noise_scheduler.add_noise(latents, noise, timesteps)
                 prediction = unet(noisy, timesteps, encoder_hidden_states=embeds[i]).sample
                 loss = denoising_loss(prediction, prediction_target(noise_scheduler, latents, noise, timesteps))
-                accelerator.backward(loss)
-                if accelerator.sync_gradients and args.max_grad_norm > 0:
-                    accelerator.clip_grad_norm_(lora_parameters, args.max_grad_norm)
-                optimizer.step()
-                lr_scheduler.step()
-                optimizer.zero_grad()
-            step_loss += accelerator.gather(loss.detach().reshape(1)).mean().item() / args.gradient_accumulation_steps
-            batch_in_epoch += 1
-            if not accelerator.sync_gradients:
+                optimizer_step(accelerator, loss, lora_parameters, optimizer, lr_scheduler, args.max_grad_norm)
+            if not run.end_batch(loss):
                 continue
-            global_step += 1
             if ema is not None:
                 ema.step(lora_params())
-            wall = wall_before + time.perf_counter() - start
-            train_log.append(
-                {"step": global_step, "loss": step_loss, "lr": lr_scheduler.get_last_lr()[0], "wall": wall}
-            )
-            progress.update(1)
-            progress.set_postfix(loss=f"{step_loss:.4g}")
-            step_loss = 0.0
-            if global_step % args.checkpointing_steps == 0:
-                position = {"epoch": epoch, "batch_in_epoch": batch_in_epoch, "wall_seconds": wall}
-                ckpt.save_checkpoint(accelerator, args.output_dir, global_step, position, args.checkpoints_total_limit)
-            if global_step % args.validation_steps == 0 and global_step < args.max_train_steps:
-                if accelerator.is_main_process:
-                    with ema_weights(ema, lora_params()):  # validate the weights final/ will get
-                        validate(global_step)
-            if global_step >= args.max_train_steps:
+            run.end_step(lr_scheduler.get_last_lr()[0], validate)
+            if run.done:
                 break
-    progress.close()
+    run.close()
 
     # 6. Final: EMA weights, a last validation, the LoRA folder (written last)
     accelerator.wait_for_everyone()
     if ema is not None:
         ema.copy_to(lora_params())
-    final_metrics = validate(global_step) if accelerator.is_main_process else {}
+    final_metrics = validate(run.step) if accelerator.is_main_process else {}
     training = {
         "script": "train_style_lora.py",
         "args": dict(vars(args)),
-        "steps": global_step,
-        "wall_seconds": wall_before + time.perf_counter() - start,
+        "steps": run.step,
+        "wall_seconds": run.wall(),
         "final_metrics": final_metrics,
         "captions": captions,
         "resolution": size,

@@ -46,7 +46,7 @@ def test_a_composed_pipeline_is_random_if_any_stage_is():
 
 def test_pretrained_stages_carry_their_provenance(pipe, tmp_path):
     pipe.stream_pipeline.save_pretrained(tmp_path / "stream")
-    provenance.write(tmp_path / "stream", "training-run", script="train_sketch_ldm.py")
+    provenance.write(tmp_path / "stream", "training-run", script="train_stream_ldm.py")
     composed = SmokeVideoPipeline.from_preset({"preset": "tiny", "pretrained": {"stream": str(tmp_path / "stream")}})
     assert composed.provenance.source == "random-preset"  # two stages are still random
     assert composed.provenance.details["stages"]["stream"]["source"] == "training-run"

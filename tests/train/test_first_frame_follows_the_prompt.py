@@ -87,7 +87,7 @@ def test_the_generated_first_frame_moves_to_the_colours_of_its_prompt():
 
     before = colour_distances()
 
-    # 2. A few dozen steps of the training objective, text encoder and U-Net together (train_sketch_ldm's loop).
+    # 2. A few dozen steps of the training objective, text encoder and U-Net together (train_first_frame_ldm's loop).
     noise_scheduler = DDPMScheduler.from_config(pipe.scheduler.config)
     parameters = [*pipe.unet.parameters(), *pipe.text_encoder.parameters()]
     optimizer = torch.optim.AdamW(parameters, lr=3e-3)

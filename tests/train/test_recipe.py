@@ -134,7 +134,7 @@ def test_stage_command_resolves_references(tmp_path):
     recipe = load_recipe("cpu")
     cmd = stage_command(recipe, "ldm_stream", tmp_path / "data", tmp_path / "run", python="py")
     args = dict(zip(cmd[3::2], cmd[4::2]))
-    assert cmd[:3] == ["py", "-m", "smoke_video.train.train_sketch_ldm"]
+    assert cmd[:3] == ["py", "-m", "smoke_video.train.train_stream_ldm"]
     assert args["--vae"] == str(tmp_path / "run" / "ae_psi" / "final")
     assert args["--cond_vae"] == str(tmp_path / "run" / "ae_sketch" / "final")
     assert args["--data"] == str(tmp_path / "data") and args["--model_preset"] == "cpu"

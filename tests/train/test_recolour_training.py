@@ -9,8 +9,8 @@ from smoke_video.pipelines.components import build_first_frame_text_encoder
 from smoke_video.pipelines.pipeline_sketch_ldm import tokenize_prompts
 from smoke_video.sim.dataset_reader import SmokeDataset
 from smoke_video.sim.recolour import RecolouredDataset, recolour_prompt, render_opacity
-from smoke_video.train import train_autoencoder, train_sketch_ldm
-from smoke_video.train.train_sketch_ldm import SketchPairs
+from smoke_video.train import train_autoencoder, train_first_frame_ldm, train_stream_ldm
+from smoke_video.train.sketch_ldm_data import SketchPairs
 
 
 def _uint8(image):
@@ -89,17 +89,19 @@ def test_train_autoencoder_trains_on_the_copies_and_refuses_them_for_other_targe
         run_script(train_autoencoder, [*base, "--recolour_copies", -2])
 
 
-def test_train_sketch_ldm_caches_the_copies_for_the_first_frame_only(
+def test_train_first_frame_ldm_caches_the_copies_and_the_stream_takes_none(
     trained_autoencoders, micro_dataset, tmp_path, run_script, quick
 ):
     pairs = len(SmokeDataset(micro_dataset, "masked_sketch_to_frame", "train"))
-    args = ["--task", "first_frame", "--vae", trained_autoencoders["frame"]]
+    args = ["--vae", trained_autoencoders["frame"]]
     args += ["--cond_vae", trained_autoencoders["masked_sketch"], "--data", micro_dataset, "--output_dir", tmp_path]
     args += [*quick, "--num_validation_samples", 2, "--validation_inference_steps", 2, "--num_validation_images", 1]
     with pytest.raises(ValueError, match=f"--train_batch_size: expected at most the {pairs} training samples"):
-        run_script(train_sketch_ldm, [*args, "--train_batch_size", pairs + 1])
-    run_script(train_sketch_ldm, [*args, "--train_batch_size", pairs + 1, "--recolour_copies", 2])  # cached latents
+        run_script(train_first_frame_ldm, [*args, "--train_batch_size", pairs + 1])
+    run_script(
+        train_first_frame_ldm, [*args, "--train_batch_size", pairs + 1, "--recolour_copies", 2]
+    )  # cached latents
     assert json.loads((tmp_path / "final" / "training.json").read_text())["args"]["recolour_copies"] == 2
-    stream = ["--task", "stream", "--vae", trained_autoencoders["psi"], "--cond_vae", trained_autoencoders["sketch"]]
-    with pytest.raises(ValueError, match="--recolour_copies: expected --task first_frame"):
-        run_script(train_sketch_ldm, [*stream, *args[4:], "--recolour_copies", 1])
+    stream = ["--vae", trained_autoencoders["psi"], "--cond_vae", trained_autoencoders["sketch"]]
+    with pytest.raises(SystemExit):  # a flag of the first-frame stage only
+        run_script(train_stream_ldm, [*stream, *args[4:], "--recolour_copies", 1])

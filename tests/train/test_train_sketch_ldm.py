@@ -1,4 +1,4 @@
-"""train_sketch_ldm.py: both tasks run 2 steps, frozen autoencoders stay bit-identical, exact resume, final/ loads."""
+"""train_stream_ldm.py / train_first_frame_ldm.py: both run 2 steps, frozen autoencoders stay bit-identical, exact resume, final/ loads."""
 
 import json
 import shutil
@@ -10,18 +10,19 @@ from diffusers import AutoencoderKL, UNet2DModel
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.pipelines.pipeline_sketch_ldm import SketchToFirstFramePipeline, SketchToStreamPipeline
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
-from smoke_video.train import train_sketch_ldm
+from smoke_video.train import train_first_frame_ldm, train_stream_ldm
 from smoke_video.train.validation import read_jsonl
 
 
 INPUTS = {"stream": ("psi", "sketch"), "first_frame": ("frame", "masked_sketch")}
+SCRIPTS = {"stream": train_stream_ldm, "first_frame": train_first_frame_ldm}
 QUICK_VAL = ["--num_validation_samples", 2, "--validation_inference_steps", 2, "--num_validation_images", 1]
 
 
 def argv(task, trained_autoencoders, micro_dataset, out, quick):
     vae, cond_vae = INPUTS[task]
     return [
-        *["--task", task, "--vae", trained_autoencoders[vae], "--cond_vae", trained_autoencoders[cond_vae]],
+        *["--vae", trained_autoencoders[vae], "--cond_vae", trained_autoencoders[cond_vae]],
         *["--data", micro_dataset, "--output_dir", out, *quick, *QUICK_VAL],
     ]
 
@@ -35,7 +36,7 @@ def test_two_steps_frozen_autoencoders_and_the_final_pipeline(
     extra = ["--prediction_type", "v_prediction"]
     extra += [] if task == "stream" else ["--no-cache_latents", "--sampling_guidance_scale", 2.5]
     extra += [] if task == "stream" else ["--sampling_num_inference_steps", 3]
-    run_script(train_sketch_ldm, argv(task, trained_autoencoders, micro_dataset, tmp_path, quick) + extra)
+    run_script(SCRIPTS[task], argv(task, trained_autoencoders, micro_dataset, tmp_path, quick) + extra)
 
     cls = SketchToStreamPipeline if task == "stream" else SketchToFirstFramePipeline
     pipe = cls.from_pretrained(tmp_path / "final")
@@ -86,13 +87,13 @@ def test_resume_reproduces_the_uninterrupted_loss_sequence(
 ):
     args = argv("stream", trained_autoencoders, micro_dataset, tmp_path, quick)
     args += ["--max_train_steps", 5, "--checkpoints_total_limit", 3, "--use_ema", "--validation_steps", 3]
-    run_script(train_sketch_ldm, args)
+    run_script(train_stream_ldm, args)
     full = read_jsonl(tmp_path / "train_log.jsonl")
     validations = read_jsonl(tmp_path / "validation.jsonl")
     assert [r["step"] for r in validations] == [3, 5]
     shutil.rmtree(tmp_path / "checkpoint-4")
     shutil.rmtree(tmp_path / "final")
-    run_script(train_sketch_ldm, args + ["--resume_from_checkpoint", "latest"])
+    run_script(train_stream_ldm, args + ["--resume_from_checkpoint", "latest"])
     resumed = read_jsonl(tmp_path / "train_log.jsonl")
     assert [r["step"] for r in resumed] == [1, 2, 3, 4, 5]
     for a, b in zip(full, resumed):
@@ -105,22 +106,22 @@ def test_resume_reproduces_the_uninterrupted_loss_sequence(
 def test_sampling_guidance_and_what_it_needs(trained_autoencoders, micro_dataset, tmp_path, run_script, quick):
     stream = argv("stream", trained_autoencoders, micro_dataset, tmp_path, quick)
     with pytest.raises(ValueError, match="--sampling_guidance_scale: expected --condition_dropout > 0"):
-        run_script(train_sketch_ldm, [*stream, "--sampling_guidance_scale", 2])  # never saw a blank sketch
+        run_script(train_stream_ldm, [*stream, "--sampling_guidance_scale", 2])  # never saw a blank sketch
     with pytest.raises(ValueError, match="--condition_dropout: expected 0 <= p < 1, got 1.0"):
-        run_script(train_sketch_ldm, [*stream, "--condition_dropout", 1])
-    with pytest.raises(ValueError, match="--sampling_num_inference_steps: expected --task first_frame"):
-        run_script(train_sketch_ldm, [*stream, "--sampling_num_inference_steps", 100])
+        run_script(train_stream_ldm, [*stream, "--condition_dropout", 1])
+    with pytest.raises(SystemExit):  # a flag of the first-frame stage only
+        run_script(train_stream_ldm, [*stream, "--sampling_num_inference_steps", 100])
     vae, cond_vae = (str(trained_autoencoders[n]) for n in INPUTS["first_frame"])
-    plain = ["--task", "first_frame", "--vae", vae, "--cond_vae", cond_vae, "--data", str(micro_dataset)]
+    plain = ["--vae", vae, "--cond_vae", cond_vae, "--data", str(micro_dataset)]
     plain += ["--output_dir", str(tmp_path)]
-    assert train_sketch_ldm.parse_args(plain).validation_inference_steps == 25
-    stepped = train_sketch_ldm.parse_args([*plain, "--sampling_num_inference_steps", "7"])
+    assert train_first_frame_ldm.parse_args(plain).validation_inference_steps == 25
+    stepped = train_first_frame_ldm.parse_args([*plain, "--sampling_num_inference_steps", "7"])
     assert stepped.validation_inference_steps == 7  # validation samples as the saved pipeline will
     first_frame = argv("first_frame", trained_autoencoders, micro_dataset, tmp_path, quick)
     with pytest.raises(ValueError, match="--validation_guidance_scale: expected a finite number >= 0"):
-        run_script(train_sketch_ldm, [*first_frame, "--validation_guidance_scale", -1])
-    with pytest.raises(ValueError, match="--condition_dropout: expected --task stream"):
-        run_script(train_sketch_ldm, [*first_frame, "--condition_dropout", 0.1])
+        run_script(train_first_frame_ldm, [*first_frame, "--validation_guidance_scale", -1])
+    with pytest.raises(SystemExit):  # a flag of the stream stage only
+        run_script(train_first_frame_ldm, [*first_frame, "--condition_dropout", 0.1])
 
 
 def test_condition_dropout_trains_the_blank_sketch_and_records_the_sketch_guidance(
@@ -128,25 +129,25 @@ def test_condition_dropout_trains_the_blank_sketch_and_records_the_sketch_guidan
 ):
     args = argv("stream", trained_autoencoders, micro_dataset, tmp_path, quick)
     args += ["--condition_dropout", 0.5, "--sampling_guidance_scale", 2.0]
-    run_script(train_sketch_ldm, args)
+    run_script(train_stream_ldm, args)
     pipe = SketchToStreamPipeline.from_pretrained(tmp_path / "final")
     assert pipe.config.sampling_guidance_scale == 2.0
     assert json.loads((tmp_path / "train_config.json").read_text())["validation_guidance_scale"] == 2.0
     combined = SmokeVideoPipeline.from_config({"pretrained": {"stream": str(tmp_path / "final")}})
     assert combined.config.psi_guidance_scale == 2.0 and combined.stream_pipeline.config.sampling_guidance_scale == 2.0
     # The dropped rows are the blank sketch's latent, encoded as the pipeline encodes a sketch.
-    blank = train_sketch_ldm.blank_condition_latent(pipe.cond_vae, 32, 32, torch.device("cpu"))
+    blank = train_stream_ldm.blank_condition_latent(pipe.cond_vae, 32, 32, torch.device("cpu"))
     assert torch.allclose(blank, pipe.encode_condition(torch.zeros(1, 1, 32, 32)), atol=1e-6)
     cond = torch.randn(400, *blank.shape[1:])
     torch.manual_seed(0)
-    dropped = train_sketch_ldm.drop_conditions(cond, blank, 0.25)
+    dropped = train_stream_ldm.drop_conditions(cond, blank, 0.25)
     is_blank = (dropped == blank).flatten(1).all(1)
     assert 60 < int(is_blank.sum()) < 140 and torch.equal(dropped[~is_blank], cond[~is_blank])
-    assert train_sketch_ldm.drop_conditions(cond, blank, 0.0) is cond
+    assert train_stream_ldm.drop_conditions(cond, blank, 0.0) is cond
 
 
 def test_stream_needs_a_stream_function_autoencoder(trained_autoencoders, micro_dataset, tmp_path, run_script, quick):
     args = argv("stream", trained_autoencoders, micro_dataset, tmp_path, quick)
     args[args.index("--vae") + 1] = trained_autoencoders["frame"]
     with pytest.raises(ValueError, match="--vae: expected a StreamFunctionAutoencoderKL folder"):
-        run_script(train_sketch_ldm, args)
+        run_script(train_stream_ldm, args)

@@ -43,9 +43,9 @@ stages:
   # against it (`sampling_guidance_scale`, chosen on the validation split: ψ Pearson 0.736 / 0.786 / 0.795 / 0.799
   # at guidance 1 / 2 / 3 / 4, 40 sketches x 4 seeds; BENCHMARKS.md).
   ldm_stream:
-    script: train_sketch_ldm
+    script: train_stream_ldm
     cost: 40
-    args: {task: stream, vae: "{ae_psi}", cond_vae: "{ae_sketch}", condition_dropout: 0.1, sampling_guidance_scale: 3, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 6000, validation_steps: 2000}
+    args: {vae: "{ae_psi}", cond_vae: "{ae_sketch}", condition_dropout: 0.1, sampling_guidance_scale: 3, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 6000, validation_steps: 2000}
   # v-prediction: on the 16x16 latent an ε run of the same budget had not learned the frames at 5000 steps
   # (val PSNR 11.2, v 26.4); the prompt's colour is decided at high t, where ε hardly weighs the clean frame.
   # Sampled with DDPM's ancestral sampler (the cpu preset's `frame_scheduler`), 100 steps and classifier-free
@@ -62,9 +62,9 @@ stages:
     cost: 15
     args: {target: frame, init_from: "{ae_first_frame}", train_decoder_only: true, smoke_weight: 20, smoke_weight_full_at: 0.1, recolour_copies: 4, seed: 1, train_batch_size: 16, learning_rate: 5.0e-4, lr_warmup_steps: 100, max_train_steps: 3000, validation_steps: 1000}
   ldm_first_frame:
-    script: train_sketch_ldm
+    script: train_first_frame_ldm
     cost: 30
-    args: {task: first_frame, vae: "{ae_first_frame_decoder}", cond_vae: "{ae_masked_sketch}", prediction_type: v_prediction, sampling_guidance_scale: 1.5, sampling_num_inference_steps: 100, recolour_copies: 4, prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 10000, validation_steps: 5000}
+    args: {vae: "{ae_first_frame_decoder}", cond_vae: "{ae_masked_sketch}", prediction_type: v_prediction, sampling_guidance_scale: 1.5, sampling_num_inference_steps: 100, recolour_copies: 4, prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 10000, validation_steps: 5000}
   image_unet:
     script: train_image_unet
     cost: 8

@@ -27,13 +27,13 @@ stages:
     cost: 60
     args: {target: masked_sketch, train_batch_size: 8, learning_rate: 1.0e-4, max_train_steps: 40000, validation_steps: 5000}
   ldm_stream:
-    script: train_sketch_ldm
+    script: train_stream_ldm
     cost: 240
-    args: {task: stream, vae: "{ae_psi}", cond_vae: "{ae_sketch}", train_batch_size: 16, learning_rate: 1.0e-4, max_train_steps: 100000, validation_steps: 5000}
+    args: {vae: "{ae_psi}", cond_vae: "{ae_sketch}", train_batch_size: 16, learning_rate: 1.0e-4, max_train_steps: 100000, validation_steps: 5000}
   ldm_first_frame:
-    script: train_sketch_ldm
+    script: train_first_frame_ldm
     cost: 240
-    args: {task: first_frame, vae: "{sd15}/vae", cond_vae: "{ae_masked_sketch}", train_batch_size: 16, learning_rate: 1.0e-4, max_train_steps: 100000, validation_steps: 5000}
+    args: {vae: "{sd15}/vae", cond_vae: "{ae_masked_sketch}", train_batch_size: 16, learning_rate: 1.0e-4, max_train_steps: 100000, validation_steps: 5000}
   video:
     script: train_video
     cost: 600

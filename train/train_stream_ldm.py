@@ -1,0 +1,195 @@
+"""Train the sketch -> ψ latent diffusion U-Net (the stream stage, `SketchToStreamPipeline`).
+
+    accelerate launch train/train_stream_ldm.py --vae OUT/psi_vae/final --cond_vae OUT/sketch_vae/final \
+        --data DATA --output_dir OUT/stream_ldm
+
+The setup both sketch stages share (frozen autoencoders, latents, U-Net, final/) is `sketch_ldm_stage`.
+`--condition_dropout p` trains on the blank sketch's latent instead of the sketch's with probability p, so that
+the saved pipeline can sample with sketch guidance (guidance_scale > 1: follow the strokes more closely than the
+plain conditional sample); `--sampling_guidance_scale` records its default. Validation samples the stage pipeline
+on validation sketches: ψ Pearson and whole-field velocity cosine against the true ψ (and "another clip's ψ"
+baseline).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+from accelerate.utils import set_seed
+from diffusers import AutoencoderKL, DDPMScheduler, UNet2DModel
+from diffusers.training_utils import EMAModel
+
+from smoke_video.pipelines.latents import encode_sketch_condition
+from smoke_video.train import checkpointing as ckpt
+from smoke_video.train import metrics
+from smoke_video.train.args import parse_with_config
+from smoke_video.train.bookkeeping import Bookkeeping
+from smoke_video.train.objectives import conditional_ldm_loss
+from smoke_video.train.runtime import (
+    ema_weights,
+    make_accelerator,
+    make_dataloader,
+    make_lr_scheduler,
+    make_optimizer,
+    num_epochs,
+    optimizer_step,
+)
+from smoke_video.train.sketch_ldm_data import SketchPairs, cache_latents, training_latents, validation_samples
+from smoke_video.train.sketch_ldm_stage import (
+    add_sketch_ldm_args,
+    build_pipeline,
+    build_unet,
+    eval_mode,
+    inference_scheduler,
+    load_autoencoders,
+    resolve_sampling_args,
+    sample_validation,
+    validation_images,
+)
+from smoke_video.train.validation import isolated_rng
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description="Train the sketch -> ψ latent diffusion U-Net.")
+    group = add_sketch_ldm_args(parser)
+    group.add_argument(
+        "--condition_dropout",
+        type=float,
+        default=0.0,
+        help="Probability of training on the blank sketch instead (sketch guidance, `SketchToStreamPipeline`'s "
+        "guidance_scale) [0: never]; --sampling_guidance_scale > 1 needs it > 0.",
+    )
+    parser.set_defaults(task="stream")
+    args = parse_with_config(parser, argv, required=("data", "output_dir", "vae", "cond_vae"))
+    resolve_sampling_args(args)
+    if not 0.0 <= args.condition_dropout < 1.0:
+        raise ValueError(f"--condition_dropout: expected 0 <= p < 1, got {args.condition_dropout}")
+    for name in ("sampling_guidance_scale", "validation_guidance_scale"):
+        value = getattr(args, name)
+        if value > 1.0 and args.condition_dropout <= 0.0:
+            raise ValueError(
+                f"--{name}: expected --condition_dropout > 0 for sketch guidance > 1 (the U-Net must also learn "
+                f"the blank sketch), got {value} with --condition_dropout {args.condition_dropout}"
+            )
+    return args
+
+
+@torch.no_grad()
+def blank_condition_latent(cond_vae: AutoencoderKL, height: int, width: int, device: torch.device) -> torch.Tensor:
+    """(1, Cc, h, w): the condition latent of the blank sketch, encoded as the pipeline encodes a sketch."""
+    return encode_sketch_condition(cond_vae, torch.zeros(1, 1, height, width), device)  # no strokes
+
+
+def drop_conditions(cond_latents: torch.Tensor, blank: torch.Tensor, p: float) -> torch.Tensor:
+    """Each row replaced by the blank sketch's latent with probability p (global RNG): the unconditional model."""
+    if p <= 0:
+        return cond_latents
+    drop = torch.rand(cond_latents.shape[0]) < p
+    return torch.where(drop.view(-1, 1, 1, 1).to(cond_latents.device), blank.to(cond_latents), cond_latents)
+
+
+@torch.no_grad()
+def log_validation(pipe, samples: dict, args: argparse.Namespace) -> tuple[dict, dict]:
+    """Sample the stage on the validation sketches; ψ Pearson and velocity cosine against the true ψ, a few images."""
+    cond, truth = samples["sketch"], samples["psi"]
+    with eval_mode(pipe.unet):
+        psi = sample_validation(pipe, cond, args).psi.float()
+    values = {
+        "psi_pearson": float(metrics.pearson(psi, truth).mean()),
+        "velocity_cosine": float(metrics.velocity_cosine(psi, truth).mean()),
+    }
+    if samples["other_clip"] is not None:  # another scene's ψ: what a model that ignores the sketch could reach
+        other = truth[samples["other_clip"]]
+        values["psi_pearson_other_clip"] = float(metrics.pearson(other, truth).mean())
+        values["velocity_cosine_other_clip"] = float(metrics.velocity_cosine(other, truth).mean())
+    scale = truth.flatten(1).abs().amax(1).clamp_min(1e-12).view(-1, 1, 1, 1)
+    shown = [((truth / scale + 1) / 2).clamp(0, 1), ((psi / scale + 1) / 2).clamp(0, 1)]  # ψ, ψ̂ on ψ's scale
+    return values, validation_images(cond, shown, args.num_validation_images)
+
+
+def main(args: argparse.Namespace) -> None:
+    accelerator = make_accelerator(args)
+    set_seed(args.seed)
+    start = time.perf_counter()
+
+    # 1. Frozen autoencoders, data (cached latents by default), the U-Net
+    vae, cond_vae = load_autoencoders(args)
+    vae.to(accelerator.device)
+    cond_vae.to(accelerator.device)
+    pairs = SketchPairs(args.data, args.task, "train", vae, seed=args.seed)
+    train_dataset = cache_latents(pairs, vae, cond_vae, accelerator.device) if args.cache_latents else pairs
+    val_samples = validation_samples(args.data, args.task, args.num_validation_samples)
+    height, width = pairs.samples.config.height, pairs.samples.config.width
+    blank = blank_condition_latent(cond_vae, height, width, accelerator.device)  # the dropped sketch
+    train_dataloader = make_dataloader(train_dataset, args)
+    unet, init = build_unet(args, vae, cond_vae, height)
+    del init
+    unet.train()
+    noise_scheduler = DDPMScheduler.from_config(inference_scheduler(args).config)  # same betas and target
+
+    # 2. EMA, optimizer, schedule, hooks
+    ema = (
+        EMAModel(unet.parameters(), decay=args.ema_decay, model_cls=UNet2DModel, model_config=unet.config)
+        if args.use_ema
+        else None
+    )
+    ckpt.register_checkpoint_hooks(accelerator, {"unet": ckpt.CheckpointedModel(unet, ema=ema)})
+    parameters = list(unet.parameters())
+    optimizer = make_optimizer(parameters, args)
+    lr_scheduler = make_lr_scheduler(optimizer, args, accelerator)
+    unet, optimizer, train_dataloader, lr_scheduler = accelerator.prepare(
+        unet, optimizer, train_dataloader, lr_scheduler
+    )
+    if ema is not None:
+        ema.to(accelerator.device)
+
+    # 3. Resume, logs, the stage pipeline that validates and is saved
+    run = Bookkeeping(accelerator, args, "train_stream_ldm.py", start)
+    unwrapped = accelerator.unwrap_model(unet)
+    pipe = build_pipeline(args, vae, cond_vae, unwrapped)
+
+    def validate(step: int) -> dict:
+        with isolated_rng(accelerator.device), ema_weights(ema, unwrapped.parameters()):  # the weights final/ gets
+            values, images = log_validation(pipe, val_samples, args)
+        return run.record_validation(step, values, images)
+
+    # 4. Train
+    for epoch in range(run.first_epoch, num_epochs(args, len(train_dataloader))):
+        if run.done:
+            break
+        for batch in run.epoch_batches(train_dataloader, epoch):
+            with accelerator.accumulate(unet):
+                latents, cond_latents, _, _ = training_latents(batch, vae, cond_vae, args.cache_latents)
+                cond_latents = drop_conditions(cond_latents, blank, args.condition_dropout)
+                loss = conditional_ldm_loss(unet, noise_scheduler, latents, cond_latents)
+                optimizer_step(accelerator, loss, parameters, optimizer, lr_scheduler, args.max_grad_norm)
+            if not run.end_batch(loss):
+                continue
+            if ema is not None:
+                ema.step(unet.parameters())
+            run.end_step(lr_scheduler.get_last_lr()[0], validate)
+            if run.done:
+                break
+    run.close()
+
+    # 5. Final: EMA weights, a last validation, the stage pipeline's folder (written last)
+    accelerator.wait_for_everyone()
+    if ema is not None:
+        ema.copy_to(unwrapped.parameters())
+    final_metrics = validate(run.step) if accelerator.is_main_process else {}
+    training = {
+        "script": "train_stream_ldm.py",
+        "task": args.task,
+        "args": dict(vars(args)),
+        "steps": run.step,
+        "wall_seconds": run.wall(),
+        "final_metrics": final_metrics,
+    }
+    ckpt.save_final(accelerator, args.output_dir, pipe.save_pretrained, training)
+    accelerator.end_training()
+
+
+if __name__ == "__main__":
+    main(parse_args())
