@@ -50,16 +50,11 @@ from smoke_video.train.args import add_common_args, parse_with_config
 from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import check_smoke_weight, smoke_pixel_weights
 from smoke_video.train.runtime import (
-    ema_weights,
     make_accelerator,
     make_dataloader,
     make_lr_scheduler,
     make_optimizer,
-    num_epochs,
     optimizer_step,
-)
-from smoke_video.train.validation import (
-    isolated_rng,
 )
 
 
@@ -332,28 +327,20 @@ def main(args: argparse.Namespace) -> None:
     run = Bookkeeping(accelerator, args, "train_autoencoder.py", start, psi_scale=psi_scale)
     unwrapped = accelerator.unwrap_model(objective).vae
 
-    def validate(step: int) -> dict:
-        with isolated_rng(accelerator.device), ema_weights(ema, unwrapped.parameters()):  # the weights final/ gets
-            values, images = log_validation(
-                unwrapped, val_inputs, args.target, args.num_validation_images, accelerator.device
-            )
-        return run.record_validation(step, values, images)
+    def validate(step: int) -> dict:  # with the weights final/ gets
+        return run.validate(
+            step,
+            lambda: log_validation(unwrapped, val_inputs, args.target, args.num_validation_images, accelerator.device),
+            [(ema, unwrapped.parameters())],
+        )
 
     # 4. Train
-    for epoch in range(run.first_epoch, num_epochs(args, len(train_dataloader))):
-        if run.done:
-            break
-        for x in run.epoch_batches(train_dataloader, epoch):
-            with accelerator.accumulate(objective):
-                loss = objective(x)
-                optimizer_step(accelerator, loss, objective.parameters(), optimizer, lr_scheduler, args.max_grad_norm)
-            if not run.end_batch(loss):
-                continue
-            if ema is not None:
-                ema.step(unwrapped.parameters())
-            run.end_step(lr_scheduler.get_last_lr()[0], validate)
-            if run.done:
-                break
+    for x in run.batches(train_dataloader):
+        with accelerator.accumulate(objective):
+            loss = objective(x)
+            optimizer_step(accelerator, loss, objective.parameters(), optimizer, lr_scheduler, args.max_grad_norm)
+        if run.end_batch(loss):
+            run.end_step(lr_scheduler.get_last_lr()[0], validate, [(ema, unwrapped.parameters())])
     run.close()
 
     # 5. Final: EMA weights, the measured latent scale, a last validation, final/ (written last)
@@ -365,20 +352,10 @@ def main(args: argparse.Namespace) -> None:
     use_shift = args.latent_shift == "on" or (args.latent_shift == "auto" and args.target not in FRAME_TARGETS)
     if not args.train_decoder_only:  # a kept encoder keeps its latent scale (the models trained on it use it)
         unwrapped.register_to_config(scaling_factor=1.0 / std, shift_factor=mean if use_shift else None)
-    final_metrics = validate(run.step) if accelerator.is_main_process else {}
-    training = {
-        "script": "train_autoencoder.py",
-        "target": args.target,
-        "args": dict(vars(args)),
-        "steps": run.step,
-        "wall_seconds": run.wall(),
-        "final_metrics": final_metrics,
-        "latent_mean": mean,
-        "latent_std": std,
-        "psi_scale": psi_scale if args.target == "psi" else None,
-    }
-    ckpt.save_final(accelerator, args.output_dir, unwrapped.save_pretrained, training)
-    accelerator.end_training()
+    psi = psi_scale if args.target == "psi" else None
+    run.finish(
+        unwrapped.save_pretrained, validate, target=args.target, latent_mean=mean, latent_std=std, psi_scale=psi
+    )
 
 
 if __name__ == "__main__":

@@ -39,12 +39,10 @@ from smoke_video.train.args import parse_with_config
 from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import check_smoke_weight, conditional_ldm_loss, smoke_pixel_weights
 from smoke_video.train.runtime import (
-    ema_weights,
     make_accelerator,
     make_dataloader,
     make_lr_scheduler,
     make_optimizer,
-    num_epochs,
     optimizer_step,
 )
 from smoke_video.train.sketch_ldm_data import (
@@ -65,7 +63,6 @@ from smoke_video.train.sketch_ldm_stage import (
     sample_validation,
     validation_images,
 )
-from smoke_video.train.validation import isolated_rng
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -238,56 +235,35 @@ def main(args: argparse.Namespace) -> None:
     text_parameters = list(unwrapped_text.parameters()) if text_ema is not None else []
     pipe = build_pipeline(args, vae, cond_vae, unwrapped, text_encoder=unwrapped_text, tokenizer=tokenizer)
 
-    def validate(step: int) -> dict:
-        averaged = ema_weights(ema, unwrapped.parameters()), ema_weights(text_ema, text_parameters)
-        with isolated_rng(accelerator.device), averaged[0], averaged[1]:  # the weights final/ gets
-            values, images = log_validation(pipe, val_samples, args)
-        return run.record_validation(step, values, images)
+    def validate(step: int) -> dict:  # with the weights final/ gets
+        return run.validate(
+            step,
+            lambda: log_validation(pipe, val_samples, args),
+            [(ema, unwrapped.parameters()), (text_ema, text_parameters)],
+        )
 
     # 4. Train
-    for epoch in range(run.first_epoch, num_epochs(args, len(train_dataloader))):
-        if run.done:
-            break
-        for batch in run.epoch_batches(train_dataloader, epoch):
-            with accelerator.accumulate(*trained_models):
-                latents, cond_latents, weights, extra = training_latents(
-                    batch, vae, cond_vae, args.cache_latents, pixel_weights
-                )
-                input_ids = drop_prompts(extra[0], empty_ids, args.prompt_dropout)  # the (possibly dropped) prompt
-                with torch.set_grad_enabled(train_text):
-                    class_labels = pooled_prompt_embeds(text_encoder, input_ids)
-                loss = conditional_ldm_loss(
-                    unet, noise_scheduler, latents, cond_latents, class_labels=class_labels, weights=weights
-                )
-                optimizer_step(accelerator, loss, parameters, optimizer, lr_scheduler, args.max_grad_norm)
-            if not run.end_batch(loss):
-                continue
-            if ema is not None:
-                ema.step(unet.parameters())
-            if text_ema is not None:
-                text_ema.step(text_parameters)
-            run.end_step(lr_scheduler.get_last_lr()[0], validate)
-            if run.done:
-                break
+    for batch in run.batches(train_dataloader):
+        with accelerator.accumulate(*trained_models):
+            latents, cond_latents, weights, extra = training_latents(
+                batch, vae, cond_vae, args.cache_latents, pixel_weights
+            )
+            input_ids = drop_prompts(extra[0], empty_ids, args.prompt_dropout)  # the (possibly dropped) prompt
+            with torch.set_grad_enabled(train_text):
+                class_labels = pooled_prompt_embeds(text_encoder, input_ids)
+            loss = conditional_ldm_loss(
+                unet, noise_scheduler, latents, cond_latents, class_labels=class_labels, weights=weights
+            )
+            optimizer_step(accelerator, loss, parameters, optimizer, lr_scheduler, args.max_grad_norm)
+        if run.end_batch(loss):
+            run.end_step(
+                lr_scheduler.get_last_lr()[0], validate, [(ema, unet.parameters()), (text_ema, text_parameters)]
+            )
     run.close()
 
     # 5. Final: EMA weights, a last validation, the stage pipeline's folder (written last)
-    accelerator.wait_for_everyone()
-    if ema is not None:
-        ema.copy_to(unwrapped.parameters())
-    if text_ema is not None:
-        text_ema.copy_to(text_parameters)
-    final_metrics = validate(run.step) if accelerator.is_main_process else {}
-    training = {
-        "script": "train_first_frame_ldm.py",
-        "task": args.task,
-        "args": dict(vars(args)),
-        "steps": run.step,
-        "wall_seconds": run.wall(),
-        "final_metrics": final_metrics,
-    }
-    ckpt.save_final(accelerator, args.output_dir, pipe.save_pretrained, training)
-    accelerator.end_training()
+    averages = [(ema, unwrapped.parameters()), (text_ema, text_parameters)]
+    run.finish(pipe.save_pretrained, validate, averages, task=args.task)
 
 
 if __name__ == "__main__":

@@ -37,16 +37,11 @@ from smoke_video.train.args import add_common_args, parse_with_config
 from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import denoising_loss, prediction_target, sample_timesteps
 from smoke_video.train.runtime import (
-    ema_weights,
     make_accelerator,
     make_dataloader,
     make_lr_scheduler,
     make_optimizer,
-    num_epochs,
     optimizer_step,
-)
-from smoke_video.train.validation import (
-    isolated_rng,
 )
 
 
@@ -261,48 +256,28 @@ def main(args: argparse.Namespace) -> None:
     )
     pipe.set_progress_bar_config(disable=True)
 
-    def validate(step: int) -> dict:
-        with isolated_rng(accelerator.device), ema_weights(ema, unwrapped.parameters()):  # the weights final/ gets
-            values, images = log_validation(pipe, noise_scheduler, val, args)
-        return run.record_validation(step, values, images)
+    def validate(step: int) -> dict:  # with the weights final/ gets
+        return run.validate(
+            step, lambda: log_validation(pipe, noise_scheduler, val, args), [(ema, unwrapped.parameters())]
+        )
 
     # 4. Train
-    for epoch in range(run.first_epoch, num_epochs(args, len(train_dataloader))):
-        if run.done:
-            break
-        for batch in run.epoch_batches(train_dataloader, epoch):
-            with accelerator.accumulate(unet):
-                latents, encoder_hidden_states = training_inputs(batch, vae, prompt_embeds, args.prompt_dropout)
-                noise = torch.randn_like(latents)
-                timesteps = sample_timesteps(latents.shape[0], noise_scheduler).to(latents.device)
-                noisy = noise_scheduler.add_noise(latents, noise, timesteps)
-                prediction = unet(noisy, timesteps, encoder_hidden_states=encoder_hidden_states).sample
-                loss = denoising_loss(prediction, prediction_target(noise_scheduler, latents, noise, timesteps))
-                optimizer_step(accelerator, loss, unet.parameters(), optimizer, lr_scheduler, args.max_grad_norm)
-            if not run.end_batch(loss):
-                continue
-            if ema is not None:
-                ema.step(unet.parameters())
-            run.end_step(lr_scheduler.get_last_lr()[0], validate)
-            if run.done:
-                break
+    for batch in run.batches(train_dataloader):
+        with accelerator.accumulate(unet):
+            latents, encoder_hidden_states = training_inputs(batch, vae, prompt_embeds, args.prompt_dropout)
+            noise = torch.randn_like(latents)
+            timesteps = sample_timesteps(latents.shape[0], noise_scheduler).to(latents.device)
+            noisy = noise_scheduler.add_noise(latents, noise, timesteps)
+            prediction = unet(noisy, timesteps, encoder_hidden_states=encoder_hidden_states).sample
+            loss = denoising_loss(prediction, prediction_target(noise_scheduler, latents, noise, timesteps))
+            optimizer_step(accelerator, loss, unet.parameters(), optimizer, lr_scheduler, args.max_grad_norm)
+        if run.end_batch(loss):
+            run.end_step(lr_scheduler.get_last_lr()[0], validate, [(ema, unet.parameters())])
     run.close()
 
     # 5. Final: EMA weights, a last validation, the SD1.5-layout folder (written last)
-    accelerator.wait_for_everyone()
-    if ema is not None:
-        ema.copy_to(unwrapped.parameters())
-    final_metrics = validate(run.step) if accelerator.is_main_process else {}
-    training = {
-        "script": "train_image_unet.py",
-        "args": dict(vars(args)),
-        "steps": run.step,
-        "wall_seconds": run.wall(),
-        "final_metrics": final_metrics,
-        "text_encoder": f"random CLIP of preset {args.model_preset!r}, seed {args.seed}, frozen",
-    }
-    ckpt.save_final(accelerator, args.output_dir, pipe.save_pretrained, training)
-    accelerator.end_training()
+    text_encoder_record = f"random CLIP of preset {args.model_preset!r}, seed {args.seed}, frozen"
+    run.finish(pipe.save_pretrained, validate, [(ema, unwrapped.parameters())], text_encoder=text_encoder_record)
 
 
 if __name__ == "__main__":

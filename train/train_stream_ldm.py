@@ -28,12 +28,10 @@ from smoke_video.train.args import parse_with_config
 from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import conditional_ldm_loss
 from smoke_video.train.runtime import (
-    ema_weights,
     make_accelerator,
     make_dataloader,
     make_lr_scheduler,
     make_optimizer,
-    num_epochs,
     optimizer_step,
 )
 from smoke_video.train.sketch_ldm_data import SketchPairs, cache_latents, training_latents, validation_samples
@@ -48,7 +46,6 @@ from smoke_video.train.sketch_ldm_stage import (
     sample_validation,
     validation_images,
 )
-from smoke_video.train.validation import isolated_rng
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -150,45 +147,22 @@ def main(args: argparse.Namespace) -> None:
     unwrapped = accelerator.unwrap_model(unet)
     pipe = build_pipeline(args, vae, cond_vae, unwrapped)
 
-    def validate(step: int) -> dict:
-        with isolated_rng(accelerator.device), ema_weights(ema, unwrapped.parameters()):  # the weights final/ gets
-            values, images = log_validation(pipe, val_samples, args)
-        return run.record_validation(step, values, images)
+    def validate(step: int) -> dict:  # with the weights final/ gets
+        return run.validate(step, lambda: log_validation(pipe, val_samples, args), [(ema, unwrapped.parameters())])
 
     # 4. Train
-    for epoch in range(run.first_epoch, num_epochs(args, len(train_dataloader))):
-        if run.done:
-            break
-        for batch in run.epoch_batches(train_dataloader, epoch):
-            with accelerator.accumulate(unet):
-                latents, cond_latents, _, _ = training_latents(batch, vae, cond_vae, args.cache_latents)
-                cond_latents = drop_conditions(cond_latents, blank, args.condition_dropout)
-                loss = conditional_ldm_loss(unet, noise_scheduler, latents, cond_latents)
-                optimizer_step(accelerator, loss, parameters, optimizer, lr_scheduler, args.max_grad_norm)
-            if not run.end_batch(loss):
-                continue
-            if ema is not None:
-                ema.step(unet.parameters())
-            run.end_step(lr_scheduler.get_last_lr()[0], validate)
-            if run.done:
-                break
+    for batch in run.batches(train_dataloader):
+        with accelerator.accumulate(unet):
+            latents, cond_latents, _, _ = training_latents(batch, vae, cond_vae, args.cache_latents)
+            cond_latents = drop_conditions(cond_latents, blank, args.condition_dropout)
+            loss = conditional_ldm_loss(unet, noise_scheduler, latents, cond_latents)
+            optimizer_step(accelerator, loss, parameters, optimizer, lr_scheduler, args.max_grad_norm)
+        if run.end_batch(loss):
+            run.end_step(lr_scheduler.get_last_lr()[0], validate, [(ema, unet.parameters())])
     run.close()
 
     # 5. Final: EMA weights, a last validation, the stage pipeline's folder (written last)
-    accelerator.wait_for_everyone()
-    if ema is not None:
-        ema.copy_to(unwrapped.parameters())
-    final_metrics = validate(run.step) if accelerator.is_main_process else {}
-    training = {
-        "script": "train_stream_ldm.py",
-        "task": args.task,
-        "args": dict(vars(args)),
-        "steps": run.step,
-        "wall_seconds": run.wall(),
-        "final_metrics": final_metrics,
-    }
-    ckpt.save_final(accelerator, args.output_dir, pipe.save_pretrained, training)
-    accelerator.end_training()
+    run.finish(pipe.save_pretrained, validate, [(ema, unwrapped.parameters())], task=args.task)
 
 
 if __name__ == "__main__":

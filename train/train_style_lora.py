@@ -17,6 +17,7 @@ saved with `save_lora_weights` (pytorch_lora_weights.safetensors), for `LoRAStyl
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 from pathlib import Path
 
@@ -36,17 +37,12 @@ from smoke_video.train.args import add_common_args, parse_with_config
 from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import denoising_loss, prediction_target, sample_timesteps
 from smoke_video.train.runtime import (
-    ema_weights,
     make_accelerator,
     make_dataloader,
     make_lr_scheduler,
     make_optimizer,
-    num_epochs,
     optimizer_step,
     trainable_parameters,
-)
-from smoke_video.train.validation import (
-    isolated_rng,
 )
 
 
@@ -229,58 +225,36 @@ def main(args: argparse.Namespace) -> None:
     unwrapped = accelerator.unwrap_model(unet)
     pipe.unet = unwrapped
 
-    def validate(step: int) -> dict:
-        with isolated_rng(accelerator.device), ema_weights(ema, lora_params()):  # the weights final/ gets
-            values, images = log_validation(pipe, val, args)
-        return run.record_validation(step, values, images)
+    def validate(step: int) -> dict:  # with the weights final/ gets
+        return run.validate(step, lambda: log_validation(pipe, val, args), [(ema, lora_params())])
 
     def lora_params() -> list[torch.nn.Parameter]:
         return trainable_parameters(unwrapped)
 
     # 5. Train
-    for epoch in range(run.first_epoch, num_epochs(args, len(train_dataloader))):
-        if run.done:
-            break
-        for (batch_index,) in run.epoch_batches(train_dataloader, epoch):
-            with accelerator.accumulate(unet):
-                i = batch_index.to(posterior.mean.device)
-                mean, std = posterior.mean[i], posterior.std[i]
-                if args.random_flip:
-                    flip = (torch.rand(i.shape[0], device=mean.device) < 0.5).view(-1, 1, 1, 1)
-                    mean = torch.where(flip, flipped.mean[i], mean)
-                    std = torch.where(flip, flipped.std[i], std)
-                latents = scale_latents(vae, mean + std * torch.randn_like(mean))
-                noise = torch.randn_like(latents)
-                timesteps = sample_timesteps(latents.shape[0], noise_scheduler).to(latents.device)
-                noisy = noise_scheduler.add_noise(latents, noise, timesteps)
-                prediction = unet(noisy, timesteps, encoder_hidden_states=embeds[i]).sample
-                loss = denoising_loss(prediction, prediction_target(noise_scheduler, latents, noise, timesteps))
-                optimizer_step(accelerator, loss, lora_parameters, optimizer, lr_scheduler, args.max_grad_norm)
-            if not run.end_batch(loss):
-                continue
-            if ema is not None:
-                ema.step(lora_params())
-            run.end_step(lr_scheduler.get_last_lr()[0], validate)
-            if run.done:
-                break
+    for (batch_index,) in run.batches(train_dataloader):
+        with accelerator.accumulate(unet):
+            i = batch_index.to(posterior.mean.device)
+            mean, std = posterior.mean[i], posterior.std[i]
+            if args.random_flip:
+                flip = (torch.rand(i.shape[0], device=mean.device) < 0.5).view(-1, 1, 1, 1)
+                mean = torch.where(flip, flipped.mean[i], mean)
+                std = torch.where(flip, flipped.std[i], std)
+            latents = scale_latents(vae, mean + std * torch.randn_like(mean))
+            noise = torch.randn_like(latents)
+            timesteps = sample_timesteps(latents.shape[0], noise_scheduler).to(latents.device)
+            noisy = noise_scheduler.add_noise(latents, noise, timesteps)
+            prediction = unet(noisy, timesteps, encoder_hidden_states=embeds[i]).sample
+            loss = denoising_loss(prediction, prediction_target(noise_scheduler, latents, noise, timesteps))
+            optimizer_step(accelerator, loss, lora_parameters, optimizer, lr_scheduler, args.max_grad_norm)
+        if run.end_batch(loss):
+            run.end_step(lr_scheduler.get_last_lr()[0], validate, [(ema, lora_params())])
     run.close()
 
     # 6. Final: EMA weights, a last validation, the LoRA folder (written last)
-    accelerator.wait_for_everyone()
-    if ema is not None:
-        ema.copy_to(lora_params())
-    final_metrics = validate(run.step) if accelerator.is_main_process else {}
-    training = {
-        "script": "train_style_lora.py",
-        "args": dict(vars(args)),
-        "steps": run.step,
-        "wall_seconds": run.wall(),
-        "final_metrics": final_metrics,
-        "captions": captions,
-        "resolution": size,
-    }
-    ckpt.save_final(accelerator, args.output_dir, lambda folder: save_lora(unwrapped, folder), training)
-    accelerator.end_training()
+    run.finish(
+        functools.partial(save_lora, unwrapped), validate, [(ema, lora_params())], captions=captions, resolution=size
+    )
 
 
 if __name__ == "__main__":
