@@ -35,6 +35,7 @@ from smoke_video.pipelines.pipeline_sketch_conditioned_ldm import check_num_infe
 from smoke_video.pipelines.pipeline_sketch_to_first_frame import pooled_prompt_embeds, tokenize_prompts
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train import metrics
+from smoke_video.train import sketch_ldm_stage as stage
 from smoke_video.train.args import parse_with_config
 from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import check_smoke_weight, conditional_ldm_loss, smoke_pixel_weights
@@ -52,22 +53,11 @@ from smoke_video.train.sketch_ldm_data import (
     training_latents,
     validation_samples,
 )
-from smoke_video.train.sketch_ldm_stage import (
-    add_sketch_ldm_args,
-    build_pipeline,
-    build_unet,
-    eval_mode,
-    inference_scheduler,
-    load_autoencoders,
-    resolve_sampling_args,
-    sample_validation,
-    validation_images,
-)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description="Train the masked sketch + prompt -> first frame LDM U-Net.")
-    group = add_sketch_ldm_args(parser)
+    group = stage.add_sketch_ldm_args(parser)
     group.add_argument(
         "--prompt_dropout",
         type=float,
@@ -112,7 +102,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.set_defaults(task="first_frame")
     args = parse_with_config(parser, argv, required=("data", "output_dir", "vae", "cond_vae"))
     check_num_inference_steps(args.sampling_num_inference_steps, "--sampling_num_inference_steps")
-    resolve_sampling_args(args, args.sampling_num_inference_steps)
+    stage.resolve_sampling_args(args, args.sampling_num_inference_steps)
     if args.recolour_copies < 0:
         raise ValueError(f"--recolour_copies: expected >= 0, got {args.recolour_copies}")
     if args.smoke_weight < 0.0:
@@ -149,12 +139,12 @@ def log_validation(pipe, samples: dict, args: argparse.Namespace) -> tuple[dict,
     first frame (also with another clip's prompt: the prompt-following check), a few images."""
     cond, truth = samples["masked_sketch"], samples["first_frame"]
     other_clip = samples["other_clip"]
-    with eval_mode(pipe.unet, pipe.text_encoder):
-        frames = sample_validation(pipe, cond, args, prompt=samples["prompt"]).images.float().cpu()
+    with stage.eval_mode(pipe.unet, pipe.text_encoder):
+        frames = stage.sample_validation(pipe, cond, args, prompt=samples["prompt"]).images.float().cpu()
         swapped = None  # the same sketches and noise with another clip's prompt
         if other_clip is not None:
             prompts = [samples["prompt"][int(j)] for j in other_clip]
-            swapped = sample_validation(pipe, cond, args, prompt=prompts).images.float().cpu()
+            swapped = stage.sample_validation(pipe, cond, args, prompt=prompts).images.float().cpu()
     true = (truth + 1) / 2
     values = {"psnr": float(metrics.psnr(frames, true).mean())}
     values["mean_colour_error"] = float(mean_colour_error(frames, true).mean())
@@ -165,7 +155,7 @@ def log_validation(pipe, samples: dict, args: argparse.Namespace) -> tuple[dict,
     if swapped is not None:
         values["mean_colour_error_other_prompt"] = float(mean_colour_error(swapped, true).mean())
     shown = [true, frames] + ([] if swapped is None else [swapped])
-    return values, validation_images(cond, shown, args.num_validation_images)
+    return values, stage.validation_images(cond, shown, args.num_validation_images)
 
 
 def main(args: argparse.Namespace) -> None:
@@ -174,7 +164,7 @@ def main(args: argparse.Namespace) -> None:
     start = time.perf_counter()
 
     # 1. Frozen autoencoders, the stage's text encoder, data (cached latents by default), the U-Net
-    vae, cond_vae = load_autoencoders(args)
+    vae, cond_vae = stage.load_autoencoders(args)
     vae.to(accelerator.device)
     cond_vae.to(accelerator.device)
     text_encoder, tokenizer = build_first_frame_text_encoder(args.model_preset, args.seed)
@@ -190,12 +180,12 @@ def main(args: argparse.Namespace) -> None:
     )
     val_samples = validation_samples(args.data, args.task, args.num_validation_samples)
     train_dataloader = make_dataloader(train_dataset, args)
-    unet, init = build_unet(args, vae, cond_vae, pairs.samples.config.height)
+    unet, init = stage.build_unet(args, vae, cond_vae, pairs.samples.config.height)
     if init is not None:
         text_encoder.load_state_dict(init.text_encoder.state_dict())
         del init
     unet.train()
-    noise_scheduler = DDPMScheduler.from_config(inference_scheduler(args).config)  # same betas and target
+    noise_scheduler = DDPMScheduler.from_config(stage.inference_scheduler(args).config)  # same betas and target
 
     # 2. EMA, optimizer, schedule, hooks
     ema = (
@@ -233,7 +223,7 @@ def main(args: argparse.Namespace) -> None:
     unwrapped = accelerator.unwrap_model(unet)
     unwrapped_text = accelerator.unwrap_model(text_encoder)
     text_parameters = list(unwrapped_text.parameters()) if text_ema is not None else []
-    pipe = build_pipeline(args, vae, cond_vae, unwrapped, text_encoder=unwrapped_text, tokenizer=tokenizer)
+    pipe = stage.build_pipeline(args, vae, cond_vae, unwrapped, text_encoder=unwrapped_text, tokenizer=tokenizer)
 
     def validate(step: int) -> dict:  # with the weights final/ gets
         return run.validate(

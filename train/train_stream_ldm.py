@@ -24,6 +24,7 @@ from diffusers.training_utils import EMAModel
 from smoke_video.pipelines.latents import encode_sketch_condition
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train import metrics
+from smoke_video.train import sketch_ldm_stage as stage
 from smoke_video.train.args import parse_with_config
 from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import conditional_ldm_loss
@@ -35,22 +36,11 @@ from smoke_video.train.runtime import (
     optimizer_step,
 )
 from smoke_video.train.sketch_ldm_data import SketchPairs, cache_latents, training_latents, validation_samples
-from smoke_video.train.sketch_ldm_stage import (
-    add_sketch_ldm_args,
-    build_pipeline,
-    build_unet,
-    eval_mode,
-    inference_scheduler,
-    load_autoencoders,
-    resolve_sampling_args,
-    sample_validation,
-    validation_images,
-)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description="Train the sketch -> ψ latent diffusion U-Net.")
-    group = add_sketch_ldm_args(parser)
+    group = stage.add_sketch_ldm_args(parser)
     group.add_argument(
         "--condition_dropout",
         type=float,
@@ -60,7 +50,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.set_defaults(task="stream")
     args = parse_with_config(parser, argv, required=("data", "output_dir", "vae", "cond_vae"))
-    resolve_sampling_args(args)
+    stage.resolve_sampling_args(args)
     if not 0.0 <= args.condition_dropout < 1.0:
         raise ValueError(f"--condition_dropout: expected 0 <= p < 1, got {args.condition_dropout}")
     for name in ("sampling_guidance_scale", "validation_guidance_scale"):
@@ -91,8 +81,8 @@ def drop_conditions(cond_latents: torch.Tensor, blank: torch.Tensor, p: float) -
 def log_validation(pipe, samples: dict, args: argparse.Namespace) -> tuple[dict, dict]:
     """Sample the stage on the validation sketches; ψ Pearson and velocity cosine against the true ψ, a few images."""
     cond, truth = samples["sketch"], samples["psi"]
-    with eval_mode(pipe.unet):
-        psi = sample_validation(pipe, cond, args).psi.float()
+    with stage.eval_mode(pipe.unet):
+        psi = stage.sample_validation(pipe, cond, args).psi.float()
     values = {
         "psi_pearson": float(metrics.pearson(psi, truth).mean()),
         "velocity_cosine": float(metrics.velocity_cosine(psi, truth).mean()),
@@ -103,7 +93,7 @@ def log_validation(pipe, samples: dict, args: argparse.Namespace) -> tuple[dict,
         values["velocity_cosine_other_clip"] = float(metrics.velocity_cosine(other, truth).mean())
     scale = truth.flatten(1).abs().amax(1).clamp_min(1e-12).view(-1, 1, 1, 1)
     shown = [((truth / scale + 1) / 2).clamp(0, 1), ((psi / scale + 1) / 2).clamp(0, 1)]  # ψ, ψ̂ on ψ's scale
-    return values, validation_images(cond, shown, args.num_validation_images)
+    return values, stage.validation_images(cond, shown, args.num_validation_images)
 
 
 def main(args: argparse.Namespace) -> None:
@@ -112,7 +102,7 @@ def main(args: argparse.Namespace) -> None:
     start = time.perf_counter()
 
     # 1. Frozen autoencoders, data (cached latents by default), the U-Net
-    vae, cond_vae = load_autoencoders(args)
+    vae, cond_vae = stage.load_autoencoders(args)
     vae.to(accelerator.device)
     cond_vae.to(accelerator.device)
     pairs = SketchPairs(args.data, args.task, "train", vae, seed=args.seed)
@@ -121,10 +111,10 @@ def main(args: argparse.Namespace) -> None:
     height, width = pairs.samples.config.height, pairs.samples.config.width
     blank = blank_condition_latent(cond_vae, height, width, accelerator.device)  # the dropped sketch
     train_dataloader = make_dataloader(train_dataset, args)
-    unet, init = build_unet(args, vae, cond_vae, height)
+    unet, init = stage.build_unet(args, vae, cond_vae, height)
     del init
     unet.train()
-    noise_scheduler = DDPMScheduler.from_config(inference_scheduler(args).config)  # same betas and target
+    noise_scheduler = DDPMScheduler.from_config(stage.inference_scheduler(args).config)  # same betas and target
 
     # 2. EMA, optimizer, schedule, hooks
     ema = (
@@ -145,7 +135,7 @@ def main(args: argparse.Namespace) -> None:
     # 3. Resume, logs, the stage pipeline that validates and is saved
     run = Bookkeeping(accelerator, args, "train_stream_ldm.py", start)
     unwrapped = accelerator.unwrap_model(unet)
-    pipe = build_pipeline(args, vae, cond_vae, unwrapped)
+    pipe = stage.build_pipeline(args, vae, cond_vae, unwrapped)
 
     def validate(step: int) -> dict:  # with the weights final/ gets
         return run.validate(step, lambda: log_validation(pipe, val_samples, args), [(ema, unwrapped.parameters())])
