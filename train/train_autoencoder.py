@@ -40,6 +40,7 @@ from diffusers.training_utils import EMAModel
 from torch.utils.data import DataLoader, Dataset
 
 from smoke_video.eval.colour_match import classify_frame
+from smoke_video.eval.psi_agreement import pearson
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.pipelines import presets
 from smoke_video.sim.dataset_reader import SmokeDataset
@@ -246,7 +247,7 @@ def log_validation(
     vae.train()
     values = {"mse": float(F.mse_loss(recon, inputs))}
     if target == "psi":
-        values["psi_pearson"] = float(metrics.pearson(recon, inputs).mean())
+        values["psi_pearson"] = float(pearson(recon[:, 0].double().numpy(), inputs[:, 0].double().numpy()).mean())
     elif target in FRAME_TARGETS:
         values["psnr"] = float(metrics.psnr((recon + 1) / 2, (inputs + 1) / 2).mean())
         values.update(colour_agreement_of_round_trip(recon, inputs))

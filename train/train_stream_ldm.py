@@ -21,9 +21,9 @@ from accelerate.utils import set_seed
 from diffusers import AutoencoderKL, DDPMScheduler, UNet2DModel
 from diffusers.training_utils import EMAModel
 
+from smoke_video.eval.psi_agreement import pearson, velocity_cosine
 from smoke_video.pipelines.latents import encode_sketch_condition
 from smoke_video.train import checkpointing as ckpt
-from smoke_video.train import metrics
 from smoke_video.train import sketch_ldm_stage as stage
 from smoke_video.train.args import parse_with_config
 from smoke_video.train.bookkeeping import Bookkeeping
@@ -83,14 +83,15 @@ def log_validation(pipe, samples: dict, args: argparse.Namespace) -> tuple[dict,
     cond, truth = samples["sketch"], samples["psi"]
     with stage.eval_mode(pipe.unet):
         psi = stage.sample_validation(pipe, cond, args).psi.float()
+    fields, true_fields = psi[:, 0].double().cpu().numpy(), truth[:, 0].double().numpy()  # (B, H, W)
     values = {
-        "psi_pearson": float(metrics.pearson(psi, truth).mean()),
-        "velocity_cosine": float(metrics.velocity_cosine(psi, truth).mean()),
+        "psi_pearson": float(pearson(fields, true_fields).mean()),
+        "velocity_cosine": float(velocity_cosine(fields, true_fields).mean()),
     }
     if samples["other_clip"] is not None:  # another scene's ψ: what a model that ignores the sketch could reach
-        other = truth[samples["other_clip"]]
-        values["psi_pearson_other_clip"] = float(metrics.pearson(other, truth).mean())
-        values["velocity_cosine_other_clip"] = float(metrics.velocity_cosine(other, truth).mean())
+        other = true_fields[samples["other_clip"].numpy()]
+        values["psi_pearson_other_clip"] = float(pearson(other, true_fields).mean())
+        values["velocity_cosine_other_clip"] = float(velocity_cosine(other, true_fields).mean())
     scale = truth.flatten(1).abs().amax(1).clamp_min(1e-12).view(-1, 1, 1, 1)
     shown = [((truth / scale + 1) / 2).clamp(0, 1), ((psi / scale + 1) / 2).clamp(0, 1)]  # ψ, ψ̂ on ψ's scale
     return values, stage.validation_images(cond, shown, args.num_validation_images)

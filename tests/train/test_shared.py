@@ -228,24 +228,12 @@ def test_jsonl_log_on_resume_keeps_only_the_steps_up_to_the_checkpoint(tmp_path)
     assert log.read() == [{"step": 1, "loss": 0.5}]
 
 
-def test_psi_metrics_on_analytic_fields():
-    rows, cols = torch.meshgrid(torch.arange(16.0), torch.arange(16.0), indexing="ij")
-    psi_up = -cols  # v = -dψ/dx = 1: flow upward
-    psi_right = -rows  # ψ = y (y up = -row): u = dψ/dy = 1
-    velocity = metrics.psi_velocity(torch.stack([psi_up, psi_right]))
-    assert torch.allclose(velocity[0, 1], torch.ones(16, 16)) and torch.allclose(velocity[0, 0], torch.zeros(16, 16))
-    assert torch.allclose(velocity[1, 0], torch.ones(16, 16)) and torch.allclose(velocity[1, 1], torch.zeros(16, 16))
-    swirl = torch.sin(rows / 5) * torch.cos(cols / 3)
-    a = torch.stack([swirl, psi_up])[:, None]
-    b = torch.stack([3 * swirl + 1, psi_right])[:, None]
-    assert torch.allclose(metrics.pearson(a, b)[:1], torch.ones(1), atol=1e-6)
-    assert torch.allclose(metrics.velocity_cosine(a, b), torch.tensor([1.0, 0.0]), atol=1e-6)
-    assert torch.allclose(metrics.velocity_cosine(a, -a), -torch.ones(2), atol=1e-6)
+def test_psnr_of_image_batches():
     images = torch.rand(2, 3, 8, 8)
     assert float(metrics.psnr(images, images).min()) >= 99.0
     assert torch.allclose(metrics.psnr(images, (images + 0.1).clamp(0, 1)), metrics.psnr(images, images + 0.1))
     with pytest.raises(ValueError, match="expected two batches of one shape"):
-        metrics.pearson(a, b[:1])
+        metrics.psnr(images, images[:1])
 
 
 def test_micro_dataset_has_every_sample_kind(micro_dataset, micro_dataset_config):
