@@ -28,6 +28,7 @@ import torch
 from smoke_video.atomic import atomic_write_text
 from smoke_video.eval.colour_match import classify_frame, prompt_colours
 from smoke_video.eval.quality_samples import load_samples
+from smoke_video.image_range import unit_rgb
 from smoke_video.pipelines.pipeline_sketch_to_first_frame import (
     DEFAULT_NUM_INFERENCE_STEPS,
     SketchToFirstFramePipeline,
@@ -56,9 +57,9 @@ def load_stage(folder: str) -> SketchToFirstFramePipeline:
     return SketchToFirstFramePipeline.from_pretrained(folder)
 
 
-def unit_rgb(x: torch.Tensor) -> np.ndarray:
+def unit_rgb_frames(x: torch.Tensor) -> np.ndarray:
     """(N, 3, H, W) in [-1, 1] -> (N, H, W, 3) in [0, 1]."""
-    return ((x.float().clamp(-1, 1) + 1) / 2).permute(0, 2, 3, 1).numpy()
+    return unit_rgb(x).permute(0, 2, 3, 1).numpy()
 
 
 def colour_ok(frames: np.ndarray, wanted: list[str]) -> list[bool]:
@@ -90,8 +91,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         cond = stage.encode_condition(torch.stack([s["masked_sketch"] for s in samples]))
     rows = [
-        {"what": "true first frames (ceiling)", "accuracy": float(np.mean(colour_ok(unit_rgb(truth), wanted)))},
-        {"what": "autoencoder round trip", "accuracy": float(np.mean(colour_ok(unit_rgb(round_trip), wanted)))},
+        {"what": "true first frames (ceiling)", "accuracy": float(np.mean(colour_ok(unit_rgb_frames(truth), wanted)))},
+        {"what": "autoencoder round trip", "accuracy": float(np.mean(colour_ok(unit_rgb_frames(round_trip), wanted)))},
     ]
     own = type(stage.scheduler).__name__
     steps = stage.config.sampling_num_inference_steps or DEFAULT_NUM_INFERENCE_STEPS

@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 from smoke_video.cli.errors import CLIError
+from smoke_video.image_range import from_signed
 
 
 TRAINED_STAGE = {"animatediff": "video", "vidsketch": "motion_control_sketch"}  # video stage of each baseline
@@ -243,7 +244,7 @@ def comparison_figure(data: str, folders: dict, seed: int, rows: int) -> "np.nda
     for i in range(len(truth)):
         sample = truth[i]
         if sample["scene"] in scenes and sample["scene"] not in gt_videos:
-            gt_videos[sample["scene"]] = (sample["video"].permute(0, 2, 3, 1).numpy() + 1.0) / 2.0
+            gt_videos[sample["scene"]] = from_signed(sample["video"].permute(0, 2, 3, 1).numpy())
     grid, labels = [], ["sketch", "psi"]
     for name in order + ["ground truth"]:
         labels += [f"{name} {k}" for k in ("start", "mid", "end")]

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from smoke_video.image_range import to_unit_range
 from smoke_video.sim.render import BACKGROUNDS, SMOKE_COLOURS
 
 
@@ -73,12 +74,7 @@ def _as_unit_rgb(frame: np.ndarray) -> np.ndarray:
     frame = np.asarray(frame)
     if frame.ndim != 3 or frame.shape[-1] != 3:
         raise ValueError(f"classify_frame: expected an RGB frame (H, W, 3), got shape {frame.shape}")
-    if frame.dtype == np.uint8:
-        return frame.astype(np.float32) / 255.0
-    frame = frame.astype(np.float32)
-    if not np.all(np.isfinite(frame)) or frame.min() < 0.0 or frame.max() > 1.0:
-        raise ValueError("classify_frame: expected uint8 or float values in [0, 1], got values outside")
-    return frame
+    return to_unit_range(frame, "classify_frame")
 
 
 def blend_fit(rgb: np.ndarray, background: np.ndarray, colour: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

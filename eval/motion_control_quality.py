@@ -27,9 +27,9 @@ from smoke_video.eval.pipeline_quality import (
     generator,
     mean,
     reconstruct,
-    unit_rgb,
 )
 from smoke_video.eval.quality_table import QualityRow, at_least
+from smoke_video.image_range import unit_rgb
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 from smoke_video.psi_image import psi_to_rgb
 

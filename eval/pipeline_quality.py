@@ -34,6 +34,7 @@ from smoke_video.eval.physics import PhysicsConfig, video_physics
 from smoke_video.eval.psi_agreement import pearson, velocity_cosine
 from smoke_video.eval.psnr_ssim import psnr_per_frame
 from smoke_video.eval.quality_table import QualityRow, at_least
+from smoke_video.image_range import unit_rgb
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 
 
@@ -93,11 +94,6 @@ def generator(seed: int) -> torch.Generator:
 def reconstruct(vae: nn.Module, x: torch.Tensor) -> torch.Tensor:
     """Autoencoder round trip of (B, C, H, W) in the VAE's input units: decode(posterior mode of encode(x))."""
     return vae.decode(vae.encode(x.to(vae.dtype)).latent_dist.mode()).sample.float()
-
-
-def unit_rgb(x: torch.Tensor) -> torch.Tensor:
-    """[-1, 1] images (the reader's and the VAEs' convention) -> [0, 1], clamped."""
-    return ((x.float() + 1.0) / 2.0).clamp(0.0, 1.0)
 
 
 def frame_psnr(pred: torch.Tensor, ref: torch.Tensor) -> np.ndarray:

@@ -8,6 +8,8 @@ Anything else is a ValueError naming the input, what was expected and the range 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 
@@ -38,3 +40,14 @@ def to_unit_range(array: np.ndarray, name: str) -> np.ndarray:
     if low < -FLOAT_TOLERANCE:  # clearly negative: the [-1, 1] convention
         array = (array + 1.0) / 2.0
     return np.clip(array, 0.0, 1.0)
+
+
+def from_signed(x: Any) -> Any:
+    """diffusers' model-input range [-1, 1] -> [0, 1]: (x + 1) / 2, for arrays and tensors alike (not clipped)."""
+    return (x + 1.0) / 2.0
+
+
+def unit_rgb(x: Any) -> Any:
+    """A tensor of [-1, 1] images (the dataset reader's and the autoencoders' convention) -> float32 in [0, 1],
+    clamped (decoder overshoot)."""
+    return from_signed(x.float()).clamp(0.0, 1.0)

@@ -17,6 +17,7 @@ from PIL import Image, ImageDraw
 
 from smoke_video.atomic import atomic_write_text
 from smoke_video.contact_sheet import contact_sheet, write_png
+from smoke_video.image_range import from_signed
 
 
 REPORT_DIR = "report"
@@ -122,7 +123,7 @@ def sample_sheet(
         )
         frames = np.asarray(result.frames[0])  # (F, H, W, 3) in [0, 1]
         picks = np.linspace(0, len(frames) - 1, 5).round().astype(int)
-        truth = (sample["first_frame"].permute(1, 2, 0).numpy() + 1.0) / 2.0
+        truth = from_signed(sample["first_frame"].permute(1, 2, 0).numpy())
         rows.append([1.0 - sketch, result.psi_image[0], result.first_frame[0], *frames[picks], truth])
         videos.append(frames)
     labels = ["sketch", "psi image", "first frame", *[f"frame {p}" for p in picks], "data frame"]

@@ -41,6 +41,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from smoke_video.eval.colour_match import classify_frame
 from smoke_video.eval.psi_agreement import pearson
+from smoke_video.image_range import from_signed, unit_rgb
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.pipelines import presets
 from smoke_video.sim.dataset_reader import SmokeDataset
@@ -220,7 +221,7 @@ def colour_agreement_of_round_trip(recon: torch.Tensor, inputs: torch.Tensor) ->
     words, `eval.colour_match.classify_frame`) that the input frame shows: the autoencoder's part of prompt fidelity."""
 
     def unit(x: torch.Tensor) -> np.ndarray:
-        return ((x.clamp(-1, 1) + 1) / 2).permute(0, 2, 3, 1).numpy()
+        return unit_rgb(x).permute(0, 2, 3, 1).numpy()
 
     seen = [classify_frame(f) for f in unit(inputs)]
     back = [classify_frame(f) for f in unit(recon)]
@@ -249,7 +250,7 @@ def log_validation(
     if target == "psi":
         values["psi_pearson"] = float(pearson(recon[:, 0].double().numpy(), inputs[:, 0].double().numpy()).mean())
     elif target in FRAME_TARGETS:
-        values["psnr"] = float(metrics.psnr((recon + 1) / 2, (inputs + 1) / 2).mean())
+        values["psnr"] = float(metrics.psnr(from_signed(recon), from_signed(inputs)).mean())
         values.update(colour_agreement_of_round_trip(recon, inputs))
     else:
         values["mse_all_background"] = float(F.mse_loss(torch.full_like(inputs, -1.0), inputs))  # the floor
@@ -258,9 +259,9 @@ def log_validation(
         pair = torch.cat([inputs[i], recon[i]], dim=-1)  # (C, H, 2W): input | reconstruction
         if target == "psi":
             scale = float(pair.abs().max()) or 1.0
-            images[f"sample_{i}"] = (pair / scale + 1) / 2
+            images[f"sample_{i}"] = from_signed(pair / scale)
         else:
-            images[f"sample_{i}"] = (pair.clamp(-1, 1) + 1) / 2
+            images[f"sample_{i}"] = unit_rgb(pair)
     return values, images
 
 

@@ -30,6 +30,7 @@ from accelerate.utils import set_seed
 from diffusers import DDPMScheduler, UNet2DModel
 from diffusers.training_utils import EMAModel
 
+from smoke_video.image_range import from_signed
 from smoke_video.pipelines.components import build_first_frame_text_encoder
 from smoke_video.pipelines.pipeline_sketch_conditioned_ldm import check_num_inference_steps
 from smoke_video.pipelines.pipeline_sketch_to_first_frame import pooled_prompt_embeds, tokenize_prompts
@@ -145,11 +146,11 @@ def log_validation(pipe, samples: dict, args: argparse.Namespace) -> tuple[dict,
         if other_clip is not None:
             prompts = [samples["prompt"][int(j)] for j in other_clip]
             swapped = stage.sample_validation(pipe, cond, args, prompt=prompts).images.float().cpu()
-    true = (truth + 1) / 2
+    true = from_signed(truth)
     values = {"psnr": float(metrics.psnr(frames, true).mean())}
     values["mean_colour_error"] = float(mean_colour_error(frames, true).mean())
     if other_clip is not None:  # another scene's frame: what a model that ignores the condition could reach
-        other = (truth[other_clip] + 1) / 2
+        other = from_signed(truth[other_clip])
         values["psnr_other_clip"] = float(metrics.psnr(other, true).mean())
         values["mean_colour_error_other_clip"] = float(mean_colour_error(other, true).mean())
     if swapped is not None:

@@ -28,6 +28,7 @@ from diffusers.training_utils import EMAModel
 from torch.utils.data import DataLoader, Dataset, TensorDataset
 from transformers import CLIPTextModel, CLIPTokenizer
 
+from smoke_video.image_range import from_signed
 from smoke_video.pipelines import presets
 from smoke_video.pipelines.components import build_scheduler, build_stage_components, build_tokenizer
 from smoke_video.pipelines.latents import scale_latents
@@ -155,7 +156,7 @@ def validation_set(root: str, n: int, vae: AutoencoderKL, text_encoder, tokenize
         "noise": torch.randn(latents.shape, generator=generator).to(device),
         "prompts": prompts,
         "image_prompts": image_prompts,
-        "frames": (frames + 1) / 2,
+        "frames": from_signed(frames),
     }
 
 

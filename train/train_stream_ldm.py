@@ -22,6 +22,7 @@ from diffusers import AutoencoderKL, DDPMScheduler, UNet2DModel
 from diffusers.training_utils import EMAModel
 
 from smoke_video.eval.psi_agreement import pearson, velocity_cosine
+from smoke_video.image_range import unit_rgb
 from smoke_video.pipelines.latents import encode_sketch_condition
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train import sketch_ldm_stage as stage
@@ -93,7 +94,7 @@ def log_validation(pipe, samples: dict, args: argparse.Namespace) -> tuple[dict,
         values["psi_pearson_other_clip"] = float(pearson(other, true_fields).mean())
         values["velocity_cosine_other_clip"] = float(velocity_cosine(other, true_fields).mean())
     scale = truth.flatten(1).abs().amax(1).clamp_min(1e-12).view(-1, 1, 1, 1)
-    shown = [((truth / scale + 1) / 2).clamp(0, 1), ((psi / scale + 1) / 2).clamp(0, 1)]  # ψ, ψ̂ on ψ's scale
+    shown = [unit_rgb(truth / scale), unit_rgb(psi / scale)]  # ψ, ψ̂ on ψ's scale
     return values, stage.validation_images(cond, shown, args.num_validation_images)
 
 

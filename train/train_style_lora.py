@@ -31,6 +31,7 @@ from diffusers.utils import convert_state_dict_to_diffusers, convert_unet_state_
 from peft import LoraConfig, get_peft_model_state_dict, set_peft_model_state_dict
 from torch.utils.data import TensorDataset
 
+from smoke_video.image_range import from_signed
 from smoke_video.pipelines.latents import scale_latents
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train.args import add_common_args, parse_with_config
@@ -202,7 +203,7 @@ def main(args: argparse.Namespace) -> None:
         ),
         "scheduler": noise_scheduler,
         "prompt": captions[0],
-        "image": ((to_tensor(validation_image, size)[None] + 1) / 2).to(accelerator.device),
+        "image": from_signed(to_tensor(validation_image, size)[None]).to(accelerator.device),
     }
 
     # 3. Optimizer over the LoRA only, EMA of it (registered with accelerate), hooks writing LoRA folders

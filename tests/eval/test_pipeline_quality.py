@@ -17,13 +17,13 @@ from smoke_video.eval.pipeline_quality import (
     flow_cosine,
     random_weights_like,
     stream_quality,
-    unit_rgb,
     whole_pipeline_quality,
 )
 from smoke_video.eval.psi_agreement import pearson, velocity_cosine
 from smoke_video.eval.quality_run import evaluate_pipeline
 from smoke_video.eval.quality_samples import load_samples, partner_indices, spread_indices
 from smoke_video.eval.quality_table import QualityRow, markdown_table, rows_json
+from smoke_video.image_range import unit_rgb
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 from smoke_video.psi_image import image_flow_from_psi
 from smoke_video.sim.dataset_build import build_dataset
