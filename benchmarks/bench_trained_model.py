@@ -1,4 +1,4 @@
-"""Does a pipeline meet issue 10's targets? Every figure beside its floor, baseline and ceiling, on a test split.
+"""Does a pipeline meet its quality targets? Every figure beside its floor, baseline and ceiling, on a test split.
 
 Run: python benchmarks/bench_trained_model.py --pipeline FOLDER|PRESET|CONFIG --data DATASET_DIR
          [--split test] [--n-sketches 20] [--seeds 0 1] [--steps 25] [--num-frames 16] [--threads 1] [--out DIR]

@@ -153,13 +153,6 @@ def preview_panel(rgb: np.ndarray, psi_rgb: np.ndarray, sketch: np.ndarray) -> n
     return np.concatenate([rgb, psi_rgb, np.repeat(sketch[..., None], 3, axis=-1)], axis=2)  # (F, H, 3W, 3)
 
 
-def write_preview(path: Path, rgb: np.ndarray, psi_rgb: np.ndarray, sketch: np.ndarray, fps: int) -> None:
-    """Atomically write the side-by-side preview as H.264 mp4."""
-    from smoke_video.video_file import write_mp4
-
-    write_mp4(path, preview_panel(rgb, psi_rgb, sketch), fps)
-
-
 def run(args: argparse.Namespace) -> int:
     """Simulate one scene and write preview.mp4, fields.npz and scene.json; 0 on success."""
     import dataclasses

@@ -1,4 +1,4 @@
-"""Does a `SmokeVideoPipeline` meet issue 10's targets? Runners that measure each stage on a dataset's test split.
+"""Does a `SmokeVideoPipeline` meet its quality targets? Runners that measure each stage on a dataset's test split.
 
 Every figure comes with its floor (the same architecture with random weights, `random_weights_like`, or chance),
 its "another clip" baseline and its ceiling (an autoencoder round trip, or the ground truth), see `quality_table`.
@@ -40,7 +40,7 @@ from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 
 @dataclass(frozen=True)
 class QualityConfig:
-    """What one pipeline-quality run measures (defaults: issue 10's protocol)."""
+    """What one pipeline-quality run measures (defaults: the protocol BENCHMARKS.md reports)."""
 
     split: str = "test"  # dataset split the samples come from
     n_sketches: int = 20  # samples per measurement (fewer when the split has fewer)

@@ -1,6 +1,6 @@
 """One row per measured figure, with its floor, baseline and ceiling beside it; rendered as markdown and JSON.
 
-Columns (issue 10, "Targets"): the model's value; floor = the same architecture with random weights (or chance);
+Columns: the model's value; floor = the same architecture with random weights (or chance);
 baseline = what another clip's ψ / frame / prompt gives; ceiling = an autoencoder round trip or the ground truth;
 the target as text and whether the model meets it (None: no target, or not measurable).
 """
@@ -29,13 +29,6 @@ def at_least(value: float | None, bound: float) -> bool | None:
     if value is None or math.isnan(value):
         return None
     return bool(value >= bound)
-
-
-def at_most(value: float | None, bound: float) -> bool | None:
-    """value <= bound; None when the value is missing or NaN."""
-    if value is None or math.isnan(value):
-        return None
-    return bool(value <= bound)
 
 
 def _cell(value: float | None, digits: int) -> str:

@@ -129,21 +129,6 @@ def resolve_weights(spec: WeightsSpec, explicit: str | os.PathLike | None = None
     )
 
 
-def resolve_i3d_weights(explicit: str | os.PathLike | None = None) -> WeightsSource:
-    """Kinetics-400 I3D weights for FVD: --i3d-weights, $SMOKE_VIDEO_I3D_WEIGHTS, or the torch hub cache."""
-    return resolve_weights(I3D_SPEC, explicit)
-
-
-def resolve_alexnet_weights(explicit: str | os.PathLike | None = None) -> WeightsSource:
-    """ImageNet AlexNet weights for LPIPS: --alexnet-weights, $SMOKE_VIDEO_ALEXNET_WEIGHTS, or the torch hub cache."""
-    return resolve_weights(ALEXNET_SPEC, explicit)
-
-
-def resolve_lpips_weights(explicit: str | os.PathLike | None = None) -> WeightsSource:
-    """LPIPS v0.1 linear layers (alex.pth): --lpips-weights, $SMOKE_VIDEO_LPIPS_WEIGHTS, or the installed lpips package."""
-    return resolve_weights(LPIPS_SPEC, explicit)
-
-
 def read_state_dict(path: str | os.PathLike) -> dict:
     """Tensors of a .safetensors file or a torch checkpoint read with weights_only=True (a 'state_dict' entry is unwrapped)."""
     path = Path(path)

@@ -251,22 +251,16 @@ def sd15_config() -> dict:
 def cpu_config() -> dict:
     """The shipped model's architecture (train/recipes/cpu.yaml): `tiny` widened where the CPU budget allows.
 
-    Sized from measured speeds on 2 cores (BENCHMARKS.md, "Training"): wider frame autoencoders (frame PSNR is
-    bounded by them) and sketch LDM U-Nets (ψ quality); the video U-Net keeps tiny's width, which is what the
-    2.5 h budget affords for 16-frame clips. The first-frame stage works on a finer latent than the video
-    (4x downsampling, 16x16x4 at 64², against the video's 8x, 8x8x4): the 8x round trip kept the smoke's colour
-    on about half of the frames (its thin first-frame smoke blurs into the background), the 4x one on most of
-    them (BENCHMARKS.md, "Trained model"). Its masked-sketch autoencoder follows (the LDM concatenates both
-    latents) and its U-Net gets a third level, so that it still reaches 4x4. It samples with DDPM's ancestral
-    sampler, not DDIM: on the recoloured first-frame stage, the smoke colour of 60 test first frames x 2 seeds was
-    kept on 77 % with DDIM (25 steps) and 78 / 82 / 86 % with DDPM at 25 / 50 / 100 steps (BENCHMARKS.md). Its
-    prompt embedding scales and shifts every resnet's features (FiLM, `resnet_time_scale_shift="scale_shift"`)
-    instead of only shifting them: a colour is a gain on the smoke's density, which a shift alone cannot make; the
-    same 10000 steps kept the colour on 90 % of those first frames instead of 86 %, for 731 k parameters instead of
-    701 k (BENCHMARKS.md). The sketch -> ψ stage is on a 4x latent as well (its sketch and ψ autoencoders [8, 8, 8],
-    its U-Net a third level [32, 64, 64]): the 8x sketch latent lost the small loops that mark vortex cores (its
-    round trip kept the strokes' pixels on 60 % of test sketches, the 4x one on 82 %), and the generated ψ
-    followed the sketch more closely (BENCHMARKS.md, "Trained model").
+    - frame autoencoders wider (they bound the frame PSNR); the video U-Net keeps tiny's width (16-frame clips in
+      the CPU budget);
+    - the first-frame stage on a 4x latent (16x16x4 at 64², the video's is 8x): thin first-frame smoke keeps its
+      colour through the round trip; its masked-sketch autoencoder matches (the LDM concatenates both latents) and
+      its U-Net has a third level (down to 4x4), FiLM prompt conditioning (`resnet_time_scale_shift=
+      "scale_shift"`: a colour is a gain on the smoke's density) and DDPM's ancestral sampler;
+    - the sketch -> ψ stage on a 4x latent as well (sketch and ψ autoencoders [8, 8, 8], U-Net [32, 64, 64]),
+      which keeps the small loops that mark vortex cores.
+
+    The measurements behind each choice are in BENCHMARKS.md ("Training", "Trained model").
     """
     config = tiny_config()
     video_vae = {"block_out_channels": [16, 16, 16, 16], "norm_num_groups": 4, "sample_size": 64}

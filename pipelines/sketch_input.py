@@ -208,11 +208,6 @@ def decode_images(inputs: SketchInput | Sequence[SketchInput], name: str = "sket
     return [array for item in _as_list(inputs, name) for array in _split_images(item, name)]
 
 
-def image_sizes(inputs: SketchInput | Sequence[SketchInput], name: str = "sketch") -> list[tuple[int, int]]:
-    """(height, width) of every image in an input (rule 1's layouts), before any resizing."""
-    return [tuple(array.shape[:2]) for array in decode_images(inputs, name)]
-
-
 def sketch_tensor(images: Sequence[np.ndarray], height: int, width: int, name: str = "sketch") -> torch.Tensor:
     """Decoded images (`decode_images`) -> float32 (B, 1, height, width), strokes 1 on background 0 (rules 2-6)."""
     _check_size(height, width, name)

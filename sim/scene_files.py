@@ -96,12 +96,6 @@ def write_npy(path: Path, array: np.ndarray) -> None:
         tmp.write_bytes(buf.getvalue())
 
 
-def write_npz(path: Path, arrays: dict[str, np.ndarray], compress: bool = True) -> None:
-    """Atomically write a deterministic .npz (np.savez stamps the wall-clock time into each zip member)."""
-    with atomic_path(path) as tmp:
-        write_npz_to(tmp, arrays, compress)
-
-
 def write_npz_to(path: Path, arrays: dict[str, np.ndarray], compress: bool = True) -> None:
     """Write a deterministic .npz straight to `path` (a temporary of `atomic_path` / `atomic_paths`)."""
     method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED

@@ -54,7 +54,7 @@ def test_every_entry_point_reads_a_float_image_alike():
     assert np.allclose(rgb_to_tensor(image, "first_frame").permute(1, 2, 0).numpy(), expected)  # video pipeline
     tensor = torch.from_numpy(image).permute(2, 0, 1).to(torch.bfloat16)  # half precision tensors too
     assert np.allclose(rgb_to_tensor(tensor, "first_frame").permute(1, 2, 0).numpy(), expected, atol=1e-2)
-    assert np.allclose(to_unit_rgb(image[None], "video")[0], expected)  # evaluation (used to refuse [-1, 1])
+    assert np.allclose(to_unit_rgb(image[None], "video")[0], expected)  # evaluation takes [-1, 1] too
     overshoot = np.full((8, 8, 3), 1.0 + 1e-4, np.float32)  # a decoder's rounding above 1 is clipped everywhere
     assert (
         float(rgb_to_tensor(overshoot, "first_frame").max()) == 1.0 == float(to_unit_rgb(overshoot[None], "v").max())

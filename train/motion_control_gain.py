@@ -1,4 +1,4 @@
-"""Motion-control gain G: does the video model use its OMCM condition? (issue 10's go/no-go training signal)
+"""Motion-control gain G: does the video model use its OMCM condition? (the go/no-go signal of its training)
 
     G = L(own condition) / L(another clip's condition),
 

@@ -9,8 +9,7 @@ random): its projected pooled embedding is added to the U-Net's time embedding (
 It trains jointly with the U-Net unless `--freeze_text_encoder`, and `--prompt_dropout` (default 0.1) replaces
 prompts by the empty one so that classifier-free guidance works. `--prediction_type v_prediction` learns the
 prompt faster: what it decides (colour, background) is fixed at high t, where the ε loss hardly weighs the clean
-frame (its weight ᾱ/(1-ᾱ)); in a 2-prompt overfit (tests/train/test_first_frame_follows_the_prompt.py) ε left both
-prompts' samples the same colour after 60-150 steps, v-prediction separated them within 100.
+frame (its weight ᾱ/(1-ᾱ); tests/train/test_first_frame_follows_the_prompt.py).
 `--recolour_copies K` adds K recoloured versions of every training pair (`sim.recolour`: the same smoke in other
 named colours over other named backgrounds, composited as the renderer does, the prompt's colour and background
 words rewritten), so that every colour x background pair of the prompt vocabulary is trained on, not only the ones

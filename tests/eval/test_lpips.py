@@ -15,10 +15,11 @@ from smoke_video.eval.lpips import (
 )
 from smoke_video.eval.weights import (
     ALEXNET_HUB_FILE,
+    ALEXNET_SPEC,
+    LPIPS_SPEC,
     CheckpointKeyError,
     MissingWeightsError,
-    resolve_alexnet_weights,
-    resolve_lpips_weights,
+    resolve_weights,
 )
 
 
@@ -99,24 +100,24 @@ def test_weights_are_found_in_hub_cache_and_lpips_package(tmp_path, monkeypatch)
     monkeypatch.delenv("SMOKE_VIDEO_LPIPS_WEIGHTS", raising=False)
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))
     with pytest.raises(MissingWeightsError, match=ALEXNET_HUB_FILE.replace(".", r"\.")) as err:
-        resolve_alexnet_weights()
+        resolve_weights(ALEXNET_SPEC)
     assert "--alexnet-weights" in str(err.value) and str(tmp_path / "torch" / "hub" / "checkpoints") in str(err.value)
     hub = tmp_path / "torch" / "hub" / "checkpoints"
     hub.mkdir(parents=True)
     (hub / ALEXNET_HUB_FILE).write_bytes(b"x")
-    assert resolve_alexnet_weights().path == hub / ALEXNET_HUB_FILE
+    assert resolve_weights(ALEXNET_SPEC).path == hub / ALEXNET_HUB_FILE
     # a fake `lpips` package whose import would fail: it is located, never imported
     pkg = tmp_path / "site" / "lpips"
     (pkg / "weights" / "v0.1").mkdir(parents=True)
     (pkg / "__init__.py").write_text("raise ImportError('lpips must not be imported')\n")
     monkeypatch.syspath_prepend(str(tmp_path / "site"))
     with pytest.raises(MissingWeightsError, match="alex.pth"):
-        resolve_lpips_weights()
+        resolve_weights(LPIPS_SPEC)
     (pkg / "weights" / "v0.1" / "alex.pth").write_bytes(b"x")
-    assert resolve_lpips_weights().path == pkg / "weights" / "v0.1" / "alex.pth"
+    assert resolve_weights(LPIPS_SPEC).path == pkg / "weights" / "v0.1" / "alex.pth"
     assert "lpips" not in sys.modules
     with pytest.raises(MissingWeightsError, match="is not a file"):
-        resolve_lpips_weights(tmp_path / "nope.pth")
+        resolve_weights(LPIPS_SPEC, tmp_path / "nope.pth")
 
 
 def _reference_lpips(model: LPIPSAlex, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

@@ -1,4 +1,4 @@
-"""Every physics metric ranks simulated ground truth better than noise, shuffled frames and a frozen frame (issue 8)."""
+"""Every physics metric ranks simulated ground truth better than noise, shuffled frames and a frozen frame."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Pipeline quality (issue 10's targets): the metrics on known fields, the colour classifier on renders of known
+"""Pipeline quality against its targets: the metrics on known fields, the colour classifier on renders of known
 prompts, the sample pairing, and each runner wired so that a perfect stand-in scores its ceiling and the controls
 differ; the benchmark script end to end at micro size."""
 

@@ -158,7 +158,7 @@ def test_stream_pipeline_end_to_end_all_output_types():
     pil = pipe(sketch(), num_inference_steps=2, generator=gen(), output_type="pil")
     assert isinstance(pil.psi_image[0], PIL.Image.Image) and pil.psi_image[0].mode == "RGB"
     latent = pipe(sketch(), num_inference_steps=2, generator=gen(), output_type="latent")
-    # ψ is physical; latents go to their own field (issue 7: psi no longer holds latents)
+    # ψ is physical; latents go to their own field, never into psi
     assert latent.latents.shape == (1, 2, 8, 8) and latent.psi is None and latent.psi_image is None
 
 

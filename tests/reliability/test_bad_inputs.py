@@ -1,4 +1,4 @@
-"""The bad-input survey (issue 9): every bad input, at the CLI and in the Python API, is one clear error.
+"""The bad-input survey: every bad input, at the CLI and in the Python API, is one clear error.
 
 CLI: exit code 2, exactly one stderr line `smoke-video CMD: error: ...` that names the argument (or file) and says
 what was expected, no traceback, no hang, and nothing published in the output folder.
@@ -461,14 +461,14 @@ def test_api_bad_input_is_a_clear_value_error(
 
 
 def test_the_survey_is_wide():
-    """The survey covers every category of issue 9 with more inputs than the issue's own 132."""
+    """The survey covers every input category, with at least 132 inputs."""
     assert len(CLI_CASES) + len(API_CASES) >= 132 and len({c[0] for c in CLI_CASES}) == len(CLI_CASES)
     commands = {c[1][0] for c in CLI_CASES}
     assert commands == {"generate", "simulate", "build-dataset", "eval"}
 
 
 def test_a_float_tiff_sketch_is_read_not_reported_empty(pipe, bad):
-    """A float TIFF in [0, 1] is a valid sketch (it used to be clipped to 0/1 and reported as an empty sketch)."""
+    """A float TIFF in [0, 1] is a valid sketch (its grey levels kept, not clipped to 0/1 and read as empty)."""
     from smoke_video.pipelines.sketch_input import load_sketch
 
     from_tiff = load_sketch(str(bad / "float.tiff"), 48, 64)

@@ -1,4 +1,4 @@
-"""Faults survived (issue 9): a full disk, a failing encoder, a read-only --out, a TorchScript file that is code.
+"""Faults survived: a full disk, a failing encoder, a read-only --out, a TorchScript file that is code.
 
 Disk full is tested two ways: a tiny tmpfs mounted for the test (where the machine allows mounting; skipped
 elsewhere) and a patched writer that raises ENOSPC (everywhere). Either way: exit code 2, one line naming the

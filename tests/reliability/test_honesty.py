@@ -1,4 +1,4 @@
-"""Honest outputs (issue 9): where weights came from travels with a saved pipeline; random weights are said."""
+"""Honest outputs: where weights came from travels with a saved pipeline; random weights are said."""
 
 import json
 import warnings

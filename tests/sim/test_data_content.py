@@ -1,4 +1,4 @@
-"""What the dataset's clips contain (issue 8): the same physics at every size, moving smoke rather than a
+"""What the dataset's clips contain: the same physics at every size, moving smoke rather than a
 layer under the lid, mass conservation, and a "paper-literal" style that keeps Sec. 7.1.1 as written."""
 
 import numpy as np

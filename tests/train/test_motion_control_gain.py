@@ -68,7 +68,7 @@ def test_a_zero_initialised_omcm_has_gain_exactly_one(parts, windows):
 
 
 @pytest.mark.xfail(
-    reason="known regression after the integration of this session: on main's micro data (issue 8's physics and "
+    reason="known regression after the integration of this session: on main's micro data (the current physics and "
     "corner-node psi) the overfit OMCM reaches G = 0.998, not < 0.9 as on the training branch; not yet explained",
     strict=False,
 )
@@ -76,7 +76,7 @@ def test_gain_drops_below_one_when_the_omcm_overfits_its_clips(parts, windows):
     """The injection path learns: 80 adapter-only steps on two clips make own ψ denoise better than the other's.
 
     v-prediction and unit-std latents (a trained VAE's measured `scaling_factor`; the random tiny VAE's latents
-    have std 0.03) make the clip's content matter at t >= 700 (issue 10: in ε units x0 is scaled by ᾱ/(1−ᾱ)).
+    have std 0.03) make the clip's content matter at t >= 700 (in ε units x0 is scaled by ᾱ/(1−ᾱ)).
     Measured: G 0.81 after 80 steps (6 s); a random default-initialised adapter gives 1.000 ± 0.001.
     """
     components, _ = parts
