@@ -51,8 +51,8 @@ from smoke_video.pipelines.sketch_input import (
     decode_images,
     load_sketch,
     mask_tensor,
+    sketch_tensor,
 )
-from smoke_video.pipelines.sketch_input import sketch_tensor as normalize_sketches
 from smoke_video.pipelines.style import LoRAStyleStep
 
 
@@ -491,8 +491,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         if not (isinstance(height, int) and isinstance(width, int) and height > 0 and width > 0):
             raise ValueError(f"height/width: expected positive integers, got {height!r} x {width!r}")
         sketch_images = decode_images(sketch, "sketch")
-        sketch_tensor = normalize_sketches(sketch_images, height, width)  # (B, 1, H, W), strokes 1
-        batch_size = sketch_tensor.shape[0]
+        sketches = sketch_tensor(sketch_images, height, width)  # (B, 1, H, W), strokes 1
+        batch_size = sketches.shape[0]
         self.check_inputs(
             prompt, batch_size, num_frames, height, width, output_type, first_frame_sketch, erase_mask, style
         )
@@ -512,12 +512,12 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         )
         sketch_sizes = [tuple(image.shape[:2]) for image in sketch_images]
         masked_sketch = self.prepare_masked_sketch(
-            sketch_tensor, sketch_sizes, first_frame_sketch, erase_mask, height, width
+            sketches, sketch_sizes, first_frame_sketch, erase_mask, height, width
         )
 
         # 2. Sketch -> ψ and its rainbow image
         stream = self.stream_pipeline(
-            cond_latents=self.stream_pipeline.encode_condition(sketch_tensor),
+            cond_latents=self.stream_pipeline.encode_condition(sketches),
             height=height,
             width=width,
             num_inference_steps=ldm_steps,
@@ -550,7 +550,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         frames = self.video_pipeline(
             prompts,
             first_frame=styled if styled is not None else first_frame,
-            psi_images=sketch_tensor if sketch_control else psi_image,
+            psi_images=sketches if sketch_control else psi_image,
             psi=psi,  # for a U-Net whose first-frame guide is carried along ψ
             num_frames=num_frames,
             height=height,

@@ -17,8 +17,7 @@ import numpy as np
 import torch
 
 from smoke_video.pipelines.pipeline_smoke_video import check_generator
-from smoke_video.pipelines.sketch_input import decode_images
-from smoke_video.pipelines.sketch_input import sketch_tensor as normalize_sketches
+from smoke_video.pipelines.sketch_input import decode_images, sketch_tensor
 from smoke_video.studio.errors import StudioInputError
 
 
@@ -135,9 +134,9 @@ def run_stages(
     steps = settings.steps
     try:
         sketch_images = decode_images(sketch, "sketch")
-        sketch_tensor = normalize_sketches(sketch_images, height, width)  # (1, 1, H, W), strokes 1
-        if sketch_tensor.shape[0] != 1:
-            raise ValueError(f"sketch: expected one image, got {sketch_tensor.shape[0]}")
+        sketches = sketch_tensor(sketch_images, height, width)  # (1, 1, H, W), strokes 1
+        if sketches.shape[0] != 1:
+            raise ValueError(f"sketch: expected one image, got {sketches.shape[0]}")
         pipe.check_inputs(settings.prompt, 1, settings.num_frames, height, width, "np", None, erase_mask, None)
         video = pipe.video_pipeline  # its checks too, before the two LDMs run (as the combined call does)
         negative = settings.negative_prompt or None
@@ -148,14 +147,14 @@ def run_stages(
         check_generator(generator, 1)
         video.check_memory(1, settings.num_frames, height, width, copies=2 if settings.guidance_scale > 1 else 1)
         sizes = [tuple(image.shape[:2]) for image in sketch_images]
-        masked_sketch = pipe.prepare_masked_sketch(sketch_tensor, sizes, None, erase_mask, height, width)
+        masked_sketch = pipe.prepare_masked_sketch(sketches, sizes, None, erase_mask, height, width)
     except ValueError as err:
         raise StudioInputError(str(err)) from None
 
     with torch.no_grad():
         # 1. Sketch -> ψ and its rainbow image
         stream = pipe.stream_pipeline(
-            cond_latents=pipe.stream_pipeline.encode_condition(sketch_tensor),
+            cond_latents=pipe.stream_pipeline.encode_condition(sketches),
             height=height,
             width=width,
             num_inference_steps=steps,
