@@ -39,7 +39,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     p.add_argument("--steps", type=int, default=25, help="denoising steps of every stage (default 25)")
     p.add_argument("--num-frames", type=int, default=16)
-    p.add_argument("--guidance-scale", type=float, default=1.0, help="video stage (default 1: generate's)")
+    p.add_argument(
+        "--guidance-scale",
+        type=float,
+        default=None,
+        help="video stage (default: the model's own video_guidance_scale)",
+    )
     p.add_argument(
         "--noise-correlation",
         type=float,
@@ -124,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     ff_guidance, ff_steps = pipe.first_frame_sampling(ff_guidance, ldm_steps=config.num_inference_steps)
     psi_guidance = pipe.config.psi_guidance_scale if args.psi_guidance_scale is None else args.psi_guidance_scale
     psi_origin = "the model's own" if args.psi_guidance_scale is None else "given"
+    guidance = pipe.config.video_guidance_scale if args.guidance_scale is None else args.guidance_scale
+    guidance_origin = "the model's own" if args.guidance_scale is None else "given"
     report = evaluate_pipeline(
         pipe, args.data, config, log=lambda m: print(m, file=sys.stderr, flush=True), sections=tuple(args.only)
     )
@@ -135,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     header = (
         f"Pipeline: {source}. Data: {args.data} ({args.split} split); {pairing}. Seeds {list(config.seeds)}, "
-        f"{config.num_inference_steps} steps, {config.num_frames} frames, guidance {config.guidance_scale}, "
+        f"{config.num_inference_steps} steps, {config.num_frames} frames, guidance {guidance:g} ({guidance_origin}), "
         f"noise correlation {correlation:g} ({origin}), first-frame guidance {ff_guidance:g} ({ff_origin}), "
         f"first frame sampled by {type(pipe.frame_scheduler).__name__} in {ff_steps} steps, "
         f"sketch guidance of ψ {psi_guidance:g} ({psi_origin}). "

@@ -93,9 +93,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument(
         "--guidance-scale",
         type=float,
-        default=1.0,
-        help="the video stage's classifier-free guidance (default: 1 = none, the shipped model's best: BENCHMARKS.md; "
-        "SD-sized models: 7.5)",
+        default=None,
+        help="the video stage's classifier-free guidance (default: the model's own, its video_guidance_scale; "
+        "1 = none)",
     )
     parser.add_argument(
         "--first-frame-guidance-scale",
@@ -163,7 +163,7 @@ def _check_args(args: argparse.Namespace) -> None:
         ("--guidance-scale", args.guidance_scale, 0.0, MAX_GUIDANCE_SCALE),
         ("--motion-scale", args.motion_scale, -MAX_MOTION_SCALE, MAX_MOTION_SCALE),
     ):
-        if not (math.isfinite(value) and low <= value <= high):
+        if value is not None and not (math.isfinite(value) and low <= value <= high):
             raise CLIError(f"{flag}: expected a number in [{low:g}, {high:g}], got {value}")
     for flag, value in (
         ("--first-frame-guidance-scale", args.first_frame_guidance_scale),
@@ -411,6 +411,8 @@ def run(args: argparse.Namespace) -> int:
         settings["first_frame_scheduler"] = type(pipe.frame_scheduler).__name__
         if settings["psi_guidance_scale"] is None:  # the sketch guidance the model's config supplied
             settings["psi_guidance_scale"] = pipe.config.psi_guidance_scale
+        if settings["guidance_scale"] is None:  # likewise the video's
+            settings["guidance_scale"] = pipe.config.video_guidance_scale
         if args.dataset is not None:
             condition = "masked sketch of frame 0" if job.first_frame_sketch is not None else "the whole sketch"
             settings.update(scene=job.name, prompt=job.prompt, first_frame_condition=condition)

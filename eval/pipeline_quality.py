@@ -47,7 +47,7 @@ class QualityConfig:
     seeds: tuple[int, ...] = (0, 1)  # generator seeds: every sample runs once per seed
     num_frames: int = 16  # frames per generated video
     num_inference_steps: int = 25  # denoising steps of every stage (as `smoke-video generate`)
-    guidance_scale: float = 1.0  # classifier-free guidance of the video stage (1: none, the shipped default)
+    guidance_scale: float | None = None  # classifier-free guidance of the video stage; None: the model's own
     noise_correlation: float | None = None  # frame correlation of the video's initial noise; None: the model's own
     first_frame_guidance_scale: float | None = None  # the first-frame stage's guidance; None: the model's own
     psi_guidance_scale: float | None = None  # the sketch->ψ stage's sketch guidance; None: the model's own
@@ -75,12 +75,7 @@ def random_weights_like(pipe: SmokeVideoPipeline, seed: int) -> SmokeVideoPipeli
                 torch.manual_seed(seed)
                 component = type(component)(component.config).eval()
             components[name] = component
-    floor = type(pipe)(
-        **components,
-        first_frame_guidance_scale=pipe.config.first_frame_guidance_scale,
-        first_frame_num_inference_steps=pipe.config.first_frame_num_inference_steps,
-        psi_guidance_scale=pipe.config.psi_guidance_scale,
-    )
+    floor = type(pipe)(**components, **pipe.sampling_defaults())
     floor.set_progress_bar_config(disable=True)
     return floor
 

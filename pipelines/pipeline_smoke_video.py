@@ -14,10 +14,10 @@ erased - in training, the part the smoke has not reached yet in the chosen first
 from __future__ import annotations
 
 import copy
-import math
+import inspect
 import os
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,19 +39,18 @@ from smoke_video.pipelines.components import build_stage_components
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.pipelines.pipeline_sketch_conditioned_ldm import (
-    OUTPUT_TYPES,
     check_guidance_scale,
     check_num_inference_steps,
 )
 from smoke_video.pipelines.pipeline_sketch_to_first_frame import SketchToFirstFramePipeline
 from smoke_video.pipelines.pipeline_sketch_to_stream import SketchToStreamPipeline
 from smoke_video.pipelines.sketch_input import (
-    MIN_STROKE_CONTRAST,
     SketchInput,
-    decode_images,
-    load_sketch,
-    mask_tensor,
-    sketch_tensor,
+)
+from smoke_video.pipelines.smoke_video_call import (
+    PreparedCall,
+    check_call_inputs,
+    prepare_call,
 )
 from smoke_video.pipelines.style import LoRAStyleStep
 
@@ -75,33 +74,21 @@ class RandomWeightsWarning(UserWarning):
     """The pipeline's weights are random (built from a preset): its output shows the mechanics, not smoke."""
 
 
-def first_frame_sampling_settings(first_frame: SketchToFirstFramePipeline) -> dict[str, Any]:
-    """The combined pipeline's first-frame sampling defaults from a (trained) first-frame stage's recorded ones."""
-    return {
-        "first_frame_guidance_scale": first_frame.config.sampling_guidance_scale,
-        "first_frame_num_inference_steps": first_frame.config.sampling_num_inference_steps,
-    }
+# Each trained stage's sampling defaults: the combined pipeline's config entry <- the stage pipeline's config entry.
+# A stage loaded from its folder brings them into `model_index.json`; the stage views get them back.
+STAGE_SAMPLING_DEFAULTS: dict[str, dict[str, str]] = {
+    "stream": {"psi_guidance_scale": "sampling_guidance_scale"},
+    "first_frame": {
+        "first_frame_guidance_scale": "sampling_guidance_scale",
+        "first_frame_num_inference_steps": "sampling_num_inference_steps",
+    },
+}
+DEFAULT_VIDEO_GUIDANCE_SCALE = 7.5  # diffusers' text guidance, for a pipeline whose config records no other
 
 
-def stream_sampling_settings(stream: SketchToStreamPipeline) -> dict[str, Any]:
-    """The combined pipeline's sketch-guidance default from a (trained) stream stage's recorded one."""
-    return {"psi_guidance_scale": stream.config.sampling_guidance_scale}
-
-
-_STAGE_SAMPLING_SETTINGS = {"stream": stream_sampling_settings, "first_frame": first_frame_sampling_settings}
-
-
-def check_generator(generator: Any, batch_size: int) -> None:
-    """None, a torch.Generator, or a list of `batch_size` of them; else a ValueError."""
-    if generator is None or isinstance(generator, torch.Generator):
-        return
-    if isinstance(generator, (list, tuple)) and all(isinstance(g, torch.Generator) for g in generator):
-        if len(generator) != batch_size:
-            raise ValueError(f"generator: expected {batch_size} generators (one per sketch), got {len(generator)}")
-        return
-    raise ValueError(
-        f"generator: expected a torch.Generator (or a list of them) or None, got {type(generator).__name__}"
-    )
+def stage_sampling_settings(stage: str, stage_pipe: DiffusionPipeline) -> dict[str, Any]:
+    """The combined pipeline's config entries for a (trained) stage's recorded sampling defaults."""
+    return {combined: stage_pipe.config[own] for combined, own in STAGE_SAMPLING_DEFAULTS.get(stage, {}).items()}
 
 
 @dataclass
@@ -134,7 +121,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     in `model_index.json`): the first-frame stage's classifier-free guidance when a call names none; a pretrained
     first-frame stage brings its own (`SketchToFirstFramePipeline`'s `sampling_guidance_scale`);
     `first_frame_num_inference_steps` (config, None = the LDMs' steps) likewise its `sampling_num_inference_steps`;
-    `psi_guidance_scale` (config) the sketch->ψ stage's sketch guidance (`SketchToStreamPipeline`), likewise.
+    `psi_guidance_scale` (config) the sketch->ψ stage's sketch guidance (`SketchToStreamPipeline`), likewise;
+    `video_guidance_scale` (config, default 7.5) the video stage's classifier-free guidance when a call names none.
 
     `save_pretrained` folders load with `SmokeVideoPipeline.from_pretrained(path)`, or with
     `diffusers.DiffusionPipeline.from_pretrained(path, trust_remote_code=True)`: diffusers finds a class outside its
@@ -168,6 +156,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         first_frame_guidance_scale: float = 1.0,
         first_frame_num_inference_steps: int | None = None,
         psi_guidance_scale: float = 1.0,
+        video_guidance_scale: float = DEFAULT_VIDEO_GUIDANCE_SCALE,
     ):
         super().__init__()
         self.register_modules(
@@ -192,10 +181,12 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         check_guidance_scale(first_frame_guidance_scale, "first_frame_guidance_scale")
         check_num_inference_steps(first_frame_num_inference_steps, "first_frame_num_inference_steps")
         check_guidance_scale(psi_guidance_scale, "psi_guidance_scale")
+        check_guidance_scale(video_guidance_scale, "video_guidance_scale")
         self.register_to_config(
             first_frame_guidance_scale=float(first_frame_guidance_scale),
             first_frame_num_inference_steps=first_frame_num_inference_steps,
             psi_guidance_scale=float(psi_guidance_scale),
+            video_guidance_scale=float(video_guidance_scale),
         )
         # Intermediate images are in [0, 1] already: no [-1, 1] denormalisation, no resizing.
         self.image_processor = VaeImageProcessor(do_resize=False, do_normalize=False)
@@ -236,8 +227,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                     )
                 stage_pipe = _STAGE_PIPELINES[stage].from_pretrained(folder, local_files_only=True)
                 parts, stages[stage] = stage_pipe.components, stage_pipe.provenance
-                if stage in _STAGE_SAMPLING_SETTINGS:
-                    sampling_settings.update(_STAGE_SAMPLING_SETTINGS[stage](stage_pipe))
+                sampling_settings.update(stage_sampling_settings(stage, stage_pipe))
             else:
                 parts, stages[stage] = build_stage_components(stage, resolved), random
             components.update({spec.prefix + key: parts[key] for key in spec.keys})
@@ -276,7 +266,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         for stage, pipe in (("stream", stream), ("first_frame", first_frame), ("video", video)):
             spec = presets.STAGES[stage]
             components.update({spec.prefix + key: pipe.components[key] for key in spec.keys})
-        composed = cls(**components, **first_frame_sampling_settings(first_frame), **stream_sampling_settings(stream))
+        settings = {**stage_sampling_settings("stream", stream), **stage_sampling_settings("first_frame", first_frame)}
+        composed = cls(**components, **settings)
         stages = {"stream": stream.provenance, "first_frame": first_frame.provenance, "video": video.provenance}
         composed.provenance = prov.combine(stages)
         return composed
@@ -290,16 +281,15 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         guidance = self.config.first_frame_guidance_scale if guidance_scale is None else guidance_scale
         return guidance, num_inference_steps or self.config.first_frame_num_inference_steps or ldm_steps
 
+    def sampling_defaults(self) -> dict[str, Any]:
+        """The sampling defaults this pipeline records (its `__init__` keywords): every stage's and the video's."""
+        keys = [key for table in STAGE_SAMPLING_DEFAULTS.values() for key in table] + ["video_guidance_scale"]
+        return {key: self.config[key] for key in keys}
+
     def _build_stage(self, stage: str) -> DiffusionPipeline:
         """The stage pipeline on this pipeline's components (the same objects: no copy); its bar says which stage."""
         spec = presets.STAGES[stage]
-        settings = {
-            "stream": {"sampling_guidance_scale": self.config.psi_guidance_scale},
-            "first_frame": {
-                "sampling_guidance_scale": self.config.first_frame_guidance_scale,
-                "sampling_num_inference_steps": self.config.first_frame_num_inference_steps,
-            },
-        }.get(stage, {})
+        settings = {own: self.config[combined] for combined, own in STAGE_SAMPLING_DEFAULTS.get(stage, {}).items()}
         pipe = _STAGE_PIPELINES[stage](**{key: getattr(self, spec.prefix + key) for key in spec.keys}, **settings)
         pipe.set_progress_bar_config(**{"desc": STAGE_LABELS[stage], **getattr(self, "_progress_bar_config", {})})
         return pipe
@@ -353,78 +343,9 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
 
     # ---- the call ----------------------------------------------------------------------------------------------
 
-    def check_inputs(
-        self,
-        prompt: str | list[str],
-        batch_size: int,
-        num_frames: int,
-        height: int,
-        width: int,
-        output_type: str,
-        first_frame_sketch: Any,
-        erase_mask: Any,
-        style: LoRAStyleStep | None,
-    ) -> None:
-        """Raise a ValueError saying what was expected and what came in (the stages check the rest)."""
-        if isinstance(prompt, (list, tuple)):
-            if len(prompt) != batch_size:
-                raise ValueError(f"prompt: expected {batch_size} prompts (one per sketch), got {len(prompt)}")
-        elif not isinstance(prompt, str):
-            raise ValueError(f"prompt: expected a string or a list of strings, got {type(prompt).__name__}")
-        max_frames = self.unet.config.motion_max_seq_length  # checked here too, before the two LDMs run
-        if not isinstance(num_frames, int) or not 1 <= num_frames <= max_frames:
-            raise ValueError(f"num_frames: expected an integer in [1, {max_frames}], got {num_frames!r}")
-        if output_type not in OUTPUT_TYPES:
-            raise ValueError(f"output_type: expected one of {OUTPUT_TYPES}, got {output_type!r}")
-        multiple = math.lcm(
-            self.stream_pipeline.size_multiple,
-            self.first_frame_pipeline.size_multiple,
-            self.video_pipeline.vae_scale_factor,  # the video U-Net takes any latent size (see its check_inputs)
-        )
-        if height % multiple or width % multiple:
-            raise ValueError(
-                f"height/width: expected multiples of {multiple} (VAE x U-Net downsampling), got {height}x{width}"
-            )
-        if first_frame_sketch is not None and erase_mask is not None:
-            raise ValueError("first_frame_sketch / erase_mask: expected at most one of them, got both")
-        if style is not None and not callable(style):
-            raise ValueError(f"style: expected a LoRAStyleStep (or a callable) or None, got {type(style).__name__}")
-
-    def prepare_masked_sketch(
-        self,
-        sketch: torch.Tensor,
-        sketch_sizes: list[tuple[int, int]],
-        first_frame_sketch: Any,
-        erase_mask: Any,
-        height: int,
-        width: int,
-    ) -> torch.Tensor:
-        """The first-frame condition (B, 1, H, W): `first_frame_sketch`, or the sketch minus `erase_mask`, or the sketch.
-
-        `sketch` is the normalised sketch and `sketch_sizes` the sizes of the user's images before letterboxing.
-        """
-        batch = sketch.shape[0]
-        if first_frame_sketch is not None:
-            masked = load_sketch(first_frame_sketch, height, width, name="first_frame_sketch")
-            name = "first_frame_sketch"
-        elif erase_mask is not None:
-            mask_images = decode_images(erase_mask, "erase_mask")  # read once: sizes and mask
-            mask = mask_tensor(mask_images, height, width)  # (B or 1, 1, H, W), 1 = erase
-            if mask.shape[0] not in (1, batch):
-                raise ValueError(f"erase_mask: expected 1 or {batch} masks (one per sketch), got {mask.shape[0]}")
-            for i, sketch_size in enumerate(sketch_sizes):  # same size -> both letterbox to the same pixels
-                mask_size = mask_images[0 if len(mask_images) == 1 else i].shape[:2]
-                if mask_size != sketch_size:
-                    raise ValueError(f"erase_mask: expected the sketch's size {sketch_size}, got {mask_size}")
-            masked = sketch * (1.0 - mask)
-            if bool((masked.flatten(1).amax(1) < MIN_STROKE_CONTRAST).any()):
-                raise ValueError("erase_mask: expected some strokes to remain for the first frame, got all erased")
-            name = "erase_mask"
-        else:
-            return sketch
-        if masked.shape[0] not in (1, batch):
-            raise ValueError(f"{name}: expected 1 or {batch} images (one per sketch), got {masked.shape[0]}")
-        return masked.expand(batch, -1, -1, -1)
+    def check_inputs(self, *args: Any) -> None:
+        """Raise a ValueError saying what was expected and what came in (`smoke_video_call.check_call_inputs`)."""
+        check_call_inputs(self, *args)
 
     @torch.no_grad()
     def __call__(
@@ -440,7 +361,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         width: int | None = None,
         num_inference_steps: int = 25,
         sketch_num_inference_steps: int | None = None,
-        guidance_scale: float = 7.5,
+        guidance_scale: float | None = None,
         first_frame_guidance_scale: float | None = None,
         first_frame_num_inference_steps: int | None = None,
         psi_guidance_scale: float | None = None,
@@ -467,7 +388,9 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
                 `sketch` (white / 1 = erase; give it the sketch's size so both letterbox alike); neither: the whole
                 sketch conditions the first frame.
             style: a `LoRAStyleStep` applied to the first frame before the video model.
-            num_frames, guidance_scale, negative_prompt, motion_scale, motion_control_timestep_threshold,
+            guidance_scale: the video stage's classifier-free guidance; None: the pipeline's `video_guidance_scale`
+                config (the trained model's recorded default).
+            num_frames, negative_prompt, motion_scale, motion_control_timestep_threshold,
             guide_scale, noise_correlation, first_frame_replacement,
             latents, callback_on_step_end(_tensor_inputs): the video model's (`MotionControlVideoPipeline`; the
                 generated ψ feeds its advected first-frame guide when its U-Net has one);
@@ -484,102 +407,91 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             height, width: one size for every stage; default the video U-Net's sample size.
             output_type: "pil", "np", "pt" or "latent" (video latents; intermediates as tensors).
         """
-        # 1. Check inputs; read and normalise the sketch once (the stages get encoded conditions)
-        default_h, default_w = self.default_size
-        height = default_h if height is None else height
-        width = default_w if width is None else width
-        if not (isinstance(height, int) and isinstance(width, int) and height > 0 and width > 0):
-            raise ValueError(f"height/width: expected positive integers, got {height!r} x {width!r}")
-        sketch_images = decode_images(sketch, "sketch")
-        sketches = sketch_tensor(sketch_images, height, width)  # (B, 1, H, W), strokes 1
-        batch_size = sketches.shape[0]
-        self.check_inputs(
-            prompt, batch_size, num_frames, height, width, output_type, first_frame_sketch, erase_mask, style
-        )
-        # the video stage's checks too, before the two LDMs run (a NaN guidance scale must not cost two stages)
-        video = self.video_pipeline
-        video.check_inputs(
-            prompt, negative_prompt, num_frames, height, width, num_inference_steps, "pt", latents,
-            callback_on_step_end_tensor_inputs,
-        )  # fmt: skip
-        video.check_scales(guidance_scale, motion_scale, motion_control_timestep_threshold, num_inference_steps)
-        check_generator(generator, batch_size)
-        video.check_memory(batch_size, num_frames, height, width, copies=2 if guidance_scale > 1 else 1)
+        options = dict(locals())  # this call's arguments, for the staged run
+        del options["self"], options["return_dict"]
+        call = self.prepare_call(**options)
         self._warn_if_random()
-        ldm_steps = sketch_num_inference_steps or num_inference_steps
-        first_frame_guidance, first_frame_steps = self.first_frame_sampling(
-            first_frame_guidance_scale, first_frame_num_inference_steps, ldm_steps
+        results: dict[str, Any] = {}
+        for _, tensors in self.generate_stages(call):
+            results.update(tensors)
+
+        # 6. Intermediates in the requested output type ("latent": tensors, like "pt")
+        image_type = "pt" if output_type == "latent" else output_type
+        tensors = image_type == "pt"
+        psi, masked_sketch, styled = results["psi"], call.masked_sketch, results["styled_first_frame"]
+        output = SmokeVideoPipelineOutput(
+            frames=results["frames"],
+            psi=psi if tensors else psi[:, 0].cpu().numpy(),
+            psi_image=self.image_processor.postprocess(results["psi_image"], output_type=image_type),
+            masked_sketch=masked_sketch if tensors else masked_sketch[:, 0].cpu().numpy(),
+            first_frame=self.image_processor.postprocess(results["first_frame"], output_type=image_type),
+            styled_first_frame=None if styled is None else self.image_processor.postprocess(styled, image_type),
         )
-        sketch_sizes = [tuple(image.shape[:2]) for image in sketch_images]
-        masked_sketch = self.prepare_masked_sketch(
-            sketches, sketch_sizes, first_frame_sketch, erase_mask, height, width
-        )
+        return output if return_dict else output.to_tuple()
+
+    def prepare_call(
+        self, sketch: SketchInput | list[SketchInput], prompt: str | list[str], **options: Any
+    ) -> PreparedCall:
+        """Step 1 of a call: its inputs checked and normalised (the sketch read once) and its settings resolved,
+        before any stage runs. `options`: `__call__`'s keyword arguments; the rest take `__call__`'s defaults."""
+        bound = inspect.signature(type(self).__call__).bind(self, sketch, prompt, **options)
+        bound.apply_defaults()
+        return prepare_call(self, bound.arguments)
+
+    @torch.no_grad()
+    def generate_stages(
+        self, call: PreparedCall, step_callbacks: Mapping[str, Callable] | None = None
+    ) -> Iterator[tuple[str, dict[str, Any]]]:
+        """Steps 2-5 of a call, one stage at a time: yields (stage, its outputs as tensors) after each of "stream"
+        (psi, psi_image), "first_frame" (first_frame, styled_first_frame) and "video" (frames, in the call's
+        output_type). `step_callbacks`: a `callback_on_step_end` for the "stream" / "first_frame" stages (the
+        video stage's is the call's own)."""
+        callbacks = dict(step_callbacks or {})
 
         # 2. Sketch -> ψ and its rainbow image
         stream = self.stream_pipeline(
-            cond_latents=self.stream_pipeline.encode_condition(sketches),
-            height=height,
-            width=width,
-            num_inference_steps=ldm_steps,
-            guidance_scale=psi_guidance_scale,  # None: the stage view's own, built from psi_guidance_scale
-            generator=generator,
+            cond_latents=self.stream_pipeline.encode_condition(call.sketches),
+            height=call.height,
+            width=call.width,
+            num_inference_steps=call.ldm_steps,
+            guidance_scale=call.psi_guidance_scale,  # None: the stage view's own, built from psi_guidance_scale
+            generator=call.generator,
             output_type="pt",
+            callback_on_step_end=callbacks.get("stream"),
         )
         psi, psi_image = stream.psi, stream.psi_image  # (B, 1, H, W) physical; (B, 3, H, W) in [0, 1]
+        yield "stream", {"psi": psi, "psi_image": psi_image}
 
         # 3. Masked sketch + prompt -> first frame
-        prompts = [prompt] * batch_size if isinstance(prompt, str) else list(prompt)
         first_frame = self.first_frame_pipeline(
-            prompt=prompts,
-            cond_latents=self.first_frame_pipeline.encode_condition(masked_sketch),
-            guidance_scale=first_frame_guidance,
-            negative_prompt=negative_prompt,
-            height=height,
-            width=width,
-            num_inference_steps=first_frame_steps,
-            generator=generator,
+            prompt=call.prompts,
+            cond_latents=self.first_frame_pipeline.encode_condition(call.masked_sketch),
+            guidance_scale=call.first_frame_guidance_scale,
+            negative_prompt=call.video_options["negative_prompt"],
+            height=call.height,
+            width=call.width,
+            num_inference_steps=call.first_frame_num_inference_steps,
+            generator=call.generator,
             output_type="pt",
+            callback_on_step_end=callbacks.get("first_frame"),
         ).images  # (B, 3, H, W) in [0, 1]
 
         # 4. Optional style step
-        styled = style(first_frame, prompt, generator=generator) if style is not None else None
+        styled = call.style(first_frame, call.prompt, generator=call.generator) if call.style is not None else None
+        yield "first_frame", {"first_frame": first_frame, "styled_first_frame": styled}
 
         # 5. Prompt + first frame + ψ image -> video. An OMCM trained on the raw sketch (`condition="sketch"`,
         # the VidSketch-style baseline of Table 7.1) is fed the sketch instead of the ψ image.
         sketch_control = getattr(self.motion_control_adapter.config, "condition", "psi_image") == "sketch"
         frames = self.video_pipeline(
-            prompts,
+            call.prompts,
             first_frame=styled if styled is not None else first_frame,
-            psi_images=sketches if sketch_control else psi_image,
+            psi_images=call.sketches if sketch_control else psi_image,
             psi=psi,  # for a U-Net whose first-frame guide is carried along ψ
-            num_frames=num_frames,
-            height=height,
-            width=width,
-            num_inference_steps=num_inference_steps,
-            guidance_scale=guidance_scale,
-            negative_prompt=negative_prompt,
-            motion_scale=motion_scale,
-            motion_control_timestep_threshold=motion_control_timestep_threshold,
-            guide_scale=guide_scale,
-            noise_correlation=noise_correlation,
-            first_frame_replacement=first_frame_replacement,
-            generator=generator,
-            latents=latents,
-            output_type=output_type,
-            callback_on_step_end=callback_on_step_end,
-            callback_on_step_end_tensor_inputs=callback_on_step_end_tensor_inputs,
+            height=call.height,
+            width=call.width,
+            generator=call.generator,
+            **call.video_options,
         ).frames
-
-        # 6. Intermediates in the requested output type ("latent": tensors, like "pt")
-        image_type = "pt" if output_type == "latent" else output_type
-        tensors = image_type == "pt"
-        output = SmokeVideoPipelineOutput(
-            frames=frames,
-            psi=psi if tensors else psi[:, 0].cpu().numpy(),
-            psi_image=self.image_processor.postprocess(psi_image, output_type=image_type),
-            masked_sketch=masked_sketch if tensors else masked_sketch[:, 0].cpu().numpy(),
-            first_frame=self.image_processor.postprocess(first_frame, output_type=image_type),
-            styled_first_frame=None if styled is None else self.image_processor.postprocess(styled, image_type),
-        )
         self.maybe_free_model_hooks()
-        return output if return_dict else output.to_tuple()
+        yield "video", {"frames": frames}

@@ -190,7 +190,10 @@ def build_app(
                     )
                     steps = gr.Slider(1, 100, defaults.steps, step=1, label="Steps", elem_id="steps")
                 with gr.Row():
-                    guidance = gr.Slider(0.0, 15.0, defaults.guidance_scale, step=0.5, label="Guidance")
+                    guidance_default = defaults.guidance_scale
+                    if guidance_default is None:  # the model's recorded default
+                        guidance_default = pipe.config.video_guidance_scale
+                    guidance = gr.Slider(0.0, 15.0, guidance_default, step=0.5, label="Guidance")
                     motion = gr.Slider(0.0, 2.0, defaults.motion_scale, step=0.05, label="Motion scale")
                 generate_button = gr.Button("Generate", variant="primary", elem_id="generate")
                 status = gr.Markdown(elem_id="status")

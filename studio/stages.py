@@ -1,8 +1,7 @@
 """Run `SmokeVideoPipeline`'s three stages one after the other, yielding after each, so a page can show them.
 
-`run_stages` is `SmokeVideoPipeline.__call__` (without the style step) cut at its stage boundaries: the same
-checks, the same stage views and one generator shared in the same order, so the same seed gives the same
-video as the combined call.
+`run_stages` drives the pipeline's own staged call (`SmokeVideoPipeline.prepare_call` and `generate_stages`, the
+steps of its `__call__`), so the same seed gives the same video as the combined call.
 """
 
 from __future__ import annotations
@@ -16,8 +15,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from smoke_video.pipelines.pipeline_smoke_video import check_generator
-from smoke_video.pipelines.sketch_input import decode_images, sketch_tensor
 from smoke_video.studio.errors import StudioInputError
 
 
@@ -34,7 +31,7 @@ class GenerationSettings:
     seed: int = 0
     num_frames: int = 16
     steps: int = 25  # denoising steps of every stage
-    guidance_scale: float = 1.0  # the shipped model moves best without guidance (BENCHMARKS.md)
+    guidance_scale: float | None = None  # the video stage's guidance; None: the model's own (video_guidance_scale)
     motion_scale: float = 1.0  # OMCM feature scale (0 = no motion control)
 
     @classmethod
@@ -83,6 +80,8 @@ class GenerationSettings:
             if not isinstance(value, int) or not low <= value <= high:
                 raise StudioInputError(f"{name}: expected an integer in [{low}, {high}], got {value!r}")
         for name, value in (("guidance", self.guidance_scale), ("motion scale", self.motion_scale)):
+            if name == "guidance" and value is None:
+                continue
             if not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise StudioInputError(f"{name}: expected a finite number, got {value!r}")
 
@@ -123,88 +122,50 @@ def run_stages(
 ) -> Iterator[StageResult]:
     """Yield a StageResult after each stage of `pipe` (a `SmokeVideoPipeline`) on one sketch.
 
+    The pipeline's own staged call (`prepare_call`, `generate_stages`), so the page shows what `pipe(...)` makes.
     `sketch` and `erase_mask` follow the pipeline's input rules; the video is `pipe.default_size`. Bad input
     raises `StudioInputError` before any stage runs (the pipeline's own checks, passed on as they are).
     `on_step(stage, done, total)` is called after every denoising step.
     """
-    max_frames = pipe.unet.config.motion_max_seq_length
-    settings.check(max_frames)
-    height, width = pipe.default_size
-    generator = torch.Generator().manual_seed(settings.seed)
+    settings.check(pipe.unet.config.motion_max_seq_length)
     steps = settings.steps
     try:
-        sketch_images = decode_images(sketch, "sketch")
-        sketches = sketch_tensor(sketch_images, height, width)  # (1, 1, H, W), strokes 1
-        if sketches.shape[0] != 1:
-            raise ValueError(f"sketch: expected one image, got {sketches.shape[0]}")
-        pipe.check_inputs(settings.prompt, 1, settings.num_frames, height, width, "np", None, erase_mask, None)
-        video = pipe.video_pipeline  # its checks too, before the two LDMs run (as the combined call does)
-        negative = settings.negative_prompt or None
-        video.check_inputs(
-            settings.prompt, negative, settings.num_frames, height, width, steps, "np", None, ["latents"]
+        call = pipe.prepare_call(
+            sketch,
+            settings.prompt,
+            erase_mask=erase_mask,
+            num_frames=settings.num_frames,
+            num_inference_steps=steps,
+            guidance_scale=settings.guidance_scale,
+            negative_prompt=settings.negative_prompt or None,
+            motion_scale=settings.motion_scale,
+            generator=torch.Generator().manual_seed(settings.seed),
+            output_type="np",
+            callback_on_step_end=_step_callback(on_step, "video", steps),
         )
-        video.check_scales(settings.guidance_scale, settings.motion_scale, None, steps)
-        check_generator(generator, 1)
-        video.check_memory(1, settings.num_frames, height, width, copies=2 if settings.guidance_scale > 1 else 1)
-        sizes = [tuple(image.shape[:2]) for image in sketch_images]
-        masked_sketch = pipe.prepare_masked_sketch(sketches, sizes, None, erase_mask, height, width)
+        if call.sketches.shape[0] != 1:
+            raise ValueError(f"sketch: expected one image, got {call.sketches.shape[0]}")
     except ValueError as err:
         raise StudioInputError(str(err)) from None
 
-    with torch.no_grad():
-        # 1. Sketch -> ψ and its rainbow image
-        stream = pipe.stream_pipeline(
-            cond_latents=pipe.stream_pipeline.encode_condition(sketches),
-            height=height,
-            width=width,
-            num_inference_steps=steps,
-            generator=generator,
-            output_type="pt",
-            callback_on_step_end=_step_callback(on_step, "psi", steps),
-        )
-        result = StageResult(
-            stage="psi",
-            psi=stream.psi[0, 0].float().numpy(),  # (H, W)
-            psi_image=stream.psi_image[0].permute(1, 2, 0).float().numpy(),  # (H, W, 3)
-            masked_sketch=masked_sketch[0, 0].float().numpy(),  # (H, W)
-        )
+    callbacks = {
+        "stream": _step_callback(on_step, "psi", call.ldm_steps),
+        "first_frame": _step_callback(on_step, "first_frame", call.first_frame_num_inference_steps),
+    }
+    result = None
+    for stage, out in pipe.generate_stages(call, callbacks):
+        if stage == "stream":
+            result = StageResult(
+                stage="psi",
+                psi=out["psi"][0, 0].float().numpy(),  # (H, W)
+                psi_image=out["psi_image"][0].permute(1, 2, 0).float().numpy(),  # (H, W, 3)
+                masked_sketch=call.masked_sketch[0, 0].float().numpy(),  # (H, W)
+            )
+        elif stage == "first_frame":
+            shown = out["first_frame"] if out["styled_first_frame"] is None else out["styled_first_frame"]
+            first_frame = shown[0].permute(1, 2, 0).float().numpy()  # (H, W, 3)
+            result = dataclasses.replace(result, stage="first_frame", first_frame=first_frame)
+        else:
+            frames = np.asarray(out["frames"][0], dtype=np.float32)  # (F, H, W, 3) in [0, 1]
+            result = dataclasses.replace(result, stage="video", frames=frames)
         yield result
-
-        # 2. Masked sketch -> first frame, with the model's own steps when it records them (as SmokeVideoPipeline)
-        first_frame_guidance, first_frame_steps = pipe.first_frame_sampling(ldm_steps=steps)
-        first_frame = pipe.first_frame_pipeline(
-            prompt=[settings.prompt],  # the first frame follows the prompt's colour and background
-            guidance_scale=first_frame_guidance,  # as SmokeVideoPipeline's call: the model's own
-            negative_prompt=negative,
-            cond_latents=pipe.first_frame_pipeline.encode_condition(masked_sketch),
-            height=height,
-            width=width,
-            num_inference_steps=first_frame_steps,
-            generator=generator,
-            output_type="pt",
-            callback_on_step_end=_step_callback(on_step, "first_frame", first_frame_steps),
-        ).images  # (1, 3, H, W) in [0, 1]
-        result = dataclasses.replace(
-            result, stage="first_frame", first_frame=first_frame[0].permute(1, 2, 0).float().numpy()
-        )
-        yield result
-
-        # 3. Prompt + first frame + ψ image -> video
-        frames = pipe.video_pipeline(
-            [settings.prompt],
-            first_frame=first_frame,
-            psi_images=stream.psi_image,
-            psi=stream.psi,  # the advected first-frame guide of a U-Net that has one
-            num_frames=settings.num_frames,
-            height=height,
-            width=width,
-            num_inference_steps=steps,
-            guidance_scale=settings.guidance_scale,
-            negative_prompt=negative,
-            motion_scale=settings.motion_scale,
-            generator=generator,
-            output_type="np",
-            callback_on_step_end=_step_callback(on_step, "video", steps),
-        ).frames  # (1, F, H, W, 3) in [0, 1]
-        pipe.maybe_free_model_hooks()
-        yield dataclasses.replace(result, stage="video", frames=np.asarray(frames[0], dtype=np.float32))

@@ -28,6 +28,7 @@ from smoke_video.pipelines.components import build_scheduler
 from smoke_video.pipelines.pipeline_sketch_conditioned_ldm import check_guidance_scale, check_num_inference_steps
 from smoke_video.pipelines.pipeline_sketch_to_first_frame import SketchToFirstFramePipeline
 from smoke_video.pipelines.pipeline_sketch_to_stream import SketchToStreamPipeline
+from smoke_video.pipelines.pipeline_smoke_video import STAGE_SAMPLING_DEFAULTS
 from smoke_video.train.args import add_common_args
 
 
@@ -220,9 +221,7 @@ def build_pipeline(
 ) -> SketchToStreamPipeline | SketchToFirstFramePipeline:
     """The stage pipeline around the trained U-Net (validation, and final/) with the sampling defaults it records;
     `text_components`: the first frame's `text_encoder` and `tokenizer`."""
-    recorded = {"sampling_guidance_scale": args.sampling_guidance_scale}
-    if args.task == "first_frame":
-        recorded["sampling_num_inference_steps"] = args.sampling_num_inference_steps
+    recorded = {own: getattr(args, own) for own in STAGE_SAMPLING_DEFAULTS[args.task].values()}  # the same flags
     pipe = TASKS[args.task].pipeline_cls(
         cond_vae=cond_vae, vae=vae, unet=unet, scheduler=inference_scheduler(args), **text_components, **recorded
     )

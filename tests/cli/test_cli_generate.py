@@ -32,6 +32,9 @@ def test_generate_defaults_to_the_shipped_trained_pipeline(tmp_path, capsys):
     assert settings["trained_weights"] is True and settings["weights"]["source"] == "training-run"
     assert settings["prompt"] == "thick white smoke swirling upward, black background"  # the example's prompt
     assert settings["first_frame_scheduler"] == "DDPMScheduler"  # the shipped model's first-frame sampler
+    # every sampling default is the shipped model's recorded one (model_index.json), none the CLI's own
+    assert (settings["guidance_scale"], settings["psi_guidance_scale"]) == (1.0, 3.0)
+    assert (settings["first_frame_guidance_scale"], settings["first_frame_steps"]) == (1.5, 100)
     sheet = cv2.imread(str(out / "contact_sheet.png"))
     assert sheet is not None and sheet.shape[1] > 8 * 128  # sketch | psi | first frame | 6 frames
     assert main(["generate", "--example=nope", f"--out={tmp_path / 'x'}"]) == 2
