@@ -236,7 +236,7 @@ def test_motion_controls_differ_and_a_perfect_psi_follower_scores_the_ceiling(da
         video = videos[psi_images[0].numpy().tobytes()]
         return SimpleNamespace(frames=(video if motion_scale else np.repeat(video[:1], len(video), axis=0))[None])
 
-    pipe = SimpleNamespace(video_pipeline=follower, vae=tiny.vae)
+    pipe = SimpleNamespace(video_pipeline=follower, vae=tiny.vae, config=SimpleNamespace(video_guidance_scale=1.0))
     rows, raw = video_stage_quality(pipe, tiny, windows, partners, CONFIG)
     truth = raw["ground_truth"]["flow_cosine"]
     assert raw["model"]["flow_cosine"] == truth  # model = ground truth, so model = ceiling
