@@ -27,9 +27,9 @@ from smoke_video.eval.pipeline_quality import (
     generator,
     mean,
     reconstruct,
-    unit_rgb,
 )
 from smoke_video.eval.quality_table import QualityRow, at_least
+from smoke_video.image_range import unit_rgb
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 from smoke_video.psi_image import psi_to_rgb
 
@@ -65,7 +65,7 @@ def run_video_stage(
         height=height,
         width=width,
         num_inference_steps=config.num_inference_steps,
-        guidance_scale=config.guidance_scale,
+        guidance_scale=pipe.config.video_guidance_scale if config.guidance_scale is None else config.guidance_scale,
         noise_correlation=config.noise_correlation,
         motion_scale=motion_scale,
         psi=None if psi is None else torch.from_numpy(np.asarray(psi, np.float32))[None],

@@ -1,4 +1,4 @@
-"""Does a `SmokeVideoPipeline` meet issue 10's targets? Runners that measure each stage on a dataset's test split.
+"""Does a `SmokeVideoPipeline` meet its quality targets? Runners that measure each stage on a dataset's test split.
 
 Every figure comes with its floor (the same architecture with random weights, `random_weights_like`, or chance),
 its "another clip" baseline and its ceiling (an autoencoder round trip, or the ground truth), see `quality_table`.
@@ -34,19 +34,20 @@ from smoke_video.eval.physics import PhysicsConfig, video_physics
 from smoke_video.eval.psi_agreement import pearson, velocity_cosine
 from smoke_video.eval.psnr_ssim import psnr_per_frame
 from smoke_video.eval.quality_table import QualityRow, at_least
+from smoke_video.image_range import unit_rgb
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 
 
 @dataclass(frozen=True)
 class QualityConfig:
-    """What one pipeline-quality run measures (defaults: issue 10's protocol)."""
+    """What one pipeline-quality run measures (defaults: the protocol BENCHMARKS.md reports)."""
 
     split: str = "test"  # dataset split the samples come from
     n_sketches: int = 20  # samples per measurement (fewer when the split has fewer)
     seeds: tuple[int, ...] = (0, 1)  # generator seeds: every sample runs once per seed
     num_frames: int = 16  # frames per generated video
     num_inference_steps: int = 25  # denoising steps of every stage (as `smoke-video generate`)
-    guidance_scale: float = 1.0  # classifier-free guidance of the video stage (1: none, the shipped default)
+    guidance_scale: float | None = None  # classifier-free guidance of the video stage; None: the model's own
     noise_correlation: float | None = None  # frame correlation of the video's initial noise; None: the model's own
     first_frame_guidance_scale: float | None = None  # the first-frame stage's guidance; None: the model's own
     psi_guidance_scale: float | None = None  # the sketch->ψ stage's sketch guidance; None: the model's own
@@ -74,12 +75,7 @@ def random_weights_like(pipe: SmokeVideoPipeline, seed: int) -> SmokeVideoPipeli
                 torch.manual_seed(seed)
                 component = type(component)(component.config).eval()
             components[name] = component
-    floor = type(pipe)(
-        **components,
-        first_frame_guidance_scale=pipe.config.first_frame_guidance_scale,
-        first_frame_num_inference_steps=pipe.config.first_frame_num_inference_steps,
-        psi_guidance_scale=pipe.config.psi_guidance_scale,
-    )
+    floor = type(pipe)(**components, **pipe.sampling_defaults())
     floor.set_progress_bar_config(disable=True)
     return floor
 
@@ -93,11 +89,6 @@ def generator(seed: int) -> torch.Generator:
 def reconstruct(vae: nn.Module, x: torch.Tensor) -> torch.Tensor:
     """Autoencoder round trip of (B, C, H, W) in the VAE's input units: decode(posterior mode of encode(x))."""
     return vae.decode(vae.encode(x.to(vae.dtype)).latent_dist.mode()).sample.float()
-
-
-def unit_rgb(x: torch.Tensor) -> torch.Tensor:
-    """[-1, 1] images (the reader's and the VAEs' convention) -> [0, 1], clamped."""
-    return ((x.float() + 1.0) / 2.0).clamp(0.0, 1.0)
 
 
 def frame_psnr(pred: torch.Tensor, ref: torch.Tensor) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Pipeline quality (issue 10's targets): the metrics on known fields, the colour classifier on renders of known
+"""Pipeline quality against its targets: the metrics on known fields, the colour classifier on renders of known
 prompts, the sample pairing, and each runner wired so that a perfect stand-in scores its ceiling and the controls
 differ; the benchmark script end to end at micro size."""
 
@@ -17,13 +17,13 @@ from smoke_video.eval.pipeline_quality import (
     flow_cosine,
     random_weights_like,
     stream_quality,
-    unit_rgb,
     whole_pipeline_quality,
 )
 from smoke_video.eval.psi_agreement import pearson, velocity_cosine
 from smoke_video.eval.quality_run import evaluate_pipeline
 from smoke_video.eval.quality_samples import load_samples, partner_indices, spread_indices
 from smoke_video.eval.quality_table import QualityRow, markdown_table, rows_json
+from smoke_video.image_range import unit_rgb
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 from smoke_video.psi_image import image_flow_from_psi
 from smoke_video.sim.dataset_build import build_dataset
@@ -236,7 +236,7 @@ def test_motion_controls_differ_and_a_perfect_psi_follower_scores_the_ceiling(da
         video = videos[psi_images[0].numpy().tobytes()]
         return SimpleNamespace(frames=(video if motion_scale else np.repeat(video[:1], len(video), axis=0))[None])
 
-    pipe = SimpleNamespace(video_pipeline=follower, vae=tiny.vae)
+    pipe = SimpleNamespace(video_pipeline=follower, vae=tiny.vae, config=SimpleNamespace(video_guidance_scale=1.0))
     rows, raw = video_stage_quality(pipe, tiny, windows, partners, CONFIG)
     truth = raw["ground_truth"]["flow_cosine"]
     assert raw["model"]["flow_cosine"] == truth  # model = ground truth, so model = ceiling
