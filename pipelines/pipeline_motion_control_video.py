@@ -6,21 +6,17 @@ Modelled on diffusers' `AnimateDiffPipeline`. `SmokeVideoPipeline` composes this
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
 import torch
-import torch.nn.functional as F
 from diffusers import AutoencoderKL, DiffusionPipeline, MotionAdapter, UNet2DConditionModel
 from diffusers.pipelines.animatediff.pipeline_output import AnimateDiffPipelineOutput
 from diffusers.schedulers import DDIMScheduler, KarrasDiffusionSchedulers
 from diffusers.video_processor import VideoProcessor
 from transformers import CLIPTextModel, CLIPTokenizer
 
-from smoke_video import budget
 from smoke_video.models.motion_control_adapter import MotionControlAdapter
 from smoke_video.models.unet_motion_control import (
     MOTION_CONTROL_TIMESTEP_THRESHOLD,
@@ -33,24 +29,19 @@ from smoke_video.pipelines.latents import (
     initial_noise,
     latent_flow,
     mixed_video_noise,
-    scale_latents,
     unscale_latents,
     warped_video_noise,
 )
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.presets import ANIMATEDIFF_DDIM_SETTINGS
-from smoke_video.pipelines.video_input import resize_images, rgb_to_tensor
+from smoke_video.pipelines.video_call_checks import VideoCallChecks
+from smoke_video.pipelines.video_guide_inputs import VideoGuideInputs
+from smoke_video.pipelines.video_input import rgb_to_tensor
 from smoke_video.provenance import Provenance
-from smoke_video.psi_advection import advect_image, flow_from_psi
-from smoke_video.sim.video_guide import PhysicsGuideSettings, physics_guide_frames
 from smoke_video.text import warn_if_truncated
 
 
-MAX_GUIDANCE_SCALE = 100.0  # classifier-free guidance; typical values are 1-15
-MAX_MOTION_SCALE = 100.0  # OMCM feature multiplier; 1 is the trained scale
-
-
-class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
+class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipelineFolderMixin, DiffusionPipeline):
     r"""Text + first frame + ψ image(s) -> video, with `UNetMotionControlModel` and the OMCM `MotionControlAdapter`.
 
     Components: `vae` (`AutoencoderKL`, smoke frames), `text_encoder` (`CLIPTextModel`), `tokenizer`
@@ -146,153 +137,6 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     def num_timesteps(self) -> int:
         return self._num_timesteps
 
-    # Adapted from diffusers.pipelines.animatediff.pipeline_animatediff.AnimateDiffPipeline.check_inputs
-    def check_inputs(
-        self,
-        prompt: str | list[str],
-        negative_prompt: str | list[str] | None,
-        num_frames: int,
-        height: int,
-        width: int,
-        num_inference_steps: int,
-        output_type: str,
-        latents: torch.Tensor | None,
-        callback_on_step_end_tensor_inputs: list[str],
-        prompt_embeds: torch.Tensor | None = None,
-        negative_prompt_embeds: torch.Tensor | None = None,
-    ) -> None:
-        """Validate the call's arguments at the boundary (raise a ValueError saying what was expected and got)."""
-        if (prompt is None) == (prompt_embeds is None):
-            raise ValueError(
-                "prompt / prompt_embeds: expected exactly one of them, got "
-                + ("both" if prompt is not None else "neither")
-            )
-        if prompt_embeds is not None:
-            dim = self.text_encoder.config.hidden_size
-            if (
-                not isinstance(prompt_embeds, torch.Tensor)
-                or prompt_embeds.ndim != 3
-                or prompt_embeds.shape[-1] != dim
-            ):
-                shape = tuple(prompt_embeds.shape) if isinstance(prompt_embeds, torch.Tensor) else prompt_embeds
-                raise ValueError(f"prompt_embeds: expected a (B, L, {dim}) tensor, got {shape!r}")
-            batch_size = prompt_embeds.shape[0]
-        elif isinstance(prompt, str):
-            batch_size = 1
-        elif isinstance(prompt, (list, tuple)) and prompt and all(isinstance(p, str) for p in prompt):
-            batch_size = len(prompt)
-        else:
-            raise ValueError(f"prompt: expected a string or a non-empty list of strings, got {prompt!r}")
-        if negative_prompt is not None and negative_prompt_embeds is not None:
-            raise ValueError("negative_prompt / negative_prompt_embeds: expected at most one of them, got both")
-        if negative_prompt_embeds is not None and (
-            prompt_embeds is None or tuple(negative_prompt_embeds.shape) != tuple(prompt_embeds.shape)
-        ):
-            expected = "prompt_embeds' shape " + (
-                str(tuple(prompt_embeds.shape)) if prompt_embeds is not None else "(with prompt_embeds)"
-            )
-            raise ValueError(f"negative_prompt_embeds: expected {expected}, got {tuple(negative_prompt_embeds.shape)}")
-        if negative_prompt is not None and not isinstance(negative_prompt, str):
-            if not isinstance(negative_prompt, (list, tuple)) or len(negative_prompt) != batch_size:
-                raise ValueError(
-                    f"negative_prompt: expected a string or a list of {batch_size} strings (one per prompt), "
-                    f"got {negative_prompt!r}"
-                )
-        max_frames = self.unet.config.motion_max_seq_length
-        if not isinstance(num_frames, int) or not 1 <= num_frames <= max_frames:
-            raise ValueError(f"num_frames: expected an integer in [1, {max_frames}], got {num_frames!r}")
-        if not isinstance(num_inference_steps, int) or num_inference_steps < 1:
-            raise ValueError(f"num_inference_steps: expected an integer >= 1, got {num_inference_steps!r}")
-        # Only the VAE constrains the size: `UNetMotionModel.forward` passes the skip sizes to its upsamplers when
-        # the latent is not a multiple of 2**num_upsamplers, and the OMCM's stages round up (ceil) exactly like
-        # the U-Net's stride-2 downsamplers, so e.g. 40x40 (latent 5x5) runs; tested.
-        s = self.vae_scale_factor
-        if height < s or width < s or height % s or width % s:
-            raise ValueError(
-                f"height/width: expected positive multiples of {s} (the VAE's scale), got {height}x{width}"
-            )
-        if output_type not in ("pil", "np", "pt", "latent"):
-            raise ValueError(f"output_type: expected 'pil', 'np', 'pt' or 'latent', got {output_type!r}")
-        if self.motion_control_adapter.config.downscale_factor != s:
-            raise ValueError(
-                f"motion_control_adapter: expected downscale_factor {s} (the VAE's scale), "
-                f"got {self.motion_control_adapter.config.downscale_factor}"
-            )
-        if latents is not None:
-            expected = (batch_size, self.unet.config.out_channels, num_frames, height // s, width // s)
-            if tuple(latents.shape) != expected:
-                raise ValueError(f"latents: expected shape {expected}, got {tuple(latents.shape)}")
-            if not bool(torch.isfinite(latents).all()):
-                raise ValueError("latents: expected finite values, got NaN or inf")
-        unknown = [k for k in callback_on_step_end_tensor_inputs if k not in self._callback_tensor_inputs]
-        if unknown:
-            raise ValueError(
-                f"callback_on_step_end_tensor_inputs: expected a subset of {self._callback_tensor_inputs}, got {unknown}"
-            )
-
-    def check_scales(
-        self,
-        guidance_scale: float,
-        motion_scale: float,
-        motion_control_timestep_threshold: int | None,
-        num_inference_steps: int,
-        eta: float = 0.0,
-        decode_chunk_size: int = 16,
-    ) -> None:
-        """Numbers that run without error but would give garbage (NaN guidance, inf features) or never finish."""
-        for name, value, bound in (
-            ("guidance_scale", guidance_scale, MAX_GUIDANCE_SCALE),
-            ("motion_scale", motion_scale, MAX_MOTION_SCALE),
-        ):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"{name}: expected a finite number, got {value!r}")
-            if not -bound <= value <= bound if name == "motion_scale" else not 0 <= value <= bound:
-                wanted = f"[-{bound}, {bound}]" if name == "motion_scale" else f"[0, {bound}]"
-                raise ValueError(f"{name}: expected a number in {wanted}, got {value!r}")
-        steps = self.scheduler.config.get("num_train_timesteps", 1000)
-        if isinstance(num_inference_steps, int) and num_inference_steps > steps:
-            raise ValueError(
-                f"num_inference_steps: expected at most the scheduler's {steps} training timesteps, got {num_inference_steps}"
-            )
-        threshold = motion_control_timestep_threshold
-        if threshold is not None and (
-            isinstance(threshold, bool) or not isinstance(threshold, int) or not 0 <= threshold <= steps
-        ):
-            raise ValueError(
-                f"motion_control_timestep_threshold: expected an integer in [0, {steps}] or None, got {threshold!r}"
-            )
-        if isinstance(eta, bool) or not isinstance(eta, (int, float)) or not (math.isfinite(eta) and 0 <= eta <= 1):
-            raise ValueError(f"eta: expected a number in [0, 1], got {eta!r}")
-        if isinstance(decode_chunk_size, bool) or not isinstance(decode_chunk_size, int) or decode_chunk_size < 1:
-            raise ValueError(f"decode_chunk_size: expected an integer >= 1, got {decode_chunk_size!r}")
-
-    def activation_bytes(
-        self, batch_size: int, num_frames: int, height: int, width: int, decode_chunk_size: int = 16, copies: int = 2
-    ) -> tuple[float, str]:
-        """Estimated peak activation memory of a call and what dominates it (`budget.full_resolution_bytes`):
-        the VAE decoding `decode_chunk_size` frames at full resolution, or the U-Net's first level on all frames."""
-        s = self.vae_scale_factor
-        chunk = min(decode_chunk_size, batch_size * num_frames)
-        decode = budget.full_resolution_bytes(chunk, self.vae.config.block_out_channels[0], height, width)
-        unet = budget.full_resolution_bytes(
-            copies * batch_size * num_frames, self.unet.config.block_out_channels[0], height // s, width // s
-        )
-        if decode >= unet:
-            return decode, f"VAE decoding {chunk} frames of {height}x{width}"
-        return unet, f"U-Net on {copies * batch_size * num_frames} latent frames of {height // s}x{width // s}"
-
-    def check_memory(
-        self, batch_size: int, num_frames: int, height: int, width: int, decode_chunk_size: int = 16, copies: int = 2
-    ) -> None:
-        """Refuse a size whose activations cannot fit in the execution device's free memory (with the estimate)."""
-        needed, what = self.activation_bytes(batch_size, num_frames, height, width, decode_chunk_size, copies)
-        device = self._execution_device
-        available = torch.cuda.mem_get_info(device)[0] if device.type == "cuda" else budget.available_memory()
-        try:
-            budget.check_memory("height/width", needed, what, available)
-        except budget.BudgetError as err:
-            raise ValueError(f"{err}; use a smaller size, fewer frames or a smaller decode_chunk_size") from None
-
     # Adapted from diffusers.pipelines.stable_diffusion.StableDiffusionPipeline.encode_prompt (no LoRA/TI/clip_skip).
     def encode_prompt(
         self,
@@ -339,115 +183,6 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             warn_if_truncated(self.tokenizer, negatives, "negative_prompt")
             negative_prompt_embeds = embed(negatives)
         return prompt_embeds, negative_prompt_embeds.to(dtype=self.text_encoder.dtype, device=device)
-
-    def prepare_first_frame(self, first_frame: Any, batch_size: int, height: int, width: int) -> torch.Tensor:
-        """First frame (PIL / array / tensor, see `video_input`) -> `(B, 3, H, W)` float32 in [0, 1], on the CPU."""
-        image = rgb_to_tensor(first_frame, "first_frame", sequence_axis="batch")
-        image = image.unsqueeze(0) if image.ndim == 3 else image  # (N, 3, H, W)
-        if image.ndim != 4 or image.shape[0] not in (1, batch_size):
-            raise ValueError(
-                f"first_frame: expected one image or {batch_size} (one per prompt), got shape {tuple(image.shape)}"
-            )
-        return resize_images(image, height, width).expand(batch_size, -1, -1, -1).float()
-
-    def encode_first_frame(self, image: torch.Tensor, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
-        """`prepare_first_frame`'s `(B, 3, H, W)` in [0, 1] -> scaled VAE latent means `(B, C, h, w)`."""
-        image = (2.0 * image - 1.0).to(device=device, dtype=self.vae.dtype)
-        latents = self.vae.encode(image).latent_dist.mode()  # the mean: a deterministic condition
-        return scale_latents(self.vae, latents).to(dtype)
-
-    def prepare_psi_field(self, psi: Any, batch_size: int, height: int, width: int) -> torch.Tensor:
-        """The physical stream function(s) -> `(B, H, W)` float32 on the CPU, at the video's size.
-
-        ψ is velocity x cells: resized to a grid k times finer, its values grow k-fold (flows in pixels are kept).
-        """
-        if psi is None:
-            guide = getattr(self.unet.config, "first_frame_guide", "static")
-            raise ValueError(
-                f"psi: expected the stream function (B, H, W) for this call (the U-Net's "
-                f"first_frame_guide={guide!r}, or noise_warp), got None"
-            )
-        field = torch.as_tensor(psi).detach().float().cpu()
-        field = field[None] if field.ndim == 2 else field[:, 0] if field.ndim == 4 and field.shape[1] == 1 else field
-        if field.ndim != 3 or field.shape[0] not in (1, batch_size) or not bool(torch.isfinite(field).all()):
-            raise ValueError(
-                f"psi: expected a finite stream function (B, H, W) with B in {{1, {batch_size}}}, got "
-                f"{tuple(torch.as_tensor(psi).shape)}"
-            )
-        h, w = field.shape[-2:]
-        if (h, w) != (height, width):
-            if abs(height / h - width / w) > 0.01 * max(height / h, width / w):
-                raise ValueError(f"psi: expected the video's aspect ratio, got {h}x{w} for a {height}x{width} video")
-            field = F.interpolate(field[:, None], size=(height, width), mode="bilinear", align_corners=False)[:, 0]
-            field = field * (height / h) * (width / w)
-        return field.expand(batch_size, -1, -1)
-
-    def physics_guide_settings(self) -> PhysicsGuideSettings:
-        """The U-Net's recorded physics-guide settings (`physics_guide`; the defaults where none are recorded)."""
-        return PhysicsGuideSettings.from_dict(dict(getattr(self.unet.config, "physics_guide", None) or {}))
-
-    def pixels_per_frame(self) -> float:
-        """Pixels a frame of the guide moves per unit of ψ's flow: the advected guide's `guide_frames_per_unit`, the
-        physics guide's simulator steps per frame (dt = 1)."""
-        if getattr(self.unet.config, "first_frame_guide", "static") == "physics":
-            return float(self.physics_guide_settings().steps_per_frame)
-        return float(getattr(self.unet.config, "guide_frames_per_unit", 1.0))
-
-    def guide_frames(
-        self, image: torch.Tensor, psi_field: torch.Tensor | None, num_frames: int, scale: float
-    ) -> torch.Tensor:
-        """The guide the U-Net was trained with, `(B, F, 3, H, W)` in [-1, 1] (frame 0 = the first frame):
-
-        "static" (or `scale` 0): the first frame repeated; "advected": carried along `scale` x ψ's steady flow
-        (`psi_advection`); "physics": its smoke simulated under the guidance of `scale` x ψ and buoyancy
-        (`sim.video_guide`, the U-Net's `physics_guide` settings).
-        """
-        guide = getattr(self.unet.config, "first_frame_guide", "static")
-        if guide == "static" or scale == 0.0:
-            return (image * 2.0 - 1.0)[:, None].expand(-1, num_frames, -1, -1, -1)
-        if guide == "advected":
-            flow = flow_from_psi(psi_field)  # (B, H, W, 2)
-            frames = advect_image(image * 2.0 - 1.0, flow, num_frames, self.pixels_per_frame() * float(scale))
-            return frames.permute(0, 2, 1, 3, 4).clamp(-1.0, 1.0)  # (B, F, 3, H, W)
-        settings = self.physics_guide_settings()
-        videos = [
-            physics_guide_frames(frame.permute(1, 2, 0).numpy(), field.numpy() * float(scale), num_frames, settings)
-            for frame, field in zip(image, psi_field)
-        ]  # each (F, H, W, 3) in [0, 1]
-        return torch.from_numpy(np.stack(videos)).permute(0, 1, 4, 2, 3) * 2.0 - 1.0
-
-    def prepare_psi_images(
-        self, psi_images: Any, batch_size: int, num_frames: int, height: int, width: int, device: torch.device
-    ) -> torch.Tensor:
-        """ψ colour map(s) -> `(B, 3, F, H, W)` in [0, 1] with F = `num_frames`, or `(B, 3, H, W)`: one for all frames.
-
-        An OMCM trained on sketches (`condition="sketch"`, one input channel) gets `(B, 1, F, H, W)`: gray inputs
-        (one-channel tensors, 2-D arrays, PIL images) are taken as they are, RGB ones are averaged to gray.
-        """
-        channels = self.motion_control_adapter.config.in_channels
-        if channels == 1 and isinstance(psi_images, torch.Tensor) and psi_images.ndim in (3, 4, 5):
-            axis = 0 if psi_images.ndim == 3 else 1
-            if psi_images.shape[axis] == 1:
-                psi_images = psi_images.repeat_interleave(3, dim=axis)  # gray -> RGB for the shared input rules
-        images = rgb_to_tensor(psi_images, "psi_images", sequence_axis="frames")
-        if images.ndim == 3:  # (3, H, W): one image for every frame
-            images = images[None, :, None]
-        elif images.ndim == 4 and isinstance(psi_images, torch.Tensor):  # (B, 3, H, W)
-            images = images[:, :, None]
-        elif images.ndim == 4:  # (3, F, H, W) from an array or a list of PIL frames
-            images = images[None]
-        batch, _, frames = images.shape[:3]  # (B, 3, F, H, W)
-        if frames not in (1, num_frames) or batch not in (1, batch_size):
-            raise ValueError(
-                f"psi_images: expected (B, 3, F, H, W) with B in {{1, {batch_size}}} and F in {{1, {num_frames}}}, "
-                f"got {tuple(images.shape)}"
-            )
-        images = resize_images(images, height, width)
-        if channels == 1:
-            images = images.mean(dim=1, keepdim=True)  # (B, 1, F, H, W)
-        images = images.expand(batch_size, -1, -1, -1, -1)
-        images = images[:, :, 0] if frames == 1 else images  # one image for every frame: (B, C, H, W)
-        return images.to(device=device, dtype=self.motion_control_adapter.dtype)
 
     # Adapted from diffusers.pipelines.animatediff.pipeline_animatediff.AnimateDiffPipeline.prepare_latents
     def prepare_latents(
@@ -591,32 +326,8 @@ class MotionControlVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             eta,
             decode_chunk_size,
         )
-        if noise_correlation is not None and (
-            isinstance(noise_correlation, bool)
-            or not isinstance(noise_correlation, (int, float))
-            or not 0.0 <= noise_correlation < 1.0
-        ):
-            raise ValueError(f"noise_correlation: expected a number in [0, 1) or None, got {noise_correlation!r}")
-        if guide_scale is not None and (
-            isinstance(guide_scale, bool)
-            or not isinstance(guide_scale, (int, float))
-            or not -MAX_MOTION_SCALE <= guide_scale <= MAX_MOTION_SCALE
-        ):
-            raise ValueError(
-                f"guide_scale: expected a number in [-{MAX_MOTION_SCALE}, {MAX_MOTION_SCALE}] or None, got {guide_scale!r}"
-            )
-        strength = getattr(self.unet.config, "sampling_strength", None) if strength is None else strength
-        strength = 1.0 if strength is None else strength
-        if isinstance(strength, bool) or not isinstance(strength, (int, float)) or not 0.0 <= strength <= 1.0:
-            raise ValueError(f"strength: expected a number in [0, 1] or None, got {strength!r}")
-        noise_warp = bool(getattr(self.unet.config, "noise_warp", False)) if noise_warp is None else noise_warp
-        if not isinstance(noise_warp, bool):
-            raise ValueError(f"noise_warp: expected True, False or None, got {noise_warp!r}")
-        if (first_frame_replacement or strength < 1.0) and not hasattr(self.scheduler, "add_noise"):
-            raise ValueError(
-                f"first_frame_replacement / strength: expected a scheduler with add_noise, got "
-                f"{type(self.scheduler).__name__}; pass first_frame_replacement=False and strength=1"
-            )
+        strength, noise_warp = self.sampling_options(strength, noise_warp)
+        self.check_sampling(noise_correlation, guide_scale, strength, noise_warp, first_frame_replacement)
         self._guidance_scale = guidance_scale
         device = self._execution_device
         copies = 2 if self.do_classifier_free_guidance else 1

@@ -11,7 +11,7 @@ zero-initialised 1x1 output convolutions, so training starts from the uncontroll
 `--condition sketch` trains the same adapter on the streamline sketch instead (1 input channel): the
 VidSketch-style baseline of Table 7.1, with the same recipe and budget.
 
-Options measured by issue 10's calibration (tiny data, one core): v-prediction (`--prediction_type v_prediction`
+Options measured by a calibration run (tiny data, one core): v-prediction (`--prediction_type v_prediction`
 with `--trainable all`: the ψ-dependent part of the ε loss is scaled by ᾱ/(1−ᾱ) at t >= 700, 0.023 at t = 750);
 clips with motion (`--sample_stride 4`); an adapter learning rate above the U-Net's (`--adapter_lr_multiplier`);
 `--motion_control_mid_block` (also add the last OMCM feature to the mid block: departs from MotionCtrl). During

@@ -1,6 +1,6 @@
 """What the two video scripts (train_video.py, train_motion_control.py) set up alike: clip arguments, datasets, OMCM.
 
-- `add_video_data_args` / `check_video_data_args`: `--num_frames`, `--sample_stride` (issue 10's calibration:
+- `add_video_data_args` / `check_video_data_args`: `--num_frames`, `--sample_stride` (a calibration run's finding:
   stride 4 clips move ~13x more than stride 1 on the tiny data, and only then does ψ matter), `--window_step`,
   `--prompt_dropout`, `--gradient_checkpointing` and the validation-video arguments.
 - `video_datasets`: train clips; val windows starting at every stored frame (the fixed-noise loss and G need

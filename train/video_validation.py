@@ -8,7 +8,7 @@
   velocity (`eval.physics.video_physics`, DIS flow inside the smoke). With `controls=True` (the motion-control
   stage) the same clips are also generated with `motion_scale=0` and with another clip's condition:
 
-  - `motion_cosine`: video(own ψ) vs own ψ — the target (issue 10: ≥ 0.35 and ≥ 0.10 above both controls);
+  - `motion_cosine`: video(own ψ) vs own ψ — the target (target ≥ 0.35 and ≥ 0.10 above both controls);
   - `motion_cosine_scale0`: video(motion_scale=0) vs own ψ — what the first frame alone explains;
   - `motion_cosine_shuffled`: video(another clip's ψ) vs own ψ — low when the model follows the ψ it gets;
   - `motion_cosine_shuffled_follow`: video(another clip's ψ) vs that ψ — does it follow a ψ that does not fit

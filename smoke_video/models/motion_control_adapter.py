@@ -18,7 +18,7 @@ in MotionCtrl, whose OMCM is trained from scratch; a freshly built adapter then 
 prediction (the random presets rely on that). With `zero_output_convs=True` every stage ends in a 1x1 convolution
 initialised to zero (ControlNet's "zero convolution"), so a new adapter outputs exactly 0 and training starts from
 the uncontrolled model: a default-initialised adapter raised the tiny model's validation loss 2.7x at t >= 750
-and training first spent itself suppressing that into a ψ-independent bias (issue 10's calibration).
+and training first spent itself suppressing that into a ψ-independent bias (a calibration run's measurement).
 """
 
 from __future__ import annotations

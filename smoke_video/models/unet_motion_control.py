@@ -23,7 +23,7 @@ Method: dissertation §7.1.3 (eq. 7.1): ε_θ(z_t, t, E_text(y), E(s), τ_omcm(�
   decaying per-frame affinity coefficients, ours is 1 on frame 0 and 0 on every other frame: a PIA `conv_in` has the
   right shape but PIA's weights do not plug in with their trained meaning.
 * Options that depart from MotionCtrl, off by default: `motion_control_mid_block=True` also adds the last OMCM
-  feature to the mid block's output (the calibration of issue 10 found it, together with a 10x adapter learning
+  feature to the mid block's output (a calibration run found it, together with a 10x adapter learning
   rate, moving the motion-control gain from 0.99 to 0.91 on tiny data; measure it before relying on it).
 * Training starts: `zero_init_motion_modules` zeroes the output projection of every AnimateDiff temporal
   transformer (AnimateDiff's `zero_initialize`), so new motion modules start as the identity; `from_unet2d`
