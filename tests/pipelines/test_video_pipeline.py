@@ -300,18 +300,7 @@ def test_the_unets_sampling_noise_correlation_is_the_default(pipe):
 
 
 def test_an_advected_guide_needs_psi_and_follows_it(components):
-    from smoke_video.models.unet_motion_control import UNetMotionControlModel
-
-    unet = UNetMotionControlModel.from_unet2d(components["unet2d"], components["motion_adapter"])
-    unet.register_to_config(first_frame_guide="advected", guide_frames_per_unit=1.0)
-    torch.manual_seed(0)
-    with torch.no_grad():
-        unet.conv_in.weight.normal_(0, 0.1)  # make the first-frame channels matter
-    guided = MotionControlVideoPipeline(
-        components["vae"], components["text_encoder"], components["tokenizer"], unet,
-        components["motion_control_adapter"], components["scheduler"],
-    )  # fmt: skip
-    guided.set_progress_bar_config(disable=True)
+    guided = _guided_pipe(components, first_frame_guide="advected", guide_frames_per_unit=1.0)
     with pytest.raises(ValueError, match="psi: expected the stream function"):
         guided(**_inputs())
     rows = torch.arange(S, dtype=torch.float32)[:, None].expand(S, S)
