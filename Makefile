@@ -1,11 +1,12 @@
 # Common tasks. `make demo` and `make test` work on a fresh machine: they create .venv,
-# install the project (torch pinned to the CPU build) and run.
+# install the project (torch pinned to the CPU build) and run. `make test` also needs chromium for the
+# studio's browser tests: as root it installs Debian's package; otherwise it stops and says so.
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo train reproduce test lint format bench clean
+.PHONY: install demo train reproduce test chromium lint format bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -31,8 +32,22 @@ train: $(STAMP)
 reproduce: $(STAMP)
 	$(BIN)/smoke-video reproduce --data data/cpu --runs runs/cpu --out outputs/reproduce
 
-test: $(STAMP)
-	HF_HUB_OFFLINE=1 $(BIN)/python -m pytest -q
+# The browser tests drive this chromium (Playwright cannot download its own browser here).
+CHROMIUM ?= $(or $(SMOKE_VIDEO_CHROMIUM),/usr/bin/chromium)
+CHROMIUM_MISSING = make test: the studio's browser tests need chromium at $(CHROMIUM): \
+	run 'sudo apt-get install -y chromium' (or set SMOKE_VIDEO_CHROMIUM to a chromium binary) and rerun
+PYTEST_ARGS ?=
+
+chromium:
+ifeq ($(wildcard $(CHROMIUM)),)
+	$(if $(and $(filter 0,$(shell id -u)),$(filter /usr/bin/chromium,$(CHROMIUM))),,$(error $(CHROMIUM_MISSING)))
+	DEBIAN_FRONTEND=noninteractive apt-get update -qq
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium > /dev/null
+endif
+
+# pytest exits 5 when it collects no tests, and make stops on it: an empty run is a failure, not a pass.
+test: chromium $(STAMP)
+	HF_HUB_OFFLINE=1 SMOKE_VIDEO_CHROMIUM=$(CHROMIUM) $(BIN)/python -m pytest -q $(PYTEST_ARGS)
 	$(BIN)/ruff check .
 
 lint: $(STAMP)
