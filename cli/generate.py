@@ -402,6 +402,8 @@ def run(args: argparse.Namespace) -> int:
             prefix = f"{job.name}: " if args.dataset is not None else ""
             raise CLIError(prefix + " ".join(str(err).split())) from None
         settings = {k: v for k, v in vars(args).items() if k != "func"}
+        if args.example is not None:  # the bundled sketch, named inside the package, not on this machine
+            settings["sketch"] = f"smoke_video/examples/{Path(args.sketch).name}"
         if settings["noise_correlation"] is None:  # record the value the model's config supplied
             settings["noise_correlation"] = default_noise_correlation(pipe.unet.config)
         # likewise the first frame's guidance and steps (the model's own unless told; SmokeVideoPipeline's rule)

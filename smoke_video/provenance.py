@@ -14,6 +14,9 @@ The record is `smoke_video_provenance.json` in the folder `save_pretrained` writ
 `write` (atomic) and `read` are the whole interface; pipelines set `pipe.provenance` and their
 `save_pretrained` / `from_pretrained` call these (`pipelines/pipeline_folder.py`). A training script
 saves its pipeline and then calls `write(folder, "training-run", script=..., step=...)`.
+
+Records that leave the machine name folders relative to a root (`relative_paths`: the run folder of a
+recipe), never the absolute folders of the machine that wrote them; `absolute_paths_in` finds any left.
 """
 
 from __future__ import annotations
@@ -91,6 +94,33 @@ def read(folder: str | os.PathLike) -> Provenance | None:
 def of_folder(folder: str | os.PathLike) -> Provenance:
     """`read(folder)`, or "user-folder" with the path when the folder carries no record."""
     return read(folder) or Provenance("user-folder", {"path": os.fspath(folder)})
+
+
+def relative_paths(value: Any, root: str | os.PathLike) -> Any:
+    """JSON data with every absolute path string rewritten relative to `root` (POSIX separators)."""
+    if isinstance(value, dict):
+        return {key: relative_paths(item, root) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [relative_paths(item, root) for item in value]
+    if isinstance(value, str) and os.path.isabs(value):
+        return Path(os.path.relpath(value, os.path.abspath(root))).as_posix()
+    return value
+
+
+def absolute_paths_in(folder: str | os.PathLike) -> list[str]:
+    """`"file: path"` for every absolute path string in the JSON files under `folder` (empty when clean)."""
+    found = []
+    for path in sorted(Path(folder).rglob("*.json")):
+        stack = [json.loads(path.read_text(encoding="utf-8"))]
+        while stack:
+            value = stack.pop()
+            if isinstance(value, dict):
+                stack.extend(value.values())
+            elif isinstance(value, list):
+                stack.extend(value)
+            elif isinstance(value, str) and os.path.isabs(value):
+                found.append(f"{path.relative_to(folder)}: {value}")
+    return found
 
 
 def combine(stages: dict[str, Provenance | None]) -> Provenance:

@@ -25,7 +25,7 @@ LR_SCHEDULERS = ("linear", "cosine", "cosine_with_restarts", "polynomial", "cons
 
 
 def add_common_args(parser: argparse.ArgumentParser) -> None:
-    """The arguments every training script takes (TRAIN_CONTRACT.md); scripts `set_defaults` their own values."""
+    """The arguments every training script takes (docs/training.md); scripts `set_defaults` their own values."""
     io = parser.add_argument_group("data and output")
     io.add_argument("--config", type=str, default=None, help="YAML/JSON file of any of these arguments (CLI wins).")
     io.add_argument("--data", type=str, default=None, help="Dataset root written by `smoke-video build-dataset`.")

@@ -4,7 +4,9 @@ The pipeline is built exactly as a user would build it (`SmokeVideoPipeline.from
 "pretrained": {stage: folder}})`), saved to `OUT/pipeline.tmp` and renamed to `OUT/pipeline` once complete, so
 `OUT/pipeline` either is a whole pipeline or absent. The model card (`README.md` in the folder) says how it was
 made: the recipe text, the dataset config, wall time per stage, the machine, each stage's final metrics, the
-license; `training.json` beside it holds the same facts for programs.
+license; `training.json` beside it holds the same facts for programs. Every record in the folder names the stage
+folders relative to the run folder, and no component config keeps diffusers' `_name_or_path`: the folder carries no
+path of the machine that trained it (`strip_machine_paths`).
 """
 
 from __future__ import annotations
@@ -149,6 +151,26 @@ def model_card(recipe: Recipe, data_config: dict, facts: dict, walls: dict, info
     return "\n".join(lines)
 
 
+def strip_machine_paths(folder: Path, root: Path) -> None:
+    """Rewrite a saved pipeline folder's records so that they name no folder of this machine: component configs
+    lose `_name_or_path` (the folder each was loaded from), and absolute paths in `model_index.json`, the
+    provenance record and `training.json` become relative to `root` (the run folder). Weights are not touched."""
+    for config in sorted(folder.glob("*/config.json")):
+        data = json.loads(config.read_text())
+        if "_name_or_path" in data:
+            del data["_name_or_path"]
+            atomic_write_text(config, json.dumps(data, indent=2, sort_keys=True) + "\n")  # diffusers' layout
+    index = folder / "model_index.json"
+    if index.is_file():
+        data = json.loads(index.read_text())
+        atomic_write_text(index, json.dumps(provenance.relative_paths(data, root), indent=2, sort_keys=True) + "\n")
+    for name in (provenance.FILE, "training.json"):
+        record = folder / name
+        if record.is_file():
+            data = provenance.relative_paths(json.loads(record.read_text()), root)
+            atomic_write_text(record, json.dumps(data, indent=1, sort_keys=True) + "\n")
+
+
 def is_current(artifact: Path, sources: list[Path]) -> bool:
     """`artifact` exists and is no older than any of `sources` (a stage retrained after it makes it stale)."""
     if not artifact.exists():
@@ -210,6 +232,7 @@ def assemble_pipeline(
         tmp, "training-run", recipe=recipe.name, commit=info["commit"], finished=info["finished"], stages=pretrained
     )
     atomic_write_text(tmp / "README.md", model_card(recipe, data_config, facts, walls, info))
+    strip_machine_paths(tmp, out)
     if target.exists():
         shutil.rmtree(target)
     os.replace(tmp, target)

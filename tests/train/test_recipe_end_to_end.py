@@ -42,6 +42,9 @@ def test_cpu_recipe_end_to_end_then_generate(micro_run, micro_dataset, tmp_path,
     for stage in stages:
         assert (micro_run / stage / "final").is_dir(), stage
     pipeline = micro_run / "pipeline"
+    from smoke_video.provenance import absolute_paths_in
+
+    assert absolute_paths_in(pipeline) == []  # stage folders relative to the run, no configs' _name_or_path
     card = (pipeline / "README.md").read_text()
     assert "smoke-video train --recipe cpu" in card and "## Recipe" in card and "wall" in card.lower()
     # each stage's row names the commit it ran at (its train_config.json's, the checkout's when the run began)
