@@ -1,8 +1,12 @@
 """The studio in a real browser: Debian's chromium, driven by Playwright, against the app on a loopback port.
 
-The app runs the random `tiny` pipeline at 64² with 2 steps. `.ci/run` installs chromium
-(`apt-get install chromium`); `SMOKE_VIDEO_CHROMIUM` points elsewhere. The main test's screenshot goes to
-`$SMOKE_VIDEO_TEST_ARTIFACTS` (default outputs/test-artifacts/studio.png; docs/studio.png is a copy).
+Most tests run the random `tiny` pipeline at 64² with 2 steps; one runs the shipped trained pipeline on the
+bundled `swirl` sketch with the page's defaults. `make test` installs chromium as root (`apt-get install
+chromium`); `SMOKE_VIDEO_CHROMIUM` points elsewhere. Screenshots go to `$SMOKE_VIDEO_TEST_ARTIFACTS` (default
+outputs/test-artifacts/): `studio-tiny.png` and `studio.png` (the trained pipeline), which the test also writes
+to `$SMOKE_VIDEO_WRITE_SCREENSHOT` when set — the README's picture:
+
+    SMOKE_VIDEO_WRITE_SCREENSHOT=docs/studio.png .venv/bin/python -m pytest tests/studio/test_browser.py -k trained
 """
 
 import os
@@ -19,6 +23,7 @@ import numpy as np
 import PIL.Image
 import pytest
 
+from smoke_video.examples import EXAMPLES, sketch_path
 from smoke_video.pipelines.sketch_input import load_mask, load_sketch
 
 
@@ -32,6 +37,7 @@ CHROMIUM_ARGS = [
     "--no-first-run",
 ]
 ARTIFACTS = Path(os.environ.get("SMOKE_VIDEO_TEST_ARTIFACTS", "outputs/test-artifacts"))
+WRITE_SCREENSHOT = os.environ.get("SMOKE_VIDEO_WRITE_SCREENSHOT")  # e.g. docs/studio.png
 WAIT_MS = 120_000  # generous: a loaded 2-core machine; a tiny generation takes a few seconds
 DONE = re.compile(r"Done: (\d+) frames in (\S+)\.")
 
@@ -64,6 +70,22 @@ def studio(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
+def trained_studio(tmp_path_factory):
+    """The studio on the shipped trained pipeline with the page's own defaults, as `smoke-video studio` starts."""
+    from smoke_video.pipelines.pretrained import load_pipeline
+    from smoke_video.studio.app import build_app, launch
+
+    pipe = load_pipeline()
+    assert pipe.provenance is not None and not pipe.provenance.is_random
+    pipe.set_progress_bar_config(disable=True)
+    out = tmp_path_factory.mktemp("studio-trained-runs")
+    demo = build_app(pipe, pipeline_name="smoke-cpu", trained=True, out_root=out)
+    url = launch(demo, "127.0.0.1", free_port(), out)
+    yield SimpleNamespace(url=url, out=out, pipe=pipe)
+    demo.close()
+
+
+@pytest.fixture(scope="module")
 def browser():
     from playwright.sync_api import sync_playwright
 
@@ -75,9 +97,8 @@ def browser():
         browser.close()
 
 
-@pytest.fixture
-def open_page(browser, studio):
-    """`open_page()` -> a fresh tab (its own Gradio session) on the studio; no request may leave loopback."""
+def _page_opener(browser, url: str):
+    """(`open_()` -> a fresh tab (its own Gradio session) on `url`, its contexts, the requests leaving loopback)."""
     contexts, outside = [], []
 
     def open_():
@@ -86,14 +107,31 @@ def open_page(browser, studio):
         page = context.new_page()
         page.set_default_timeout(WAIT_MS)
         page.on("request", lambda r: outside.append(r.url) if _leaves_loopback(r.url) else None)
-        page.goto(studio.url)
+        page.goto(url)
         page.wait_for_selector("#canvas canvas")
         return page
 
+    return open_, contexts, outside
+
+
+@pytest.fixture
+def open_page(browser, studio):
+    """`open_page()` -> a fresh tab on the tiny studio; no request may leave loopback."""
+    open_, contexts, outside = _page_opener(browser, studio.url)
     yield open_
     for context in contexts:
         context.close()
     assert outside == []  # Gradio must not phone home, nor fetch fonts or scripts from anywhere
+
+
+@pytest.fixture
+def open_trained_page(browser, trained_studio):
+    """`open_trained_page()` -> a fresh tab on the trained studio; no request may leave loopback."""
+    open_, contexts, outside = _page_opener(browser, trained_studio.url)
+    yield open_
+    for context in contexts:
+        context.close()
+    assert outside == []
 
 
 def _leaves_loopback(url: str) -> bool:
@@ -198,7 +236,40 @@ def test_draw_generate_stage_by_stage_then_simulate(open_page, tmp_path):
     assert (run / "simulated" / "fields.npz").is_file() and "smoke.mp4" in download_names(page)
     page.locator("#video video").evaluate("v => { v.pause(); v.currentTime = v.duration / 2; }")
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "studio-tiny.png"), full_page=True)
+
+
+def test_trained_default_on_the_swirl_sketch_makes_smoke_and_the_screenshot(open_trained_page, tmp_path):
+    """The shipped model, the bundled sketch and prompt, the page's defaults: real smoke, and the README's picture."""
+    page = open_trained_page()
+    page.set_default_timeout(5 * WAIT_MS)  # 150 denoising steps of the real model: seconds, minutes on a loaded CPU
+    assert page.locator("#pipeline-warning").count() == 0  # trained weights: no warning banner
+    page.set_input_files("#upload input[type=file]", str(sketch_path("swirl")))
+    wait_status(page, "Sketch loaded")
+    page.wait_for_timeout(2000)  # the editor draws the new background after the value arrives
+    page.fill("#prompt textarea", EXAMPLES["swirl"]["prompt"])
+    page.click("#generate")
+    frames, run = wait_done(page)
+    assert frames == 16  # the page's default
+    video = video_frames(page, "video", tmp_path).astype(np.float64) / 255.0  # (F, H, W, 3)
+    first = np.asarray(PIL.Image.open(run / "first_frame.png").convert("RGB"), np.float64) / 255.0
+    # white smoke on black, as the prompt says: a dark background with bright smoke, not noise or a flat image
+    assert np.median(first) < 0.2 and np.quantile(first, 0.99) > 0.5
+    # smoke moves a little from frame to frame (random weights flicker: frame changes of a tenth of the range)
+    assert np.abs(np.diff(video, axis=0)).mean() < 0.05 and video.std() > 0.05
+    psi = np.load(run / "psi.npy")
+    assert np.abs(psi).max() > 0 and np.isfinite(psi).all()
+
+    set_number(page, "sim-frames", 48)
+    page.click("#simulate")
+    assert video_frames(page, "simulated", tmp_path).shape[0] == 48
+    page.locator("#video video").evaluate("v => { v.pause(); v.currentTime = v.duration / 2; }")
+    page.locator("#simulated video").evaluate("v => { v.pause(); v.currentTime = v.duration / 2; }")
+    page.wait_for_timeout(500)  # the paused frames are drawn
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(ARTIFACTS / "studio.png"), full_page=True)
+    if WRITE_SCREENSHOT:
+        page.screenshot(path=WRITE_SCREENSHOT, full_page=True)
 
 
 def wait_status(page, text: str) -> str:
