@@ -242,7 +242,7 @@ def test_draw_generate_stage_by_stage_then_simulate(open_page, tmp_path):
 def test_trained_default_on_the_swirl_sketch_makes_smoke_and_the_screenshot(open_trained_page, tmp_path):
     """The shipped model, the bundled sketch and prompt, the page's defaults: real smoke, and the README's picture."""
     page = open_trained_page()
-    page.set_default_timeout(5 * WAIT_MS)  # 150 denoising steps of the real model: seconds, minutes on a loaded CPU
+    page.set_default_timeout(10 * WAIT_MS)  # 150 steps of the real model: seconds, over 10 min on a loaded CPU
     assert page.locator("#pipeline-warning").count() == 0  # trained weights: no warning banner
     page.set_input_files("#upload input[type=file]", str(sketch_path("swirl")))
     wait_status(page, "Sketch loaded")
