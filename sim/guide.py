@@ -66,7 +66,7 @@ def guide_from_psi_image(
 ) -> GuideField:
     """A GuideField whose V_G is the velocity of an image-layout psi (H', W') (e.g. a generated one).
 
-    psi (README conventions: the pixels' top-left corner nodes, row 0 = top, units of velocity x
+    psi (docs/conventions.md: the pixels' top-left corner nodes, row 0 = top, units of velocity x
     pixels) is resized to the (height, width) grid with its values scaled by the size ratio (psi ~
     speed x length, so speeds in cells per unit time are kept), completed to all nodes
     (`psi_image.psi_nodes`), flipped y-up, shifted so the mean of its stored walls (top row, left

@@ -14,7 +14,7 @@ from smoke_video.sim.render import RenderParams, random_render_params
 
 # Scene styles: "learnable" (the default: size-independent confinement, decaying smoke, sources
 # below the lid) and "paper-literal" (Sec. 7.1.1 as written: confinement strength fixed in cells,
-# no smoke decay, sources anywhere the flow is fast). See README, "Dataset content".
+# no smoke decay, sources anywhere the flow is fast). See docs/cli.md, build-dataset, "Dataset content".
 PHYSICS = ("learnable", "paper-literal")
 # Confinement strengths are drawn for this grid size and scaled by min(H, W) / VORTICITY_REFERENCE_SIZE.
 VORTICITY_REFERENCE_SIZE = 384

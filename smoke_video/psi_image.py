@@ -1,6 +1,6 @@
 """Stream function <-> image conventions shared by the dataset, the pipelines and evaluation.
 
-Conventions (see README, "Conventions"):
+Conventions (see docs/conventions.md):
 - Every field handed between sub-packages is an image-layout array: shape (..., H, W),
   row 0 is the *top* of the picture, column 0 the left. The simulator works y-up inside
   `smoke_video.sim` and flips at its boundary.
@@ -65,7 +65,7 @@ def psi_nodes(psi: np.ndarray) -> np.ndarray:
 def image_velocity_from_psi(psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Cell-centred velocity (u rightward, v upward), each (..., H, W), of an image-layout psi (..., H, W).
 
-    psi[r, c] is the node at pixel (r, c)'s top-left corner (README conventions). On the MAC
+    psi[r, c] is the node at pixel (r, c)'s top-left corner (docs/conventions.md). On the MAC
     faces, u = dpsi/dy is the difference down a vertical face (y up = rows decreasing) and
     v = -dpsi/dx the difference along a horizontal face; each cell averages its two faces, as
     the simulator's stored velocity does (`sim.frame.frame_fields`), so this recovers it exactly.

@@ -1,4 +1,4 @@
-"""The README's "From dataset to tables" recipe, run as written (with smaller sizes appended to each command)."""
+"""The "From dataset to tables" recipe of docs/cli.md, run as written (with smaller sizes appended to each command)."""
 
 import re
 import shlex
@@ -7,7 +7,7 @@ from pathlib import Path
 from smoke_video.cli.main import main
 
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+CLI_DOC = Path(__file__).resolve().parents[2] / "docs" / "cli.md"
 # Flags appended to each command (argparse: a later flag wins), so the recipe runs in about a minute.
 SMALLER = {
     "build-dataset": ["--n-scenes=4", "--n-frames=30", "--clip-start=10", "--clip-end=30", "--sample-frames=4"]
@@ -18,14 +18,14 @@ SMALLER = {
 
 
 def recipe_commands() -> list[str]:
-    """The shell lines of the README's recipe block (continuations joined)."""
-    text = README.read_text(encoding="utf-8")
-    section = text.split("### From dataset to tables", 1)[1]
+    """The shell lines of the page's recipe block (continuations joined)."""
+    text = CLI_DOC.read_text(encoding="utf-8")
+    section = text.split("## From dataset to tables", 1)[1]
     block = re.search(r"```bash\n(.*?)```", section, flags=re.S).group(1)
     return [line.strip() for line in block.replace("\\\n", " ").splitlines() if line.strip()]
 
 
-def test_readme_recipe_from_dataset_to_tables(tmp_path, monkeypatch, capsys):
+def test_documented_recipe_from_dataset_to_tables(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     commands = recipe_commands()
     assert [c.split()[1] for c in commands if c.startswith("smoke-video")] == ["build-dataset", "generate", "eval"]
