@@ -28,6 +28,7 @@ MAX_STEPS = 1000  # DDIM cannot take more steps than the 1000 training timesteps
 MAX_FPS = 1000
 MAX_GUIDANCE_SCALE = 100.0  # as MotionControlVideoPipeline's (not imported: no torch at CLI start-up)
 MAX_MOTION_SCALE = 100.0
+MAX_THREADS = 1024
 
 
 @dataclass
@@ -121,6 +122,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     parser.add_argument("--fps", type=int, default=8, help="mp4 frame rate (default: 8)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads (default: 1: the shipped models are so small that more threads buy little, and on a "
+        "busy machine each extra thread waits on the others: BENCHMARKS.md, bench_generate)",
+    )
     parser.add_argument("--out", default="outputs/generate", help="output directory (default: outputs/generate)")
     parser.set_defaults(func=run)
     return parser
@@ -155,6 +163,7 @@ def _check_args(args: argparse.Namespace) -> None:
         ("--num-frames", args.num_frames, None),
         ("--steps", args.steps, MAX_STEPS),
         ("--fps", args.fps, MAX_FPS),
+        ("--threads", args.threads, MAX_THREADS),
     ):
         if value < 1 or (high is not None and value > high):
             wanted = f"an integer in [1, {high}]" if high else "an integer >= 1"
@@ -368,6 +377,7 @@ def run(args: argparse.Namespace) -> int:
     from smoke_video.pipelines.pipeline_smoke_video import RandomWeightsWarning
 
     _check_args(args)
+    torch.set_num_threads(args.threads)
     out = prepare_output_dir(args.out)  # before any work: a bad --out costs nothing
     if args.dataset is not None:
         jobs = _dataset_jobs(args, out)

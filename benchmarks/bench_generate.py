@@ -1,0 +1,184 @@
+"""`smoke-video generate` end to end: the whole process (import + load + call + write), and where its time goes.
+
+Run: python benchmarks/bench_generate.py [--runs 5] [--example swirl] [--skip-process] [--skip-stages]
+
+1. Whole process: `smoke-video generate --example NAME --out TMP` run `--runs` times as a fresh process; the
+   median wall and the median CPU seconds (user + sys of the child, which contention by other processes inflates
+   far less than the wall), and the machine's load average before the runs.
+2. Start-up: `python -c "import smoke_video.cli.main"` (what `--help` pays) and the imports `generate` needs
+   (torch, the pipeline classes), each in a fresh process.
+3. In this process: the pipeline's load (`from_pretrained` of the shipped folder, its checks included) and one
+   call, broken down by stage (sketch read + letterbox, sketch -> psi, first frame, video, the rest), each stage
+   timed by a thin wrapper around its stage pipeline, then the files written as `generate` writes them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+
+def _child_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def run_process(argv: list[str]) -> tuple[float, float]:
+    """(wall seconds, CPU seconds) of one fresh process; raises if it fails."""
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    cpu0, t0 = _child_cpu(), time.perf_counter()
+    done = subprocess.run(argv, env=env, capture_output=True, text=True)
+    wall, cpu = time.perf_counter() - t0, _child_cpu() - cpu0
+    if done.returncode != 0:
+        raise SystemExit(f"{' '.join(argv)} failed (exit {done.returncode}): {done.stderr.strip()[-500:]}")
+    return wall, cpu
+
+
+def bench_process(example: str, runs: int, extra: list[str]) -> dict[str, Any]:
+    exe = str(Path(sys.executable).with_name("smoke-video"))
+    walls, cpus = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(runs):
+            wall, cpu = run_process([exe, "generate", "--example", example, "--out", f"{tmp}/run{i}", *extra])
+            walls.append(wall)
+            cpus.append(cpu)
+    return {
+        "runs": runs,
+        "wall_median_s": round(statistics.median(walls), 2),
+        "wall_s": [round(w, 2) for w in walls],
+        "cpu_median_s": round(statistics.median(cpus), 2),
+    }
+
+
+def bench_imports(repeats: int = 3) -> dict[str, float]:
+    cases = {
+        "import smoke_video.cli.main": "import smoke_video.cli.main",
+        "import torch": "import torch",
+        "generate's imports": "import smoke_video.cli.generate, torch; "
+        "from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline",
+    }
+    out = {}
+    for name, code in cases.items():
+        walls = [run_process([sys.executable, "-c", code])[0] for _ in range(repeats)]
+        out[name] = round(statistics.median(walls), 2)
+    return out
+
+
+class _Timed:
+    """A stand-in for a stage pipeline: its calls are timed into `times[label]`, everything else is delegated."""
+
+    def __init__(self, pipe: Any, label: str, times: dict[str, float]):
+        self.__dict__.update(_pipe=pipe, _label=label, _times=times)
+
+    def __call__(self, *args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return self._pipe(*args, **kwargs)
+        finally:
+            self._times[self._label] = self._times.get(self._label, 0.0) + time.perf_counter() - t0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._pipe, name)
+
+
+def bench_stages(example: str) -> dict[str, float]:
+    import torch
+
+    from smoke_video.cli.generate import Job, load_pipeline, publish
+    from smoke_video.examples import EXAMPLES, sketch_path
+    from smoke_video.pipelines import pipeline_smoke_video as psv
+
+    times: dict[str, float] = {}
+    t0 = time.perf_counter()
+    pipe = load_pipeline(None)
+    times["load (from_pretrained + checks)"] = time.perf_counter() - t0
+    pipe.set_progress_bar_config(disable=True)
+    labels = {"stream": "sketch -> psi", "first_frame": "first frame", "video": "video"}
+    for stage, label in labels.items():
+        pipe._stage_pipelines[stage] = _Timed(pipe._stage_pipelines[stage], label, times)
+    read = psv.decode_images
+
+    def timed_read(*args, **kwargs):
+        t = time.perf_counter()
+        try:
+            return read(*args, **kwargs)
+        finally:
+            times["sketch read + letterbox"] = times.get("sketch read + letterbox", 0.0) + time.perf_counter() - t
+
+    letterbox = psv.normalize_sketches
+
+    def timed_letterbox(*args, **kwargs):
+        t = time.perf_counter()
+        try:
+            return letterbox(*args, **kwargs)
+        finally:
+            times["sketch read + letterbox"] = times.get("sketch read + letterbox", 0.0) + time.perf_counter() - t
+
+    psv.decode_images, psv.normalize_sketches = timed_read, timed_letterbox
+    try:
+        sketch, prompt = str(sketch_path(example)), EXAMPLES[example]["prompt"]
+        t0 = time.perf_counter()
+        result = pipe(
+            sketch,
+            prompt,
+            num_frames=16,
+            num_inference_steps=25,
+            guidance_scale=1.0,
+            generator=torch.Generator().manual_seed(0),
+            output_type="np",
+        )
+        call = time.perf_counter() - t0
+    finally:
+        psv.decode_images, psv.normalize_sketches = read, letterbox
+    staged = sum(v for k, v in times.items() if not k.startswith("load"))
+    times["pipeline call (total)"] = call
+    times["rest of the call (checks, postprocess)"] = call - staged
+    with tempfile.TemporaryDirectory() as tmp:
+        job = Job("video", sketch, prompt, None, None, Path(tmp))
+        t0 = time.perf_counter()
+        publish(job, result, {"example": example}, 8)
+        times["write (mp4 + files)"] = time.perf_counter() - t0
+    return {k: round(v, 2) for k, v in times.items()}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=5)
+    parser.add_argument("--example", default="swirl")
+    parser.add_argument(
+        "--threads", default="", help="comma-separated --threads values to time the process with (default: its own)"
+    )
+    parser.add_argument("--skip-process", action="store_true")
+    parser.add_argument("--skip-stages", action="store_true")
+    args = parser.parse_args()
+    report: dict[str, Any] = {
+        "machine": f"{os.cpu_count()} cores",
+        "load_average_before": [round(x, 2) for x in os.getloadavg()],
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+    }
+    if not args.skip_process:
+        for threads in [t for t in args.threads.split(",") if t] or [None]:
+            extra = [] if threads is None else ["--threads", threads]
+            name = " ".join(["generate --example", args.example, *extra])
+            report[name] = bench_process(args.example, args.runs, extra)
+        report["imports (fresh process, median of 3, wall s)"] = bench_imports()
+    if not args.skip_stages:
+        import torch
+
+        torch.set_num_threads(1)  # as `generate` (its --threads default)
+        report["stages (this process, 1 torch thread, s)"] = bench_stages(args.example)
+    report["load_average_after"] = [round(x, 2) for x in os.getloadavg()]
+    print(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
