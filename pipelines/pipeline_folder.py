@@ -19,17 +19,39 @@ one loads as "user-folder".
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+from collections.abc import Iterator
 
 from smoke_video import provenance as prov
 from smoke_video.atomic import atomic_write_text
+from smoke_video.pipelines import folder_checks
 
 
 _SHIM = '''"""Written by smoke_video's save_pretrained so that DiffusionPipeline.from_pretrained finds {cls}."""
 
 from {module} import {cls}  # noqa: F401
 '''
+
+
+@contextlib.contextmanager
+def _quiet_loading(quiet: bool) -> Iterator[None]:
+    """diffusers' and transformers' load-time warnings silenced (the folder checks report what matters)."""
+    if not quiet:
+        yield
+        return
+    from diffusers.utils import logging as diffusers_logging
+    from transformers.utils import logging as transformers_logging
+
+    levels = diffusers_logging.get_verbosity(), transformers_logging.get_verbosity()
+    diffusers_logging.set_verbosity_error()
+    transformers_logging.set_verbosity_error()
+    try:
+        yield
+    finally:
+        diffusers_logging.set_verbosity(levels[0])
+        transformers_logging.set_verbosity(levels[1])
 
 
 class CustomPipelineFolderMixin:
@@ -70,8 +92,10 @@ class CustomPipelineFolderMixin:
         local = os.path.isdir(pretrained_model_name_or_path)
         if local:
             check_pipeline_folder(pretrained_model_name_or_path)
+            folder_checks.check_folder_configs(pretrained_model_name_or_path, cls)
         try:
-            pipe = super().from_pretrained(pretrained_model_name_or_path, **kwargs)
+            with _quiet_loading(local):  # a missing weight is our error below, not a "newly initialized" warning
+                pipe = super().from_pretrained(pretrained_model_name_or_path, **kwargs)
         except Exception as err:
             if not local:
                 raise
@@ -81,6 +105,7 @@ class CustomPipelineFolderMixin:
                 f"got one that does not load ({type(err).__name__}: {reason})"
             ) from err
         if local:
+            folder_checks.check_loaded_pipeline(pretrained_model_name_or_path, pipe)
             pipe.provenance = prov.of_folder(pretrained_model_name_or_path)
         return pipe
 
