@@ -52,6 +52,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument(
         "--only", default=None, help="comma-separated stages to run (their other dependencies must be done)"
     )
+    parser.add_argument(
+        "--allow-changed-args",
+        action="store_true",
+        help="resume unfinished stages even where their arguments differ from their checkpoints' (refused "
+        "otherwise); the changes are recorded with the step they apply from in each stage's training.json",
+    )
     parser.add_argument("--report-samples", type=int, default=4, help="test sketches in the report (default: 4)")
     parser.add_argument("--no-report", action="store_true", help="stop after assembling the pipeline")
     parser.set_defaults(func=run)
@@ -66,6 +72,23 @@ def _inputs(items: list[str]) -> dict[str, str]:
             raise CLIError(f"--input: expected NAME=FOLDER, got {item!r}")
         inputs[name] = folder
     return inputs
+
+
+def check_data_folder(data: Path) -> None:
+    """--data is a dataset (or one being built: its config.json comes first), an empty folder, or nothing yet;
+    a folder of other files is refused before anything is written into it."""
+    if not data.is_dir() or (data / "config.json").is_file():
+        return
+    try:
+        entries = sorted(p.name for p in data.iterdir())
+    except OSError:
+        return  # prepare_output_dir names the fault
+    if entries:
+        shown = ", ".join(entries[:5]) + (f" and {len(entries) - 5} more" if len(entries) > 5 else "")
+        raise CLIError(
+            f"--data: expected a dataset (config.json + manifest.jsonl) or an empty folder to build one in, got "
+            f"{str(data)!r} holding {shown}; nothing was written"
+        )
 
 
 def ensure_dataset(recipe, data: Path, workers: int) -> None:
@@ -114,13 +137,22 @@ def run(args: argparse.Namespace) -> int:
         inputs = check_inputs(recipe, _inputs(args.input))
     except RecipeError as err:
         raise CLIError(str(err)) from None
+    check_data_folder(Path(args.data))
     out = prepare_output_dir(args.out)
     data = prepare_output_dir(args.data, "--data")
     start = time.monotonic()
     ensure_dataset(recipe, data, args.workers)
     try:
         only = [s.strip() for s in args.only.split(",") if s.strip()] if args.only else None
-        walls = run_stages(recipe, data, out, parallel=args.parallel, inputs=inputs, only=only)
+        walls = run_stages(
+            recipe,
+            data,
+            out,
+            parallel=args.parallel,
+            inputs=inputs,
+            only=only,
+            allow_changed_args=args.allow_changed_args,
+        )
     except RecipeError as err:
         raise CLIError(str(err)) from None
     walls = read_walls(out)  # run_stages recorded each stage's wall as it finished

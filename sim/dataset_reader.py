@@ -26,6 +26,7 @@ sample's first frame). The default collate turns strings into lists and ints int
 from __future__ import annotations
 
 import json
+import zlib
 from collections import OrderedDict
 from pathlib import Path
 from typing import Any
@@ -113,6 +114,43 @@ def _sketch_tensor(sketch: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(sketch)).float().div_(255.0).unsqueeze(0)  # (1, H, W)
 
 
+# The image archives each kind of sample reads (`SmokeDataset.__getitem__`).
+_KIND_ARCHIVES = {
+    "sketch_to_psi": ("sketch.zip",),
+    "masked_sketch_to_frame": ("masked_sketch.zip", "sketch.zip", "rgb.zip"),
+    "video": ("rgb.zip", "sketch.zip"),
+}
+
+
+def _first_bad_frame(array: np.ndarray) -> int:
+    flat = np.isfinite(array.reshape(len(array), -1)).all(axis=1)
+    return int(np.argmin(flat))
+
+
+def _check_archive(path: Path, entry: dict[str, Any]) -> None:
+    """A scene's zip of PNG frames: readable, every member's CRC right, at least the manifest's frames."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path, "r") as archive:
+            names = archive.namelist()
+            bad = archive.testzip()
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: expected the scene's archive (scene {entry['scene']}), got no file") from None
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as err:
+        raise DatasetError(
+            f"{path}: expected a zip of PNG frames (scene {entry['scene']}), got an unreadable file ({err})"
+        ) from None
+    if bad is not None:
+        stem = Path(bad).stem
+        frame = f"frame {int(stem)} " if stem.isdigit() else ""
+        raise DatasetError(
+            f"{path}: {frame}({bad}): expected a stored PNG (scene {entry['scene']}), got a CRC mismatch"
+        )
+    if len(names) < entry["n_frames"]:
+        raise DatasetError(f"{path}: expected {entry['n_frames']} frames (manifest), got {len(names)}")
+
+
 class SmokeDataset(Dataset):
     """Samples of one kind from one split of a dataset directory written by `build_dataset`."""
 
@@ -125,9 +163,12 @@ class SmokeDataset(Dataset):
         sample_stride: int | None = None,
         window_step: int | None = None,
         verify: bool = False,
+        check: bool = True,
     ) -> None:
         """`sample_frames` / `sample_stride` default to the config's; video windows start every `window_step`
-        stored frames (default: half a window span). `verify` checks every file's sha256 against the manifest."""
+        stored frames (default: half a window span). `verify` checks every file's sha256 against the manifest;
+        `check` (default) reads the files this kind of sample uses in every scene of the split once, up front
+        (`check_scenes`), so that a damaged scene is named before training starts, not mid-way."""
         self.root = Path(root)
         if kind not in KINDS:
             raise ValueError(f"SmokeDataset: expected kind in {KINDS}, got {kind!r}")
@@ -158,6 +199,35 @@ class SmokeDataset(Dataset):
             self._items.extend((s, int(f)) for f in frames)
         self.psi_abs_max = max((float(e["psi_abs_max"]) for e in self.scenes), default=1.0)
         self._open: OrderedDict[int, dict[str, Any]] = OrderedDict()  # per-process LRU of open scene files
+        if check:
+            self.check_scenes()
+
+    def check_scenes(self) -> None:
+        """Every scene this dataset serves: its arrays finite and of the manifest's length, its archives whole
+        (every member's CRC); a DatasetError naming the scene's file (and frame) otherwise."""
+        used = sorted({s for s, _ in self._items})
+        archives = _KIND_ARCHIVES[self.kind]
+        for s in used:
+            entry = self.scenes[s]
+            d = self.root / "scenes" / entry["scene"]
+            if self.kind != "masked_sketch_to_frame":
+                for name in ("psi.npy", "psi_scale.npy"):
+                    try:
+                        array = sf.read_npy(d / name)
+                    except ValueError as err:
+                        raise DatasetError(f"scene {entry['scene']}: {err}") from None
+                    if len(array) != entry["n_frames"]:
+                        raise DatasetError(
+                            f"{d / name}: expected {entry['n_frames']} frames (manifest), got {len(array)}"
+                        )
+                    if not np.issubdtype(array.dtype, np.floating) or not np.isfinite(array).all():
+                        bad = "" if not np.issubdtype(array.dtype, np.floating) else _first_bad_frame(array)
+                        raise DatasetError(
+                            f"{d / name}: expected finite float values (scene {entry['scene']}), got "
+                            + (f"NaN or Inf in frame {bad}" if bad != "" else f"dtype {array.dtype}")
+                        )
+            for name in archives:
+                _check_archive(d / name, entry)
 
     def _verify(self) -> None:
         for entry in self.scenes:

@@ -64,6 +64,12 @@ def add_common_args(parser: argparse.ArgumentParser) -> None:
         default=None,
         help='"latest" or a checkpoint-N path; "latest" with none there starts afresh.',
     )
+    ckpt.add_argument(
+        "--allow_changed_args",
+        action="store_true",
+        help="Resume even where the arguments differ from the checkpoint's run (refused otherwise); the changes "
+        "are recorded, with the step they apply from, in train_config.json and final/training.json.",
+    )
 
     val = parser.add_argument_group("validation and logging")
     val.add_argument("--validation_steps", type=int, default=500, help="Validate every N steps (and at the end).")
@@ -184,9 +190,62 @@ def dataset_config_hash(data: str | os.PathLike | None) -> str | None:
     return hashlib.sha256(canonical.encode()).hexdigest()
 
 
+# Arguments that may differ between a run and its resumption: where things are and how they are run, not what is
+# trained (a moved dataset is compared by its config's hash, `_dataset_config_sha256`).
+RESUME_FREE_ARGS = frozenset(
+    {"config", "data", "output_dir", "resume_from_checkpoint", "allow_changed_args", "threads",
+     "dataloader_num_workers", "report_to", "checkpointing_steps", "checkpoints_total_limit"}
+)  # fmt: skip
+ARG_CHANGES = "_arg_changes"
+
+
+def changed_args(previous: dict[str, Any], current: dict[str, Any]) -> dict[str, list[Any]]:
+    """{name: [old, new]} of the training arguments (and the dataset's config hash) that differ."""
+    keys = {k for k in {*previous, *current} if not k.startswith("_") and k not in RESUME_FREE_ARGS}
+    keys.add("_dataset_config_sha256")
+    absent = "<absent>"
+    return {
+        k: [previous.get(k, absent), current.get(k, absent)]
+        for k in sorted(keys)
+        if previous.get(k, absent) != current.get(k, absent)
+    }
+
+
+def check_resumed_args(args: argparse.Namespace, record: dict[str, Any], resumed_from: str | None) -> list[dict]:
+    """On a resume: the arguments must be the run's own (train_config.json of the output folder), unless
+    `--allow_changed_args`; returns the run's list of changes, this one appended ({"from_step", "changed"})."""
+    from smoke_video.train.checkpointing import checkpoint_step
+
+    path = os.path.join(args.output_dir, TRAIN_CONFIG)
+    step = checkpoint_step(resumed_from) if resumed_from not in (None, "None") else None
+    if step is None or not os.path.isfile(path):
+        return []
+    try:
+        with open(path, encoding="utf-8") as f:
+            previous = json.load(f)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return []  # an unreadable record: nothing to compare with (the checkpoint itself loaded)
+    history = list(previous.get(ARG_CHANGES) or [])
+    changes = changed_args(previous, record)
+    if not changes:
+        return history
+    said = ", ".join(f"{k.lstrip('_')}: {old!r} -> {new!r}" for k, (old, new) in changes.items())
+    if not getattr(args, "allow_changed_args", False):
+        raise ValueError(
+            f"--resume_from_checkpoint: expected the arguments {os.path.basename(resumed_from)} was trained with, "
+            f"got changed {said} (rerun with the run's own arguments, pass --allow_changed_args to continue with "
+            f"the new ones from step {step}, or use another --output_dir)"
+        )
+    return [*history, {"from_step": step, "changed": changes}]
+
+
 def save_resolved_config(args: argparse.Namespace, script: str, **extra: Any) -> dict[str, Any]:
     """Write OUTPUT/train_config.json: the resolved arguments, plus `_config` (the file they came from), `_script`,
-    `_git_commit`, `_dataset_config_sha256` and `extra` as `_`-prefixed keys (which `--config` ignores)."""
+    `_git_commit`, `_dataset_config_sha256` and `extra` as `_`-prefixed keys (which `--config` ignores).
+
+    On a resume (`resumed_from` a checkpoint-N path) the arguments are compared with the file's previous contents
+    first (`check_resumed_args`): a difference is a ValueError unless `--allow_changed_args`, and the changes so
+    allowed are kept, with their step, under `_arg_changes` (and `save_final` copies them into training.json)."""
     resolved = {k: v for k, v in vars(args).items() if k != "config"}
     record = {
         **resolved,
@@ -196,6 +255,9 @@ def save_resolved_config(args: argparse.Namespace, script: str, **extra: Any) ->
         "_dataset_config_sha256": dataset_config_hash(args.data),
         **{f"_{k}": v for k, v in extra.items()},
     }
+    history = check_resumed_args(args, record, extra.get("resumed_from"))
+    if history:
+        record[ARG_CHANGES] = history
     os.makedirs(args.output_dir, exist_ok=True)
     atomic_write_text(os.path.join(args.output_dir, TRAIN_CONFIG), json.dumps(record, indent=2, sort_keys=True) + "\n")
     return record

@@ -197,6 +197,16 @@ def load_checkpoint(accelerator: Accelerator, path: str | os.PathLike) -> dict[s
     return json.loads((path / TRAINING_STATE).read_text())
 
 
+def _arg_changes(output_dir: str | os.PathLike) -> dict[str, Any]:
+    """{"arg_changes": [...]} when the run was resumed with other arguments (train_config.json records them)."""
+    path = Path(output_dir) / "train_config.json"
+    try:
+        changes = json.loads(path.read_text()).get("_arg_changes")
+    except (OSError, ValueError, AttributeError):
+        return {}
+    return {"arg_changes": changes} if changes else {}
+
+
 def save_final(
     accelerator: Accelerator,
     output_dir: str | os.PathLike,
@@ -212,6 +222,7 @@ def save_final(
             shutil.rmtree(tmp)
         tmp.mkdir(parents=True)
         save(str(tmp))
+        training = {**training, **_arg_changes(output_dir)}
         atomic_write_text(tmp / TRAINING_JSON, json.dumps(training, indent=2, sort_keys=True, default=str) + "\n")
         facts = {k: training[k] for k in ("script", "steps", "task", "target") if k in training}
         provenance.write(tmp, "training-run", **json.loads(json.dumps(facts, default=str)))

@@ -284,14 +284,18 @@ def stage_command(
     out: Path,
     python: str = sys.executable,
     inputs: dict[str, Path] | None = None,
+    allow_changed_args: bool = False,
 ) -> list[str]:
-    """The command line that runs (or resumes) stage `name` into `out/name`."""
+    """The command line that runs (or resumes) stage `name` into `out/name` (`allow_changed_args`: resume a stage
+    whose arguments have changed since its checkpoint, see `train.args.check_resumed_args`)."""
     spec = recipe.stages[name]
     data, out = Path(data).resolve(), Path(out).resolve()  # the stage runs in its own folder (see run_stages)
     inputs = {k: Path(v).resolve() for k, v in (inputs or {}).items()}
     paths = {s: out / s / "final" for s in recipe.stages} | inputs | {"data": data}
     args = {"data": str(data), "model_preset": recipe.model_preset, **recipe.common, **spec.args}
     args |= {"output_dir": str(out / name), "resume_from_checkpoint": "latest"}
+    if allow_changed_args:
+        args["allow_changed_args"] = True
     prefix = list(recipe.launcher) if recipe.launcher else [python, "-m"]
     cmd = [*prefix, f"smoke_video.train.{spec.script}"]
     for key, value in args.items():
@@ -318,6 +322,27 @@ def is_done(out: Path, name: str) -> bool:
     return (out / name / "final").is_dir()
 
 
+_PROGRESS = re.compile(r"\d+%\||\d+/\d+ \[|it/s\]|s/it\]")  # a tqdm progress bar's line
+
+
+def failure_reason(log: str) -> str:
+    """The line of a failed stage's log that says why: the last traceback's last line (the exception), else the last
+    line that is not a progress bar; never a progress bar, which a carriage return leaves last in a log."""
+    lines = [line.strip() for line in log.replace("\r", "\n").splitlines()]
+    lines = [line for line in lines if line and not _PROGRESS.search(line)]
+    if not lines:
+        return "(empty log)"
+    start = max(
+        (i for i, line in enumerate(lines) if line.startswith("Traceback (most recent call last)")), default=-1
+    )
+    if start >= 0:
+        after = [line for line in lines[start + 1 :] if not line.startswith(("File ", "^", "~"))]
+        exceptions = [line for line in after if re.match(r"^[\w.]+(Error|Exception|Interrupt|Exit)\b", line)]
+        if exceptions:
+            return exceptions[-1]
+    return lines[-1]
+
+
 def run_stages(
     recipe: Recipe,
     data: Path,
@@ -328,6 +353,7 @@ def run_stages(
     poll_seconds: float = 1.0,
     inputs: dict[str, Path] | None = None,
     only: list[str] | None = None,
+    allow_changed_args: bool = False,
 ) -> dict[str, float]:
     """Run every unfinished stage (dependencies first, up to `parallel` at once); return wall seconds per stage run.
 
@@ -377,7 +403,7 @@ def run_stages(
                 pending.remove(name)
                 if not any((out / name).glob("checkpoint-*")):  # a fresh start: an old wall is not this run's
                     forget_wall(out, name)
-                cmd = stage_command(recipe, name, data, out, python, inputs)
+                cmd = stage_command(recipe, name, data, out, python, inputs, allow_changed_args)
                 (out / name).mkdir(parents=True, exist_ok=True)
                 handle = open(out / name / "run.log", "ab")
                 handle.write(f"\n$ {' '.join(cmd)}\n".encode())
@@ -407,8 +433,7 @@ def run_stages(
     if failed:
         tails = []
         for name in failed:
-            lines = (out / name / "run.log").read_text(errors="replace").strip().splitlines()
-            tails.append(f"{name}: {lines[-1] if lines else '(empty log)'}")
+            tails.append(f"{name}: {failure_reason((out / name / 'run.log').read_text(errors='replace'))}")
         raise RecipeError(f"recipe {recipe.name!r}: stage(s) failed: " + "; ".join(tails))
     return walls
 
