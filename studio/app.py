@@ -42,6 +42,12 @@ def _error(message: str) -> str:
     return f'<p class="error">{message}</p>'
 
 
+def _message(action: str, err: Exception) -> str:
+    """One line for a request the page's own controls cannot send (an API call with other values)."""
+    reason = " ".join(str(err).split())[:300] or type(err).__name__
+    return f"{action}: expected the values the page sends, got a request that fails ({type(err).__name__}: {reason})"
+
+
 def build_app(
     pipe: Any,
     *,
@@ -71,6 +77,8 @@ def build_app(
             background = canvas.sketch_for_canvas(path, canvas_h, canvas_w)
         except StudioInputError as err:
             return gr.skip(), _error(str(err)), None
+        except Exception as err:  # a request the page would never send (a path that was never uploaded, ...)
+            raise gr.Error(_message("upload", err)) from None
         value = {"background": background, "layers": [], "composite": None}
         return value, "Sketch loaded: draw more strokes, or paint an erase mask on its layer.", None
 
@@ -101,6 +109,8 @@ def build_app(
         except StudioInputError as err:  # the last results stay on the page
             yield (*[gr.skip()] * 5, _error(str(err)), gr.skip())
             return
+        except Exception as err:  # a malformed request (not what the page sends): a message, not {"error": null}
+            raise gr.Error(_message("generate", err)) from None
         run_dir = new_run_dir(out_root)
         outputs["files"] = [*write_inputs(run_dir, sketch, erase_mask)]
         outputs["files"].append(write_settings(run_dir, settings, pipeline_name, trained, FPS))
@@ -131,8 +141,11 @@ def build_app(
             yield emit(_error(f"Generation failed: {type(err).__name__}: {err}"))
 
     def simulate(run: str | None, files: list | None, size: float, frames: float, guide_c: float):
-        files = [f if isinstance(f, str) else getattr(f, "path", str(f)) for f in (files or [])]
-        if not run:
+        try:
+            files = [f if isinstance(f, str) else getattr(f, "path", str(f)) for f in (files or [])]
+        except TypeError as err:
+            raise gr.Error(_message("simulate", err)) from None
+        if not run or not isinstance(run, str):
             return None, files, _error("Simulate from ψ: generate first (there is no ψ yet).")
         try:
             sim_files = simulate_from_psi(
@@ -249,6 +262,7 @@ def launch(demo: gr.Blocks, host: str, port: int, out_root: str | os.PathLike) -
         prevent_thread_lock=True,
         quiet=True,
         ssr_mode=False,
+        show_error=True,  # an error Gradio raises itself (a payload that does not preprocess) says what it is
         allowed_paths=[str(out_root)],
         max_file_size=MAX_UPLOAD_SIZE,
         css=CSS,

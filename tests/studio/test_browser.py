@@ -266,3 +266,77 @@ def test_two_tabs_generating_at_once_both_get_their_own_results(open_page, tmp_p
     assert [v.shape[0] for v in videos] == [3, 4]
     for (_, run), video in zip(results, videos):
         assert np.array_equal(iio.imread(run / "video.mp4"), video)
+
+
+def _api(url: str, name: str, data: list) -> tuple[str, str]:
+    """Call the studio's event `name` over its HTTP API as any client could: (last SSE event, its data)."""
+    import json
+
+    body = json.dumps({"data": data}).encode()
+    request = urllib.request.Request(
+        f"{url.rstrip('/')}/gradio_api/call/{name}", data=body, headers={"Content-Type": "application/json"}
+    )
+    event_id = json.loads(urllib.request.urlopen(request, timeout=30).read())["event_id"]
+    stream = urllib.request.urlopen(f"{url.rstrip('/')}/gradio_api/call/{name}/{event_id}", timeout=WAIT_MS / 1000)
+    event, payload = "", ""
+    for raw in stream.read().decode().splitlines():
+        if raw.startswith("event:"):
+            event = raw.split(":", 1)[1].strip()
+        elif raw.startswith("data:"):
+            payload = raw.split(":", 1)[1].strip()
+    return event, payload
+
+
+def _upload(url: str, name: str, content: bytes) -> dict:
+    """A file uploaded the way the page uploads one; its FileData."""
+    import json
+
+    boundary = "smokevideoboundary"
+    body = (
+        (
+            f'--{boundary}\r\nContent-Disposition: form-data; name="files"; filename="{name}"\r\n'
+            "Content-Type: application/octet-stream\r\n\r\n"
+        ).encode()
+        + content
+        + f"\r\n--{boundary}--\r\n".encode()
+    )
+    request = urllib.request.Request(
+        f"{url.rstrip('/')}/gradio_api/upload",
+        data=body,
+        headers={"Content-Type": f"multipart/form-data; boundary={boundary}"},
+    )
+    path = json.loads(urllib.request.urlopen(request, timeout=30).read())[0]
+    return {"path": path, "meta": {"_type": "gradio.FileData"}, "orig_name": name}
+
+
+def _file(path: str) -> dict:
+    return {"path": path, "meta": {"_type": "gradio.FileData"}, "orig_name": Path(path).name}
+
+
+GOOD = ["white smoke", "", 0, 2, 1, 1.0, 1.0]  # prompt, negative, seed, frames, steps, guidance, motion
+API_CASES = {
+    "generate-malformed-editor": ("generate", lambda s: ["not an editor", *GOOD]),
+    "generate-too-few-values": ("generate", lambda s: [None]),
+    "generate-text-file-in-editor": (
+        "generate",
+        lambda s: [{"background": _upload(s.url, "notes.png", b"just text"), "layers": [], "composite": None}, *GOOD],
+    ),
+    "generate-frames-a-string": ("generate", lambda s: [None, "white smoke", "", 0, "many", 1, 1.0, 1.0]),
+    "upload-never-uploaded-path": ("on_upload", lambda s: [_file("/etc/hostname")]),
+    "upload-text-file": ("on_upload", lambda s: [_upload(s.url, "notes.txt", b"just text")]),
+    "simulate-malformed-run": ("simulate", lambda s: [{"a": 1}, 7, 32, 8, 1.0]),
+    "simulate-never-uploaded-run": ("simulate", lambda s: ["/etc", [], 32, 8, 1.0]),
+}
+
+
+@pytest.mark.parametrize("name, data", list(API_CASES.values()), ids=list(API_CASES))
+def test_every_bad_api_request_gets_a_message(studio, name, data):
+    """A request the page would not send gets a message (a gr.Error or the page's status line), never
+    `{"error": null}`; and the studio keeps serving. (A payload that fails Gradio's own preprocessing, before our
+    handlers run, still prints Gradio's traceback on the studio's terminal; errors in our handlers do not.)"""
+    event, payload = _api(studio.url, name, data(studio))
+    if event == "error":
+        assert payload not in ("", "null", "None"), f"{name}: an error without a message"
+    else:
+        assert event == "complete" and "error" in payload, (event, payload)
+    assert urllib.request.urlopen(studio.url, timeout=30).status == 200
