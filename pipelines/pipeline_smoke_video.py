@@ -34,7 +34,7 @@ from smoke_video import provenance as prov
 from smoke_video.models.motion_control_adapter import MotionControlAdapter
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.models.unet_motion_control import UNetMotionControlModel
-from smoke_video.pipelines import presets
+from smoke_video.pipelines import call_checks, presets
 from smoke_video.pipelines.components import build_stage_components
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
@@ -390,6 +390,37 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         if style is not None and not callable(style):
             raise ValueError(f"style: expected a LoRAStyleStep (or a callable) or None, got {type(style).__name__}")
 
+    max_call_seconds: float = call_checks.MAX_CALL_SECONDS  # a call estimated to run longer is refused
+
+    def check_cost(
+        self,
+        batch_size: int,
+        num_frames: int,
+        height: int,
+        width: int,
+        num_inference_steps: int,
+        sketch_num_inference_steps: int | None,
+        first_frame_num_inference_steps: int | None,
+        guidance_scale: float,
+        first_frame_guidance_scale: float | None,
+        psi_guidance_scale: float | None,
+    ) -> None:
+        """Refuse a call whose sketch stages, letterboxing and video U-Net would not fit in memory or would run
+        longer than `max_call_seconds`, naming the size that would (`call_checks.check_call_cost`)."""
+        ldm_steps = num_inference_steps if sketch_num_inference_steps is None else sketch_num_inference_steps
+        frame_guidance, frame_steps = self.first_frame_sampling(
+            first_frame_guidance_scale, first_frame_num_inference_steps, ldm_steps
+        )
+        psi_guidance = self.config.psi_guidance_scale if psi_guidance_scale is None else psi_guidance_scale
+        steps = {"stream": ldm_steps, "first_frame": frame_steps, "video": num_inference_steps, "frames": num_frames}
+        copies = {"stream": 2 if psi_guidance > 1 else 1, "first_frame": 2 if frame_guidance > 1 else 1}
+        copies["video"] = 2 if guidance_scale > 1 else 1
+        multiple = math.lcm(self.stream_pipeline.size_multiple, self.first_frame_pipeline.size_multiple,
+                            self.video_pipeline.vae_scale_factor)  # fmt: skip
+        call_checks.check_call_cost(
+            self, batch_size, height, width, steps, copies, multiple, max_seconds=self.max_call_seconds
+        )
+
     def prepare_masked_sketch(
         self,
         sketch: torch.Tensor,
@@ -484,15 +515,16 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             height, width: one size for every stage; default the video U-Net's sample size.
             output_type: "pil", "np", "pt" or "latent" (video latents; intermediates as tensors).
         """
-        # 1. Check inputs; read and normalise the sketch once (the stages get encoded conditions)
+        # 1. Check inputs, each under its own name (`call_checks`), and the call's cost, all before any work; then
+        # read and normalise the sketch once (the stages get encoded conditions)
+        call_checks.check_call_arguments(self, {k: v for k, v in locals().items() if k not in ("self", "sketch")})
         default_h, default_w = self.default_size
         height = default_h if height is None else height
         width = default_w if width is None else width
         if not (isinstance(height, int) and isinstance(width, int) and height > 0 and width > 0):
             raise ValueError(f"height/width: expected positive integers, got {height!r} x {width!r}")
         sketch_images = decode_images(sketch, "sketch")
-        sketch_tensor = normalize_sketches(sketch_images, height, width)  # (B, 1, H, W), strokes 1
-        batch_size = sketch_tensor.shape[0]
+        batch_size = len(sketch_images)
         self.check_inputs(
             prompt, batch_size, num_frames, height, width, output_type, first_frame_sketch, erase_mask, style
         )
@@ -505,8 +537,13 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         video.check_scales(guidance_scale, motion_scale, motion_control_timestep_threshold, num_inference_steps)
         check_generator(generator, batch_size)
         video.check_memory(batch_size, num_frames, height, width, copies=2 if guidance_scale > 1 else 1)
+        # the sketch stages' and the letterboxing's memory, and the whole call's time, before the letterboxing
+        self.check_cost(batch_size, num_frames, height, width, num_inference_steps, sketch_num_inference_steps,
+                        first_frame_num_inference_steps, guidance_scale, first_frame_guidance_scale,
+                        psi_guidance_scale)  # fmt: skip
+        sketch_tensor = normalize_sketches(sketch_images, height, width)  # (B, 1, H, W), strokes 1
         self._warn_if_random()
-        ldm_steps = sketch_num_inference_steps or num_inference_steps
+        ldm_steps = num_inference_steps if sketch_num_inference_steps is None else sketch_num_inference_steps
         first_frame_guidance, first_frame_steps = self.first_frame_sampling(
             first_frame_guidance_scale, first_frame_num_inference_steps, ldm_steps
         )
