@@ -91,6 +91,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     ):
         parser.add_argument(flag, choices=choices, default=choices[0], help=help_text)
     parser.add_argument(
+        "--allow-few-frames",
+        action="store_true",
+        help="with --frames truncate: compare a pair even where the shorter video has under half the longer's frames",
+    )
+    parser.add_argument("--no-hints", action="store_true", help=argparse.SUPPRESS)  # reproduce: not its flags
+    parser.add_argument(
         "--fvd-bootstrap",
         type=int,
         default=100,
@@ -272,6 +278,7 @@ def run(args: argparse.Namespace) -> int:
         metrics=metrics,
         resize=args.resize,
         frames=args.frames,
+        allow_few_frames=args.allow_few_frames,
         fvd_bootstrap=args.fvd_bootstrap,
         seed=args.seed,
         physics=PhysicsConfig(flow_method=args.flow, mask_threshold=args.mask_threshold),
@@ -282,7 +289,8 @@ def run(args: argparse.Namespace) -> int:
             args.ref, preds, psi, config, backbones, cache, progress=not args.no_progress, split=args.split
         )
     except (MatchError, FileNotFoundError) as err:
-        raise CLIError(str(err)) from None
+        hint = getattr(err, "hint", None)
+        raise CLIError(f"{err} ({hint})" if hint and not args.no_hints else str(err)) from None
     except ValueError as err:  # a file that is not a readable video / psi
         raise CLIError(f"bad input: {' '.join(str(err).split())}") from None
     paths = write_reports(args.out, result.rows, result.summary)

@@ -216,6 +216,7 @@ def evaluate_all(args: argparse.Namespace, folders: dict, out: Path, seeds: list
         folder = out / "eval" / f"seed-{seed}"
         if not (folder / "summary.json").is_file():
             argv = ["eval", "--ref", args.data, "--split", "test", "--frames", "truncate", "--metrics", metrics]
+            argv.append("--no-hints")  # eval's own options are not reproduce's: its message must not suggest them
             for method in folders:
                 argv += ["--pred", f"{method}={folders[method][seed]}"]
             for flag in ("i3d_weights", "alexnet_weights", "lpips_weights"):

@@ -30,7 +30,14 @@ REFERENCE = "reference"  # method name of the reference set's own physics row
 
 
 class MatchError(ValueError):
-    """The prediction, reference and ψ sets do not line up; the message lists every problem at once."""
+    """The prediction, reference and ψ sets do not line up; the message lists every problem at once.
+
+    `hint` names the `eval` options that would allow the mismatches (the eval command adds it to its message;
+    a command that runs eval for the user, without those options, leaves it out)."""
+
+    def __init__(self, message: str, hint: str | None = None) -> None:
+        super().__init__(message)
+        self.hint = hint
 
 
 @dataclass(frozen=True)
@@ -38,6 +45,9 @@ class EvalConfig:
     metrics: tuple[str, ...] = ALL_METRICS  # which metrics to compute
     resize: str = "none"  # "none": frame sizes must match; "ref": resize predictions to the reference size
     frames: str = "strict"  # "strict": frame counts must match; "truncate": cut both to the shorter
+    # under "truncate", a pair whose shorter video has under this fraction of the longer one's frames is refused
+    min_frame_fraction: float = 0.5
+    allow_few_frames: bool = False  # compare such pairs anyway
     fvd_bootstrap: int = 100  # bootstrap resamples for the FVD interval (0 = none)
     seed: int = 0  # seed of the bootstrap generator
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)  # optical flow and smoke mask settings
@@ -90,7 +100,12 @@ def match_sets(
     problems: list[str] = []
     ref = list_videos(ref_dir, split)
     if not ref:
-        problems.append(f"--ref {ref_dir}: no videos found (mp4, gif, npz, npy, zip, folders of frames or scenes)")
+        from smoke_video.sim.dataset_reader import is_dataset
+
+        if split is not None and is_dataset(ref_dir):
+            problems.append(f"--ref {ref_dir}: expected scenes in the dataset's {split!r} split (--split), got none")
+        else:
+            problems.append(f"--ref {ref_dir}: no videos found (mp4, gif, npz, npy, zip, folders of frames or scenes)")
     pred_sets = {method: list_videos(d, split) for method, d in preds.items()}
     for method, entries in pred_sets.items():
         missing = sorted(set(ref) - set(entries))
@@ -131,6 +146,15 @@ def check_shapes(
             fr, hr, wr, _ = ref_shapes[n]
             if fp != fr and config.frames == "strict":
                 problems.append(f"{method}/{n}: {fp} frames vs {fr} in --ref")
+            elif (
+                config.frames == "truncate"
+                and not config.allow_few_frames
+                and min(fp, fr) < config.min_frame_fraction * max(fp, fr)
+            ):
+                problems.append(
+                    f"{method}/{n}: truncating would compare {min(fp, fr)} of {max(fp, fr)} frames "
+                    f"(under {config.min_frame_fraction:.0%}; {fp} frames vs {fr} in --ref)"
+                )
             if (hp, wp) != (hr, wr) and config.resize == "none":
                 problems.append(f"{method}/{n}: {hp}x{wp} px vs {hr}x{wr} in --ref")
             if "fvd" in config.metrics and min(fp, fr) < FVD_CLIP_LEN:
@@ -140,8 +164,11 @@ def check_shapes(
             if "ssim" in config.metrics and min(hr, wr) < SSIM_WINDOW:
                 problems.append(f"{method}/{n}: SSIM needs frames >= {SSIM_WINDOW}x{SSIM_WINDOW} px, got {hr}x{wr}")
     if problems:
-        hint = "frame-count and size mismatches can be allowed with --frames truncate / --resize ref"
-        raise MatchError(f"{len(problems)} problem(s) with the video shapes ({hint}): " + "; ".join(problems))
+        hint = (
+            "frame-count and size mismatches can be allowed with --frames truncate / --resize ref, a comparison "
+            "of under half the frames with --allow-few-frames"
+        )
+        raise MatchError(f"{len(problems)} problem(s) with the video shapes: " + "; ".join(problems), hint)
 
 
 def apply_policies(pred: np.ndarray, ref: np.ndarray, config: EvalConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -225,14 +252,15 @@ def evaluate(
         for n in names:
             video = read_video(ref[n].path)
             psi = _psi_for(psi_files.get(n), video.shape[0], config)
-            result.rows.append({"method": REFERENCE, "video": n, **video_physics(video, psi, config.physics)})
+            physics = video_physics(video, psi, config.physics)
+            result.rows.append({"method": REFERENCE, "video": n, "frames": int(video.shape[0]), **physics})
             bar.update(1)
     else:
         bar.update(len(names))
     for method, entries in pred_sets.items():
         for n in names:
             pred, ref_video = apply_policies(read_video(entries[n].path), read_video(ref[n].path), config)
-            row: dict = {"method": method, "video": n}
+            row: dict = {"method": method, "video": n, "frames": int(pred.shape[0])}  # frames compared
             p, r = _chw(pred), _chw(ref_video)
             if "psnr" in want:
                 row[labels["psnr"]] = psnr_video(p, r)
@@ -270,13 +298,20 @@ def summarize(
     """Aggregates per method (mean/std over videos, FVD with bootstrap), the weights each metric used, and settings."""
     rng = np.random.default_rng(config.seed)
     per_video_keys = [labels[m] for m in ("lpips", "psnr", "ssim") if m in config.metrics]
-    physics_keys = sorted({k for r in rows for k in r} - {"method", "video", *per_video_keys})
+    physics_keys = sorted({k for r in rows for k in r} - {"method", "video", "frames", *per_video_keys})
     methods: dict[str, dict] = {}
     for method in [*pred_sets, REFERENCE]:
         mrows = [r for r in rows if r["method"] == method]
         if not mrows:
             continue
+        frames = [r["frames"] for r in mrows if "frames" in r]
         entry: dict = {"n_videos": len(mrows)}
+        if frames:  # frames compared per video (after --frames truncate)
+            entry["frames"] = {
+                "min": min(frames),
+                "max": max(frames),
+                "per_video": {r["video"]: r["frames"] for r in mrows},
+            }
         for key in per_video_keys if method != REFERENCE else []:
             entry[key] = _mean_std([r[key] for r in mrows])
         if physics_keys:

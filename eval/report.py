@@ -43,6 +43,13 @@ def markdown_tables(summary: dict) -> str:
     labels = summary["labels"]
     methods = {m: e for m, e in summary["methods"].items() if m != "reference"}
     lines = ["# Evaluation", ""]
+    counted = {m: e["frames"] for m, e in summary["methods"].items() if "frames" in e}
+    if counted:
+        said = [
+            f"{m}: {f['min']}" if f["min"] == f["max"] else f"{m}: {f['min']}-{f['max']}" for m, f in counted.items()
+        ]
+        policy = summary.get("settings", {}).get("frames", "strict")
+        lines += [f"Frames compared per video (--frames {policy}): " + "; ".join(said) + ".", ""]
     mean_cols = [
         (labels[m], arrow) for m, arrow in (("fvd", "↓"), ("lpips", "↓"), ("psnr", "↑"), ("ssim", "↑")) if m in labels
     ]
