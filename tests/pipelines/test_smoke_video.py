@@ -250,7 +250,9 @@ def test_first_frame_steps_come_from_the_trained_first_frame_stage(pipe, referen
     assert not torch.allclose(default.first_frame, reference.first_frame)  # 3 steps, not SIZE's 2
     two = built(sketch(), "white smoke", generator=gen(), output_type="pt", first_frame_num_inference_steps=2, **SIZE)
     assert torch.equal(two.first_frame, reference.first_frame)  # the LDMs' steps: the preset's first frame
-    with pytest.raises(ValueError, match="first_frame_num_inference_steps: expected an integer in \[1, 1000\] or None"):
+    with pytest.raises(
+        ValueError, match=r"first_frame_num_inference_steps: expected an integer in \[1, 1000\] or None"
+    ):
         built(sketch(), "white smoke", output_type="pt", first_frame_num_inference_steps=0, **SIZE)
     built.save_pretrained(tmp_path / "combined")
     assert SmokeVideoPipeline.from_pretrained(tmp_path / "combined").config.first_frame_num_inference_steps == 3
