@@ -217,6 +217,7 @@ def evaluate_all(args: argparse.Namespace, folders: dict, out: Path, seeds: list
         if not (folder / "summary.json").is_file():
             argv = ["eval", "--ref", args.data, "--split", "test", "--frames", "truncate", "--metrics", metrics]
             argv.append("--no-hints")  # eval's own options are not reproduce's: its message must not suggest them
+            argv.append("--allow-few-frames")  # the length compared is its own --num-frames
             for method in folders:
                 argv += ["--pred", f"{method}={folders[method][seed]}"]
             for flag in ("i3d_weights", "alexnet_weights", "lpips_weights"):
