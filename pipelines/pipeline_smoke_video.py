@@ -1,14 +1,11 @@
 """Sketch + prompt -> smoke video: the whole system of Dissertation Ch. 7 (Fig. 7.1) in one diffusers pipeline.
 
-sketch -> [sketch->ψ LDM] -> ψ -> rainbow image ─────────────────────────────┐
-sketch -> erase part -> masked sketch -> [masked sketch->first frame LDM] ─> first frame
-                              optional: first frame -> [LoRA style step] ─> stylised first frame
-prompt + first frame + ψ image -> [AnimateDiff video U-Net + OMCM] -> frames
-
-The components of the three stages are registered flat (prefixes `psi_`, `frame_`, and the video model's SD
-names, the table `presets.STAGES`), like diffusers' combined Kandinsky pipelines; the stage pipelines are views
-on them built once, and rebuilt when a component is replaced, so a replaced component is always the one that runs. The masked sketch (Sec. 7.1.2) is the sketch with a region
-erased - in training, the part the smoke has not reached yet in the chosen first frame.
+sketch -> [sketch->ψ LDM] -> ψ -> rainbow image; sketch -> erase part -> masked sketch -> [masked sketch->first
+frame LDM] -> first frame (optional: -> [LoRA style step]); prompt + first frame + ψ (image) -> [video U-Net with
+its guide + OMCM] -> frames. The three stages' components are registered flat (prefixes `psi_`, `frame_`, and
+the video model's SD names, `presets.STAGES`), like diffusers' combined Kandinsky pipelines; the stage pipelines
+are views on them, rebuilt when a component is replaced. The masked sketch (Sec. 7.1.2) is the sketch with a
+region erased - in training, the part the smoke has not reached yet in the chosen first frame.
 """
 
 from __future__ import annotations
@@ -34,7 +31,7 @@ from smoke_video import provenance as prov
 from smoke_video.models.motion_control_adapter import MotionControlAdapter
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.models.unet_motion_control import UNetMotionControlModel
-from smoke_video.pipelines import presets
+from smoke_video.pipelines import call_checks, presets
 from smoke_video.pipelines.components import build_stage_components
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
@@ -346,6 +343,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     def check_inputs(self, *args: Any) -> None:
         """Raise a ValueError saying what was expected and what came in (`smoke_video_call.check_call_inputs`)."""
         check_call_inputs(self, *args)
+
+    max_call_seconds: float = call_checks.MAX_CALL_SECONDS  # a call estimated to run longer is refused
 
     @torch.no_grad()
     def __call__(

@@ -9,6 +9,7 @@ from typing import Any
 
 import torch
 
+from smoke_video.pipelines import call_checks
 from smoke_video.pipelines.pipeline_sketch_conditioned_ldm import OUTPUT_TYPES
 from smoke_video.pipelines.sketch_input import (
     MIN_STROKE_CONTRAST,
@@ -145,8 +146,39 @@ def check_call_inputs(
         raise ValueError(f"style: expected a LoRAStyleStep (or a callable) or None, got {type(style).__name__}")
 
 
+def check_cost(
+    pipe: Any,
+    batch_size: int,
+    num_frames: int,
+    height: int,
+    width: int,
+    num_inference_steps: int,
+    sketch_num_inference_steps: int | None,
+    first_frame_num_inference_steps: int | None,
+    guidance_scale: float,
+    first_frame_guidance_scale: float | None,
+    psi_guidance_scale: float | None,
+) -> None:
+    """Refuse a call whose sketch stages, letterboxing and video U-Net would not fit in memory or would run
+    longer than `max_call_seconds`, naming the size that would (`call_checks.check_call_cost`)."""
+    ldm_steps = num_inference_steps if sketch_num_inference_steps is None else sketch_num_inference_steps
+    frame_guidance, frame_steps = pipe.first_frame_sampling(
+        first_frame_guidance_scale, first_frame_num_inference_steps, ldm_steps
+    )
+    psi_guidance = pipe.config.psi_guidance_scale if psi_guidance_scale is None else psi_guidance_scale
+    steps = {"stream": ldm_steps, "first_frame": frame_steps, "video": num_inference_steps, "frames": num_frames}
+    copies = {"stream": 2 if psi_guidance > 1 else 1, "first_frame": 2 if frame_guidance > 1 else 1}
+    copies["video"] = 2 if guidance_scale > 1 else 1
+    multiple = math.lcm(pipe.stream_pipeline.size_multiple, pipe.first_frame_pipeline.size_multiple,
+                        pipe.video_pipeline.vae_scale_factor)  # fmt: skip
+    call_checks.check_call_cost(
+        pipe, batch_size, height, width, steps, copies, multiple, max_seconds=pipe.max_call_seconds
+    )
+
+
 def prepare_call(pipe: Any, o: dict[str, Any]) -> PreparedCall:
     """`SmokeVideoPipeline.prepare_call` on `o`, every argument of `__call__` (its defaults filled in)."""
+    call_checks.check_call_arguments(pipe, {k: v for k, v in o.items() if k != "sketch"})
     sketch, prompt = o["sketch"], o["prompt"]
     height, width = pipe.default_size
     height = height if o["height"] is None else o["height"]
@@ -155,8 +187,7 @@ def prepare_call(pipe: Any, o: dict[str, Any]) -> PreparedCall:
         raise ValueError(f"height/width: expected positive integers, got {height!r} x {width!r}")
     guidance = pipe.config.video_guidance_scale if o["guidance_scale"] is None else o["guidance_scale"]
     sketch_images = decode_images(sketch, "sketch")
-    sketches = sketch_tensor(sketch_images, height, width)  # (B, 1, H, W), strokes 1
-    batch_size, num_frames, steps = sketches.shape[0], o["num_frames"], o["num_inference_steps"]
+    batch_size, num_frames, steps = len(sketch_images), o["num_frames"], o["num_inference_steps"]
     first_frame_sketch, erase_mask, negative_prompt = (
         o["first_frame_sketch"],
         o["erase_mask"],
@@ -183,6 +214,11 @@ def prepare_call(pipe: Any, o: dict[str, Any]) -> PreparedCall:
     video.check_scales(guidance, o["motion_scale"], o["motion_control_timestep_threshold"], steps)
     check_generator(o["generator"], batch_size)
     video.check_memory(batch_size, num_frames, height, width, copies=2 if guidance > 1 else 1)
+    # the sketch stages' and the letterboxing's memory, and the whole call's time, before the letterboxing
+    check_cost(pipe, batch_size, num_frames, height, width, steps, o["sketch_num_inference_steps"],
+                    o["first_frame_num_inference_steps"], guidance, o["first_frame_guidance_scale"],
+                    o["psi_guidance_scale"])  # fmt: skip
+    sketches = sketch_tensor(sketch_images, height, width)  # (B, 1, H, W), strokes 1
     ldm_steps = o["sketch_num_inference_steps"] or steps
     first_frame_guidance, first_frame_steps = pipe.first_frame_sampling(
         o["first_frame_guidance_scale"], o["first_frame_num_inference_steps"], ldm_steps
