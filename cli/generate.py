@@ -120,6 +120,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="frame correlation of the video's initial noise, in [0, 1) (default: the model's own, its U-Net's "
         "sampling_noise_correlation; 0 = independent noise per frame)",
     )
+    parser.add_argument(
+        "--strength",
+        type=float,
+        default=None,
+        help="how far the video stage noises its guide before denoising it (SDEdit), in [0, 1]: 0 = the guide through "
+        "the autoencoder, 1 = from pure noise (default: the model's own, its U-Net's sampling_strength)",
+    )
+    parser.add_argument(
+        "--noise-warp",
+        choices=["on", "off"],
+        default=None,
+        help="move the video's initial noise along psi's flow (default: the model's own, its U-Net's noise_warp)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     parser.add_argument("--fps", type=int, default=8, help="mp4 frame rate (default: 8)")
     parser.add_argument(
@@ -184,6 +197,8 @@ def _check_args(args: argparse.Namespace) -> None:
         math.isfinite(args.noise_correlation) and 0.0 <= args.noise_correlation < 1.0
     ):
         raise CLIError(f"--noise-correlation: expected a number in [0, 1), got {args.noise_correlation}")
+    if args.strength is not None and not (math.isfinite(args.strength) and 0.0 <= args.strength <= 1.0):
+        raise CLIError(f"--strength: expected a number in [0, 1], got {args.strength}")
     if not 0 <= args.seed <= MAX_SEED:
         raise CLIError(f"--seed: expected an integer in [0, 2**63 - 1], got {args.seed}")
     if args.dataset is None:
@@ -405,6 +420,8 @@ def run(args: argparse.Namespace) -> int:
                 psi_guidance_scale=args.psi_guidance_scale,
                 motion_scale=args.motion_scale,
                 noise_correlation=args.noise_correlation,
+                strength=args.strength,
+                noise_warp=None if args.noise_warp is None else args.noise_warp == "on",
                 generator=torch.Generator().manual_seed(args.seed),
                 output_type="np",
             )
@@ -416,6 +433,9 @@ def run(args: argparse.Namespace) -> int:
             settings["sketch"] = f"smoke_video/examples/{Path(args.sketch).name}"
         if settings["noise_correlation"] is None:  # record the value the model's config supplied
             settings["noise_correlation"] = default_noise_correlation(pipe.unet.config)
+        # the video stage's starting point as it ran (the model's own unless told)
+        settings["strength"], noise_warp = pipe.video_pipeline.sampling_options(args.strength, None)
+        settings["noise_warp"] = noise_warp if args.noise_warp is None else args.noise_warp == "on"
         # likewise the first frame's guidance and steps (the model's own unless told; SmokeVideoPipeline's rule)
         settings["first_frame_guidance_scale"], settings["first_frame_steps"] = pipe.first_frame_sampling(
             args.first_frame_guidance_scale, ldm_steps=args.steps

@@ -21,6 +21,7 @@ from smoke_video.eval.lpips import LPIPSAlex
 from smoke_video.eval.physics import PhysicsConfig, video_physics
 from smoke_video.eval.psnr_ssim import SSIM_WINDOW, psnr_video, ssim_video
 from smoke_video.eval.video_io import VideoEntry, content_digest, list_psi, list_videos, read_psi, read_video
+from smoke_video.sim.dataset_reader import is_dataset
 
 
 ALL_METRICS = ("fvd", "lpips", "psnr", "ssim", "physics")
@@ -100,8 +101,6 @@ def match_sets(
     problems: list[str] = []
     ref = list_videos(ref_dir, split)
     if not ref:
-        from smoke_video.sim.dataset_reader import is_dataset
-
         if split is not None and is_dataset(ref_dir):
             problems.append(f"--ref {ref_dir}: expected scenes in the dataset's {split!r} split (--split), got none")
         else:

@@ -13,6 +13,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import torch
+
 from smoke_video import budget
 
 
@@ -64,8 +66,6 @@ def _train_steps(scheduler: Any) -> int:
 
 def check_call_arguments(pipe: Any, args: dict[str, Any]) -> None:
     """Every argument of `SmokeVideoPipeline.__call__` (as a dict), under its own name; see the module doc."""
-    import torch
-
     video_steps, psi_steps = _train_steps(pipe.scheduler), _train_steps(pipe.psi_scheduler)
     frame_steps = _train_steps(pipe.frame_scheduler)
     check_int("num_inference_steps", args["num_inference_steps"], 1, video_steps)
@@ -74,7 +74,10 @@ def check_call_arguments(pipe: Any, args: dict[str, Any]) -> None:
     check_int("num_frames", args["num_frames"], 1, pipe.unet.config.motion_max_seq_length)
     for name in ("height", "width"):
         check_int(name, args[name], 1, 1 << 20, allow_none=True)
-    check_float("guidance_scale", args["guidance_scale"], 0.0, MAX_GUIDANCE_SCALE)
+    check_float("guidance_scale", args["guidance_scale"], 0.0, MAX_GUIDANCE_SCALE, allow_none=True)
+    check_float("strength", args["strength"], 0.0, 1.0, allow_none=True)
+    if args["noise_warp"] is not None:
+        check_bool("noise_warp", args["noise_warp"])
     for name in ("first_frame_guidance_scale", "psi_guidance_scale"):
         check_float(name, args[name], 0.0, MAX_GUIDANCE_SCALE, allow_none=True)
     check_float("motion_scale", args["motion_scale"], -100.0, 100.0)

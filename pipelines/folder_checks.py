@@ -24,6 +24,8 @@ import re
 from collections.abc import Callable, Iterator
 from typing import Any
 
+import torch
+
 
 MAX_DEFAULT_SIDE = 2048  # px: a U-Net whose configured sample size means a larger default image is refused
 MAX_SAMPLE_SIZE = 4096  # any `sample_size` field (pixels or latents)
@@ -226,7 +228,6 @@ def _read_json(path: str, folder: str, where: str) -> dict:
 
 def _check_scheduler(cls: type, config: dict, folder: str, where: str) -> int:
     """Build the scheduler from its config; its betas must lie in (0, 1). Returns its num_train_timesteps."""
-    import torch
 
     try:
         scheduler = cls.from_config(config)
@@ -364,7 +365,6 @@ def check_default_sizes(folder: str, pipe: Any) -> None:
 
 def check_loaded_pipeline(folder: str | os.PathLike, pipe: Any) -> None:
     """Weights complete, tokenizers whole, default sizes within reach (see the module doc)."""
-    import torch
 
     folder = os.fspath(folder)
     components = pipe.components

@@ -24,6 +24,9 @@ import json
 import os
 from collections.abc import Iterator
 
+from diffusers.utils import logging as diffusers_logging
+from transformers.utils import logging as transformers_logging
+
 from smoke_video import provenance as prov
 from smoke_video.atomic import atomic_write_text
 from smoke_video.pipelines import folder_checks
@@ -41,8 +44,6 @@ def _quiet_loading(quiet: bool) -> Iterator[None]:
     if not quiet:
         yield
         return
-    from diffusers.utils import logging as diffusers_logging
-    from transformers.utils import logging as transformers_logging
 
     levels = diffusers_logging.get_verbosity(), transformers_logging.get_verbosity()
     diffusers_logging.set_verbosity_error()

@@ -26,6 +26,7 @@ sample's first frame). The default collate turns strings into lists and ints int
 from __future__ import annotations
 
 import json
+import zipfile
 import zlib
 from collections import OrderedDict
 from pathlib import Path
@@ -129,7 +130,6 @@ def _first_bad_frame(array: np.ndarray) -> int:
 
 def _check_archive(path: Path, entry: dict[str, Any]) -> None:
     """A scene's zip of PNG frames: readable, every member's CRC right, at least the manifest's frames."""
-    import zipfile
 
     try:
         with zipfile.ZipFile(path, "r") as archive:

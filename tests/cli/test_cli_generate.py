@@ -35,10 +35,18 @@ def test_generate_defaults_to_the_shipped_trained_pipeline(tmp_path, capsys):
     # every sampling default is the shipped model's recorded one (model_index.json), none the CLI's own
     assert (settings["guidance_scale"], settings["psi_guidance_scale"]) == (1.0, 3.0)
     assert (settings["first_frame_guidance_scale"], settings["first_frame_steps"]) == (1.5, 100)
+    assert (settings["strength"], settings["noise_warp"]) == (0.0, True)  # the video U-Net's recorded defaults
     sheet = cv2.imread(str(out / "contact_sheet.png"))
     assert sheet is not None and sheet.shape[1] > 8 * 128  # sketch | psi | first frame | 6 frames
     assert main(["generate", "--example=nope", f"--out={tmp_path / 'x'}"]) == 2
     assert "--example: expected one of" in capsys.readouterr().err
+    assert main(["generate", "--example=swirl", "--strength=1.5", f"--out={tmp_path / 'y'}"]) == 2
+    assert "--strength: expected a number in [0, 1], got 1.5" in capsys.readouterr().err
+    refined = tmp_path / "refined"
+    argv = ["generate", "--example=swirl", "--num-frames=4", "--steps=4", "--strength=0.5", "--noise-warp=off"]
+    assert main([*argv, f"--out={refined}"]) == 0
+    settings = json.loads((refined / "generate.json").read_text())
+    assert (settings["strength"], settings["noise_warp"]) == (0.5, False)
 
 
 def test_generate_writes_video_and_intermediates(sketch_files, tmp_path, capsys):
