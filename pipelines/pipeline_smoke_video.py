@@ -409,6 +409,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             height, width: one size for every stage; default the video U-Net's sample size.
             output_type: "pil", "np", "pt" or "latent" (video latents; intermediates as tensors).
         """
+        call_checks.check_bool("return_dict", return_dict)  # not part of the staged run's options
         options = dict(locals())  # this call's arguments, for the staged run
         del options["self"], options["return_dict"]
         call = self.prepare_call(**options)

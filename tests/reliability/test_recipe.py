@@ -13,7 +13,7 @@ SMALLER = {
     "build-dataset": ["--n-scenes=4", "--n-frames=30", "--clip-start=10", "--clip-end=30", "--sample-frames=4"]
     + ["--pairs-per-scene=2", "--val-fraction=0.25", "--test-fraction=0.5", "--workers=1", "--quiet"],
     "generate": ["--num-frames=4", "--steps=2"],
-    "eval": ["--no-progress"],
+    "eval": ["--no-progress", "--allow-few-frames"],  # generate is shrunk to 4 frames: under half of the clip
 }
 
 

@@ -157,7 +157,8 @@ def test_init_from_and_smoke_weight_are_checked(micro_dataset, tmp_path, run_scr
 
 
 def test_frame_targets_build_their_own_stages_autoencoder():
-    """`frame` is the first-frame LDM's autoencoder, `video_frame` the video's: the cpu preset gives them 4x / 8x."""
+    """`frame` is the first-frame LDM's autoencoder, `video_frame` the video's: the cpu preset gives both 4x (the
+    video stage works on the first frame's latent space), the sd15 preset 8x / 8x on other sizes."""
     from argparse import Namespace
 
     from smoke_video.train.train_autoencoder import build_autoencoder
@@ -166,10 +167,10 @@ def test_frame_targets_build_their_own_stages_autoencoder():
         return build_autoencoder(Namespace(target=target, init_from=None, model_preset=preset, seed=0), 1.0)
 
     first, video = built("frame", "cpu"), built("video_frame", "cpu")
-    assert len(first.config.block_out_channels) == 3 and len(video.config.block_out_channels) == 4
+    assert len(first.config.block_out_channels) == 3 and len(video.config.block_out_channels) == 3
     tiny_first, tiny_video = built("frame", "tiny"), built("video_frame", "tiny")
     assert tiny_first.config == tiny_video.config  # one folder can serve both stages when the preset says so
     x = torch.zeros(1, 3, 64, 64)
     with torch.no_grad():
         assert first.encode(x).latent_dist.mode().shape == (1, 4, 16, 16)
-        assert video.encode(x).latent_dist.mode().shape == (1, 4, 8, 8)
+        assert video.encode(x).latent_dist.mode().shape == (1, 4, 16, 16)
