@@ -95,7 +95,7 @@ def bench_stages(example: str) -> dict[str, float]:
 
     from smoke_video.cli.generate import Job, load_pipeline, publish
     from smoke_video.examples import EXAMPLES, sketch_path
-    from smoke_video.pipelines import pipeline_smoke_video as psv
+    from smoke_video.pipelines import smoke_video_call as psv
 
     times: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -114,7 +114,7 @@ def bench_stages(example: str) -> dict[str, float]:
         finally:
             times["sketch read + letterbox"] = times.get("sketch read + letterbox", 0.0) + time.perf_counter() - t
 
-    letterbox = psv.normalize_sketches
+    letterbox = psv.sketch_tensor
 
     def timed_letterbox(*args, **kwargs):
         t = time.perf_counter()
@@ -123,7 +123,7 @@ def bench_stages(example: str) -> dict[str, float]:
         finally:
             times["sketch read + letterbox"] = times.get("sketch read + letterbox", 0.0) + time.perf_counter() - t
 
-    psv.decode_images, psv.normalize_sketches = timed_read, timed_letterbox
+    psv.decode_images, psv.sketch_tensor = timed_read, timed_letterbox
     try:
         sketch, prompt = str(sketch_path(example)), EXAMPLES[example]["prompt"]
         t0 = time.perf_counter()
@@ -138,7 +138,7 @@ def bench_stages(example: str) -> dict[str, float]:
         )
         call = time.perf_counter() - t0
     finally:
-        psv.decode_images, psv.normalize_sketches = read, letterbox
+        psv.decode_images, psv.sketch_tensor = read, letterbox
     staged = sum(v for k, v in times.items() if not k.startswith("load"))
     times["pipeline call (total)"] = call
     times["rest of the call (checks, postprocess)"] = call - staged
