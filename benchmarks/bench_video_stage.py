@@ -33,6 +33,7 @@ from smoke_video.eval.video_truth_quality import (
     summarise,
     video_truth_quality,
 )
+from smoke_video.image_range import unit_rgb
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 
@@ -54,7 +55,7 @@ def truth_sheet(pipe: MotionControlVideoPipeline, windows: list[dict], config: V
     picks = [f for f in (0, 5, 10, 15) if f < config.num_frames]
     rows = []
     for window in windows:
-        truth = ((window["video"].float() + 1) / 2).clamp(0, 1).permute(0, 2, 3, 1).numpy()
+        truth = unit_rgb(window["video"]).permute(0, 2, 3, 1).numpy()
         ours = learned_video("shipped", pipe, window, config.seeds[0], config)
         rows.append([truth[f] for f in picks] + [ours[f] for f in picks])
     labels = [f"truth {f}" for f in picks] + [f"ours {f}" for f in picks]

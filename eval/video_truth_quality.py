@@ -25,11 +25,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from smoke_video.eval.motion_control_quality import psi_image_tensor
+from smoke_video.eval.pipeline_quality import reconstruct
 from smoke_video.eval.quality_table import QualityRow, at_least
 from smoke_video.eval.video_fidelity import FIDELITY_KEYS, video_fidelity
+from smoke_video.image_range import unit_rgb
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.psi_advection import advect_image, flow_from_psi
-from smoke_video.psi_image import psi_to_rgb
 from smoke_video.sim.dataset_reader import SmokeDataset
 from smoke_video.sim.video_guide import physics_guide_frames
 
@@ -53,25 +55,15 @@ class VideoTruthConfig:
 def first_windows(data: str, config: VideoTruthConfig) -> list[dict[str, Any]]:
     """The first window of each of the split's first `n_scenes` scenes (the reader's "video" samples)."""
     dataset = SmokeDataset(data, "video", config.split, sample_frames=config.num_frames)
-    first: dict[str, int] = {}
-    for index, (scene, frame) in enumerate(dataset._items):
-        first.setdefault(scene, index) if frame == 0 else None
-    indices = sorted(first.values())[: config.n_scenes]
-    if len(indices) < 1:
+    indices = [index for index in range(len(dataset)) if dataset._items[index][1] == 0][: config.n_scenes]
+    if not indices:
         raise ValueError(f"first_windows: expected scenes in the {config.split!r} split of {data!r}, got none")
     return [dataset[i] for i in indices]
 
 
 def _unit(frames: torch.Tensor) -> np.ndarray:
     """(F, 3, H, W) in [-1, 1] -> (F, H, W, 3) in [0, 1]."""
-    return ((frames.float() + 1.0) / 2.0).clamp(0.0, 1.0).permute(0, 2, 3, 1).numpy()
-
-
-@torch.no_grad()
-def _round_trip(pipe: MotionControlVideoPipeline, video: torch.Tensor) -> np.ndarray:
-    vae = pipe.vae
-    decoded = vae.decode(vae.encode(video.to(vae.dtype)).latent_dist.mode()).sample
-    return _unit(decoded)
+    return unit_rgb(frames).permute(0, 2, 3, 1).numpy()
 
 
 def baseline_video(name: str, pipe: MotionControlVideoPipeline, window: dict, num_frames: int) -> np.ndarray:
@@ -87,7 +79,7 @@ def baseline_video(name: str, pipe: MotionControlVideoPipeline, window: dict, nu
     if name == "physics guide":
         return physics_guide_frames(truth[0], psi.numpy(), num_frames, pipe.physics_guide_settings())
     if name == "autoencoder round trip":
-        return _round_trip(pipe, window["video"])
+        return _unit(reconstruct(pipe.vae, window["video"]))
     raise ValueError(f"baseline_video: expected one of {BASELINES}, got {name!r}")
 
 
@@ -101,8 +93,8 @@ def learned_video(
         raise ValueError(f"learned_video: expected one of {LEARNED}, got {name!r}")
     motion_scale, guide_scale = scales[name]
     psi = window["psi"][0, 0]
-    first = ((window["first_frame"] + 1.0) / 2.0).clamp(0.0, 1.0)
-    image = torch.from_numpy(psi_to_rgb(psi.numpy())).permute(2, 0, 1).float() / 255.0
+    first = unit_rgb(window["first_frame"])
+    image = psi_image_tensor(psi.numpy())
     height, width = first.shape[-2:]
     return pipe(
         window["prompt"],

@@ -10,7 +10,7 @@ from diffusers import AutoencoderKL
 from diffusers.schedulers.scheduling_utils import SchedulerMixin
 from diffusers.utils.torch_utils import randn_tensor
 
-from smoke_video.psi_advection import flow_from_psi
+from smoke_video.psi_advection import flow_from_psi, trace_back
 
 
 def scale_latents(vae: AutoencoderKL, latents: torch.Tensor) -> torch.Tensor:
@@ -127,35 +127,6 @@ def mixed_video_noise(
     b, c, _, h, w = shape
     shared = randn_tensor((b, c, 1, h, w), generator=generator, device=torch.device(device), dtype=dtype)
     return correlation**0.5 * shared + (1.0 - correlation) ** 0.5 * independent
-
-
-def trace_back(flow: torch.Tensor, num_frames: int) -> torch.Tensor:
-    """Positions (B, F, h, w, 2) = (x, row) from which each cell's content came f frames earlier in a steady `flow`.
-
-    flow (B, h, w, 2): cells per frame (dx, drow). One Euler step per frame backwards, the flow sampled bilinearly
-    at the traced point (border repeated); frame 0 is the grid itself.
-    """
-    if flow.ndim != 4 or flow.shape[-1] != 2:
-        raise ValueError(f"trace_back: expected a flow (B, h, w, 2), got {tuple(flow.shape)}")
-    batch, height, width, _ = flow.shape
-    flow = flow.float()
-    rows, cols = torch.meshgrid(
-        torch.arange(height, dtype=torch.float32, device=flow.device),
-        torch.arange(width, dtype=torch.float32, device=flow.device),
-        indexing="ij",
-    )
-    position = torch.stack([cols, rows], dim=-1).expand(batch, -1, -1, -1).clone()
-    scale = torch.tensor([2.0 / width, 2.0 / height], device=flow.device)
-    channels = flow.permute(0, 3, 1, 2)  # (B, 2, h, w)
-    positions = [position]
-    for _ in range(1, num_frames):
-        grid = (position + 0.5) * scale - 1.0
-        local = torch.nn.functional.grid_sample(
-            channels, grid, mode="bilinear", padding_mode="border", align_corners=False
-        ).permute(0, 2, 3, 1)
-        position = position - local
-        positions.append(position)
-    return torch.stack(positions, dim=1)
 
 
 def warped_video_noise(

@@ -352,7 +352,6 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
         guide_type = getattr(self.unet.config, "first_frame_guide", "static")
         scale = float(motion_scale if guide_scale is None else guide_scale)
         image = self.prepare_first_frame(first_frame, batch_size, height, width)  # (B, 3, H, W) in [0, 1]
-        known_first = self.encode_first_frame(image, device, prompt_embeds.dtype)  # (B, C, h, w)
         needs_psi = (guide_type != "static" and scale != 0.0) or noise_warp
         psi_field = self.prepare_psi_field(psi, batch_size, height, width) if needs_psi else None
         guide_latents = None
@@ -360,6 +359,9 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
             frames = self.guide_frames(image, psi_field, num_frames, scale)  # (B, F, 3, H, W)
             guide_latents = encode_video_frames(self.vae, frames.to(device), chunk=max(1, batch_size * num_frames))
             guide_latents = guide_latents.to(prompt_embeds.dtype)  # (B, C, F, h, w)
+            known_first = guide_latents[:, :, 0]  # the guide's frame 0 is the first frame: encoded once
+        else:
+            known_first = self.encode_first_frame(image, device, prompt_embeds.dtype)  # (B, C, h, w)
         first_frame_latents = known_first if guide_type == "static" else guide_latents
         first_frame_latents = torch.cat([first_frame_latents] * copies)
 

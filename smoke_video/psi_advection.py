@@ -35,49 +35,68 @@ def _to_grid(positions: torch.Tensor, height: int, width: int) -> torch.Tensor:
     return (positions + 0.5) * scale - 1.0
 
 
+def trace_back(flow: torch.Tensor, num_frames: int, substeps: int = 1) -> torch.Tensor:
+    """Positions (B, F, H, W, 2) = (x, row) from which each pixel's content came f frames earlier in a steady `flow`.
+
+    flow (B, H, W, 2): pixels per frame (dx, drow). `substeps` Euler steps per frame backwards, the flow sampled
+    bilinearly at the traced point (border repeated); frame 0 is the grid itself. Shared by `advect_image` and the
+    warped noise (`pipelines.latents.warped_video_noise`).
+    """
+    if flow.ndim != 4 or flow.shape[-1] != 2:
+        raise ValueError(f"trace_back: expected a flow (B, H, W, 2), got {tuple(flow.shape)}")
+    if num_frames < 1 or substeps < 1:
+        raise ValueError(f"trace_back: expected num_frames >= 1 and substeps >= 1, got {num_frames}, {substeps}")
+    batch, height, width, _ = flow.shape
+    step_channels = (flow.float() / substeps).permute(0, 3, 1, 2)  # (B, 2, H, W): to sample the flow at traced points
+    rows, cols = torch.meshgrid(
+        torch.arange(height, dtype=torch.float32, device=flow.device),
+        torch.arange(width, dtype=torch.float32, device=flow.device),
+        indexing="ij",
+    )
+    position = torch.stack([cols, rows], dim=-1).expand(batch, -1, -1, -1).clone()  # (B, H, W, 2)
+    positions = [position]
+    for _ in range(1, num_frames):
+        for _ in range(substeps):
+            local = F.grid_sample(
+                step_channels,
+                _to_grid(position, height, width),
+                mode="bilinear",
+                padding_mode="border",
+                align_corners=False,
+            )  # (B, 2, H, W): the flow where each traced point is
+            position = position - local.permute(0, 2, 3, 1)
+        positions.append(position)
+    return torch.stack(positions, dim=1)
+
+
 def advect_image(
     image: torch.Tensor, flow: torch.Tensor, num_frames: int, frames_per_unit: float = 1.0, substeps: int = 2
 ) -> torch.Tensor:
     """Frames (B, C, F, H, W) of `image` (B, C, H, W) carried along `flow` (B, H, W, 2) in cells per unit time.
 
     Frame 0 is `image` itself; frame f samples `image` (bilinear, border repeated) at the point whose path through
-    the steady flow reaches each pixel after f frames (`substeps` Euler steps per frame, backwards). A frame moves
-    `frames_per_unit` x flow pixels; 0 gives the image repeated (no motion).
+    the steady flow reaches each pixel after f frames (`trace_back`, `substeps` Euler steps per frame). A frame
+    moves `frames_per_unit` x flow pixels; 0 gives the image repeated (no motion).
     """
     if image.ndim != 4:
         raise ValueError(f"advect_image: expected an image (B, C, H, W), got {tuple(image.shape)}")
     batch, _, height, width = image.shape
     if tuple(flow.shape) != (batch, height, width, 2):
         raise ValueError(f"advect_image: expected flow {(batch, height, width, 2)}, got {tuple(flow.shape)}")
-    if num_frames < 1 or substeps < 1:
-        raise ValueError(f"advect_image: expected num_frames >= 1 and substeps >= 1, got {num_frames}, {substeps}")
     if not np.isfinite(frames_per_unit):
         raise ValueError(f"advect_image: expected a finite frames_per_unit, got {frames_per_unit}")
     image = image.float()
-    step = flow.to(image.device).float() * (frames_per_unit / substeps)  # (B, H, W, 2) pixels per substep
-    step_channels = step.permute(0, 3, 1, 2)  # (B, 2, H, W): to sample the flow at traced points
-    rows, cols = torch.meshgrid(
-        torch.arange(height, dtype=torch.float32, device=image.device),
-        torch.arange(width, dtype=torch.float32, device=image.device),
-        indexing="ij",
-    )
-    positions = torch.stack([cols, rows], dim=-1).expand(batch, -1, -1, -1).clone()  # (B, H, W, 2)
-    frames = [image]
-    for _ in range(1, num_frames):
-        for _ in range(substeps):
-            local = F.grid_sample(
-                step_channels,
-                _to_grid(positions, height, width),
-                mode="bilinear",
-                padding_mode="border",
-                align_corners=False,
-            )  # (B, 2, H, W): the flow where each traced point is
-            positions = positions - local.permute(0, 2, 3, 1)
-        frames.append(
-            F.grid_sample(
-                image, _to_grid(positions, height, width), mode="bilinear", padding_mode="border", align_corners=False
-            )
+    positions = trace_back(flow.to(image.device).float() * frames_per_unit, num_frames, substeps)
+    frames = [image] + [
+        F.grid_sample(
+            image,
+            _to_grid(positions[:, f], height, width),
+            mode="bilinear",
+            padding_mode="border",
+            align_corners=False,
         )
+        for f in range(1, num_frames)
+    ]
     return torch.stack(frames, dim=2)  # (B, C, F, H, W)
 
 

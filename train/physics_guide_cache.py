@@ -21,7 +21,9 @@ import torch
 from torch.utils.data import Dataset
 
 from smoke_video.atomic import atomic_write_bytes, atomic_write_text
-from smoke_video.sim.video_guide import PhysicsGuideSettings, physics_guide_frames
+from smoke_video.image_range import unit_rgb
+from smoke_video.sim.video_guide import PhysicsGuideSettings
+from smoke_video.train.video_batch import physics_guide_video
 
 
 CACHE_FOLDER = "physics_guide"
@@ -62,9 +64,11 @@ class PhysicsGuideCache(Dataset):
             if frames is not None and frames.shape[0] != self.num_frames:
                 frames = None
         if frames is None:
-            first = ((sample["first_frame"].float() + 1.0) / 2.0).clamp(0.0, 1.0).permute(1, 2, 0).numpy()
-            video = physics_guide_frames(first, sample["psi"][0, 0].numpy(), self.num_frames, self.settings)
-            frames = np.clip(np.round(video * 255.0), 0, 255).astype(np.uint8)  # (F, H, W, 3)
+            video = physics_guide_video(
+                sample["first_frame"][None], sample["psi"][:1, 0], self.num_frames, self.settings
+            )
+            frames = np.clip(np.round(unit_rgb(video[0]).permute(0, 2, 3, 1).numpy() * 255.0), 0, 255)
+            frames = frames.astype(np.uint8)  # (F, H, W, 3)
             atomic_write_bytes(path, _npy_bytes(frames))
         guide = torch.from_numpy(frames.astype(np.float32) / 127.5 - 1.0).permute(0, 3, 1, 2)  # (F, 3, H, W)
         return {**sample, "guide": guide}

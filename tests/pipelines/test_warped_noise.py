@@ -3,7 +3,8 @@
 import pytest
 import torch
 
-from smoke_video.pipelines.latents import latent_flow, mixed_video_noise, trace_back, warped_video_noise
+from smoke_video.pipelines.latents import latent_flow, mixed_video_noise, warped_video_noise
+from smoke_video.psi_advection import trace_back
 
 
 def _noise(flow: torch.Tensor, correlation: float = 0.9, seed: int = 0, frames: int = 5) -> torch.Tensor:
