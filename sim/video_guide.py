@@ -16,6 +16,11 @@ background + E after f x `steps_per_frame` steps. For a render of ours E = alpha
 smoke's opacity exactly as the renderer would draw it; the thickness law (Beer-Lambert) is not inverted, which
 only changes how strongly buoyancy acts on thin and thick smoke.
 
+The truth's sources keep emitting while its smoke decays (`sim/scene.py`: lifetime 60-120 steps), so plumes grow
+stems. The guide estimates the source from the frame: decaying smoke is densest where it is freshest, so the
+source is where |E| is at least `source_threshold` of its maximum; there E relaxes back towards its first-frame
+value at rate `emission` per unit time, and everywhere E decays at rate `decay` (about the data's mean lifetime).
+
 All arrays are image layout (row 0 = top), float32, RGB in [0, 1]; the simulator works y-up internally.
 """
 
@@ -47,12 +52,21 @@ class PhysicsGuideSettings:
     guidance: c of eq. 5.12 (0: the flow evolves freely from ψ's; 1: pinned to ψ's flow each step).
     buoyancy: upward acceleration per unit of |E| (the smoke's RGB distance from the background).
     vorticity_eps: vorticity confinement (0 = off).
+    emission: rate per unit time at which E inside the estimated source relaxes to its first-frame value (0: none).
+    source_threshold: the source is where |E| >= this fraction of the first frame's maximum |E|.
+    decay: E's decay rate per unit time (1 / the smoke's lifetime; 0: the smoke never fades).
+
+    The defaults were chosen on the cpu dataset's validation windows (`benchmarks/bench_video_stage.py` measures
+    the guide on the test windows).
     """
 
     steps_per_frame: int = 4
     guidance: float = 0.1
-    buoyancy: float = 0.02
+    buoyancy: float = 0.08
     vorticity_eps: float = 0.0
+    emission: float = 0.3
+    source_threshold: float = 0.4
+    decay: float = 0.01
 
     def __post_init__(self) -> None:
         if isinstance(self.steps_per_frame, bool) or not isinstance(self.steps_per_frame, int):
@@ -61,7 +75,15 @@ class PhysicsGuideSettings:
             raise ValueError(
                 f"physics guide steps_per_frame: expected an integer in [1, 64], got {self.steps_per_frame}"
             )
-        for name, low, high in (("guidance", 0.0, 1.0), ("buoyancy", -1.0, 1.0), ("vorticity_eps", 0.0, 1.0)):
+        ranges = (
+            ("guidance", 0.0, 1.0),
+            ("buoyancy", -1.0, 1.0),
+            ("vorticity_eps", 0.0, 1.0),
+            ("emission", 0.0, 1.0),
+            ("source_threshold", 0.0, 1.0),
+            ("decay", 0.0, 1.0),
+        )
+        for name, low, high in ranges:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"physics guide {name}: expected a finite number, got {value!r}")
@@ -136,8 +158,9 @@ def physics_guide_frames(
     """Frames (F, H, W, 3) in [0, 1] of `first_frame` (H, W, 3) in [0, 1] simulated under the guidance of `psi`.
 
     `psi` is the physical stream function in image layout (any size with the frame's aspect ratio; resized with its
-    values scaled, `guide_from_psi_image`). Frame 0 is `first_frame` itself. A zero ψ with zero buoyancy returns
-    the first frame repeated (nothing moves); a ψ whose flow is steady under guidance 1 moves the smoke along it.
+    values scaled, `guide_from_psi_image`). Frame 0 is `first_frame` itself. A zero ψ with zero buoyancy and decay
+    returns the first frame repeated (nothing moves or fades); a ψ whose flow is steady under guidance 1 moves the
+    smoke along it.
     """
     settings = PhysicsGuideSettings() if settings is None else settings
     frame = np.asarray(first_frame, dtype=np.float32)
@@ -152,19 +175,22 @@ def physics_guide_frames(
     params = guide_sim_params(height, width, settings)
     background = estimate_background(frame)
     excess = np.ascontiguousarray((frame - background)[::-1].transpose(2, 0, 1))  # (3, H, W) y-up
-    state = SmokeState(
-        u=guide.u.astype(np.float32).copy(),
-        v=guide.v.astype(np.float32).copy(),
-        density=np.linalg.norm(excess, axis=0).astype(np.float32),
-    )
+    first_excess = excess.copy()
+    magnitude = np.linalg.norm(excess, axis=0).astype(np.float32)
+    source = (magnitude >= settings.source_threshold * magnitude.max()) & (magnitude > 0)
+    emission = (settings.emission * source).astype(np.float32)  # per-cell relaxation rate towards the first frame
+    state = SmokeState(u=guide.u.astype(np.float32).copy(), v=guide.v.astype(np.float32).copy(), density=magnitude)
     fields = SceneFields()
     frames = [frame]
     for _ in range(1, num_frames):
         for _ in range(settings.steps_per_frame):
             n = substeps(state, params, params.dt)
             for _ in range(n):
-                state = substep(state, params, params.dt / n, fields, guide)
-                excess = np.stack([advect_maccormack_fast(e, state.u, state.v, params.dt / n) for e in excess])
+                dt = params.dt / n
+                state = substep(state, params, dt, fields, guide)
+                excess = np.stack([advect_maccormack_fast(e, state.u, state.v, dt) for e in excess])
+                excess *= 1.0 - settings.decay * dt
+                excess += dt * emission * (first_excess - excess)
             state = state.replace(density=np.linalg.norm(excess, axis=0).astype(np.float32))
         image = background + excess.transpose(1, 2, 0)[::-1]
         frames.append(np.clip(image, 0.0, 1.0).astype(np.float32))

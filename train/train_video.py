@@ -10,6 +10,10 @@ and widens `conv_in` with zero-initialised first-frame channels (mask + frame-0 
 the video denoising loss (eq. 7.1 without the OMCM) on clips of `--num_frames` frames every `--sample_stride`
 stored frames; prompts are dropped with `--prompt_dropout` for classifier-free guidance (AnimateDiff: 0.1).
 
+`--init_video_unet`: warm-start from a trained video U-Net instead (a `MotionControlVideoPipeline` or
+`SmokeVideoPipeline` folder's unet/, e.g. the shipped model's, to fine-tune it on another guide); `--image_unet`
+then only supplies the VAE, text encoder, tokenizer and scheduler (its unet/ is not read).
+
 `--train_unet`: "motion" (the motion modules, AnimateDiff), "motion_and_conv_in" (+ `conv_in`, which holds the
 first-frame channels: PIA), or "all" (the whole video U-Net, for a base that is itself small and freshly trained).
 
@@ -89,6 +93,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     group.add_argument(
         "--motion_adapter", type=str, default=None, help="AnimateDiff MotionAdapter folder [new, zero-initialised]."
     )
+    group.add_argument(
+        "--init_video_unet",
+        type=str,
+        default=None,
+        help="Warm start: a folder whose unet/ is a trained video U-Net (then --image_unet's unet/ is not read).",
+    )
     group.add_argument("--train_unet", type=str, default="motion_and_conv_in", choices=TRAIN_UNET)
     group.add_argument(
         "--prediction_type", type=str, default=None, choices=["epsilon", "v_prediction"], help="[the base's]"
@@ -104,16 +114,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def load_image_folder(path: str) -> dict:
-    """The base of the video model: image U-Net, VAE, text encoder, tokenizer and scheduler config from one folder."""
-    missing = [part for part in IMAGE_FOLDER_PARTS if not (Path(path) / part).is_dir()]
+def load_image_folder(path: str, with_unet: bool = True) -> dict:
+    """The base of the video model: image U-Net, VAE, text encoder, tokenizer and scheduler config from one folder
+    (without the U-Net where `with_unet` is False)."""
+    parts = IMAGE_FOLDER_PARTS if with_unet else IMAGE_FOLDER_PARTS[1:]
+    missing = [part for part in parts if not (Path(path) / part).is_dir()]
     if missing:
         raise ValueError(
-            f"--image_unet: expected a folder with {'/ '.join(IMAGE_FOLDER_PARTS)}/ (train_image_unet.py's final/ or "
+            f"--image_unet: expected a folder with {'/ '.join(parts)}/ (train_image_unet.py's final/ or "
             f"an SD1.5 folder), got {path!r} without {', '.join(missing)}"
         )
     return {
-        "unet2d": UNet2DConditionModel.from_pretrained(path, subfolder="unet"),
+        "unet2d": UNet2DConditionModel.from_pretrained(path, subfolder="unet") if with_unet else None,
         "vae": AutoencoderKL.from_pretrained(path, subfolder="vae"),
         "text_encoder": CLIPTextModel.from_pretrained(path, subfolder="text_encoder"),
         "tokenizer": CLIPTokenizer.from_pretrained(path, subfolder="tokenizer"),
@@ -134,6 +146,19 @@ def new_motion_adapter(config: dict, unet2d: UNet2DConditionModel, seed: int) ->
     return adapter
 
 
+def warm_start_unet(path: str, vae: AutoencoderKL) -> UNetMotionControlModel:
+    """The trained video U-Net in `path`/unet/, checked against the base's VAE (the latents it denoises)."""
+    if not (Path(path) / "unet").is_dir():
+        raise ValueError(f"--init_video_unet: expected a folder with a video U-Net in unet/, got {path!r}")
+    unet = UNetMotionControlModel.from_pretrained(path, subfolder="unet")
+    if unet.config.out_channels != vae.config.latent_channels:
+        raise ValueError(
+            f"--init_video_unet: expected a U-Net for {vae.config.latent_channels}-channel latents (--image_unet's "
+            f"VAE), got {unet.config.out_channels} output channels in {path!r}"
+        )
+    return unet
+
+
 def select_trainable(unet: UNetMotionControlModel, mode: str) -> None:
     """Set `requires_grad` for `--train_unet`: motion modules, + conv_in (first-frame channels), or everything."""
     if mode == "all":
@@ -149,7 +174,7 @@ def main(args: argparse.Namespace) -> None:
     config = presets.resolve_config(args.model_preset)
 
     # 1. The base (frozen VAE and text encoder), the video U-Net, the zero OMCM, schedulers
-    base = load_image_folder(args.image_unet)
+    base = load_image_folder(args.image_unet, with_unet=args.init_video_unet is None)
     vae, text_encoder, tokenizer = base["vae"], base["text_encoder"], base["tokenizer"]
     for frozen in (vae, text_encoder):
         frozen.requires_grad_(False)
@@ -162,18 +187,22 @@ def main(args: argparse.Namespace) -> None:
             f"--prediction_type: expected the base's {base_prediction!r} unless --train_unet all (a frozen image "
             f"U-Net cannot change what it predicts), got {prediction_type!r}"
         )
-    motion_adapter = (
-        MotionAdapter.from_pretrained(args.motion_adapter)
-        if args.motion_adapter
-        else new_motion_adapter(config, base["unet2d"], args.seed)
-    )
-    threshold = config["unet"].get("motion_control_timestep_threshold")
-    unet = UNetMotionControlModel.from_unet2d(
-        base["unet2d"],
-        motion_adapter,
-        **({} if threshold is None else {"motion_control_timestep_threshold": threshold}),
-    )
-    del base["unet2d"], motion_adapter
+    if args.init_video_unet:
+        unet = warm_start_unet(args.init_video_unet, vae)
+    else:
+        motion_adapter = (
+            MotionAdapter.from_pretrained(args.motion_adapter)
+            if args.motion_adapter
+            else new_motion_adapter(config, base["unet2d"], args.seed)
+        )
+        threshold = config["unet"].get("motion_control_timestep_threshold")
+        unet = UNetMotionControlModel.from_unet2d(
+            base["unet2d"],
+            motion_adapter,
+            **({} if threshold is None else {"motion_control_timestep_threshold": threshold}),
+        )
+        del motion_adapter
+    del base["unet2d"]
     omcm = new_omcm(config["motion_control_adapter"], unet, vae, "psi_image", args.seed)
     omcm.requires_grad_(False)
     omcm.to(accelerator.device)

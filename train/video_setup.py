@@ -34,6 +34,15 @@ from smoke_video.train.motion_control_gain import guide_settings
 from smoke_video.train.physics_guide_cache import PhysicsGuideCache
 
 
+PHYSICS_FLAG_HELP = {  # the physics guide's float settings (`PhysicsGuideSettings`), one --physics_<key> flag each
+    "guidance": "c of eq. 5.12 [the U-Net's, 0.1]",
+    "buoyancy": "buoyancy per unit |E| [the U-Net's, 0.08]",
+    "emission": "relaxation rate of the estimated source back to its first-frame colour [the U-Net's, 0.3]",
+    "source_threshold": "the source is where |E| >= this fraction of its maximum [the U-Net's, 0.4]",
+    "decay": "the smoke's decay rate per unit time [the U-Net's, 0.01]",
+}
+
+
 def add_video_data_args(parser: argparse.ArgumentParser) -> None:
     """Clip sampling and validation-video arguments shared by the two video scripts."""
     data = parser.add_argument_group("video clips")
@@ -82,15 +91,8 @@ def add_video_model_args(parser: argparse.ArgumentParser) -> None:
         help="Advected guide: video pixels per frame per unit of ψ's flow [the U-Net's if it has an advected guide, "
         "else measured on train clips].",
     )
-    group.add_argument(
-        "--physics_guidance", type=float, default=None, help="Physics guide: c of eq. 5.12 [the U-Net's, 0.1]."
-    )
-    group.add_argument(
-        "--physics_buoyancy",
-        type=float,
-        default=None,
-        help="Physics guide: buoyancy per unit |E| [the U-Net's, 0.02].",
-    )
+    for key, help_text in PHYSICS_FLAG_HELP.items():
+        group.add_argument(f"--physics_{key}", type=float, default=None, help=f"Physics guide: {help_text}.")
     group.add_argument(
         "--physics_steps_per_frame",
         type=int,
@@ -144,8 +146,7 @@ def check_video_model_args(args: argparse.Namespace) -> None:
         raise ValueError(f"--max_timestep: expected an integer in [1, 1000], got {args.max_timestep}")
     if not 0.0 <= args.guide_dropout <= 1.0:
         raise ValueError(f"--guide_dropout: expected [0, 1], got {args.guide_dropout}")
-    physics = {"guidance": args.physics_guidance, "buoyancy": args.physics_buoyancy}
-    physics["steps_per_frame"] = args.physics_steps_per_frame
+    physics = {key: getattr(args, f"physics_{key}") for key in (*PHYSICS_FLAG_HELP, "steps_per_frame")}
     PhysicsGuideSettings(**{k: v for k, v in physics.items() if v is not None})  # range checks, named
 
 
@@ -166,11 +167,8 @@ def apply_video_model_args(unet: UNetMotionControlModel, args: argparse.Namespac
         settings = dict(getattr(unet.config, "physics_guide", None) or {})
         if "steps_per_frame" not in settings:
             settings["steps_per_frame"] = train.sample_stride * int(train.config.steps_per_frame)
-        for key, value in (
-            ("guidance", args.physics_guidance),
-            ("buoyancy", args.physics_buoyancy),
-            ("steps_per_frame", args.physics_steps_per_frame),
-        ):
+        for key in (*PHYSICS_FLAG_HELP, "steps_per_frame"):
+            value = getattr(args, f"physics_{key}")
             if value is not None:
                 settings[key] = value
         unet.register_to_config(physics_guide=PhysicsGuideSettings.from_dict(settings).to_dict())

@@ -127,3 +127,20 @@ def test_a_physics_guided_run_records_its_sampling_defaults_and_caches_each_clip
     shutil.rmtree(out / "final")
     run_script(train_video, argv + ["--resume_from_checkpoint", "latest"])
     assert [p.stat().st_mtime_ns for p in cached] == stamps  # read back, not simulated again
+
+
+def test_a_warm_start_fine_tunes_a_trained_video_unet_on_another_guide(
+    video_run, micro_dataset, image_unet_final, tmp_path, run_script, quick
+):
+    trained = MotionControlVideoPipeline.from_pretrained(video_run / "final").unet
+    argv = ["--image_unet", image_unet_final, "--data", micro_dataset, "--output_dir", tmp_path / "warm", *quick]
+    argv += ["--num_validation_windows", 2, "--validation_videos", 0, "--train_unet", "all", "--learning_rate", 1e-12]
+    argv += ["--init_video_unet", video_run / "final", "--first_frame_guide", "physics", "--physics_emission", 0.2]
+    run_script(train_video, argv)
+    warm = MotionControlVideoPipeline.from_pretrained(tmp_path / "warm" / "final").unet
+    assert warm.config.first_frame_guide == "physics" and warm.config.physics_guide["emission"] == 0.2
+    trained_weights = trained.state_dict()
+    for key, value in warm.state_dict().items():  # lr ~ 0: the trained weights, not a new model's (Adam moves >1e-5)
+        assert torch.allclose(value, trained_weights[key], atol=1e-8), key
+    with pytest.raises(ValueError, match="--init_video_unet: expected a folder with a video U-Net in unet/"):
+        run_script(train_video, argv[:-6] + ["--init_video_unet", tmp_path, "--output_dir", tmp_path / "bad"])
