@@ -59,7 +59,7 @@ def test_the_source_keeps_emitting_while_the_smoke_decays():
     psi = 0.5 * (H - rows)  # the smoke is blown rightwards, away from where it started
     excess = lambda video: np.linalg.norm(video - background, axis=-1)  # noqa: E731
     source = excess(frame) >= 0.4 * excess(frame).max()
-    base = dict(guidance=1.0, buoyancy=0.0, steps_per_frame=2)
+    base = {"guidance": 1.0, "buoyancy": 0.0, "steps_per_frame": 2}
     blown = physics_guide_frames(frame, psi, 5, PhysicsGuideSettings(**base, emission=0.0, decay=0.0))
     emitting = physics_guide_frames(frame, psi, 5, PhysicsGuideSettings(**base, emission=0.5, decay=0.0))
     assert excess(emitting[4])[source].mean() > 1.5 * excess(blown[4])[source].mean()  # refilled at the source
