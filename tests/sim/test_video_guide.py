@@ -48,7 +48,9 @@ def test_a_uniform_psi_moves_the_smoke_along_its_flow_and_buoyancy_lifts_it():
     row0, col0 = _smoke_centre(video[0], background)
     row4, col4 = _smoke_centre(video[4], background)
     assert 2.5 < col4 - col0 < 5.0 and abs(row4 - row0) < 0.5  # about 4 steps x 2 x 0.5 cells, walls slow it
-    lifted = physics_guide_frames(frame, np.zeros((H, W), np.float32), 5, PhysicsGuideSettings(buoyancy=0.05, emission=0))
+    lifted = physics_guide_frames(
+        frame, np.zeros((H, W), np.float32), 5, PhysicsGuideSettings(buoyancy=0.05, emission=0)
+    )
     assert _smoke_centre(lifted[4], background)[0] < row0 - 0.3  # rows grow downwards: smoke rises
 
 
