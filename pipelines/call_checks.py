@@ -111,7 +111,7 @@ def check_call_arguments(pipe: Any, args: dict[str, Any]) -> None:
 # ---- cost -------------------------------------------------------------------------------------------------------
 
 
-def _unet_macs(config: Any, latent_h: int, latent_w: int) -> float:
+def unet_macs(config: Any, latent_h: int, latent_w: int) -> float:
     """Multiply-adds of one forward of a `UNet2DModel` / `UNet2DConditionModel`-like config at a latent size:
     3x3 convolutions of its ResNets (down, and up with one more layer) and self-attention (QK^T and AV) where a
     block has attention."""
@@ -154,11 +154,11 @@ def call_cost(
         ("first_frame", pipe.frame_unet, pipe.frame_vae),
     ):
         f = _vae_factor(vae)
-        macs = _unet_macs(unet.config, height / f, width / f) * steps[stage] * copies[stage] * batch
+        macs = unet_macs(unet.config, height / f, width / f) * steps[stage] * copies[stage] * batch
         seconds += macs / MACS_PER_SECOND
     f = _vae_factor(pipe.vae)
     try:  # the video U-Net's image layers, once per frame (its motion layers attend over frames: small)
-        video = _unet_macs(pipe.unet.config, height / f, width / f)
+        video = unet_macs(pipe.unet.config, height / f, width / f)
         seconds += video * steps["video"] * copies["video"] * batch * steps["frames"] / MACS_PER_SECOND
     except (AttributeError, TypeError, KeyError):
         pass  # a video U-Net config of another shape: its own check_memory bounds it

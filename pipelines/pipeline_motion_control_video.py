@@ -314,6 +314,7 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
             prompt_embeds,
             negative_prompt_embeds,
         )
+        self.check_call_types(callback_on_step_end, generator, return_dict, first_frame_replacement)
         if prompt_embeds is not None:
             batch_size = prompt_embeds.shape[0]
         else:
@@ -331,7 +332,7 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
         self._guidance_scale = guidance_scale
         device = self._execution_device
         copies = 2 if self.do_classifier_free_guidance else 1
-        self.check_memory(batch_size, num_frames, height, width, decode_chunk_size, copies)
+        self.check_memory(batch_size, num_frames, height, width, decode_chunk_size, copies, num_inference_steps)
 
         # 2. Encode the prompt (negative first, as in diffusers), one copy per frame.
         prompt_embeds, negative_prompt_embeds = self.encode_prompt(

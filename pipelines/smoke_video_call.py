@@ -213,7 +213,8 @@ def prepare_call(pipe: Any, o: dict[str, Any]) -> PreparedCall:
     )  # fmt: skip
     video.check_scales(guidance, o["motion_scale"], o["motion_control_timestep_threshold"], steps)
     check_generator(o["generator"], batch_size)
-    video.check_memory(batch_size, num_frames, height, width, copies=2 if guidance > 1 else 1)
+    copies = 2 if guidance > 1 else 1  # the whole call's time, the video stage's included, is check_cost's
+    video.check_memory(batch_size, num_frames, height, width, copies=copies, max_seconds=math.inf)
     # the sketch stages' and the letterboxing's memory, and the whole call's time, before the letterboxing
     check_cost(pipe, batch_size, num_frames, height, width, steps, o["sketch_num_inference_steps"],
                     o["first_frame_num_inference_steps"], guidance, o["first_frame_guidance_scale"],

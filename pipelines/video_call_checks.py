@@ -11,6 +11,7 @@ import math
 import torch
 
 from smoke_video import budget
+from smoke_video.pipelines.call_checks import MACS_PER_SECOND, MAX_CALL_SECONDS, check_bool, check_int, unet_macs
 
 
 MAX_GUIDANCE_SCALE = 100.0  # classifier-free guidance; typical values are 1-15
@@ -59,6 +60,10 @@ class VideoCallChecks:
             raise ValueError(f"prompt: expected a string or a non-empty list of strings, got {prompt!r}")
         if negative_prompt is not None and negative_prompt_embeds is not None:
             raise ValueError("negative_prompt / negative_prompt_embeds: expected at most one of them, got both")
+        if negative_prompt_embeds is not None and not isinstance(negative_prompt_embeds, torch.Tensor):
+            raise ValueError(
+                f"negative_prompt_embeds: expected a torch.Tensor or None, got {type(negative_prompt_embeds).__name__}"
+            )
         if negative_prompt_embeds is not None and (
             prompt_embeds is None or tuple(negative_prompt_embeds.shape) != tuple(prompt_embeds.shape)
         ):
@@ -72,11 +77,12 @@ class VideoCallChecks:
                     f"negative_prompt: expected a string or a list of {batch_size} strings (one per prompt), "
                     f"got {negative_prompt!r}"
                 )
-        max_frames = self.unet.config.motion_max_seq_length
-        if not isinstance(num_frames, int) or not 1 <= num_frames <= max_frames:
-            raise ValueError(f"num_frames: expected an integer in [1, {max_frames}], got {num_frames!r}")
-        if not isinstance(num_inference_steps, int) or num_inference_steps < 1:
-            raise ValueError(f"num_inference_steps: expected an integer >= 1, got {num_inference_steps!r}")
+        check_int("num_frames", num_frames, 1, self.unet.config.motion_max_seq_length)
+        check_int(
+            "num_inference_steps", num_inference_steps, 1, self.scheduler.config.get("num_train_timesteps", 1000)
+        )
+        for name, value in (("height", height), ("width", width)):
+            check_int(name, value, 1, 1 << 20)
         # Only the VAE constrains the size: `UNetMotionModel.forward` passes the skip sizes to its upsamplers when
         # the latent is not a multiple of 2**num_upsamplers, and the OMCM's stages round up (ceil) exactly like
         # the U-Net's stride-2 downsamplers, so e.g. 40x40 (latent 5x5) runs; tested.
@@ -93,16 +99,43 @@ class VideoCallChecks:
                 f"got {self.motion_control_adapter.config.downscale_factor}"
             )
         if latents is not None:
+            if not isinstance(latents, torch.Tensor) or not latents.is_floating_point():
+                raise ValueError(
+                    f"latents: expected a floating-point torch.Tensor or None, got {type(latents).__name__}"
+                )
             expected = (batch_size, self.unet.config.out_channels, num_frames, height // s, width // s)
             if tuple(latents.shape) != expected:
                 raise ValueError(f"latents: expected shape {expected}, got {tuple(latents.shape)}")
             if not bool(torch.isfinite(latents).all()):
                 raise ValueError("latents: expected finite values, got NaN or inf")
-        unknown = [k for k in callback_on_step_end_tensor_inputs if k not in self._callback_tensor_inputs]
+        inputs = callback_on_step_end_tensor_inputs
+        if not (isinstance(inputs, (list, tuple)) and all(isinstance(k, str) for k in inputs)):
+            raise ValueError(f"callback_on_step_end_tensor_inputs: expected a list of names, got {inputs!r:.80}")
+        unknown = [k for k in inputs if k not in self._callback_tensor_inputs]
         if unknown:
             raise ValueError(
                 f"callback_on_step_end_tensor_inputs: expected a subset of {self._callback_tensor_inputs}, got {unknown}"
             )
+
+    def check_call_types(
+        self,
+        callback_on_step_end: object,
+        generator: object,
+        return_dict: object,
+        first_frame_replacement: object,
+    ) -> None:
+        """The call's remaining arguments: a callable callback, torch generators, and booleans."""
+        if callback_on_step_end is not None and not callable(callback_on_step_end):
+            raise ValueError(
+                f"callback_on_step_end: expected a callable or None, got {type(callback_on_step_end).__name__}"
+            )
+        generators = generator if isinstance(generator, list) else [generator]
+        if generator is not None and not all(isinstance(g, torch.Generator) for g in generators):
+            raise ValueError(
+                f"generator: expected a torch.Generator, a list of them or None, got {type(generator).__name__}"
+            )
+        check_bool("return_dict", return_dict)
+        check_bool("first_frame_replacement", first_frame_replacement)
 
     def check_scales(
         self,
@@ -156,9 +189,18 @@ class VideoCallChecks:
         return unet, f"U-Net on {copies * batch_size * num_frames} latent frames of {height // s}x{width // s}"
 
     def check_memory(
-        self, batch_size: int, num_frames: int, height: int, width: int, decode_chunk_size: int = 16, copies: int = 2
+        self,
+        batch_size: int,
+        num_frames: int,
+        height: int,
+        width: int,
+        decode_chunk_size: int = 16,
+        copies: int = 2,
+        num_inference_steps: int = 1,
+        max_seconds: float = MAX_CALL_SECONDS,
     ) -> None:
-        """Refuse a size whose activations cannot fit in the execution device's free memory (with the estimate)."""
+        """Refuse a size whose activations cannot fit in the execution device's free memory, or whose U-Net steps
+        on a CPU would take longer than `max_seconds` (with the estimate)."""
         needed, what = self.activation_bytes(batch_size, num_frames, height, width, decode_chunk_size, copies)
         device = self._execution_device
         available = torch.cuda.mem_get_info(device)[0] if device.type == "cuda" else budget.available_memory()
@@ -166,6 +208,17 @@ class VideoCallChecks:
             budget.check_memory("height/width", needed, what, available)
         except budget.BudgetError as err:
             raise ValueError(f"{err}; use a smaller size, fewer frames or a smaller decode_chunk_size") from None
+        if device.type != "cpu":
+            return
+        s = self.vae_scale_factor
+        macs = unet_macs(self.unet.config, height / s, width / s) * copies * batch_size * num_frames
+        seconds = macs * num_inference_steps / MACS_PER_SECOND
+        if seconds > max_seconds:
+            raise ValueError(
+                f"height/width: expected a call that finishes within {budget.format_seconds(max_seconds)}, got "
+                f"{height}x{width} x {num_frames} frames: about {budget.format_seconds(seconds)} of the U-Net's "
+                f"{num_inference_steps} steps on one CPU core; use a smaller size, fewer frames or fewer steps"
+            )
 
     def sampling_options(self, strength: float | None, noise_warp: bool | None) -> tuple[float, bool]:
         """`strength` and `noise_warp` with None replaced by the U-Net's recorded defaults (`sampling_strength`, else

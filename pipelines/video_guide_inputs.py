@@ -50,13 +50,17 @@ class VideoGuideInputs:
                 f"psi: expected the stream function (B, H, W) for this call (the U-Net's "
                 f"first_frame_guide={guide!r}, or noise_warp), got None"
             )
+        if not isinstance(psi, (torch.Tensor, np.ndarray)):
+            raise ValueError(
+                f"psi: expected a stream function (B, H, W) as a torch.Tensor or NumPy array, got {type(psi).__name__}"
+            )
         field = torch.as_tensor(psi).detach().float().cpu()
         field = field[None] if field.ndim == 2 else field[:, 0] if field.ndim == 4 and field.shape[1] == 1 else field
-        if field.ndim != 3 or field.shape[0] not in (1, batch_size) or not bool(torch.isfinite(field).all()):
-            raise ValueError(
-                f"psi: expected a finite stream function (B, H, W) with B in {{1, {batch_size}}}, got "
-                f"{tuple(torch.as_tensor(psi).shape)}"
-            )
+        batches = "1" if batch_size == 1 else f"1 or {batch_size}"
+        if field.ndim != 3 or field.shape[0] not in (1, batch_size):
+            raise ValueError(f"psi: expected a stream function (B, H, W) with B = {batches}, got {tuple(psi.shape)}")
+        if not bool(torch.isfinite(field).all()):
+            raise ValueError("psi: expected finite values, got NaN or Inf")
         h, w = field.shape[-2:]
         if (h, w) != (height, width):
             if abs(height / h - width / w) > 0.01 * max(height / h, width / w):

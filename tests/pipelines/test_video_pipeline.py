@@ -222,7 +222,7 @@ _NAN_IMAGE = torch.full((1, 3, S, S), float("nan"))
         ({"psi_images": _NAN_IMAGE}, "psi_images: expected finite values, got NaN"),
         ({"latents": torch.zeros(1, 4, F, 8, 8)}, r"latents: expected shape \(1, 4, 4, 4, 4\)"),
         ({"output_type": "gif"}, "output_type: expected"),
-        ({"num_inference_steps": 0}, "num_inference_steps: expected an integer >= 1"),
+        ({"num_inference_steps": 0}, r"num_inference_steps: expected an integer in \[1, 1000\], got 0"),
         ({"callback_on_step_end_tensor_inputs": ["noise"]}, "callback_on_step_end_tensor_inputs"),
         ({"generator": [torch.Generator()] * 2}, "generator: expected 1 generators"),
     ],

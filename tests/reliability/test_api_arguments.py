@@ -1,4 +1,4 @@
-"""SmokeVideoPipeline's arguments, each checked under its own name before any work (issue 25), and a call that would
+"""SmokeVideoPipeline's and MotionControlVideoPipeline's arguments, each checked under its own name before any work, and a call that would
 never finish refused at once with the size that would."""
 
 import time
@@ -76,3 +76,56 @@ def test_a_size_that_would_never_finish_is_refused_at_once(pipe, size, monkeypat
     message = str(info.value)
     assert time.monotonic() - start < 10 and not letterboxed  # before the sketch is letterboxed
     assert message.startswith("height/width: expected") and "fits" in message, message
+
+
+VIDEO_CASES = [
+    ("num_frames", True),
+    ("num_inference_steps", True),
+    ("height", "32"),
+    ("latents", [[0.0]]),
+    ("callback_on_step_end", 3),
+    ("callback_on_step_end_tensor_inputs", "latents"),
+    ("return_dict", "no"),
+    ("first_frame_replacement", "yes"),
+    ("generator", "seed"),
+    ("guide_scale", "1"),
+    ("strength", 2.0),
+    ("noise_warp", "on"),
+    ("negative_prompt_embeds", [1]),
+    ("first_frame", "frame.png"),
+    ("first_frame", torch.full((1, 3, 32, 32), float("nan"))),
+    ("psi_images", [1, 2]),
+    ("psi", "abc"),
+    ("psi", torch.full((1, 32, 32), float("nan"))),
+    ("psi", torch.zeros(3, 32, 32)),
+]
+
+
+@pytest.mark.parametrize("name, value", [pytest.param(n, v, id=f"{n}={v!r:.20}") for n, v in VIDEO_CASES])
+def test_the_video_stage_called_directly_checks_each_argument_under_its_own_name(pipe, name, value):
+    video = pipe.video_pipeline
+    video.set_progress_bar_config(disable=True)
+    args = {
+        "first_frame": torch.rand(1, 3, 32, 32),
+        "psi_images": torch.rand(1, 3, 32, 32),
+        "psi": torch.zeros(1, 32, 32),
+        "num_frames": 2,
+        "num_inference_steps": 1,
+        "output_type": "np",
+        "noise_warp": True,  # reads psi even for a U-Net with a static guide
+        name: value,
+    }
+    with pytest.raises(ValueError) as info:
+        video("white smoke", **args)
+    message = str(info.value)
+    assert message.startswith(f"{name}: expected"), message
+
+
+def test_the_video_stage_refuses_a_call_that_would_never_finish(pipe):
+    video = pipe.video_pipeline
+    start = time.monotonic()
+    with pytest.raises(ValueError) as info:
+        video("white smoke", first_frame=torch.rand(1, 3, 32, 32), psi_images=torch.rand(1, 3, 32, 32),
+              height=4096, width=4096, num_frames=16, num_inference_steps=50, output_type="np")  # fmt: skip
+    assert time.monotonic() - start < 10
+    assert str(info.value).startswith("height/width: expected"), str(info.value)
