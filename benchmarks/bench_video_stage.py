@@ -2,6 +2,7 @@
 
 Run: python benchmarks/bench_video_stage.py --pipeline FOLDER --data DATASET_DIR
          [--split test] [--n-scenes 20] [--seeds 0 1] [--steps 25] [--threads 1] [--out FILE.json]
+         [--strengths 0.04 0.2 0.5 1] [--contact-sheet FILE.png]
 
 FOLDER is a `SmokeVideoPipeline` folder (its video stage is measured) or a `MotionControlVideoPipeline` folder
 (a trained video stage alone, e.g. `train_video.py`'s final/). Prints a markdown table (rows: learned ways of
@@ -71,6 +72,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--steps", type=int, default=25)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument(
+        "--strengths", type=float, nargs="*", default=[], help="extra rows: the shipped defaults at these strengths"
+    )
     parser.add_argument("--out", default=None, help="write the per-window values and the summary as JSON")
     parser.add_argument(
         "--contact-sheet",
@@ -80,9 +84,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     config = VideoTruthConfig(
-        split=args.split, n_scenes=args.n_scenes, seeds=tuple(args.seeds), num_inference_steps=args.steps
+        split=args.split,
+        n_scenes=args.n_scenes,
+        seeds=tuple(args.seeds),
+        num_inference_steps=args.steps,
+        strengths=tuple(args.strengths),
     )
     pipe = load_video_stage(args.pipeline)
+    torch.set_num_threads(args.threads)  # loading may reset it
     start = time.perf_counter()
     windows = first_windows(args.data, config)
     results = video_truth_quality(pipe, windows, config, log=lambda m: print(m, file=sys.stderr, flush=True))
@@ -91,7 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"# video stage vs the truth: {args.pipeline}, {len(windows)} {args.split} windows x seeds {args.seeds}, "
         f"{args.steps} steps, guide {unet.first_frame_guide}, strength {getattr(unet, 'sampling_strength', None)}, "
-        f"noise warp {getattr(unet, 'noise_warp', False)}; {platform.node()} {platform.processor() or platform.machine()}, "
+        f"noise warp {getattr(unet, 'noise_warp', False)}, guide residual {getattr(unet, 'guide_residual', False)}; "
+        f"{platform.node()} {platform.processor() or platform.machine()}, "
         f"{torch.get_num_threads()} thread(s), {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, "
         f"{time.perf_counter() - start:.0f} s\n"
     )

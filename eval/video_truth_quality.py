@@ -7,7 +7,9 @@ frames by `video_fidelity` (PSNR, SSIM, flow direction vs the truth's own flow, 
 colour error, frame 0 vs the first frame):
 
 - learned: `shipped` (the stage's recorded defaults), `OMCM alone` (guide_scale 0: the guide is the first frame
-  repeated, only the OMCM sees ψ), `motion off` (motion_scale 0: neither sees ψ);
+  repeated, only the OMCM sees ψ), `motion off` (motion_scale 0: neither sees ψ), and `strength S` for each of
+  `VideoTruthConfig.strengths` (the shipped defaults but SDEdit's strength: how much the learned refinement adds
+  to, or takes from, the guide);
 - not learned: `frozen` (the first frame repeated), `advected guide` (the first frame carried along ψ's steady
   flow, `psi_advection`), `physics guide` (the first frame's smoke simulated under ψ guidance and buoyancy,
   `sim.video_guide`, with the stage's recorded settings); `autoencoder round trip` (the true frames through the
@@ -50,6 +52,7 @@ class VideoTruthConfig:
     num_frames: int = 16
     num_inference_steps: int = 25
     guidance_scale: float = 1.0  # the video stage's classifier-free guidance (1: none)
+    strengths: tuple[float, ...] = ()  # extra learned rows: the shipped defaults at these SDEdit strengths
 
 
 def first_windows(data: str, config: VideoTruthConfig) -> list[dict[str, Any]]:
@@ -89,8 +92,11 @@ def learned_video(
 ) -> np.ndarray:
     """One learned row's frames (F, H, W, 3) in [0, 1]: the stage at its recorded defaults, or an ablation."""
     scales = {"shipped": (1.0, None), "OMCM alone": (1.0, 0.0), "motion off": (0.0, None)}
+    strength = None
+    if name.startswith("strength "):
+        strength, name = float(name.removeprefix("strength ")), "shipped"
     if name not in scales:
-        raise ValueError(f"learned_video: expected one of {LEARNED}, got {name!r}")
+        raise ValueError(f"learned_video: expected one of {LEARNED} or 'strength S', got {name!r}")
     motion_scale, guide_scale = scales[name]
     psi = window["psi"][0, 0]
     first = unit_rgb(window["first_frame"])
@@ -108,6 +114,7 @@ def learned_video(
         guidance_scale=config.guidance_scale,
         motion_scale=motion_scale,
         guide_scale=guide_scale,
+        strength=strength,
         generator=torch.Generator().manual_seed(seed),
         output_type="np",
     ).frames[0]
@@ -124,7 +131,7 @@ def video_truth_quality(
         scores = [video_fidelity(baseline_video(name, pipe, w, config.num_frames), _unit(w["video"])) for w in windows]
         results[name] = {k: [s[k] for s in scores] for k in FIDELITY_KEYS}
         log(f"{name}: done")
-    for name in LEARNED:
+    for name in (*LEARNED, *(f"strength {s:g}" for s in config.strengths)):
         for seed in config.seeds:
             scores = [video_fidelity(learned_video(name, pipe, w, seed, config), _unit(w["video"])) for w in windows]
             results[f"{name} (seed {seed})"] = {k: [s[k] for s in scores] for k in FIDELITY_KEYS}

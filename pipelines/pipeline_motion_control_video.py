@@ -247,6 +247,7 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
         guide_scale: float | None = None,
         strength: float | None = None,
         noise_warp: bool | None = None,
+        guide_residual: bool | None = None,
         eta: float = 0.0,
         generator: torch.Generator | list[torch.Generator] | None = None,
         latents: torch.Tensor | None = None,
@@ -288,6 +289,11 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
             noise_warp: move the shared part of the initial noise along ψ's flow from frame to frame
                 (`warped_video_noise`, the idea of Go-with-the-Flow) instead of keeping it in place (PYoCo's mixed
                 prior). Needs `psi`. Default: the U-Net's `noise_warp` (what it was trained with).
+            guide_residual: decode only what sampling changed: the frames are the guide's own frames plus
+                decode(latents) - decode(guide's latents), so what the sampler leaves alone keeps the guide's pixels
+                instead of the VAE's round trip of them (at strength 0 the output is the guide itself). Needs a
+                guide (an "advected" or "physics" U-Net, or strength < 1). Default: the U-Net's `guide_residual`,
+                else False.
             first_frame_replacement: after every step, set frame 0 of the latents to the first frame's latent noised
                 to the next timestep (clean after the last), as inpainting samplers do for known pixels: frame 0
                 is then the first frame through the VAE, and the other frames are denoised beside it.
@@ -328,6 +334,7 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
             decode_chunk_size,
         )
         strength, noise_warp = self.sampling_options(strength, noise_warp)
+        guide_residual = self.guide_residual_option(guide_residual)
         self.check_sampling(noise_correlation, guide_scale, strength, noise_warp, first_frame_replacement)
         self._guidance_scale = guidance_scale
         device = self._execution_device
@@ -355,8 +362,8 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
         image = self.prepare_first_frame(first_frame, batch_size, height, width)  # (B, 3, H, W) in [0, 1]
         needs_psi = (guide_type != "static" and scale != 0.0) or noise_warp
         psi_field = self.prepare_psi_field(psi, batch_size, height, width) if needs_psi else None
-        guide_latents = None
-        if guide_type != "static" or strength < 1.0:
+        guide_latents = frames = None
+        if guide_type != "static" or strength < 1.0 or guide_residual:
             frames = self.guide_frames(image, psi_field, num_frames, scale)  # (B, F, 3, H, W)
             guide_latents = encode_video_frames(self.vae, frames.to(device), chunk=max(1, batch_size * num_frames))
             guide_latents = guide_latents.to(prompt_embeds.dtype)  # (B, C, F, h, w)
@@ -457,7 +464,15 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
         if output_type == "latent":
             video = latents
         else:
-            decoded = self.decode_latents(latents, decode_chunk_size)  # (B, 3, F, H, W)
+            if guide_residual and not len(timesteps):  # nothing sampled: the guide itself
+                decoded = frames.permute(0, 2, 1, 3, 4).to(device, torch.float32)
+            elif guide_residual:
+                change = self.decode_latents(latents, decode_chunk_size) - self.decode_latents(
+                    guide_latents, decode_chunk_size
+                )
+                decoded = (frames.permute(0, 2, 1, 3, 4).to(device) + change).clamp(-1.0, 1.0)
+            else:
+                decoded = self.decode_latents(latents, decode_chunk_size)  # (B, 3, F, H, W)
             if not bool(torch.isfinite(decoded).all()):
                 raise ValueError("frames: expected finite values from the VAE decoder, got NaN or Inf")
             video = self.video_processor.postprocess_video(decoded, output_type)

@@ -230,6 +230,14 @@ class VideoCallChecks:
             noise_warp = bool(getattr(self.unet.config, "noise_warp", False))
         return strength, noise_warp
 
+    def guide_residual_option(self, guide_residual: bool | None) -> bool:
+        """`guide_residual`, None replaced by the U-Net's recorded default (else False), checked."""
+        if guide_residual is None:
+            guide_residual = bool(getattr(self.unet.config, "guide_residual", False))
+        if not isinstance(guide_residual, bool):
+            raise ValueError(f"guide_residual: expected True, False or None, got {guide_residual!r}")
+        return guide_residual
+
     def check_sampling(
         self,
         noise_correlation: float | None,

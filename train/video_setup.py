@@ -114,6 +114,14 @@ def add_video_model_args(parser: argparse.ArgumentParser) -> None:
         help="SDEdit strength the pipelines sample with by default, saved in the U-Net's config [the U-Net's, 1].",
     )
     group.add_argument(
+        "--guide_residual",
+        type=str,
+        default=None,
+        choices=["true", "false"],
+        help="Sampling default saved in the U-Net's config: decode only what sampling changed, on top of the "
+        "guide's own frames [the U-Net's, false].",
+    )
+    group.add_argument(
         "--max_timestep", type=int, default=None, help="Draw training timesteps below this [all of them]."
     )
     group.add_argument(
@@ -176,6 +184,8 @@ def apply_video_model_args(unet: UNetMotionControlModel, args: argparse.Namespac
         unet.register_to_config(noise_warp=args.noise_warp == "true")
     if args.sampling_strength is not None:
         unet.register_to_config(sampling_strength=args.sampling_strength)
+    if args.guide_residual is not None:
+        unet.register_to_config(guide_residual=args.guide_residual == "true")
     return guide_settings(unet)
 
 

@@ -108,6 +108,8 @@ class UNetMotionControlModel(UNetMotionModel):
             from frame to frame (`pipelines.latents.warped_video_noise`) in training and, by default, in sampling.
         sampling_strength (`float`, *optional*): how far the video pipeline noises the guide it starts from by
             default (SDEdit; 1 = start from pure noise, the guide only in the first-frame channels). `None`: 1.
+        guide_residual (`bool`, defaults to `False`): the video pipeline's default for decoding only what
+            sampling changed on top of the guide's own frames (at strength 0: the guide itself).
     """
 
     # Signature copied from diffusers.models.unets.unet_motion_model.UNetMotionModel.__init__, plus the
@@ -167,6 +169,7 @@ class UNetMotionControlModel(UNetMotionModel):
         physics_guide: dict | None = None,
         noise_warp: bool = False,
         sampling_strength: float | None = None,
+        guide_residual: bool = False,
     ):
         if not 0.0 <= noise_correlation < 1.0:
             raise ValueError(f"noise_correlation: expected a value in [0, 1), got {noise_correlation}")
@@ -184,6 +187,8 @@ class UNetMotionControlModel(UNetMotionModel):
             isinstance(sampling_strength, (int, float)) and 0.0 <= sampling_strength <= 1.0
         ):
             raise ValueError(f"sampling_strength: expected a number in [0, 1] or None, got {sampling_strength!r}")
+        if not isinstance(guide_residual, bool):
+            raise ValueError(f"guide_residual: expected a bool, got {guide_residual!r}")
         expected_in = 2 * out_channels + 1 if first_frame_conditioning else out_channels
         if in_channels != expected_in:
             raise ValueError(

@@ -391,3 +391,26 @@ def test_noise_warp_moves_the_initial_noise_with_psi(components):
     static = _guided_pipe(components, noise_correlation=0.9)
     with pytest.raises(ValueError, match="psi: expected the stream function"):
         static(**_inputs(noise_warp=True))
+
+
+def test_the_guide_residual_keeps_the_guides_pixels_where_sampling_leaves_them(components):
+    guided = _guided_pipe(components, first_frame_guide="physics")
+    psi = _uniform_psi(0.5)
+    image = guided.prepare_first_frame(_inputs()["first_frame"], 1, S, S)
+    frames = guided.guide_frames(image, guided.prepare_psi_field(psi, 1, S, S), F, 1.0)  # (1, F, 3, S, S)
+    guide = ((frames[0] + 1) / 2).permute(0, 2, 3, 1).numpy()  # (F, S, S, 3) in [0, 1]
+    exact = guided(**_inputs(psi=psi, strength=0.0, guide_residual=True, output_type="np")).frames[0]
+    assert np.abs(exact - guide).max() < 1e-6  # strength 0: the guide itself, not its VAE round trip
+    round_trip = guided(**_inputs(psi=psi, strength=0.0, guide_residual=False, output_type="np")).frames[0]
+    assert np.abs(round_trip - guide).max() > 1e-3
+    sampled = guided(**_inputs(psi=psi, strength=0.5, guide_residual=True, output_type="np")).frames[0]
+    plain = guided(**_inputs(psi=psi, strength=0.5, guide_residual=False, output_type="np")).frames[0]
+    assert np.abs(sampled[0] - guide[0]).max() < 1e-5  # frame 0 is the first frame exactly
+    assert np.abs(sampled[1:] - guide[1:]).max() > 1e-3  # the sampler's change is added
+    # what was added is the decoded change: the same as the plain output minus the guide's round trip
+    assert np.abs((sampled - guide) - np.clip(plain - round_trip, -1, 1))[1:].mean() < 0.02
+    guided.unet.register_to_config(guide_residual=True)  # the U-Net's recorded default
+    default = guided(**_inputs(psi=psi, strength=0.0, output_type="np")).frames[0]
+    assert np.abs(default - guide).max() < 1e-6
+    with pytest.raises(ValueError, match="guide_residual: expected True, False or None"):
+        guided(**_inputs(psi=psi, guide_residual="yes"))
