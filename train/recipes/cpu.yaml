@@ -68,18 +68,17 @@ stages:
     cost: 15
     args: {vae: "{ae_first_frame_decoder}", prediction_type: v_prediction, prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 50, max_train_steps: 500, validation_steps: 500}
   # The video U-Net, all of it trained, with the physics guide in its first-frame channels (the first frame's smoke
-  # simulated under ψ guidance and buoyancy, sim/video_guide.py; each train clip's guide simulated once and cached in
-  # the stage folder), PYoCo's mixed noise prior (frames correlate by 0.9) whose shared part moves along ψ
-  # (`noise_warp`), and timesteps below 700 only (it samples from its guide noised part of the way, SDEdit).
-  # At this budget the learned refinement loses to its guide at every SDEdit strength above 0 measured on the
-  # validation split (PSNR 28.33 / 28.33 / 27.32 / 26.56 / 25.69 dB at strength 0 / 0.04 / 0.12 / 0.2 / 0.3; the
-  # guide itself 28.78), so the stage records `sampling_strength` 0: by default its video is the physics guide
-  # through the autoencoder, and a caller asks for the learned refinement with `strength` (BENCHMARKS.md
-  # "Video stage vs the truth").
+  # simulated under ψ guidance and buoyancy, its source still emitting and its smoke decaying, sim/video_guide.py;
+  # each train clip's guide simulated once and cached in the stage folder), PYoCo's mixed noise prior (frames
+  # correlate by 0.9) whose shared part moves along ψ (`noise_warp`), all timesteps.
+  # At this budget the learned refinement loses to its guide at every SDEdit strength above 0 (test split: PSNR
+  # 33.8 / 31.9 / 30.1 / 28.3 / 27.6 dB at strength 0.04 / 0.1 / 0.2 / 0.5 / 1; the guide itself 34.08), so the
+  # stage records `sampling_strength` 0 and `guide_residual`: by default its video is the physics guide itself,
+  # and a caller asks for the learned refinement with `strength` (BENCHMARKS.md "Video stage vs the truth").
   video:
     script: train_video
     cost: 60
-    args: {image_unet: "{image_unet}", train_unet: all, prediction_type: v_prediction, noise_correlation: 0.9, noise_warp: "true", first_frame_guide: physics, max_timestep: 700, sampling_strength: 0.0, prompt_dropout: 0.1, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 50, max_train_steps: 1000, validation_steps: 100000, validation_videos: 0, num_validation_windows: 8, checkpointing_steps: 200}
+    args: {image_unet: "{image_unet}", train_unet: all, prediction_type: v_prediction, noise_correlation: 0.9, noise_warp: "true", first_frame_guide: physics, sampling_strength: 0.0, guide_residual: "true", prompt_dropout: 0.1, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 50, max_train_steps: 1000, validation_steps: 100000, validation_videos: 0, num_validation_windows: 8, checkpointing_steps: 200}
   # The VidSketch-style baseline of Table 7.1: the raw streamline sketch through an OMCM on the same video model, the
   # same budget (steps x batch) as `video`; not part of the shipped pipeline (`smoke-video reproduce` uses it).
   # VidSketch has no ψ, so its first-frame channels go back to the static first frame and its noise stays in place.
