@@ -363,8 +363,15 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
         needs_psi = (guide_type != "static" and scale != 0.0) or noise_warp
         psi_field = self.prepare_psi_field(psi, batch_size, height, width) if needs_psi else None
         guide_latents = frames = None
+        sampled = (
+            num_inference_steps if strength >= 1.0 else min(round(num_inference_steps * strength), num_inference_steps)
+        )
         if guide_type != "static" or strength < 1.0 or guide_residual:
             frames = self.guide_frames(image, psi_field, num_frames, scale)  # (B, F, 3, H, W)
+            if guide_residual and sampled == 0 and output_type != "latent":  # no step: the guide is the video
+                video = self.video_processor.postprocess_video(frames.permute(0, 2, 1, 3, 4).float(), output_type)
+                self.maybe_free_model_hooks()
+                return AnimateDiffPipelineOutput(frames=video) if return_dict else (video,)
             guide_latents = encode_video_frames(self.vae, frames.to(device), chunk=max(1, batch_size * num_frames))
             guide_latents = guide_latents.to(prompt_embeds.dtype)  # (B, C, F, h, w)
             known_first = guide_latents[:, :, 0]  # the guide's frame 0 is the first frame: encoded once
@@ -383,10 +390,9 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
         self.scheduler.set_timesteps(num_inference_steps, device=device)
         timesteps = self.scheduler.timesteps
         if strength < 1.0:
-            kept = min(int(round(num_inference_steps * strength)), num_inference_steps)
-            timesteps = timesteps[(num_inference_steps - kept) * self.scheduler.order :]
+            timesteps = timesteps[(num_inference_steps - sampled) * self.scheduler.order :]
             if hasattr(self.scheduler, "set_begin_index"):
-                self.scheduler.set_begin_index((num_inference_steps - kept) * self.scheduler.order)
+                self.scheduler.set_begin_index((num_inference_steps - sampled) * self.scheduler.order)
         self._num_timesteps = len(timesteps)
 
         # 6. Initial noise (warped along ψ when asked), added to the guide when strength < 1; frame 0 replaced by
@@ -464,9 +470,7 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
         if output_type == "latent":
             video = latents
         else:
-            if guide_residual and not len(timesteps):  # nothing sampled: the guide itself
-                decoded = frames.permute(0, 2, 1, 3, 4).to(device, torch.float32)
-            elif guide_residual:
+            if guide_residual:
                 change = self.decode_latents(latents, decode_chunk_size) - self.decode_latents(
                     guide_latents, decode_chunk_size
                 )
