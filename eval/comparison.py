@@ -33,7 +33,12 @@ PAPER_STDS = {
 }
 MEAN_METRICS = (("fvd", "↓"), ("lpips", "↓"), ("psnr", "↑"), ("ssim", "↑"))
 STD_METRICS = ("lpips", "psnr", "ssim")
-PHYSICS = (("motion_cosine", "motion cosine ↑"), ("div_ratio", "div ratio ↓"), ("flicker_total", "flicker ↓"))
+# eval's physics keys (`eval.physics.video_physics`): each column has a value for every method with a ψ
+PHYSICS = (
+    ("motion_cosine", "motion cosine ↑"),
+    ("transport_residual", "transport residual ↓"),
+    ("flicker_total_hf", "flicker ↓"),
+)
 
 
 def _seed_stat(values: list[float]) -> dict[str, Any]:

@@ -2,9 +2,18 @@
 
 import math
 
+import numpy as np
 import pytest
 
-from smoke_video.eval.comparison import PAPER_MEANS, PAPER_STDS, aggregate, comparison_markdown, shape_check
+from smoke_video.eval.comparison import (
+    PAPER_MEANS,
+    PAPER_STDS,
+    PHYSICS,
+    aggregate,
+    comparison_markdown,
+    shape_check,
+)
+from smoke_video.eval.physics import video_physics
 
 
 def _summary(shift: float) -> dict:
@@ -19,8 +28,8 @@ def _summary(shift: float) -> dict:
             "FVD[random-I3D]": {"value": fvd + shift, "ci95": [fvd - 5, fvd + 5]},
             "physics": {
                 "motion_cosine": {"mean": cosine},
-                "div_ratio": {"mean": 0.5},
-                "flicker_total": {"mean": 0.01},
+                "transport_residual": {"mean": 0.5},
+                "flicker_total_hf": {"mean": 0.01},
             },
         }
 
@@ -70,3 +79,13 @@ def test_shape_check_says_where_ours_is_not_ahead():
     assert any(line.startswith("psnr:") and "-> ahead" in line for line in lines)
     agg["methods"]["ours"]["psnr"]["mean"] = 1.0
     assert any(line.startswith("psnr:") and "NOT ahead" in line for line in shape_check(agg))
+
+
+def test_every_physics_column_is_a_key_that_eval_computes():
+    rng = np.random.default_rng(0)
+    video = rng.random((6, 32, 32, 3)).astype(np.float32)
+    computed = video_physics(video, rng.normal(size=(1, 32, 32)).astype(np.float32))
+    assert {key for key, _ in PHYSICS} <= set(computed)  # no column that can only print n/a
+    md = comparison_markdown(aggregate([_summary(0.0)]))
+    ours = [line for line in md.splitlines() if line.startswith("| Ours |")][-1]  # the physics table's row
+    assert "n/a" not in ours and "0.5000" in ours and "0.0100" in ours
