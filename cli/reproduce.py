@@ -50,7 +50,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         action="append",
         default=[],
         metavar="NAME=FOLDER",
-        help="a saved SmokeVideoPipeline for a method (ours, animatediff, vidsketch) instead of --runs",
+        help="a method's saved pipeline instead of --runs: NAME one of ours, ours_paper (the dissertation's method as "
+        "written: an OMCM with the first frame repeated; only when given), animatediff, vidsketch; FOLDER a "
+        "SmokeVideoPipeline, or a MotionControlVideoPipeline (a video stage: combined with ours' sketch stages)",
     )
     parser.add_argument(
         "--no-train", action="store_true", help="never train: a method missing from --runs is an error"
@@ -88,22 +90,48 @@ def _given_methods(items: list[str]) -> dict[str, Path]:
             raise CLIError(f"--method: expected NAME=FOLDER with NAME in {list(METHODS)}, got {item!r}")
         if not (Path(folder) / "model_index.json").is_file():
             raise CLIError(
-                f"--method {name}: expected a saved SmokeVideoPipeline folder, got {folder!r} (no model_index.json)"
+                f"--method {name}: expected a saved SmokeVideoPipeline or MotionControlVideoPipeline folder, got "
+                f"{folder!r} (no model_index.json)"
             )
         given[name] = Path(folder)
     return given
 
 
+def _pipeline_class(folder: Path) -> str:
+    name = json.loads((folder / "model_index.json").read_text()).get("_class_name")
+    return name[-1] if isinstance(name, list) else str(name)
+
+
+def combine_given(pipes: dict[str, Path], out: Path) -> dict[str, Path]:
+    """Every given method as a whole pipeline: a video-stage folder joins ours' sketch stages; the baselines that
+    must not see ψ (AnimateDiff) get the static guide (`assemble.STATIC_GUIDE`)."""
+    from smoke_video.train.assemble import combine_video_stage
+
+    combined = dict(pipes)
+    for name, folder in pipes.items():
+        stage = _pipeline_class(folder) == "MotionControlVideoPipeline"
+        if stage and name == "ours":
+            raise CLIError(f"--method ours: expected a SmokeVideoPipeline folder, got a video stage alone ({folder})")
+        if stage and "ours" not in pipes:
+            raise CLIError(f"--method {name}: a video stage alone ({folder}) needs --method ours=FOLDER to join")
+        if stage or name == "animatediff":
+            base = pipes["ours"] if stage else folder
+            combined[name] = combine_video_stage(
+                base, folder if stage else None, out / "pipelines" / name, static_guide=name == "animatediff"
+            )
+    return combined
+
+
 def method_pipelines(args: argparse.Namespace, out: Path) -> dict[str, Path]:
     """Stage 1 + 2: a pipeline folder per method (trained or assembled when missing)."""
-    from smoke_video.eval.comparison import METHODS
+    from smoke_video.eval.comparison import REQUIRED_METHODS
     from smoke_video.train.assemble import assemble_pipeline
     from smoke_video.train.recipe import RecipeError, is_done, load_recipe, read_walls, run_stages
 
     pipes = _given_methods(args.method)
-    missing = [m for m in METHODS if m not in pipes]
+    missing = [m for m in REQUIRED_METHODS if m not in pipes]
     if not missing:
-        return pipes
+        return combine_given(pipes, out)
     runs = Path(args.runs)
     try:
         recipe = load_recipe(args.recipe)
@@ -129,6 +157,7 @@ def method_pipelines(args: argparse.Namespace, out: Path) -> dict[str, Path]:
             run_stages(recipe, Path(args.data), runs, parallel=args.parallel, only=want)  # records its walls
         except RecipeError as err:
             raise CLIError(str(err)) from None
+    pipes = combine_given(pipes, out)
     walls = read_walls(runs)
     for method in missing:
         if method == "ours":
@@ -232,14 +261,15 @@ def evaluate_all(args: argparse.Namespace, folders: dict, out: Path, seeds: list
 
 
 def comparison_figure(data: str, folders: dict, seed: int, rows: int) -> "np.ndarray":  # noqa: F821
-    """sketch | ψ image | 3 frames of ours | AnimateDiff | VidSketch | ground truth, one row per test scene."""
+    """sketch | ψ image | 3 frames of ours | ours as written | AnimateDiff | VidSketch | ground truth, one row per
+    test scene (the methods that ran)."""
     import numpy as np
 
     from smoke_video.contact_sheet import contact_sheet
     from smoke_video.eval.video_io import read_video
     from smoke_video.sim.dataset_reader import SmokeDataset
 
-    order = [m for m in ("ours", "animatediff", "vidsketch") if m in folders]
+    order = [m for m in ("ours", "ours_paper", "animatediff", "vidsketch") if m in folders]
     scenes = sorted(p.name for p in folders[order[0]][seed].iterdir() if p.is_dir())[:rows]
     truth = SmokeDataset(data, "video", split="test")
     gt_videos = {}

@@ -16,8 +16,14 @@ from typing import Any
 import numpy as np
 
 
-METHODS = ("ours", "animatediff", "vidsketch")
-METHOD_NAMES = {"ours": "Ours", "animatediff": "AnimateDiff", "vidsketch": "VidSketch"}
+METHODS = ("ours", "ours_paper", "animatediff", "vidsketch")
+REQUIRED_METHODS = ("ours", "animatediff", "vidsketch")  # ours_paper: when a folder for it is given
+METHOD_NAMES = {
+    "ours": "Ours (shipped defaults)",
+    "ours_paper": "Ours as written (OMCM, first frame repeated)",
+    "animatediff": "AnimateDiff",
+    "vidsketch": "VidSketch",
+}
 REFERENCE = "reference"
 
 # Dissertation Table 7.1 (means) and Table 7.2 (standard deviations); their data and hardware.
@@ -26,11 +32,13 @@ PAPER_MEANS = {
     "animatediff": {"fvd": 665.90, "lpips": 0.4087, "psnr": 10.02, "ssim": 0.7303},
     "ours": {"fvd": 149.53, "lpips": 0.0887, "psnr": 18.76, "ssim": 0.8980},
 }
+PAPER_MEANS["ours_paper"] = PAPER_MEANS["ours"]  # the paper's "ours" is its method as written
 PAPER_STDS = {
     "vidsketch": {"lpips": 0.1307, "psnr": 3.509, "ssim": 0.0727},
     "animatediff": {"lpips": 0.1206, "psnr": 2.338, "ssim": 0.0993},
     "ours": {"lpips": 0.0381, "psnr": 1.528, "ssim": 0.0569},
 }
+PAPER_STDS["ours_paper"] = PAPER_STDS["ours"]
 MEAN_METRICS = (("fvd", "↓"), ("lpips", "↓"), ("psnr", "↑"), ("ssim", "↑"))
 STD_METRICS = ("lpips", "psnr", "ssim")
 # eval's physics keys (`eval.physics.video_physics`): each column has a value for every method with a ψ
@@ -168,16 +176,19 @@ def comparison_markdown(agg: dict[str, Any], weights: dict[str, list[str]] | Non
 
 
 def shape_check(agg: dict[str, Any]) -> list[str]:
-    """Plain sentences: where ours is / is not ahead of AnimateDiff (the paper's claim), metric by metric."""
-    ours, base = agg["methods"].get("ours"), agg["methods"].get("animatediff")
-    if not ours or not base:
-        return []
+    """Plain sentences: where ours (and ours as written) is / is not ahead of AnimateDiff (the paper's claim),
+    metric by metric."""
+    base = agg["methods"].get("animatediff")
     out = []
-    for metric, arrow in (*MEAN_METRICS, ("motion_cosine", "↑")):
-        a = (ours.get("physics", {}) if metric == "motion_cosine" else ours).get(metric, {}).get("mean")
-        b = (base.get("physics", {}) if metric == "motion_cosine" else base).get(metric, {}).get("mean")
-        if a is None or b is None:
+    for method, word in (("ours", "ours"), ("ours_paper", "ours as written")):
+        ours = agg["methods"].get(method)
+        if not ours or not base:
             continue
-        ahead = a < b if arrow == "↓" else a > b
-        out.append(f"{metric}: ours {a:.4g} vs AnimateDiff {b:.4g} -> {'ahead' if ahead else 'NOT ahead'}")
+        for metric, arrow in (*MEAN_METRICS, ("motion_cosine", "↑")):
+            a = (ours.get("physics", {}) if metric == "motion_cosine" else ours).get(metric, {}).get("mean")
+            b = (base.get("physics", {}) if metric == "motion_cosine" else base).get(metric, {}).get("mean")
+            if a is None or b is None:
+                continue
+            ahead = a < b if arrow == "↓" else a > b
+            out.append(f"{metric}: {word} {a:.4g} vs AnimateDiff {b:.4g} -> {'ahead' if ahead else 'NOT ahead'}")
     return out

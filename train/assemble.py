@@ -179,6 +179,42 @@ def is_current(artifact: Path, sources: list[Path]) -> bool:
     return artifact.stat().st_mtime >= newest
 
 
+# A video stage that must not see ψ (the AnimateDiff baseline): the first frame repeated in its first-frame
+# channels, its noise not warped along ψ, sampled from pure noise (a static guide at strength 0 would be the first
+# frame frozen), decoded as it is.
+STATIC_GUIDE = {"first_frame_guide": "static", "noise_warp": False, "sampling_strength": 1.0, "guide_residual": False}
+
+
+def combine_video_stage(base: Path, video: Path | None, target: Path, static_guide: bool = False) -> Path:
+    """`base` (a `SmokeVideoPipeline` folder) with its video stage's U-Net, OMCM and scheduler taken from `video`
+    (a `MotionControlVideoPipeline` folder; None: base's own), `STATIC_GUIDE` applied when asked, saved to
+    `target` (skipped when it is newer than both)."""
+    from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
+    from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
+
+    sources = [Path(base) / "model_index.json"] + ([Path(video) / "model_index.json"] if video else [])
+    if is_current(target / "model_index.json", sources):
+        return target
+    pipe = SmokeVideoPipeline.from_pretrained(base)
+    if video is not None:
+        stage = MotionControlVideoPipeline.from_pretrained(video)
+        pipe.register_modules(
+            unet=stage.unet, motion_control_adapter=stage.motion_control_adapter, scheduler=stage.scheduler
+        )
+    if static_guide:
+        pipe.unet.register_to_config(**STATIC_GUIDE)
+    tmp = target.with_name(target.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    pipe.save_pretrained(tmp)
+    record = {"source": "combined", "base": str(base), "video_stage": str(video) if video else None}
+    record["static_guide"] = static_guide
+    atomic_write_text(tmp / "training.json", json.dumps(record, indent=1, sort_keys=True) + "\n")
+    if target.exists():
+        shutil.rmtree(target)
+    os.replace(tmp, target)
+    return target
+
+
 def assemble_pipeline(
     recipe: Recipe,
     data: Path,
@@ -205,7 +241,7 @@ def assemble_pipeline(
         return target
     pipe = SmokeVideoPipeline.from_config({"preset": recipe.model_preset, "pretrained": pretrained})
     if static_guide:
-        pipe.unet.register_to_config(first_frame_guide="static")
+        pipe.unet.register_to_config(**STATIC_GUIDE)
     tmp = target.with_name(target.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     pipe.save_pretrained(tmp)

@@ -117,7 +117,7 @@ def test_reproduce_quick_writes_both_tables_the_figure_and_the_summary(micro_run
     assert cli_main(argv + ["--num-frames", "4", "--no-train", "--noise-correlation", "0.5"]) == 0
     tables = (out / "tables.md").read_text()
     assert "Table 7.1 layout" in tables and "Table 7.2 layout" in tables and "ground truth" in tables
-    for method in ("Ours", "AnimateDiff", "VidSketch"):
+    for method in ("Ours (shipped defaults)", "AnimateDiff", "VidSketch"):
         assert f"| {method} |" in tables
     assert "18.76" in tables  # the paper's PSNR of ours, beside our figure (--quick has no FVD column)
     summary = json.loads((out / "summary.json").read_text())
@@ -134,6 +134,27 @@ def test_reproduce_quick_writes_both_tables_the_figure_and_the_summary(micro_run
         scene = next((default / "generated" / method / "seed-0").glob("*/generate.json"))
         assert json.loads(scene.read_text())["noise_correlation"] == 0.9
     assert (out / "figure.png").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_reproduce_joins_given_video_stages_to_ours_and_keeps_psi_from_animatediff(micro_run, micro_dataset, tmp_path):
+    out = tmp_path / "given"
+    pipeline, video, sketch = micro_run / "pipeline", micro_run / "video" / "final", micro_run / "motion_control_sketch"
+    methods = ["ours", pipeline, "ours_paper", video, "animatediff", pipeline, "vidsketch", sketch / "final"]
+    argv = ["reproduce", "--data", str(micro_dataset), "--runs", str(tmp_path / "none"), "--out", str(out), "--quick"]
+    for name, folder in zip(methods[::2], methods[1::2], strict=True):
+        argv += ["--method", f"{name}={folder}"]
+    assert cli_main(argv + ["--num-frames", "2", "--no-train"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["pipelines"]) == {"ours", "ours_paper", "animatediff", "vidsketch"}
+    assert summary["pipelines"]["ours"] == str(pipeline)  # a whole pipeline is used as it is
+    for name in ("ours_paper", "animatediff", "vidsketch"):  # the others are whole pipelines made in OUT
+        assert summary["pipelines"][name] == str(out / "pipelines" / name)
+    unet = json.loads((out / "pipelines" / "animatediff" / "unet" / "config.json").read_text())
+    assert unet["first_frame_guide"] == "static" and unet["noise_warp"] is False  # nothing of ψ reaches it
+    joined = json.loads((out / "pipelines" / "vidsketch" / "motion_control_adapter" / "config.json").read_text())
+    assert joined["condition"] == "sketch"  # the given stage's OMCM, on ours' sketch stages
+    assert "| Ours as written (OMCM, first frame repeated) |" in (out / "tables.md").read_text()
 
 
 def test_reproduce_names_a_method_missing_from_runs(micro_dataset, tmp_path, capsys):
