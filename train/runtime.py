@@ -105,6 +105,14 @@ def resume_position(state: dict | None) -> tuple[int, int, int]:
     return int(state["global_step"]), int(state["epoch"]), int(state["batch_in_epoch"])
 
 
+def freeze(models: Iterable[torch.nn.Module], device: torch.device | str) -> None:
+    """Frozen models in eval mode on `device` (the parts a script trains around)."""
+    for model in models:
+        model.requires_grad_(False)
+        model.eval()
+        model.to(device)
+
+
 def trainable_parameters(model: torch.nn.Module) -> list[torch.nn.Parameter]:
     """The parameters with `requires_grad` (frozen ones stay out of the optimizer and the EMA)."""
     return [p for p in model.parameters() if p.requires_grad]

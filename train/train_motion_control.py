@@ -27,50 +27,40 @@ cosine against ψ, beside `motion_scale=0` and shuffled-ψ controls (`video_vali
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 
 import torch
 from accelerate.utils import set_seed
-from diffusers import DDIMScheduler, DDPMScheduler
 from diffusers.training_utils import EMAModel
-from tqdm.auto import tqdm
 
 from smoke_video.models.motion_control_adapter import CONDITIONS
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.train import checkpointing as ckpt
-from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
+from smoke_video.train.args import add_common_args, parse_with_config
+from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.motion_control_gain import GAIN_SEEDS, GAIN_TIMESTEPS, motion_control_gain, prepare_gain_windows
 from smoke_video.train.objectives import sample_motion_control_timesteps, video_loss
 from smoke_video.train.runtime import (
-    ema_weights,
+    freeze,
     make_accelerator,
     make_dataloader,
     make_lr_scheduler,
     make_optimizer,
-    num_epochs,
-    resume_position,
+    optimizer_step,
 )
-from smoke_video.train.validation import (
-    TRAIN_LOG,
-    VALIDATION_IMAGES,
-    VALIDATION_LOG,
-    JsonlLog,
-    isolated_rng,
-    record_validation,
-)
-from smoke_video.train.video_batch import drop_prompts, encode_video_batch
 from smoke_video.train.video_setup import (
     add_video_data_args,
     add_video_model_args,
     apply_video_model_args,
     check_video_data_args,
     check_video_model_args,
-    guide_dropout_rows,
     new_omcm,
-    training_noise,
     video_datasets,
+    video_prediction_type,
+    video_schedulers,
+    video_step_inputs,
+    video_training_record,
     wrap_physics_guide,
 )
 from smoke_video.train.video_validation import generate_validation_videos, validation_clips, validation_loss
@@ -166,17 +156,14 @@ def main(args: argparse.Namespace) -> None:
     # 1. The video model (frozen VAE, text encoder; the U-Net as --trainable says) and the OMCM
     source = load_video_pipeline(args.video_pipeline)
     vae, text_encoder, tokenizer, unet = source.vae, source.text_encoder, source.tokenizer, source.unet
-    for frozen in (vae, text_encoder):
-        frozen.requires_grad_(False)
-        frozen.eval()
-        frozen.to(accelerator.device)
-    base_prediction = source.scheduler.config.prediction_type
-    prediction_type = args.prediction_type or base_prediction
-    if prediction_type != base_prediction and args.trainable != "all":
-        raise ValueError(
-            f"--prediction_type: expected the video model's {base_prediction!r} unless --trainable all (a frozen "
-            f"U-Net cannot change what it predicts), got {prediction_type!r}"
-        )
+    freeze((vae, text_encoder), accelerator.device)
+    prediction_type = video_prediction_type(
+        args.prediction_type,
+        source.scheduler.config.prediction_type,
+        args.trainable != "all",
+        "the video model's",
+        "--trainable all",
+    )
     if args.omcm_init == "pipeline":
         adapter = source.motion_control_adapter
         if adapter.config.condition != args.condition:
@@ -200,8 +187,7 @@ def main(args: argparse.Namespace) -> None:
     unet_trains = any(p.requires_grad for p in unet.parameters())
     unet.train(unet_trains)
     adapter.train()
-    noise_scheduler = DDPMScheduler.from_config(source.scheduler.config, prediction_type=prediction_type)
-    inference_scheduler = DDIMScheduler.from_config(source.scheduler.config, prediction_type=prediction_type)
+    noise_scheduler, inference_scheduler = video_schedulers(source.scheduler.config, prediction_type)
     num_train_timesteps = noise_scheduler.config.num_train_timesteps
     if not 0 < high_threshold < num_train_timesteps:
         raise ValueError(f"--high_timestep_threshold: expected in (0, {num_train_timesteps}), got {high_threshold}")
@@ -210,7 +196,6 @@ def main(args: argparse.Namespace) -> None:
     train_dataset, val_windows_dataset, val_clips_dataset = video_datasets(args, unet.config.motion_max_seq_length)
     guide = apply_video_model_args(unet, args, train_dataset)
     train_dataloader = make_dataloader(wrap_physics_guide(train_dataset, guide, args.output_dir), args)
-    noise_correlation = float(unet.config.noise_correlation)
     with torch.no_grad():
         gain_windows = prepare_gain_windows(
             val_windows_dataset, vae, tokenizer, text_encoder, args.condition, args.gain_windows, **guide
@@ -248,153 +233,89 @@ def main(args: argparse.Namespace) -> None:
     unwrapped_adapter, unwrapped_unet = accelerator.unwrap_model(adapter), accelerator.unwrap_model(unet)
 
     # 4. Resume, logs, the stage pipeline for validation
-    checkpoint = ckpt.find_checkpoint(args.output_dir, args.resume_from_checkpoint)
-    state = ckpt.load_checkpoint(accelerator, checkpoint) if checkpoint else None
-    global_step, first_epoch, resume_batches = resume_position(state)
-    wall_before = float(state.get("wall_seconds", 0.0)) if state else 0.0
-    if accelerator.is_main_process:
-        save_resolved_config(args, "train_motion_control.py", resumed_from=str(checkpoint))
-    keep = global_step if state else None
-    train_log = JsonlLog(os.path.join(args.output_dir, TRAIN_LOG), keep, accelerator.is_main_process)
-    val_log = JsonlLog(os.path.join(args.output_dir, VALIDATION_LOG), keep, accelerator.is_main_process)
+    run = Bookkeeping(accelerator, args, "train_motion_control.py", start)
     pipe = MotionControlVideoPipeline(
         vae, text_encoder, tokenizer, unwrapped_unet, unwrapped_adapter, inference_scheduler
     )
     pipe.set_progress_bar_config(disable=True)
 
-    def validate(step: int, averaged: EMAModel | None) -> dict:
-        """G, the fixed-noise loss and the scored videos, with the EMA weights when `averaged` (what final/ gets)."""
+    def evaluate(step: int) -> tuple[dict, dict]:
+        """G, the fixed-noise loss and the scored videos."""
         try:
-            with isolated_rng(accelerator.device), ema_weights(averaged, params):
-                metrics = motion_control_gain(
-                    unwrapped_unet,
-                    unwrapped_adapter,
-                    noise_scheduler,
-                    gain_windows,
-                    args.gain_timesteps,
-                    args.gain_seeds,
-                )
+            metrics = motion_control_gain(
+                unwrapped_unet, unwrapped_adapter, noise_scheduler, gain_windows, args.gain_timesteps, args.gain_seeds
+            )
+            metrics.update(
+                validation_loss(unwrapped_unet, unwrapped_adapter, noise_scheduler, loss_windows, seed=args.seed)
+            )
+            if clips:
+                unwrapped_unet.eval()
+                unwrapped_adapter.eval()
                 metrics.update(
-                    validation_loss(unwrapped_unet, unwrapped_adapter, noise_scheduler, loss_windows, seed=args.seed)
-                )
-                if clips:
-                    unwrapped_unet.eval()
-                    unwrapped_adapter.eval()
-                    folder = Path(args.output_dir) / VALIDATION_IMAGES / f"step-{step}"
-                    metrics.update(
-                        generate_validation_videos(
-                            pipe,
-                            clips,
-                            args.condition,
-                            folder,
-                            controls=True,
-                            num_inference_steps=args.validation_inference_steps,
-                            guidance_scale=args.validation_guidance_scale,
-                            seed=args.seed,
-                        )
+                    generate_validation_videos(
+                        pipe,
+                        clips,
+                        args.condition,
+                        args.output_dir,
+                        step,
+                        controls=True,
+                        num_inference_steps=args.validation_inference_steps,
+                        guidance_scale=args.validation_guidance_scale,
+                        seed=args.seed,
                     )
-                    metrics["videos"] = str(folder.relative_to(args.output_dir))
+                )
         finally:
             unwrapped_unet.train(unet_trains)
             unwrapped_adapter.train()
-        return record_validation(accelerator, val_log, args.output_dir, step, metrics)
+        return metrics, {}
+
+    def validate(step: int) -> dict:  # with the weights final/ gets
+        return run.validate(step, lambda: evaluate(step), [(ema, params)])
 
     # 5. Train
-    progress = tqdm(
-        range(args.max_train_steps), initial=global_step, desc="steps", disable=not accelerator.is_local_main_process
-    )
-    step_loss = 0.0
-    for epoch in range(first_epoch, num_epochs(args, len(train_dataloader))):
-        if global_step >= args.max_train_steps:
-            break
-        train_dataloader.set_epoch(epoch)
-        skip = resume_batches if epoch == first_epoch else 0
-        active = accelerator.skip_first_batches(train_dataloader, skip) if skip else train_dataloader
-        batch_in_epoch = skip
-        for batch in active:
-            with accelerator.accumulate(*trained):
-                prompts = drop_prompts(batch["prompt"], args.prompt_dropout)
-                static_rows = guide_dropout_rows(len(prompts), args.guide_dropout)
-                inputs = encode_video_batch(
-                    batch, vae, tokenizer, text_encoder, args.condition, prompts, static_rows=static_rows, **guide
-                )
-                scale_factor = 2 ** (len(vae.config.block_out_channels) - 1)
-                noise = training_noise(unet, inputs.latents, batch["psi"][:, 0, 0], scale_factor)
-                timesteps = sample_motion_control_timesteps(
-                    inputs.latents.shape[0],
-                    None,  # the global RNG: restored on resume
-                    num_train_timesteps if args.max_timestep is None else args.max_timestep,
-                    high_threshold,
-                    args.high_timestep_probability,
-                    device=inputs.latents.device,
-                )
-                features = adapter(inputs.conditions)  # each (B * F, C_i, h_i, w_i)
-                loss = video_loss(
-                    unet,
-                    noise_scheduler,
-                    inputs.latents,
-                    inputs.prompt_embeds,
-                    timesteps,
-                    noise=noise,
-                    first_frame_latents=inputs.first_frame_latents,
-                    motion_control_features=features,
-                    motion_control_timestep_threshold=args.training_gate_threshold,
-                    motion_loss_weight=args.motion_loss_weight,
-                )
-                accelerator.backward(loss)
-                if accelerator.sync_gradients and args.max_grad_norm > 0:
-                    accelerator.clip_grad_norm_(params, args.max_grad_norm)
-                optimizer.step()
-                lr_scheduler.step()
-                optimizer.zero_grad()
-            step_loss += accelerator.gather(loss.detach().reshape(1)).mean().item() / args.gradient_accumulation_steps
-            batch_in_epoch += 1
-            if not accelerator.sync_gradients:
-                continue
-            global_step += 1
-            if ema is not None:
-                ema.step(params)
-            wall = wall_before + time.perf_counter() - start
-            train_log.append(
-                {"step": global_step, "loss": step_loss, "lr": lr_scheduler.get_last_lr()[0], "wall": wall}
+    for batch in run.batches(train_dataloader):
+        with accelerator.accumulate(*trained):
+            inputs, noise = video_step_inputs(batch, args, vae, tokenizer, text_encoder, unet, guide, args.condition)
+            timesteps = sample_motion_control_timesteps(
+                inputs.latents.shape[0],
+                None,  # the global RNG: restored on resume
+                num_train_timesteps if args.max_timestep is None else args.max_timestep,
+                high_threshold,
+                args.high_timestep_probability,
+                device=inputs.latents.device,
             )
-            progress.update(1)
-            progress.set_postfix(loss=f"{step_loss:.4g}")
-            step_loss = 0.0
-            if global_step % args.checkpointing_steps == 0:
-                position = {"epoch": epoch, "batch_in_epoch": batch_in_epoch, "wall_seconds": wall}
-                ckpt.save_checkpoint(accelerator, args.output_dir, global_step, position, args.checkpoints_total_limit)
-            if global_step % args.validation_steps == 0 and global_step < args.max_train_steps:
-                if accelerator.is_main_process:
-                    validate(global_step, ema)
-            if global_step >= args.max_train_steps:
-                break
-    progress.close()
+            features = adapter(inputs.conditions)  # each (B * F, C_i, h_i, w_i)
+            loss = video_loss(
+                unet,
+                noise_scheduler,
+                inputs.latents,
+                inputs.prompt_embeds,
+                timesteps,
+                noise=noise,
+                first_frame_latents=inputs.first_frame_latents,
+                motion_control_features=features,
+                motion_control_timestep_threshold=args.training_gate_threshold,
+                motion_loss_weight=args.motion_loss_weight,
+            )
+            optimizer_step(accelerator, loss, params, optimizer, lr_scheduler, args.max_grad_norm)
+        if run.end_batch(loss):
+            run.end_step(lr_scheduler.get_last_lr()[0], validate, [(ema, params)])
+    run.close()
 
     # 6. Final: EMA weights, a last validation, the MotionControlVideoPipeline folder (written last)
-    accelerator.wait_for_everyone()
-    if ema is not None:
-        ema.copy_to(params)
-    final_metrics = validate(global_step, None) if accelerator.is_main_process else {}
-    training = {
-        "script": "train_motion_control.py",
-        "args": dict(vars(args)),
-        "steps": global_step,
-        "wall_seconds": wall_before + time.perf_counter() - start,
-        "trained_parameters": {
+    run.finish(
+        pipe.save_pretrained,
+        validate,
+        [(ema, params)],
+        trained_parameters={
             "omcm": sum(p.numel() for p in adapter_params),
             "unet": sum(p.numel() for p in unet_params),
         },
-        "condition": args.condition,
-        "prediction_type": prediction_type,
-        "motion_control_mid_block": bool(unwrapped_unet.config.motion_control_mid_block),
-        "noise_correlation": noise_correlation,
-        "first_frame_guide": guide,
-        "motion_loss_weight": args.motion_loss_weight,
-        "final_metrics": final_metrics,
-    }
-    ckpt.save_final(accelerator, args.output_dir, pipe.save_pretrained, training)
-    accelerator.end_training()
+        condition=args.condition,
+        prediction_type=prediction_type,
+        motion_control_mid_block=bool(unwrapped_unet.config.motion_control_mid_block),
+        **video_training_record(unwrapped_unet, guide, args),
+    )
 
 
 if __name__ == "__main__":

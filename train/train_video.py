@@ -23,53 +23,44 @@ zero-initialised (`zero_output_convs=True`), the input of train_motion_control.p
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 
 import torch
 from accelerate.utils import set_seed
-from diffusers import AutoencoderKL, DDIMScheduler, DDPMScheduler, MotionAdapter, UNet2DConditionModel
+from diffusers import AutoencoderKL, DDIMScheduler, MotionAdapter, UNet2DConditionModel
 from diffusers.training_utils import EMAModel
-from tqdm.auto import tqdm
 from transformers import CLIPTextModel, CLIPTokenizer
 
 from smoke_video.models.unet_motion_control import UNetMotionControlModel, zero_init_motion_modules
 from smoke_video.pipelines import presets
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.train import checkpointing as ckpt
-from smoke_video.train.args import add_common_args, parse_with_config, save_resolved_config
+from smoke_video.train.args import add_common_args, parse_with_config
+from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.motion_control_gain import prepare_gain_windows
 from smoke_video.train.objectives import sample_timesteps, video_loss
 from smoke_video.train.runtime import (
-    ema_weights,
+    freeze,
     make_accelerator,
     make_dataloader,
     make_lr_scheduler,
     make_optimizer,
-    num_epochs,
-    resume_position,
+    optimizer_step,
     trainable_parameters,
 )
-from smoke_video.train.validation import (
-    TRAIN_LOG,
-    VALIDATION_IMAGES,
-    VALIDATION_LOG,
-    JsonlLog,
-    isolated_rng,
-    record_validation,
-)
-from smoke_video.train.video_batch import drop_prompts, encode_video_batch
 from smoke_video.train.video_setup import (
     add_video_data_args,
     add_video_model_args,
     apply_video_model_args,
     check_video_data_args,
     check_video_model_args,
-    guide_dropout_rows,
     new_omcm,
-    training_noise,
     video_datasets,
+    video_prediction_type,
+    video_schedulers,
+    video_step_inputs,
+    video_training_record,
     wrap_physics_guide,
 )
 from smoke_video.train.video_validation import generate_validation_videos, validation_clips, validation_loss
@@ -151,17 +142,14 @@ def main(args: argparse.Namespace) -> None:
     # 1. The base (frozen VAE and text encoder), the video U-Net, the zero OMCM, schedulers
     base = load_image_folder(args.image_unet)
     vae, text_encoder, tokenizer = base["vae"], base["text_encoder"], base["tokenizer"]
-    for frozen in (vae, text_encoder):
-        frozen.requires_grad_(False)
-        frozen.eval()
-        frozen.to(accelerator.device)
-    base_prediction = base["scheduler_config"].get("prediction_type", "epsilon")
-    prediction_type = args.prediction_type or base_prediction
-    if prediction_type != base_prediction and args.train_unet != "all":
-        raise ValueError(
-            f"--prediction_type: expected the base's {base_prediction!r} unless --train_unet all (a frozen image "
-            f"U-Net cannot change what it predicts), got {prediction_type!r}"
-        )
+    freeze((vae, text_encoder), accelerator.device)
+    prediction_type = video_prediction_type(
+        args.prediction_type,
+        base["scheduler_config"].get("prediction_type", "epsilon"),
+        args.train_unet != "all",
+        "the base's",
+        "--train_unet all",
+    )
     motion_adapter = (
         MotionAdapter.from_pretrained(args.motion_adapter)
         if args.motion_adapter
@@ -181,14 +169,12 @@ def main(args: argparse.Namespace) -> None:
     if args.gradient_checkpointing:
         unet.enable_gradient_checkpointing()
     unet.train()
-    noise_scheduler = DDPMScheduler.from_config(base["scheduler_config"], prediction_type=prediction_type)
-    inference_scheduler = DDIMScheduler.from_config(base["scheduler_config"], prediction_type=prediction_type)
+    noise_scheduler, inference_scheduler = video_schedulers(base["scheduler_config"], prediction_type)
 
     # 2. Data and validation sets
     train_dataset, val_windows_dataset, val_clips_dataset = video_datasets(args, unet.config.motion_max_seq_length)
     guide = apply_video_model_args(unet, args, train_dataset)
     train_dataloader = make_dataloader(wrap_physics_guide(train_dataset, guide, args.output_dir), args)
-    noise_correlation = float(unet.config.noise_correlation)
     with torch.no_grad():
         val_windows = prepare_gain_windows(
             val_windows_dataset, vae, tokenizer, text_encoder, "psi_image", args.num_validation_windows, **guide
@@ -209,123 +195,64 @@ def main(args: argparse.Namespace) -> None:
     unwrapped = accelerator.unwrap_model(unet)
 
     # 4. Resume, logs, the stage pipeline for validation
-    checkpoint = ckpt.find_checkpoint(args.output_dir, args.resume_from_checkpoint)
-    state = ckpt.load_checkpoint(accelerator, checkpoint) if checkpoint else None
-    global_step, first_epoch, resume_batches = resume_position(state)
-    wall_before = float(state.get("wall_seconds", 0.0)) if state else 0.0
-    if accelerator.is_main_process:
-        save_resolved_config(args, "train_video.py", resumed_from=str(checkpoint))
-    keep = global_step if state else None
-    train_log = JsonlLog(os.path.join(args.output_dir, TRAIN_LOG), keep, accelerator.is_main_process)
-    val_log = JsonlLog(os.path.join(args.output_dir, VALIDATION_LOG), keep, accelerator.is_main_process)
+    run = Bookkeeping(accelerator, args, "train_video.py", start)
     pipe = MotionControlVideoPipeline(vae, text_encoder, tokenizer, unwrapped, omcm, inference_scheduler)
     pipe.set_progress_bar_config(disable=True)
 
-    def validate(step: int, averaged: EMAModel | None) -> dict:
-        """Loss on fixed noise and generated videos, with the EMA weights when `averaged` (what final/ will get)."""
+    def evaluate(step: int) -> tuple[dict, dict]:
+        """Loss on fixed noise and generated videos."""
         unwrapped.eval()
         try:
-            with isolated_rng(accelerator.device), ema_weights(averaged, params):
-                metrics = validation_loss(unwrapped, None, noise_scheduler, val_windows, seed=args.seed)
-                if clips:
-                    folder = Path(args.output_dir) / VALIDATION_IMAGES / f"step-{step}"
-                    metrics.update(
-                        generate_validation_videos(
-                            pipe,
-                            clips,
-                            "psi_image",
-                            folder,
-                            num_inference_steps=args.validation_inference_steps,
-                            guidance_scale=args.validation_guidance_scale,
-                            seed=args.seed,
-                        )
+            metrics = validation_loss(unwrapped, None, noise_scheduler, val_windows, seed=args.seed)
+            if clips:
+                metrics.update(
+                    generate_validation_videos(
+                        pipe,
+                        clips,
+                        "psi_image",
+                        args.output_dir,
+                        step,
+                        num_inference_steps=args.validation_inference_steps,
+                        guidance_scale=args.validation_guidance_scale,
+                        seed=args.seed,
                     )
-                    metrics["videos"] = str(folder.relative_to(args.output_dir))
+                )
         finally:
             unwrapped.train()
-        return record_validation(accelerator, val_log, args.output_dir, step, metrics)
+        return metrics, {}
+
+    def validate(step: int) -> dict:  # with the weights final/ gets
+        return run.validate(step, lambda: evaluate(step), [(ema, params)])
 
     # 5. Train
-    progress = tqdm(
-        range(args.max_train_steps), initial=global_step, desc="steps", disable=not accelerator.is_local_main_process
-    )
-    step_loss = 0.0
-    for epoch in range(first_epoch, num_epochs(args, len(train_dataloader))):
-        if global_step >= args.max_train_steps:
-            break
-        train_dataloader.set_epoch(epoch)
-        skip = resume_batches if epoch == first_epoch else 0
-        active = accelerator.skip_first_batches(train_dataloader, skip) if skip else train_dataloader
-        batch_in_epoch = skip
-        for batch in active:
-            with accelerator.accumulate(unet):
-                prompts = drop_prompts(batch["prompt"], args.prompt_dropout)
-                static_rows = guide_dropout_rows(len(prompts), args.guide_dropout)
-                inputs = encode_video_batch(
-                    batch, vae, tokenizer, text_encoder, prompts=prompts, static_rows=static_rows, **guide
-                )
-                noise = training_noise(unet, inputs.latents, batch["psi"][:, 0, 0], pipe.vae_scale_factor)
-                timesteps = sample_timesteps(inputs.latents.shape[0], noise_scheduler, high=args.max_timestep)
-                timesteps = timesteps.to(inputs.latents.device)
-                loss = video_loss(
-                    unet,
-                    noise_scheduler,
-                    inputs.latents,
-                    inputs.prompt_embeds,
-                    timesteps,
-                    noise=noise,
-                    first_frame_latents=inputs.first_frame_latents,
-                    motion_loss_weight=args.motion_loss_weight,
-                )
-                accelerator.backward(loss)
-                if accelerator.sync_gradients and args.max_grad_norm > 0:
-                    accelerator.clip_grad_norm_(params, args.max_grad_norm)
-                optimizer.step()
-                lr_scheduler.step()
-                optimizer.zero_grad()
-            step_loss += accelerator.gather(loss.detach().reshape(1)).mean().item() / args.gradient_accumulation_steps
-            batch_in_epoch += 1
-            if not accelerator.sync_gradients:
-                continue
-            global_step += 1
-            if ema is not None:
-                ema.step(params)
-            wall = wall_before + time.perf_counter() - start
-            train_log.append(
-                {"step": global_step, "loss": step_loss, "lr": lr_scheduler.get_last_lr()[0], "wall": wall}
+    for batch in run.batches(train_dataloader):
+        with accelerator.accumulate(unet):
+            inputs, noise = video_step_inputs(batch, args, vae, tokenizer, text_encoder, unet, guide)
+            timesteps = sample_timesteps(inputs.latents.shape[0], noise_scheduler, high=args.max_timestep)
+            loss = video_loss(
+                unet,
+                noise_scheduler,
+                inputs.latents,
+                inputs.prompt_embeds,
+                timesteps.to(inputs.latents.device),
+                noise=noise,
+                first_frame_latents=inputs.first_frame_latents,
+                motion_loss_weight=args.motion_loss_weight,
             )
-            progress.update(1)
-            progress.set_postfix(loss=f"{step_loss:.4g}")
-            step_loss = 0.0
-            if global_step % args.checkpointing_steps == 0:
-                position = {"epoch": epoch, "batch_in_epoch": batch_in_epoch, "wall_seconds": wall}
-                ckpt.save_checkpoint(accelerator, args.output_dir, global_step, position, args.checkpoints_total_limit)
-            if global_step % args.validation_steps == 0 and global_step < args.max_train_steps:
-                if accelerator.is_main_process:
-                    validate(global_step, ema)
-            if global_step >= args.max_train_steps:
-                break
-    progress.close()
+            optimizer_step(accelerator, loss, params, optimizer, lr_scheduler, args.max_grad_norm)
+        if run.end_batch(loss):
+            run.end_step(lr_scheduler.get_last_lr()[0], validate, [(ema, params)])
+    run.close()
 
     # 6. Final: EMA weights, a last validation, the MotionControlVideoPipeline folder (written last)
-    accelerator.wait_for_everyone()
-    if ema is not None:
-        ema.copy_to(params)
-    final_metrics = validate(global_step, None) if accelerator.is_main_process else {}
-    training = {
-        "script": "train_video.py",
-        "args": dict(vars(args)),
-        "steps": global_step,
-        "wall_seconds": wall_before + time.perf_counter() - start,
-        "trained_parameters": sum(p.numel() for p in params),
-        "prediction_type": prediction_type,
-        "noise_correlation": noise_correlation,
-        "first_frame_guide": guide,
-        "motion_loss_weight": args.motion_loss_weight,
-        "final_metrics": final_metrics,
-    }
-    ckpt.save_final(accelerator, args.output_dir, pipe.save_pretrained, training)
-    accelerator.end_training()
+    run.finish(
+        pipe.save_pretrained,
+        validate,
+        [(ema, params)],
+        trained_parameters=sum(p.numel() for p in params),
+        prediction_type=prediction_type,
+        **video_training_record(unwrapped, guide, args),
+    )
 
 
 if __name__ == "__main__":

@@ -15,6 +15,10 @@
   `--max_timestep` (timesteps drawn below it: a model sampled from its guide at strength s never sees t > s x T)
   and `--guide_dropout` (clips whose guide is the first frame repeated, so the OMCM must give their motion).
 - `wrap_physics_guide`: the train set with each clip's physics guide cached on disk (`PhysicsGuideCache`).
+- `video_prediction_type` / `video_schedulers`: the prediction type trained (the base's unless the whole U-Net
+  trains) and the DDPM (training) / DDIM (inference) schedulers of it.
+- `video_step_inputs`: one training step's encoded batch (prompts dropped, guides dropped) and noise.
+- `video_training_record`: what both scripts record in final/training.json about the video options.
 """
 
 from __future__ import annotations
@@ -22,8 +26,9 @@ from __future__ import annotations
 import argparse
 
 import torch
-from diffusers import AutoencoderKL
+from diffusers import AutoencoderKL, DDIMScheduler, DDPMScheduler
 from torch.utils.data import Dataset
+from transformers import CLIPTextModel, CLIPTokenizer
 
 from smoke_video.models.motion_control_adapter import CONDITIONS, MotionControlAdapter
 from smoke_video.models.unet_motion_control import FIRST_FRAME_GUIDES, UNetMotionControlModel
@@ -32,6 +37,7 @@ from smoke_video.sim.dataset_reader import SmokeDataset
 from smoke_video.sim.video_guide import PhysicsGuideSettings
 from smoke_video.train.motion_control_gain import guide_settings
 from smoke_video.train.physics_guide_cache import PhysicsGuideCache
+from smoke_video.train.video_batch import VideoInputs, drop_prompts, encode_video_batch
 
 
 def add_video_data_args(parser: argparse.ArgumentParser) -> None:
@@ -281,3 +287,55 @@ def new_omcm(
     )
     torch.manual_seed(seed)
     return MotionControlAdapter(**config)
+
+
+def video_prediction_type(requested: str | None, base: str, base_frozen: bool, base_name: str, unfreeze: str) -> str:
+    """`--prediction_type`, or the base's; a base that stays frozen cannot change what it predicts."""
+    prediction_type = requested or base
+    if prediction_type != base and base_frozen:
+        raise ValueError(
+            f"--prediction_type: expected {base_name} {base!r} unless {unfreeze} (a frozen U-Net cannot change what "
+            f"it predicts), got {prediction_type!r}"
+        )
+    return prediction_type
+
+
+def video_schedulers(scheduler_config: dict, prediction_type: str) -> tuple[DDPMScheduler, DDIMScheduler]:
+    """The training (DDPM) and inference (DDIM) schedulers of the base's config with `prediction_type`."""
+    return (
+        DDPMScheduler.from_config(scheduler_config, prediction_type=prediction_type),
+        DDIMScheduler.from_config(scheduler_config, prediction_type=prediction_type),
+    )
+
+
+def video_step_inputs(
+    batch: dict,
+    args: argparse.Namespace,
+    vae: AutoencoderKL,
+    tokenizer: CLIPTokenizer,
+    text_encoder: CLIPTextModel,
+    unet: UNetMotionControlModel,
+    guide: dict,
+    condition: str | None = None,
+) -> tuple[VideoInputs, torch.Tensor]:
+    """One training step's inputs: prompts dropped (`--prompt_dropout`), guides dropped (`--guide_dropout`), the
+    batch encoded (with the OMCM's `condition` when given) and the noise of `training_noise` (all from the global
+    RNG, in this order, so a resume draws the same)."""
+    prompts = drop_prompts(batch["prompt"], args.prompt_dropout)
+    static_rows = guide_dropout_rows(len(prompts), args.guide_dropout)
+    inputs = encode_video_batch(
+        batch, vae, tokenizer, text_encoder, condition, prompts, static_rows=static_rows, **guide
+    )
+    scale_factor = 2 ** (len(vae.config.block_out_channels) - 1)
+    noise = training_noise(unet, inputs.latents, batch["psi"][:, 0, 0], scale_factor)
+    return inputs, noise
+
+
+def video_training_record(unet: UNetMotionControlModel, guide: dict, args: argparse.Namespace) -> dict:
+    """The video options final/training.json records: the noise prior, the first-frame guide, the motion loss."""
+    config = getattr(unet, "module", unet).config
+    return {
+        "noise_correlation": float(config.noise_correlation),
+        "first_frame_guide": guide,
+        "motion_loss_weight": args.motion_loss_weight,
+    }

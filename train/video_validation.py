@@ -3,10 +3,10 @@
 - `validation_loss`: the training objective on encoded validation windows at fixed timesteps and noise (the same
   numbers at every validation, so the curve is not sampling noise).
 - `generate_validation_videos`: the stage pipeline (`MotionControlVideoPipeline`) from each validation clip's first
-  frame, prompt and condition; mp4s into `OUTPUT/validation/step-N/`; scored with `smoke_video.eval`:
-  frame 0's PSNR against the conditioning frame, and the optical-flow cosine of the video against the clip's ψ
-  velocity (`eval.physics.video_physics`, DIS flow inside the smoke). With `controls=True` (the motion-control
-  stage) the same clips are also generated with `motion_scale=0` and with another clip's condition:
+  frame, prompt and condition; mp4s into `OUTPUT/validation/step-N/` (recorded as `videos`); scored with
+  `smoke_video.eval`: frame 0's PSNR against the conditioning frame, and the optical-flow cosine of the video
+  against the clip's ψ velocity (`eval.physics.video_physics`, DIS flow inside the smoke). With `controls=True`
+  (the motion-control stage) the same clips are also generated with `motion_scale=0` and with another clip's condition:
 
   - `motion_cosine`: video(own ψ) vs own ψ — the target (target ≥ 0.35 and ≥ 0.10 above both controls);
   - `motion_cosine_scale0`: video(motion_scale=0) vs own ψ — what the first frame alone explains;
@@ -22,6 +22,7 @@ import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -32,6 +33,7 @@ from smoke_video.sim.dataset_reader import SmokeDataset
 from smoke_video.train.metrics import psnr
 from smoke_video.train.motion_control_gain import GainWindows, other_clip_index, training_noise, window_indices
 from smoke_video.train.objectives import video_loss
+from smoke_video.train.validation import VALIDATION_IMAGES
 from smoke_video.train.video_batch import READER_RANGES
 from smoke_video.video_file import write_mp4
 
@@ -116,14 +118,16 @@ def generate_validation_videos(
     pipe,
     clips: list[dict],
     condition: str,
-    folder: str | os.PathLike | None,
+    output_dir: str | os.PathLike,
+    step: int,
     controls: bool = False,
     num_inference_steps: int = 25,
     guidance_scale: float = 7.5,
     seed: int = 0,
     fps: int = 8,
-) -> dict[str, float]:
-    """Generate each clip's video (and, with `controls`, its two controls), write mp4s into `folder`, score them."""
+) -> dict[str, Any]:
+    """Generate each clip's video (and, with `controls`, its two controls), write mp4s into
+    `output_dir/validation/step-N/` (recorded as `videos`), score them."""
     variants = {"own": {}}
     if controls:
         variants.update(scale0={"motion_scale": 0.0}, shuffled={})
@@ -132,8 +136,8 @@ def generate_validation_videos(
         for k in ("psnr0", "own", "scale0", "shuffled", "shuffled_follow", "ground_truth")
         if controls or k in ("psnr0", "own", "ground_truth")
     }
-    if folder is not None:
-        Path(folder).mkdir(parents=True, exist_ok=True)
+    folder = Path(output_dir) / VALIDATION_IMAGES / f"step-{step}"
+    folder.mkdir(parents=True, exist_ok=True)
     for i, clip in enumerate(clips):
         frames = clip["video"].shape[0]
         height, width = clip["video"].shape[-2:]
@@ -157,17 +161,16 @@ def generate_validation_videos(
                 output_type="np",
                 **kwargs,
             ).frames[0]  # (F, H, W, 3) in [0, 1]
-            if folder is not None:
-                write_mp4(Path(folder) / f"clip{i}_{name}.mp4", _to_uint8(video), fps)
+            write_mp4(folder / f"clip{i}_{name}.mp4", _to_uint8(video), fps)
             scores[name].append(_cosine(video, psi))
             if name == "own":
                 frame0 = torch.from_numpy(video[0]).permute(2, 0, 1)[None]  # (1, 3, H, W)
                 scores["psnr0"].append(float(psnr(frame0, first)))
             if name == "shuffled":
                 scores["shuffled_follow"].append(_cosine(video, source["psi"][:, 0].numpy()))
-        if folder is not None:
-            write_mp4(Path(folder) / f"clip{i}_ground_truth.mp4", _to_uint8(truth), fps)
+        write_mp4(folder / f"clip{i}_ground_truth.mp4", _to_uint8(truth), fps)
     metrics = {"frame0_psnr": _mean(scores.pop("psnr0")), "validation_videos": len(clips)}
     for name, values in scores.items():
         metrics["motion_cosine" if name == "own" else f"motion_cosine_{name}"] = _mean(values)
+    metrics["videos"] = str(folder.relative_to(output_dir))
     return metrics
