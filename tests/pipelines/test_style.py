@@ -1,78 +1,19 @@
-"""The LoRA style step: a tiny random SD img2img pipeline and a tiny peft LoRA saved in diffusers' format."""
+"""The LoRA style step: a tiny random SD img2img pipeline (`tiny_img2img`, tests/conftest.py) and a tiny peft LoRA
+saved in diffusers' format."""
 
 import pytest
 import torch
-from diffusers import AutoencoderKL, DDIMScheduler, StableDiffusionImg2ImgPipeline, UNet2DConditionModel
+from diffusers import StableDiffusionImg2ImgPipeline
 from peft import LoraConfig
 from peft.utils import get_peft_model_state_dict
-from transformers import CLIPTextConfig, CLIPTextModel
 
 from smoke_video.pipelines.style import LoRAStyleStep
-from smoke_video.text import build_offline_clip_tokenizer
-
-
-def tiny_unet() -> UNet2DConditionModel:
-    torch.manual_seed(0)
-    return UNet2DConditionModel(
-        block_out_channels=(8, 16),
-        layers_per_block=1,
-        sample_size=8,
-        in_channels=4,
-        out_channels=4,
-        down_block_types=("DownBlock2D", "CrossAttnDownBlock2D"),
-        up_block_types=("CrossAttnUpBlock2D", "UpBlock2D"),
-        cross_attention_dim=16,
-        attention_head_dim=2,
-        norm_num_groups=2,
-    )
-
-
-def tiny_img2img() -> StableDiffusionImg2ImgPipeline:
-    """Built like diffusers' `get_dummy_components` for StableDiffusionImg2ImgPipeline, smaller."""
-    tokenizer = build_offline_clip_tokenizer()
-    torch.manual_seed(0)
-    vae = AutoencoderKL(
-        block_out_channels=(8, 8),
-        in_channels=3,
-        out_channels=3,
-        down_block_types=("DownEncoderBlock2D",) * 2,
-        up_block_types=("UpDecoderBlock2D",) * 2,
-        latent_channels=4,
-        norm_num_groups=2,
-    )
-    torch.manual_seed(0)
-    text_encoder = CLIPTextModel(
-        CLIPTextConfig(
-            vocab_size=len(tokenizer),
-            hidden_size=16,
-            intermediate_size=32,
-            num_hidden_layers=1,
-            num_attention_heads=2,
-            bos_token_id=tokenizer.bos_token_id,
-            eos_token_id=tokenizer.eos_token_id,
-            pad_token_id=tokenizer.pad_token_id,
-        )
-    )
-    pipe = StableDiffusionImg2ImgPipeline(
-        vae=vae,
-        text_encoder=text_encoder,
-        tokenizer=tokenizer,
-        unet=tiny_unet(),
-        scheduler=DDIMScheduler(
-            beta_schedule="scaled_linear", beta_start=0.00085, beta_end=0.012, clip_sample=False, steps_offset=1
-        ),
-        safety_checker=None,
-        feature_extractor=None,
-        requires_safety_checker=False,
-    )
-    pipe.set_progress_bar_config(disable=True)
-    return pipe
 
 
 @pytest.fixture(scope="module")
-def lora_dir(tmp_path_factory):
+def lora_dir(tmp_path_factory, tiny_img2img):
     """A random (non-zero) LoRA on the U-Net's attention projections, saved with `save_lora_weights`."""
-    unet = tiny_unet()
+    unet = tiny_img2img().unet
     torch.manual_seed(1)
     unet.add_adapter(
         LoraConfig(r=4, lora_alpha=4, target_modules=["to_q", "to_k", "to_v", "to_out.0"], init_lora_weights=False)
@@ -91,7 +32,7 @@ def run(step: LoRAStyleStep) -> torch.Tensor:
     return step(frame(), "white smoke", generator=torch.Generator().manual_seed(0))
 
 
-def test_style_step_output_and_determinism():
+def test_style_step_output_and_determinism(tiny_img2img):
     step = LoRAStyleStep(tiny_img2img(), strength=0.6, num_inference_steps=2)
     out = run(step)
     assert out.shape == (1, 3, 16, 16)
@@ -99,7 +40,7 @@ def test_style_step_output_and_determinism():
     assert torch.equal(out, run(step))
 
 
-def test_loading_the_lora_changes_the_output(lora_dir):
+def test_loading_the_lora_changes_the_output(lora_dir, tiny_img2img):
     base = run(LoRAStyleStep(tiny_img2img(), strength=0.6, num_inference_steps=2))
     styled_step = LoRAStyleStep.from_lora(tiny_img2img(), lora_dir, strength=0.6, num_inference_steps=2)
     assert styled_step.adapter_name == "style"
@@ -110,7 +51,7 @@ def test_loading_the_lora_changes_the_output(lora_dir):
     assert torch.allclose(run(styled_step), base, atol=1e-5)
 
 
-def test_strength_matters(lora_dir):
+def test_strength_matters(lora_dir, tiny_img2img):
     step = LoRAStyleStep.from_lora(
         tiny_img2img(), lora_dir / "pytorch_lora_weights.safetensors", num_inference_steps=4
     )
@@ -123,7 +64,7 @@ def test_strength_matters(lora_dir):
     assert (weak - frame()).abs().mean() < (strong - frame()).abs().mean()
 
 
-def test_style_step_rejects_bad_inputs(tmp_path):
+def test_style_step_rejects_bad_inputs(tmp_path, tiny_img2img):
     with pytest.raises(ValueError, match="strength"):
         LoRAStyleStep(tiny_img2img(), strength=0.0)
     with pytest.raises(ValueError, match="LoRA support"):

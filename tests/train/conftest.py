@@ -1,11 +1,13 @@
 """Fixtures of the training-script tests: a 32² micro dataset built once per session with the project's builder."""
 
+import shutil
 from pathlib import Path
 
 import pytest
 
 from smoke_video.sim.dataset_build import build_dataset
 from smoke_video.sim.dataset_config import DatasetConfig, preset_config
+from smoke_video.train.validation import TRAIN_LOG, read_jsonl
 
 
 # 6 scenes (4 train / 1 val / 1 test), 12 stored frames each at 32²; video samples: 4 frames, stride 2.
@@ -55,6 +57,28 @@ QUICK = ["--max_train_steps", 2, "--train_batch_size", 4, "--checkpointing_steps
 def run_script():
     """`run_script(module, argv)`: a training script's `main(parse_args(argv))` in this process."""
     return _run_script
+
+
+def _check_resume(module, argv: list, out: Path) -> list[dict]:
+    """After a finished run of `module` in `out`: delete its last checkpoint and final/, resume from the checkpoint
+    before, and check that the train log has every step again with the same losses; returns the resumed log."""
+    full = read_jsonl(out / TRAIN_LOG)
+    last = max(out.glob("checkpoint-*"), key=lambda path: int(path.name.split("-")[1]))
+    shutil.rmtree(last)
+    shutil.rmtree(out / "final")
+    _run_script(module, [*argv, "--resume_from_checkpoint", "latest"])
+    resumed = read_jsonl(out / TRAIN_LOG)
+    assert [r["step"] for r in resumed] == [r["step"] for r in full] == list(range(1, len(full) + 1))
+    for a, b in zip(full, resumed):
+        assert b["loss"] == pytest.approx(a["loss"], rel=1e-5), a["step"]
+    return resumed
+
+
+@pytest.fixture(scope="session")
+def check_resume():
+    """`check_resume(module, argv, out)`: the interrupted run (its last checkpoint and final/ deleted) resumes to
+    the uninterrupted run's losses, step for step."""
+    return _check_resume
 
 
 @pytest.fixture(scope="session")

@@ -73,21 +73,14 @@ def test_a_frozen_text_encoder_stays_bit_identical(trained_autoencoders, micro_d
 
 
 def test_resume_restores_the_text_encoder_and_the_loss_sequence(
-    trained_autoencoders, micro_dataset, tmp_path, run_script, quick
+    trained_autoencoders, micro_dataset, tmp_path, run_script, check_resume, quick
 ):
     args = argv(trained_autoencoders, micro_dataset, tmp_path, quick)
     args += ["--max_train_steps", 4, "--checkpoints_total_limit", 3, "--validation_steps", 10, "--prompt_dropout", 0.5]
     run_script(train_first_frame_ldm, args)
-    full = read_jsonl(tmp_path / "train_log.jsonl")
     finished = SketchToFirstFramePipeline.from_pretrained(tmp_path / "final").text_encoder
     assert (tmp_path / "checkpoint-2" / "text_encoder").is_dir()
-    shutil.rmtree(tmp_path / "checkpoint-4")
-    shutil.rmtree(tmp_path / "final")
-    run_script(train_first_frame_ldm, args + ["--resume_from_checkpoint", "latest"])
-    resumed = read_jsonl(tmp_path / "train_log.jsonl")
-    assert [r["step"] for r in resumed] == [1, 2, 3, 4]
-    for a, b in zip(full, resumed):
-        assert b["loss"] == pytest.approx(a["loss"], rel=1e-5), a["step"]
+    assert len(check_resume(train_first_frame_ldm, args, tmp_path)) == 4
     again = SketchToFirstFramePipeline.from_pretrained(tmp_path / "final").text_encoder
     assert all(torch.allclose(v, again.state_dict()[k], atol=1e-6) for k, v in finished.state_dict().items())
 

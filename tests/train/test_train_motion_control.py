@@ -1,7 +1,6 @@
 """train_motion_control.py: 2 steps, the frozen base stays bit-identical, exact resume, G logged and re-evaluated."""
 
 import json
-import shutil
 
 import pytest
 import torch
@@ -64,21 +63,16 @@ def test_gain_reevaluation_of_saved_folders(video_final, omcm_run, micro_dataset
     assert json.loads(out.read_text())["condition"] == "psi_image"
 
 
-def test_resume_reproduces_the_uninterrupted_loss_sequence(micro_dataset, video_final, tmp_path, run_script, quick):
+def test_resume_reproduces_the_uninterrupted_loss_sequence(
+    micro_dataset, video_final, tmp_path, run_script, check_resume, quick
+):
     """With the calibration's options: whole U-Net, v-prediction, 10x adapter lr, mid-block injection, EMA."""
     args = ["--video_pipeline", video_final, "--data", micro_dataset, "--output_dir", tmp_path, *quick, *SMALL]
     args += ["--max_train_steps", 4, "--checkpoints_total_limit", 3, "--validation_steps", 100, "--use_ema"]
     args += ["--validation_videos", 0, "--trainable", "all", "--prediction_type", "v_prediction"]
     args += ["--adapter_lr_multiplier", 10, "--motion_control_mid_block", "--prompt_dropout", 0.5]
     run_script(train_motion_control, args)
-    full = read_jsonl(tmp_path / "train_log.jsonl")
-    shutil.rmtree(tmp_path / "checkpoint-4")
-    shutil.rmtree(tmp_path / "final")
-    run_script(train_motion_control, args + ["--resume_from_checkpoint", "latest"])
-    resumed = read_jsonl(tmp_path / "train_log.jsonl")
-    assert [r["step"] for r in resumed] == [1, 2, 3, 4]
-    for a, b in zip(full, resumed):
-        assert b["loss"] == pytest.approx(a["loss"], rel=1e-5), a["step"]
+    assert len(check_resume(train_motion_control, args, tmp_path)) == 4
     pipe = MotionControlVideoPipeline.from_pretrained(tmp_path / "final")
     assert pipe.unet.config.motion_control_mid_block and pipe.scheduler.config.prediction_type == "v_prediction"
     lrs = [group["lr"] for group in torch.load(tmp_path / "checkpoint-2" / "optimizer.bin")["param_groups"]]

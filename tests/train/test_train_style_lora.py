@@ -1,76 +1,23 @@
 """train_style_lora.py: 2 steps, the base stays bit-identical, exact resume, final/ loads with LoRAStyleStep."""
 
 import json
-import shutil
 
 import numpy as np
 import PIL.Image
 import pytest
 import torch
-from diffusers import AutoencoderKL, DDIMScheduler, StableDiffusionImg2ImgPipeline, UNet2DConditionModel
-from transformers import CLIPTextConfig, CLIPTextModel
+from diffusers import StableDiffusionImg2ImgPipeline
 
 from smoke_video.pipelines.style import LoRAStyleStep
-from smoke_video.text import build_offline_clip_tokenizer
 from smoke_video.train import train_style_lora
 from smoke_video.train.validation import read_jsonl
 
 
 @pytest.fixture(scope="module")
-def img2img_folder(tmp_path_factory):
-    """A tiny random SD-layout img2img pipeline (diffusers' `get_dummy_components`, smaller), saved."""
-    tokenizer = build_offline_clip_tokenizer()
-    torch.manual_seed(0)
-    unet = UNet2DConditionModel(
-        block_out_channels=(8, 16),
-        layers_per_block=1,
-        sample_size=8,
-        in_channels=4,
-        out_channels=4,
-        down_block_types=("DownBlock2D", "CrossAttnDownBlock2D"),
-        up_block_types=("CrossAttnUpBlock2D", "UpBlock2D"),
-        cross_attention_dim=16,
-        attention_head_dim=2,
-        norm_num_groups=2,
-    )
-    torch.manual_seed(0)
-    vae = AutoencoderKL(
-        block_out_channels=(8, 8),
-        in_channels=3,
-        out_channels=3,
-        down_block_types=("DownEncoderBlock2D",) * 2,
-        up_block_types=("UpDecoderBlock2D",) * 2,
-        latent_channels=4,
-        norm_num_groups=2,
-    )
-    torch.manual_seed(0)
-    text_encoder = CLIPTextModel(
-        CLIPTextConfig(
-            vocab_size=len(tokenizer),
-            hidden_size=16,
-            intermediate_size=32,
-            num_hidden_layers=1,
-            num_attention_heads=2,
-            bos_token_id=tokenizer.bos_token_id,
-            eos_token_id=tokenizer.eos_token_id,
-            pad_token_id=tokenizer.pad_token_id,
-        )
-    )
-    scheduler = DDIMScheduler(
-        beta_schedule="scaled_linear", beta_start=0.00085, beta_end=0.012, clip_sample=False, steps_offset=1
-    )
-    pipe = StableDiffusionImg2ImgPipeline(
-        vae=vae,
-        text_encoder=text_encoder,
-        tokenizer=tokenizer,
-        unet=unet,
-        scheduler=scheduler,
-        safety_checker=None,
-        feature_extractor=None,
-        requires_safety_checker=False,
-    )
+def img2img_folder(tmp_path_factory, tiny_img2img):
+    """The tiny random SD-layout img2img pipeline of `tiny_img2img`, saved."""
     path = tmp_path_factory.mktemp("img2img")
-    pipe.save_pretrained(path)
+    tiny_img2img().save_pretrained(path)
     return path
 
 
@@ -156,19 +103,14 @@ def test_base_weights_stay_bit_identical(img2img_folder, style_dir, tmp_path, ru
         assert torch.equal(after[k], before["unet"][original_key]), k
 
 
-def test_resume_reproduces_the_uninterrupted_loss_sequence(img2img_folder, style_dir, tmp_path, run_script, quick):
+def test_resume_reproduces_the_uninterrupted_loss_sequence(
+    img2img_folder, style_dir, tmp_path, run_script, check_resume, quick
+):
     args = args_for(img2img_folder, style_dir, tmp_path, quick) + ["--max_train_steps", 4, "--use_ema"]
     args += ["--train_batch_size", 1, "--checkpoints_total_limit", 3, "--validation_steps", 3]
     run_script(train_style_lora, args)
-    full = read_jsonl(tmp_path / "train_log.jsonl")
     lora = (tmp_path / "final" / "pytorch_lora_weights.safetensors").read_bytes()
-    shutil.rmtree(tmp_path / "checkpoint-4")
-    shutil.rmtree(tmp_path / "final")
-    run_script(train_style_lora, args + ["--resume_from_checkpoint", "latest"])
-    resumed = read_jsonl(tmp_path / "train_log.jsonl")
-    assert [r["step"] for r in resumed] == [1, 2, 3, 4]
-    for a, b in zip(full, resumed):
-        assert b["loss"] == pytest.approx(a["loss"], rel=1e-5), a["step"]
+    assert len(check_resume(train_style_lora, args, tmp_path)) == 4
     from safetensors.torch import load
 
     again = load((tmp_path / "final" / "pytorch_lora_weights.safetensors").read_bytes())

@@ -63,20 +63,13 @@ def test_only_the_motion_modules_trained_and_the_image_unet_is_bit_identical(vid
 
 
 def test_resume_reproduces_the_uninterrupted_loss_sequence(
-    micro_dataset, image_unet_final, tmp_path, run_script, quick
+    micro_dataset, image_unet_final, tmp_path, run_script, check_resume, quick
 ):
     args = ["--image_unet", image_unet_final, "--data", micro_dataset, "--output_dir", tmp_path, *quick]
     args += ["--max_train_steps", 4, "--checkpoints_total_limit", 3, "--validation_steps", 100]
     args += ["--num_validation_windows", 2, "--validation_videos", 0, "--prompt_dropout", 0.5, "--train_unet", "all"]
     run_script(train_video, args)
-    full = read_jsonl(tmp_path / "train_log.jsonl")
-    shutil.rmtree(tmp_path / "checkpoint-4")
-    shutil.rmtree(tmp_path / "final")
-    run_script(train_video, args + ["--resume_from_checkpoint", "latest"])
-    resumed = read_jsonl(tmp_path / "train_log.jsonl")
-    assert [r["step"] for r in resumed] == [1, 2, 3, 4]
-    for a, b in zip(full, resumed):
-        assert b["loss"] == pytest.approx(a["loss"], rel=1e-5), a["step"]
+    assert len(check_resume(train_video, args, tmp_path)) == 4
 
 
 def test_a_frozen_base_cannot_switch_its_prediction_type(micro_dataset, image_unet_final, tmp_path, run_script):
@@ -88,7 +81,7 @@ def test_a_frozen_base_cannot_switch_its_prediction_type(micro_dataset, image_un
 
 
 def test_noise_prior_advected_guide_and_motion_loss_resume_exactly_and_are_recorded(
-    micro_dataset, image_unet_final, tmp_path, run_script, quick
+    micro_dataset, image_unet_final, tmp_path, run_script, check_resume, quick
 ):
     """The recipe's video options; the guide's frames-per-unit scale is measured on the train clips when not given."""
     args = ["--image_unet", image_unet_final, "--data", micro_dataset, "--output_dir", tmp_path, *quick]
@@ -96,16 +89,10 @@ def test_noise_prior_advected_guide_and_motion_loss_resume_exactly_and_are_recor
     args += ["--num_validation_windows", 2, "--validation_videos", 1, "--validation_inference_steps", 2]
     args += ["--noise_correlation", 0.9, "--first_frame_guide", "advected", "--motion_loss_weight", 1.0]
     run_script(train_video, args)
-    full = read_jsonl(tmp_path / "train_log.jsonl")
     config = MotionControlVideoPipeline.from_pretrained(tmp_path / "final").unet.config
     assert config.noise_correlation == 0.9 and config.first_frame_guide == "advected"
     assert 0.05 < config.guide_frames_per_unit < 20.0  # measured: optical flow of the clips vs their ψ's flow
-    shutil.rmtree(tmp_path / "checkpoint-4")
-    shutil.rmtree(tmp_path / "final")
-    run_script(train_video, args + ["--resume_from_checkpoint", "latest"])
-    resumed = read_jsonl(tmp_path / "train_log.jsonl")
-    for a, b in zip(full, resumed, strict=True):
-        assert b["loss"] == pytest.approx(a["loss"], rel=1e-5), a["step"]
+    assert len(check_resume(train_video, args, tmp_path)) == 4
     assert "motion_cosine" in read_jsonl(tmp_path / "validation.jsonl")[-1]
 
 
