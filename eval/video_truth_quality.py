@@ -55,7 +55,7 @@ class VideoTruthConfig:
 def first_windows(data: str, config: VideoTruthConfig) -> list[dict[str, Any]]:
     """The first window of each of the split's first `n_scenes` scenes (the reader's "video" samples)."""
     dataset = SmokeDataset(data, "video", config.split, sample_frames=config.num_frames)
-    indices = [index for index in range(len(dataset)) if dataset._items[index][1] == 0][: config.n_scenes]
+    indices = [index for index in range(len(dataset)) if dataset.locate(index)[1] == 0][: config.n_scenes]
     if not indices:
         raise ValueError(f"first_windows: expected scenes in the {config.split!r} split of {data!r}, got none")
     return [dataset[i] for i in indices]

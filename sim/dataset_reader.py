@@ -241,6 +241,10 @@ class SmokeDataset(Dataset):
     def __len__(self) -> int:
         return len(self._items)
 
+    def locate(self, index: int) -> tuple[int, int]:
+        """(scene position in `scenes`, stored frame it starts at) of sample `index`, without reading any file."""
+        return self._items[index]
+
     def _scene(self, s: int) -> dict[str, Any]:
         """Open archives / memory maps of scene `s`, keeping at most OPEN_SCENES scenes open (file handles)."""
         if s in self._open:

@@ -85,6 +85,8 @@ def test_video_samples_and_batching(root):
     assert len(ds) == len(_train_scenes(root)) * len(starts)
     x = ds[1]
     assert x["frame"] == 3
+    scene, start = ds.locate(1)  # where a sample comes from, without reading it
+    assert (ds.scenes[scene]["scene"], start) == (x["scene"], 3) and ds.locate(0)[1] == 0
     assert x["video"].shape == (4, 3, 32, 24) and x["psi"].shape == (4, 1, 32, 24)
     assert x["psi_image"].shape == (4, 3, 32, 24)
     assert torch.equal(x["first_frame"], x["video"][0])
