@@ -65,7 +65,7 @@ def run_video_stage(
         height=height,
         width=width,
         num_inference_steps=config.num_inference_steps,
-        guidance_scale=pipe.config.video_guidance_scale if config.guidance_scale is None else config.guidance_scale,
+        guidance_scale=config.guidance_scale,  # None: the video stage's own (the model's video_guidance_scale)
         noise_correlation=config.noise_correlation,
         motion_scale=motion_scale,
         psi=None if psi is None else torch.from_numpy(np.asarray(psi, np.float32))[None],

@@ -51,7 +51,7 @@ def video_vs_truth(pipe: SmokeVideoPipeline, data: str | Path, config: QualityCo
         seeds=config.seeds,
         num_frames=config.num_frames,
         num_inference_steps=config.num_inference_steps,
-        guidance_scale=pipe.config.video_guidance_scale if config.guidance_scale is None else config.guidance_scale,
+        guidance_scale=config.guidance_scale,  # None: the video stage's own, the pipeline's video_guidance_scale
     )
     windows = first_windows(str(data), truth_config)
     results = video_truth_quality(pipe.video_pipeline, windows, truth_config)

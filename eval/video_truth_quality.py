@@ -49,7 +49,7 @@ class VideoTruthConfig:
     seeds: tuple[int, ...] = (0, 1)
     num_frames: int = 16
     num_inference_steps: int = 25
-    guidance_scale: float = 1.0  # the video stage's classifier-free guidance (1: none)
+    guidance_scale: float | None = None  # the video stage's classifier-free guidance; None: its recorded default
 
 
 def first_windows(data: str, config: VideoTruthConfig) -> list[dict[str, Any]]:

@@ -33,12 +33,16 @@ from smoke_video.pipelines.latents import (
     warped_video_noise,
 )
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
+from smoke_video.pipelines.pipeline_sketch_conditioned_ldm import check_guidance_scale
 from smoke_video.pipelines.presets import ANIMATEDIFF_DDIM_SETTINGS
 from smoke_video.pipelines.video_call_checks import VideoCallChecks
 from smoke_video.pipelines.video_guide_inputs import VideoGuideInputs
 from smoke_video.pipelines.video_input import rgb_to_tensor
 from smoke_video.provenance import Provenance
 from smoke_video.text import warn_if_truncated
+
+
+DEFAULT_VIDEO_GUIDANCE_SCALE = 7.5  # diffusers' text guidance, for a pipeline whose config records no other
 
 
 class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipelineFolderMixin, DiffusionPipeline):
@@ -48,7 +52,9 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
     (`CLIPTokenizer`), `unet` (`UNetMotionControlModel`), `motion_control_adapter` (`MotionControlAdapter`; its
     `downscale_factor` must equal the VAE's scale factor), `scheduler` (any diffusers scheduler; DDIM by default
     in `from_sd15`). Returns `AnimateDiffPipelineOutput(frames=...)`: "np" `(B, F, H, W, 3)`, "pt"
-    `(B, F, 3, H, W)` in [0, 1], "pil" lists of frames, "latent" `(B, C, F, h, w)`.
+    `(B, F, 3, H, W)` in [0, 1], "pil" lists of frames, "latent" `(B, C, F, h, w)`. `sampling_guidance_scale`
+    (config, saved in `model_index.json`; default 7.5): the classifier-free guidance a call uses when it names
+    none, recorded by the training scripts (`--sampling_guidance_scale`) as the sketch stages record theirs.
     """
 
     model_cpu_offload_seq = "text_encoder->motion_control_adapter->unet->vae"
@@ -62,6 +68,7 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
         unet: UNetMotionControlModel,
         motion_control_adapter: MotionControlAdapter,
         scheduler: KarrasDiffusionSchedulers,
+        sampling_guidance_scale: float = DEFAULT_VIDEO_GUIDANCE_SCALE,
     ):
         super().__init__()
         self.register_modules(
@@ -72,6 +79,8 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
             motion_control_adapter=motion_control_adapter,
             scheduler=scheduler,
         )
+        check_guidance_scale(sampling_guidance_scale, "sampling_guidance_scale")
+        self.register_to_config(sampling_guidance_scale=float(sampling_guidance_scale))
         self.vae_scale_factor = 2 ** (len(self.vae.config.block_out_channels) - 1) if self.vae is not None else 8
         self.video_processor = VideoProcessor(do_resize=False, vae_scale_factor=self.vae_scale_factor)
 
@@ -237,7 +246,7 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
         height: int | None = None,
         width: int | None = None,
         num_inference_steps: int = 25,
-        guidance_scale: float = 7.5,
+        guidance_scale: float | None = None,
         negative_prompt: str | list[str] | None = None,
         motion_scale: float = 1.0,
         motion_control_timestep_threshold: int | None = None,
@@ -268,6 +277,7 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
                 `(H, W, 3)` / `(F, H, W, 3)` / `(B, F, H, W, 3)` arrays, a PIL image or a list of PIL frames;
                 F = 1 is broadcast over all frames. Resized to (height, width).
             height, width: output size; default the first frame's size. Multiples of the VAE's scale factor.
+            guidance_scale: classifier-free guidance (1 = none); None: the pipeline's `sampling_guidance_scale`.
             motion_scale: OMCM feature multiplier (0 disables motion control).
             motion_control_timestep_threshold: features apply for t >= this (default: the U-Net's config).
             noise_correlation: frame correlation of the initial noise (PYoCo's mixed prior; default: the U-Net's
@@ -295,7 +305,8 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
                 (pass `prompt=None`), as in `AnimateDiffPipeline`.
             The other arguments follow `AnimateDiffPipeline`.
         """
-        # 0. The first frame as a tensor (read once); the default size is its size.
+        # 0. The first frame as a tensor (read once); the default size is its size; the recorded guidance.
+        guidance_scale = self.config.sampling_guidance_scale if guidance_scale is None else guidance_scale
         first_frame = rgb_to_tensor(first_frame, "first_frame", sequence_axis="batch")
         height = first_frame.shape[-2] if height is None else height
         width = first_frame.shape[-1] if width is None else width

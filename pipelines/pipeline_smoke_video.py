@@ -34,21 +34,15 @@ from smoke_video.models.unet_motion_control import UNetMotionControlModel
 from smoke_video.pipelines import call_checks, presets
 from smoke_video.pipelines.components import build_stage_components
 from smoke_video.pipelines.pipeline_folder import CustomPipelineFolderMixin
-from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
-from smoke_video.pipelines.pipeline_sketch_conditioned_ldm import (
-    check_guidance_scale,
-    check_num_inference_steps,
+from smoke_video.pipelines.pipeline_motion_control_video import (
+    DEFAULT_VIDEO_GUIDANCE_SCALE,
+    MotionControlVideoPipeline,
 )
+from smoke_video.pipelines.pipeline_sketch_conditioned_ldm import check_guidance_scale, check_num_inference_steps
 from smoke_video.pipelines.pipeline_sketch_to_first_frame import SketchToFirstFramePipeline
 from smoke_video.pipelines.pipeline_sketch_to_stream import SketchToStreamPipeline
-from smoke_video.pipelines.sketch_input import (
-    SketchInput,
-)
-from smoke_video.pipelines.smoke_video_call import (
-    PreparedCall,
-    check_call_inputs,
-    prepare_call,
-)
+from smoke_video.pipelines.sketch_input import SketchInput
+from smoke_video.pipelines.smoke_video_call import PreparedCall, check_call_inputs, prepare_call
 from smoke_video.pipelines.style import LoRAStyleStep
 
 
@@ -79,8 +73,8 @@ STAGE_SAMPLING_DEFAULTS: dict[str, dict[str, str]] = {
         "first_frame_guidance_scale": "sampling_guidance_scale",
         "first_frame_num_inference_steps": "sampling_num_inference_steps",
     },
+    "video": {"video_guidance_scale": "sampling_guidance_scale"},
 }
-DEFAULT_VIDEO_GUIDANCE_SCALE = 7.5  # diffusers' text guidance, for a pipeline whose config records no other
 
 
 def stage_sampling_settings(stage: str, stage_pipe: DiffusionPipeline) -> dict[str, Any]:
@@ -119,7 +113,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     first-frame stage brings its own (`SketchToFirstFramePipeline`'s `sampling_guidance_scale`);
     `first_frame_num_inference_steps` (config, None = the LDMs' steps) likewise its `sampling_num_inference_steps`;
     `psi_guidance_scale` (config) the sketch->ψ stage's sketch guidance (`SketchToStreamPipeline`), likewise;
-    `video_guidance_scale` (config, default 7.5) the video stage's classifier-free guidance when a call names none.
+    `video_guidance_scale` (config, default 7.5) the video stage's classifier-free guidance, likewise
+    (`MotionControlVideoPipeline`'s `sampling_guidance_scale`).
 
     `save_pretrained` folders load with `SmokeVideoPipeline.from_pretrained(path)`, or with
     `diffusers.DiffusionPipeline.from_pretrained(path, trust_remote_code=True)`: diffusers finds a class outside its
@@ -260,13 +255,13 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
     ) -> "SmokeVideoPipeline":
         """Compose three stage pipelines (e.g. each loaded from its own local folder, or `MotionControlVideoPipeline.from_sd15`)."""
         components: dict[str, Any] = {}
-        for stage, pipe in (("stream", stream), ("first_frame", first_frame), ("video", video)):
+        stages = {"stream": stream, "first_frame": first_frame, "video": video}
+        for stage, pipe in stages.items():
             spec = presets.STAGES[stage]
             components.update({spec.prefix + key: pipe.components[key] for key in spec.keys})
-        settings = {**stage_sampling_settings("stream", stream), **stage_sampling_settings("first_frame", first_frame)}
+        settings = {k: v for stage, pipe in stages.items() for k, v in stage_sampling_settings(stage, pipe).items()}
         composed = cls(**components, **settings)
-        stages = {"stream": stream.provenance, "first_frame": first_frame.provenance, "video": video.provenance}
-        composed.provenance = prov.combine(stages)
+        composed.provenance = prov.combine({stage: pipe.provenance for stage, pipe in stages.items()})
         return composed
 
     def first_frame_sampling(
@@ -280,8 +275,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
 
     def sampling_defaults(self) -> dict[str, Any]:
         """The sampling defaults this pipeline records (its `__init__` keywords): every stage's and the video's."""
-        keys = [key for table in STAGE_SAMPLING_DEFAULTS.values() for key in table] + ["video_guidance_scale"]
-        return {key: self.config[key] for key in keys}
+        return {key: self.config[key] for table in STAGE_SAMPLING_DEFAULTS.values() for key in table}
 
     def _build_stage(self, stage: str) -> DiffusionPipeline:
         """The stage pipeline on this pipeline's components (the same objects: no copy); its bar says which stage."""

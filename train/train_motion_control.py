@@ -56,6 +56,7 @@ from smoke_video.train.video_setup import (
     check_video_data_args,
     check_video_model_args,
     new_omcm,
+    sampling_guidance,
     video_datasets,
     video_prediction_type,
     video_schedulers,
@@ -234,8 +235,9 @@ def main(args: argparse.Namespace) -> None:
 
     # 4. Resume, logs, the stage pipeline for validation
     run = Bookkeeping(accelerator, args, "train_motion_control.py", start)
+    guidance = sampling_guidance(args, source.config.sampling_guidance_scale)
     pipe = MotionControlVideoPipeline(
-        vae, text_encoder, tokenizer, unwrapped_unet, unwrapped_adapter, inference_scheduler
+        vae, text_encoder, tokenizer, unwrapped_unet, unwrapped_adapter, inference_scheduler, guidance
     )
     pipe.set_progress_bar_config(disable=True)
 

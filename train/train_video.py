@@ -56,6 +56,7 @@ from smoke_video.train.video_setup import (
     check_video_data_args,
     check_video_model_args,
     new_omcm,
+    sampling_guidance,
     video_datasets,
     video_prediction_type,
     video_schedulers,
@@ -196,7 +197,9 @@ def main(args: argparse.Namespace) -> None:
 
     # 4. Resume, logs, the stage pipeline for validation
     run = Bookkeeping(accelerator, args, "train_video.py", start)
-    pipe = MotionControlVideoPipeline(vae, text_encoder, tokenizer, unwrapped, omcm, inference_scheduler)
+    pipe = MotionControlVideoPipeline(
+        vae, text_encoder, tokenizer, unwrapped, omcm, inference_scheduler, sampling_guidance(args)
+    )
     pipe.set_progress_bar_config(disable=True)
 
     def evaluate(step: int) -> tuple[dict, dict]:

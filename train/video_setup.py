@@ -11,7 +11,8 @@
   should sample with another; `--noise_warp`: its shared part moving along ψ), the first-frame guide
   (`--first_frame_guide`, `--guide_frames_per_unit` measured on the train clips by `measure_guide_frames_per_unit`
   when not given, the physics guide's `--physics_*` settings), the default SDEdit strength of sampling
-  (`--sampling_strength`) and the frame-difference loss (`--motion_loss_weight`). What only shapes training:
+  (`--sampling_strength`) and the frame-difference loss (`--motion_loss_weight`); the pipeline records the
+  default guidance of sampling (`--sampling_guidance_scale`, `sampling_guidance`). What only shapes training:
   `--max_timestep` (timesteps drawn below it: a model sampled from its guide at strength s never sees t > s x T)
   and `--guide_dropout` (clips whose guide is the first frame repeated, so the OMCM must give their motion).
 - `wrap_physics_guide`: the train set with each clip's physics guide cached on disk (`PhysicsGuideCache`).
@@ -33,6 +34,8 @@ from transformers import CLIPTextModel, CLIPTokenizer
 from smoke_video.models.motion_control_adapter import CONDITIONS, MotionControlAdapter
 from smoke_video.models.unet_motion_control import FIRST_FRAME_GUIDES, UNetMotionControlModel
 from smoke_video.pipelines.latents import latent_flow, mixed_video_noise, warped_video_noise
+from smoke_video.pipelines.pipeline_motion_control_video import DEFAULT_VIDEO_GUIDANCE_SCALE
+from smoke_video.pipelines.pipeline_sketch_conditioned_ldm import check_guidance_scale
 from smoke_video.sim.dataset_reader import SmokeDataset
 from smoke_video.sim.video_guide import PhysicsGuideSettings
 from smoke_video.train.motion_control_gain import guide_settings
@@ -118,6 +121,13 @@ def add_video_model_args(parser: argparse.ArgumentParser) -> None:
         help="SDEdit strength the pipelines sample with by default, saved in the U-Net's config [the U-Net's, 1].",
     )
     group.add_argument(
+        "--sampling_guidance_scale",
+        type=float,
+        default=None,
+        help="Classifier-free guidance the saved pipeline samples with by default (its `sampling_guidance_scale`) "
+        "[the video pipeline's; a new one: 7.5].",
+    )
+    group.add_argument(
         "--max_timestep", type=int, default=None, help="Draw training timesteps below this [all of them]."
     )
     group.add_argument(
@@ -144,6 +154,8 @@ def check_video_model_args(args: argparse.Namespace) -> None:
         raise ValueError(f"--motion_loss_weight: expected >= 0, got {args.motion_loss_weight}")
     if args.guide_frames_per_unit is not None and not 0.0 < args.guide_frames_per_unit < 100.0:
         raise ValueError(f"--guide_frames_per_unit: expected (0, 100), got {args.guide_frames_per_unit}")
+    if args.sampling_guidance_scale is not None:
+        check_guidance_scale(args.sampling_guidance_scale, "--sampling_guidance_scale")
     if args.sampling_strength is not None and not 0.0 <= args.sampling_strength <= 1.0:
         raise ValueError(f"--sampling_strength: expected [0, 1], got {args.sampling_strength}")
     if args.max_timestep is not None and not 1 <= args.max_timestep <= 1000:
@@ -339,3 +351,8 @@ def video_training_record(unet: UNetMotionControlModel, guide: dict, args: argpa
         "first_frame_guide": guide,
         "motion_loss_weight": args.motion_loss_weight,
     }
+
+
+def sampling_guidance(args: argparse.Namespace, base: float = DEFAULT_VIDEO_GUIDANCE_SCALE) -> float:
+    """The `sampling_guidance_scale` final/ records: `--sampling_guidance_scale`, else the base pipeline's."""
+    return base if args.sampling_guidance_scale is None else args.sampling_guidance_scale

@@ -11,7 +11,10 @@ from diffusers import DiffusionPipeline, MotionAdapter, UNet2DConditionModel
 
 from smoke_video.pipelines import presets
 from smoke_video.pipelines.components import build_components
-from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
+from smoke_video.pipelines.pipeline_motion_control_video import (
+    DEFAULT_VIDEO_GUIDANCE_SCALE,
+    MotionControlVideoPipeline,
+)
 from smoke_video.pipelines.pipeline_sketch_ldm import SketchToStreamPipeline
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 from smoke_video.psi_image import psi_to_rgb
@@ -188,48 +191,46 @@ def test_first_frame_stage_may_use_a_finer_latent_than_the_video():
         finer(sketch(), "white smoke", generator=gen(), output_type="pt", **{**SIZE, "height": 24, "width": 24})
 
 
-def test_first_frame_guidance_default_comes_from_the_trained_first_frame_stage(pipe, reference, tmp_path):
-    """A first-frame stage folder's `sampling_guidance_scale` becomes the combined pipeline's default."""
-    assert pipe.config.first_frame_guidance_scale == 1.0  # a preset: no guidance
-    stage = SmokeVideoPipeline.from_config("tiny").first_frame_pipeline
-    stage.register_to_config(sampling_guidance_scale=3.0)  # as train_sketch_ldm --sampling_guidance_scale 3 saves it
-    stage.save_pretrained(tmp_path / "first_frame")
-    built = SmokeVideoPipeline.from_config({"pretrained": {"first_frame": str(tmp_path / "first_frame")}})
-    composed = SmokeVideoPipeline.from_pipelines(pipe.stream_pipeline, built.first_frame_pipeline, pipe.video_pipeline)
-    for guided in (built, composed):
-        assert guided.config.first_frame_guidance_scale == 3.0
-        assert guided.first_frame_pipeline.config.sampling_guidance_scale == 3.0
-    built.set_progress_bar_config(disable=True)
-    default = built(sketch(), "white smoke", generator=gen(), output_type="pt", **SIZE)
-    told = built(sketch(), "white smoke", generator=gen(), output_type="pt", first_frame_guidance_scale=3.0, **SIZE)
-    plain = built(sketch(), "white smoke", generator=gen(), output_type="pt", first_frame_guidance_scale=1.0, **SIZE)
-    assert torch.equal(default.first_frame, told.first_frame)
-    assert not torch.allclose(default.first_frame, plain.first_frame)
-    assert torch.equal(plain.first_frame, reference.first_frame)  # guidance 1 is the preset's first frame
-    built.save_pretrained(tmp_path / "combined")
-    assert SmokeVideoPipeline.from_pretrained(tmp_path / "combined").config.first_frame_guidance_scale == 3.0
+# Each stage's recorded guidance: (stage, the combined config entry, its untrained value, the call argument, a
+# trained value, the output it changes).
+RECORDED_GUIDANCE = [
+    ("stream", "psi_guidance_scale", 1.0, "psi_guidance_scale", 2.5, "psi"),
+    ("first_frame", "first_frame_guidance_scale", 1.0, "first_frame_guidance_scale", 3.0, "first_frame"),
+    ("video", "video_guidance_scale", DEFAULT_VIDEO_GUIDANCE_SCALE, "guidance_scale", 2.0, "frames"),
+]
 
 
-def test_psi_guidance_default_comes_from_the_trained_stream_stage(pipe, reference, tmp_path):
-    """A stream stage folder's `sampling_guidance_scale` (its sketch guidance) becomes `psi_guidance_scale`."""
-    assert pipe.config.psi_guidance_scale == 1.0  # a preset: no guidance
-    stage = SmokeVideoPipeline.from_config("tiny").stream_pipeline
-    stage.register_to_config(sampling_guidance_scale=2.5)  # as train_sketch_ldm --sampling_guidance_scale 2.5 saves it
-    stage.save_pretrained(tmp_path / "stream")
-    built = SmokeVideoPipeline.from_config({"pretrained": {"stream": str(tmp_path / "stream")}})
-    composed = SmokeVideoPipeline.from_pipelines(built.stream_pipeline, pipe.first_frame_pipeline, pipe.video_pipeline)
+@pytest.mark.parametrize("stage, key, untrained, argument, value, output", RECORDED_GUIDANCE)
+def test_guidance_default_comes_from_the_trained_stage(
+    pipe, reference, tmp_path, stage, key, untrained, argument, value, output
+):
+    """A stage folder's `sampling_guidance_scale` (what its training script records) becomes the combined
+    pipeline's default for that stage, through `from_config` and `from_pipelines` alike, and is saved with it."""
+    assert pipe.config[key] == untrained  # a preset
+    trained = getattr(SmokeVideoPipeline.from_config("tiny"), f"{stage}_pipeline")
+    trained.register_to_config(sampling_guidance_scale=value)  # as the training's --sampling_guidance_scale saves it
+    trained.save_pretrained(tmp_path / stage)
+    built = SmokeVideoPipeline.from_config({"pretrained": {stage: str(tmp_path / stage)}})
+    views = {name: getattr(built if name == stage else pipe, f"{name}_pipeline") for name in presets.STAGES}
+    composed = SmokeVideoPipeline.from_pipelines(views["stream"], views["first_frame"], views["video"])
     for guided in (built, composed):
-        assert guided.config.psi_guidance_scale == 2.5 and guided.stream_pipeline.config.sampling_guidance_scale == 2.5
+        assert guided.config[key] == value
+        assert getattr(guided, f"{stage}_pipeline").config.sampling_guidance_scale == value
     built.set_progress_bar_config(disable=True)
-    default = built(sketch(), "white smoke", generator=gen(), output_type="pt", **SIZE)
-    told = built(sketch(), "white smoke", generator=gen(), output_type="pt", psi_guidance_scale=2.5, **SIZE)
-    plain = built(sketch(), "white smoke", generator=gen(), output_type="pt", psi_guidance_scale=1.0, **SIZE)
-    assert torch.equal(default.psi, told.psi) and not torch.allclose(default.psi, plain.psi)
-    assert torch.equal(plain.psi, reference.psi)  # guidance 1 is the preset's ψ
+    size = {k: v for k, v in SIZE.items() if k != argument}
+    default = getattr(built(sketch(), "white smoke", generator=gen(), output_type="pt", **size), output)
+    told = getattr(
+        built(sketch(), "white smoke", generator=gen(), output_type="pt", **size, **{argument: value}), output
+    )
+    plain = getattr(
+        built(sketch(), "white smoke", generator=gen(), output_type="pt", **size, **{argument: 1.0}), output
+    )
+    assert torch.equal(default, told) and not torch.allclose(default, plain)
+    assert torch.equal(plain, getattr(reference, output))  # guidance 1 is the preset's output
     built.save_pretrained(tmp_path / "combined")
-    assert SmokeVideoPipeline.from_pretrained(tmp_path / "combined").config.psi_guidance_scale == 2.5
-    with pytest.raises(ValueError, match="psi_guidance_scale: expected a finite number >= 0"):
-        SmokeVideoPipeline(**pipe.components, psi_guidance_scale=-1.0)
+    assert SmokeVideoPipeline.from_pretrained(tmp_path / "combined").config[key] == value
+    with pytest.raises(ValueError, match=f"{key}: expected a finite number >= 0"):
+        SmokeVideoPipeline(**pipe.components, **{key: -1.0})
 
 
 def test_first_frame_steps_come_from_the_trained_first_frame_stage(pipe, reference, tmp_path):

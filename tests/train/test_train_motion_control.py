@@ -18,7 +18,8 @@ def video_final(micro_dataset, image_unet_final, tmp_path_factory, run_script, q
     """train_video.py's final/ after 2 steps (whole U-Net trained, so the base is no longer the image U-Net)."""
     out = tmp_path_factory.mktemp("video_for_omcm")
     argv = ["--image_unet", image_unet_final, "--data", micro_dataset, "--output_dir", out, *quick]
-    run_script(train_video, argv + ["--train_unet", "all", "--num_validation_windows", 2, "--validation_videos", 0])
+    argv += ["--train_unet", "all", "--num_validation_windows", 2, "--validation_videos", 0]
+    run_script(train_video, argv + ["--sampling_guidance_scale", 2.0])
     return out / "final"
 
 
@@ -36,6 +37,7 @@ def test_omcm_alone_trains_and_the_base_is_bit_identical(omcm_run, video_final):
     for name in ("unet", "vae", "text_encoder"):
         before, after = getattr(base, name).state_dict(), getattr(trained, name).state_dict()
         assert all(torch.equal(after[k], v) for k, v in before.items()), name
+    assert base.config.sampling_guidance_scale == trained.config.sampling_guidance_scale == 2.0  # kept from the base
     adapter = trained.motion_control_adapter
     assert adapter.config.condition == "psi_image" and adapter.config.zero_output_convs
     assert any(conv.weight.any() for conv in adapter.output_convs)  # no longer the zero start

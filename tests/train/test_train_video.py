@@ -26,6 +26,7 @@ def video_run(micro_dataset, image_unet_final, tmp_path_factory, run_script, qui
 def test_final_is_a_video_pipeline_with_a_zero_omcm(video_run, micro_dataset):
     final = video_run / "final"
     pipe = MotionControlVideoPipeline.from_pretrained(final)
+    assert pipe.config.sampling_guidance_scale == 7.5  # none recorded: diffusers' text guidance
     assert pipe.motion_control_adapter.config.zero_output_convs
     assert pipe.motion_control_adapter.config.condition == "psi_image"
     features = pipe.motion_control_adapter(torch.rand(1, 3, 2, 32, 32))

@@ -75,11 +75,11 @@ stages:
   # validation split (PSNR 28.33 / 28.33 / 27.32 / 26.56 / 25.69 dB at strength 0 / 0.04 / 0.12 / 0.2 / 0.3; the
   # guide itself 28.78), so the stage records `sampling_strength` 0: by default its video is the physics guide
   # through the autoencoder, and a caller asks for the learned refinement with `strength` (BENCHMARKS.md
-  # "Video stage vs the truth").
+  # "Video stage vs the truth"); it samples without text guidance (`sampling_guidance_scale` 1).
   video:
     script: train_video
     cost: 60
-    args: {image_unet: "{image_unet}", train_unet: all, prediction_type: v_prediction, noise_correlation: 0.9, noise_warp: "true", first_frame_guide: physics, max_timestep: 700, sampling_strength: 0.0, prompt_dropout: 0.1, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 50, max_train_steps: 1000, validation_steps: 100000, validation_videos: 0, num_validation_windows: 8, checkpointing_steps: 200}
+    args: {image_unet: "{image_unet}", train_unet: all, prediction_type: v_prediction, noise_correlation: 0.9, noise_warp: "true", first_frame_guide: physics, max_timestep: 700, sampling_strength: 0.0, sampling_guidance_scale: 1.0, prompt_dropout: 0.1, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 50, max_train_steps: 1000, validation_steps: 100000, validation_videos: 0, num_validation_windows: 8, checkpointing_steps: 200}
   # The VidSketch-style baseline of Table 7.1: the raw streamline sketch through an OMCM on the same video model, the
   # same budget (steps x batch) as `video`; not part of the shipped pipeline (`smoke-video reproduce` uses it).
   # VidSketch has no ψ, so its first-frame channels go back to the static first frame and its noise stays in place.
