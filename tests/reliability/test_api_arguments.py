@@ -1,4 +1,4 @@
-"""SmokeVideoPipeline's arguments, each checked under its own name before any work (issue 25), and a call that would
+"""SmokeVideoPipeline's arguments, each checked under its own name before any work, and a call that would
 never finish refused at once with the size that would."""
 
 import time

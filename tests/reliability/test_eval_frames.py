@@ -1,4 +1,4 @@
-"""Evaluation says what it compared (issue 25): frames per video in every output file, `--frames truncate` refuses
+"""Evaluation says what it compared: frames per video in every output file, `--frames truncate` refuses
 under half the frames unless asked, a missing split named as such, hints only where the command has the flags."""
 
 import csv

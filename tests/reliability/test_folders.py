@@ -1,4 +1,4 @@
-"""Tampered pipeline folders (issue 25): each damage is one ValueError at from_pretrained naming folder, component
+"""Tampered pipeline folders: each damage is one ValueError at from_pretrained naming folder, component
 and field (or keys), before any work; never diffusers' "newly initialized" warning and a run."""
 
 import json

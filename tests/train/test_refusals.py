@@ -1,4 +1,4 @@
-"""Training refuses what it used to do silently (issue 25): a --data folder that is not a dataset, a resume with
+"""Training refuses what it would otherwise do silently: a --data folder that is not a dataset, a resume with
 other arguments (unless --allow_changed_args, then recorded from that step on), a damaged scene named before any
 step, and a failed stage's real error instead of its log's last progress-bar line."""
 
