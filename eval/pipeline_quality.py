@@ -102,6 +102,17 @@ def mean(values: Any) -> float:
     return float(values.mean()) if values.size else float("nan")
 
 
+def bounded_row(
+    metric: str, values: dict, target: str, bound: float, n: int, note: str = "", ceiling: float | None = None
+) -> QualityRow:
+    """A row of the means of `values`' "model", "floor", "baseline" (and "ceiling", else `ceiling`) lists, met
+    when the model's mean is at least `bound` (`target` says so in the table)."""
+    model = mean(values["model"])
+    top = mean(values["ceiling"]) if "ceiling" in values else ceiling
+    floor, baseline = mean(values["floor"]), mean(values["baseline"])
+    return QualityRow(metric, model, floor, baseline, top, target, at_least(model, bound), n, note)
+
+
 def flow_cosine(video: np.ndarray, psi: np.ndarray, config: QualityConfig) -> float:
     """Optical-flow cosine of a video (F, H, W, 3) in [0, 1] vs the flow ψ (P, h, w) implies (`eval.motion`).
 
@@ -168,27 +179,8 @@ def stream_quality(
         "ceiling: the pipeline's ψ autoencoder reconstruction of the true ψ"
     )
     rows = [
-        QualityRow(
-            "sketch→ψ Pearson(ψ̂, ψ)",
-            mean(raw["pearson"]["model"]),
-            mean(raw["pearson"]["floor"]),
-            mean(raw["pearson"]["baseline"]),
-            mean(raw["pearson"]["ceiling"]),
-            "≥ 0.65",
-            at_least(mean(raw["pearson"]["model"]), 0.65),
-            n,
-            note,
-        ),
-        QualityRow(
-            "sketch→ψ whole-field velocity cosine",
-            mean(raw["velocity_cosine"]["model"]),
-            mean(raw["velocity_cosine"]["floor"]),
-            mean(raw["velocity_cosine"]["baseline"]),
-            mean(raw["velocity_cosine"]["ceiling"]),
-            "≥ 0.50",
-            at_least(mean(raw["velocity_cosine"]["model"]), 0.50),
-            n,
-        ),
+        bounded_row("sketch→ψ Pearson(ψ̂, ψ)", raw["pearson"], "≥ 0.65", 0.65, n, note),
+        bounded_row("sketch→ψ whole-field velocity cosine", raw["velocity_cosine"], "≥ 0.50", 0.50, n),
     ]
     return rows, raw
 
@@ -223,19 +215,9 @@ def autoencoder_quality(
         "floor": pearson(psi_round_trip(floor), true).tolist(),
         "baseline": pearson(true[psi_partners], true).tolist(),
     }
-    model = mean(raw["psi_pearson"]["model"])
+    note = "floor: random-weight ψ VAE; baseline: another test sketch's true ψ; ceiling: identity"
     rows.append(
-        QualityRow(
-            "ψ autoencoder reconstruction Pearson",
-            model,
-            mean(raw["psi_pearson"]["floor"]),
-            mean(raw["psi_pearson"]["baseline"]),
-            1.0,
-            "≥ 0.95",
-            at_least(model, 0.95),
-            len(true),
-            "floor: random-weight ψ VAE; baseline: another test sketch's true ψ; ceiling: identity",
-        )
+        bounded_row("ψ autoencoder reconstruction Pearson", raw["psi_pearson"], "≥ 0.95", 0.95, len(true), note, 1.0)
     )
     reference = unit_rgb(frames)
     for name, label in (("frame_vae", "first-frame LDM VAE"), ("vae", "video VAE")):
@@ -245,20 +227,10 @@ def autoencoder_quality(
             for source_name, source in (("model", pipe), ("floor", floor))
         }
         raw[key]["baseline"] = frame_psnr(reference[frame_partners], reference).tolist()
-        model = mean(raw[key]["model"])
+        note = "baseline: another test clip's frame; ceiling: identity (∞); test frames = video windows' first frames"
         rows.append(
-            QualityRow(
-                f"{label} frame PSNR (dB)",
-                model,
-                mean(raw[key]["floor"]),
-                mean(raw[key]["baseline"]),
-                None,
-                "≥ 24",
-                at_least(model, 24.0),
-                len(frames),
-                "baseline: another test clip's frame; ceiling: identity (∞); test frames = video windows' first frames"
-                if name == "frame_vae"
-                else "",
+            bounded_row(
+                f"{label} frame PSNR (dB)", raw[key], "≥ 24", 24.0, len(frames), note if name == "frame_vae" else ""
             )
         )
     sketches = torch.stack([s["sketch"] for s in psi_samples])  # (N, 1, H, W) in [0, 1]
