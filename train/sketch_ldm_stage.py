@@ -21,6 +21,7 @@ from typing import Any
 
 import torch
 from diffusers import AutoencoderKL, DiffusionPipeline, UNet2DModel
+from diffusers.training_utils import EMAModel
 
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.pipelines import presets
@@ -30,6 +31,7 @@ from smoke_video.pipelines.pipeline_sketch_to_first_frame import SketchToFirstFr
 from smoke_video.pipelines.pipeline_sketch_to_stream import SketchToStreamPipeline
 from smoke_video.pipelines.pipeline_smoke_video import STAGE_SAMPLING_DEFAULTS
 from smoke_video.train.args import add_common_args
+from smoke_video.train.runtime import freeze
 
 
 @dataclass(frozen=True)
@@ -108,6 +110,41 @@ def add_sketch_ldm_args(parser: argparse.ArgumentParser) -> argparse._ArgumentGr
     return group
 
 
+def add_dropout_arg(group: argparse._ArgumentGroup, flag: str, default: float, dropped: str, guidance: str) -> None:
+    """`flag`: the probability of training on `dropped` instead of the sample's own condition, the unconditional
+    model that `guidance` (a recorded `--sampling_guidance_scale` > 1) samples against."""
+    group.add_argument(
+        flag,
+        type=float,
+        default=default,
+        help=f"Probability of training on {dropped} instead ({guidance}) [{default:g}]; --sampling_guidance_scale "
+        "> 1 needs it > 0.",
+    )
+
+
+def check_dropout(value: float, flag: str) -> None:
+    """A dropout probability is in [0, 1): some samples keep their condition."""
+    if not 0.0 <= value < 1.0:
+        raise ValueError(f"{flag}: expected 0 <= p < 1, got {value}")
+
+
+def drop_rows(values: torch.Tensor, dropped: torch.Tensor, p: float) -> torch.Tensor:
+    """Each row of `values` replaced by `dropped` (one row, broadcast) with probability p, drawn from the global
+    RNG (restored on resume): the unconditional model of classifier-free guidance."""
+    if p <= 0:
+        return values
+    drop = torch.rand(values.shape[0]) < p
+    keep_shape = (-1,) + (1,) * (values.ndim - 1)
+    return torch.where(drop.view(keep_shape).to(values.device), dropped.to(values), values)
+
+
+def unet_ema(unet: UNet2DModel, args: argparse.Namespace) -> EMAModel | None:
+    """`--use_ema`: an EMA of the U-Net that saves as a `UNet2DModel` folder (the checkpoint hooks'), else None."""
+    if not args.use_ema:
+        return None
+    return EMAModel(unet.parameters(), decay=args.ema_decay, model_cls=UNet2DModel, model_config=unet.config)
+
+
 def resolve_sampling_args(args: argparse.Namespace, sampling_num_inference_steps: int | None = None) -> None:
     """Check the guidance and step flags; fill the validation defaults from the sampling ones (in place)."""
     for name in ("sampling_guidance_scale", "validation_guidance_scale"):
@@ -122,8 +159,9 @@ def resolve_sampling_args(args: argparse.Namespace, sampling_num_inference_steps
         args.validation_guidance_scale = args.sampling_guidance_scale
 
 
-def load_autoencoders(args: argparse.Namespace) -> tuple[AutoencoderKL, AutoencoderKL]:
-    """The frozen target and condition autoencoders; the stream task needs a StreamFunctionAutoencoderKL target."""
+def load_autoencoders(args: argparse.Namespace, device: torch.device) -> tuple[AutoencoderKL, AutoencoderKL]:
+    """The frozen target and condition autoencoders on `device`; the stream task needs a
+    StreamFunctionAutoencoderKL target."""
     task = TASKS[args.task]
     for flag in ("vae", "cond_vae"):
         if not os.path.isfile(os.path.join(getattr(args, flag), "config.json")):
@@ -135,9 +173,7 @@ def load_autoencoders(args: argparse.Namespace) -> tuple[AutoencoderKL, Autoenco
         )
     vae = task.vae_cls.from_pretrained(args.vae)
     cond_vae = AutoencoderKL.from_pretrained(args.cond_vae)
-    for model in (vae, cond_vae):
-        model.requires_grad_(False)
-        model.eval()
+    freeze((vae, cond_vae), device)
     return vae, cond_vae
 
 

@@ -26,7 +26,7 @@ import time
 
 import torch
 from accelerate.utils import set_seed
-from diffusers import DDPMScheduler, UNet2DModel
+from diffusers import DDPMScheduler
 from diffusers.training_utils import EMAModel
 
 from smoke_video.image_range import from_signed
@@ -58,13 +58,7 @@ from smoke_video.train.sketch_ldm_data import (
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description="Train the masked sketch + prompt -> first frame LDM U-Net.")
     group = stage.add_sketch_ldm_args(parser)
-    group.add_argument(
-        "--prompt_dropout",
-        type=float,
-        default=0.1,
-        help="Probability of training on the empty prompt instead (classifier-free guidance); "
-        "--sampling_guidance_scale > 1 needs it > 0.",
-    )
+    stage.add_dropout_arg(group, "--prompt_dropout", 0.1, "the empty prompt", "classifier-free guidance")
     group.add_argument(
         "--freeze_text_encoder",
         action="store_true",
@@ -108,8 +102,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.smoke_weight < 0.0:
         raise ValueError(f"--smoke_weight: expected >= 0, got {args.smoke_weight}")
     check_smoke_weight(args.smoke_weight, args.smoke_weight_full_at)
-    if not 0.0 <= args.prompt_dropout < 1.0:
-        raise ValueError(f"--prompt_dropout: expected 0 <= p < 1, got {args.prompt_dropout}")
+    stage.check_dropout(args.prompt_dropout, "--prompt_dropout")
     return args
 
 
@@ -118,14 +111,6 @@ def loss_weight_fn(args: argparse.Namespace) -> PixelWeights | None:
     if args.smoke_weight <= 0.0:
         return None
     return lambda target: smoke_pixel_weights(target, args.smoke_weight, args.smoke_weight_full_at)
-
-
-def drop_prompts(input_ids: torch.Tensor, empty_ids: torch.Tensor, p: float) -> torch.Tensor:
-    """Each row replaced by the empty prompt's ids with probability p (global RNG): the unconditional model."""
-    if p <= 0:
-        return input_ids
-    drop = torch.rand(input_ids.shape[0]) < p
-    return torch.where(drop[:, None].to(input_ids.device), empty_ids.to(input_ids.device), input_ids)
 
 
 def mean_colour_error(images: torch.Tensor, truth: torch.Tensor) -> torch.Tensor:
@@ -164,9 +149,7 @@ def main(args: argparse.Namespace) -> None:
     start = time.perf_counter()
 
     # 1. Frozen autoencoders, the stage's text encoder, data (cached latents by default), the U-Net
-    vae, cond_vae = stage.load_autoencoders(args)
-    vae.to(accelerator.device)
-    cond_vae.to(accelerator.device)
+    vae, cond_vae = stage.load_autoencoders(args, accelerator.device)
     text_encoder, tokenizer = build_first_frame_text_encoder(args.model_preset, args.seed)
     train_text = not args.freeze_text_encoder
     text_encoder.requires_grad_(train_text)
@@ -188,11 +171,7 @@ def main(args: argparse.Namespace) -> None:
     noise_scheduler = DDPMScheduler.from_config(stage.inference_scheduler(args).config)  # same betas and target
 
     # 2. EMA, optimizer, schedule, hooks
-    ema = (
-        EMAModel(unet.parameters(), decay=args.ema_decay, model_cls=UNet2DModel, model_config=unet.config)
-        if args.use_ema
-        else None
-    )
+    ema = stage.unet_ema(unet, args)
     # A trained text encoder gets its own EMA (a transformers model: no `from_config` for EMAModel.save_pretrained,
     # so accelerate checkpoints its state as a custom object); final/ gets both averages.
     text_ema = EMAModel(text_encoder.parameters(), decay=args.ema_decay) if args.use_ema and train_text else None
@@ -238,7 +217,7 @@ def main(args: argparse.Namespace) -> None:
             latents, cond_latents, weights, extra = training_latents(
                 batch, vae, cond_vae, args.cache_latents, pixel_weights
             )
-            input_ids = drop_prompts(extra[0], empty_ids, args.prompt_dropout)  # the (possibly dropped) prompt
+            input_ids = stage.drop_rows(extra[0], empty_ids, args.prompt_dropout)  # the (possibly dropped) prompt
             with torch.set_grad_enabled(train_text):
                 class_labels = pooled_prompt_embeds(text_encoder, input_ids)
             loss = conditional_ldm_loss(

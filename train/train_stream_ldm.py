@@ -18,8 +18,7 @@ import time
 
 import torch
 from accelerate.utils import set_seed
-from diffusers import AutoencoderKL, DDPMScheduler, UNet2DModel
-from diffusers.training_utils import EMAModel
+from diffusers import AutoencoderKL, DDPMScheduler
 
 from smoke_video.eval.psi_agreement import pearson, velocity_cosine
 from smoke_video.image_range import unit_rgb
@@ -42,18 +41,11 @@ from smoke_video.train.sketch_ldm_data import SketchPairs, cache_latents, traini
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description="Train the sketch -> ψ latent diffusion U-Net.")
     group = stage.add_sketch_ldm_args(parser)
-    group.add_argument(
-        "--condition_dropout",
-        type=float,
-        default=0.0,
-        help="Probability of training on the blank sketch instead (sketch guidance, `SketchToStreamPipeline`'s "
-        "guidance_scale) [0: never]; --sampling_guidance_scale > 1 needs it > 0.",
-    )
+    stage.add_dropout_arg(group, "--condition_dropout", 0.0, "the blank sketch", "sketch guidance")
     parser.set_defaults(task="stream")
     args = parse_with_config(parser, argv, required=("data", "output_dir", "vae", "cond_vae"))
     stage.resolve_sampling_args(args)
-    if not 0.0 <= args.condition_dropout < 1.0:
-        raise ValueError(f"--condition_dropout: expected 0 <= p < 1, got {args.condition_dropout}")
+    stage.check_dropout(args.condition_dropout, "--condition_dropout")
     for name in ("sampling_guidance_scale", "validation_guidance_scale"):
         value = getattr(args, name)
         if value > 1.0 and args.condition_dropout <= 0.0:
@@ -68,14 +60,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def blank_condition_latent(cond_vae: AutoencoderKL, height: int, width: int, device: torch.device) -> torch.Tensor:
     """(1, Cc, h, w): the condition latent of the blank sketch, encoded as the pipeline encodes a sketch."""
     return encode_sketch_condition(cond_vae, torch.zeros(1, 1, height, width), device)  # no strokes
-
-
-def drop_conditions(cond_latents: torch.Tensor, blank: torch.Tensor, p: float) -> torch.Tensor:
-    """Each row replaced by the blank sketch's latent with probability p (global RNG): the unconditional model."""
-    if p <= 0:
-        return cond_latents
-    drop = torch.rand(cond_latents.shape[0]) < p
-    return torch.where(drop.view(-1, 1, 1, 1).to(cond_latents.device), blank.to(cond_latents), cond_latents)
 
 
 @torch.no_grad()
@@ -104,9 +88,7 @@ def main(args: argparse.Namespace) -> None:
     start = time.perf_counter()
 
     # 1. Frozen autoencoders, data (cached latents by default), the U-Net
-    vae, cond_vae = stage.load_autoencoders(args)
-    vae.to(accelerator.device)
-    cond_vae.to(accelerator.device)
+    vae, cond_vae = stage.load_autoencoders(args, accelerator.device)
     pairs = SketchPairs(args.data, args.task, "train", vae, seed=args.seed)
     train_dataset = cache_latents(pairs, vae, cond_vae, accelerator.device) if args.cache_latents else pairs
     val_samples = validation_samples(args.data, args.task, args.num_validation_samples)
@@ -119,11 +101,7 @@ def main(args: argparse.Namespace) -> None:
     noise_scheduler = DDPMScheduler.from_config(stage.inference_scheduler(args).config)  # same betas and target
 
     # 2. EMA, optimizer, schedule, hooks
-    ema = (
-        EMAModel(unet.parameters(), decay=args.ema_decay, model_cls=UNet2DModel, model_config=unet.config)
-        if args.use_ema
-        else None
-    )
+    ema = stage.unet_ema(unet, args)
     ckpt.register_checkpoint_hooks(accelerator, {"unet": ckpt.CheckpointedModel(unet, ema=ema)})
     parameters = list(unet.parameters())
     optimizer = make_optimizer(parameters, args)
@@ -146,7 +124,7 @@ def main(args: argparse.Namespace) -> None:
     for batch in run.batches(train_dataloader):
         with accelerator.accumulate(unet):
             latents, cond_latents, _, _ = training_latents(batch, vae, cond_vae, args.cache_latents)
-            cond_latents = drop_conditions(cond_latents, blank, args.condition_dropout)
+            cond_latents = stage.drop_rows(cond_latents, blank, args.condition_dropout)  # the blank sketch's
             loss = conditional_ldm_loss(unet, noise_scheduler, latents, cond_latents)
             optimizer_step(accelerator, loss, parameters, optimizer, lr_scheduler, args.max_grad_norm)
         if run.end_batch(loss):

@@ -1,7 +1,6 @@
 """train_stream_ldm.py / train_first_frame_ldm.py: both run 2 steps, frozen autoencoders stay bit-identical, exact resume, final/ loads."""
 
 import json
-import shutil
 
 import pytest
 import torch
@@ -10,7 +9,7 @@ from diffusers import AutoencoderKL, UNet2DModel
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.pipelines.pipeline_sketch_ldm import SketchToFirstFramePipeline, SketchToStreamPipeline
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
-from smoke_video.train import train_first_frame_ldm, train_stream_ldm
+from smoke_video.train import sketch_ldm_stage, train_first_frame_ldm, train_stream_ldm
 from smoke_video.train.validation import read_jsonl
 
 
@@ -83,21 +82,14 @@ def test_two_steps_frozen_autoencoders_and_the_final_pipeline(
 
 
 def test_resume_reproduces_the_uninterrupted_loss_sequence(
-    trained_autoencoders, micro_dataset, tmp_path, run_script, quick
+    trained_autoencoders, micro_dataset, tmp_path, run_script, check_resume, quick
 ):
     args = argv("stream", trained_autoencoders, micro_dataset, tmp_path, quick)
     args += ["--max_train_steps", 5, "--checkpoints_total_limit", 3, "--use_ema", "--validation_steps", 3]
     run_script(train_stream_ldm, args)
-    full = read_jsonl(tmp_path / "train_log.jsonl")
     validations = read_jsonl(tmp_path / "validation.jsonl")
     assert [r["step"] for r in validations] == [3, 5]
-    shutil.rmtree(tmp_path / "checkpoint-4")
-    shutil.rmtree(tmp_path / "final")
-    run_script(train_stream_ldm, args + ["--resume_from_checkpoint", "latest"])
-    resumed = read_jsonl(tmp_path / "train_log.jsonl")
-    assert [r["step"] for r in resumed] == [1, 2, 3, 4, 5]
-    for a, b in zip(full, resumed):
-        assert b["loss"] == pytest.approx(a["loss"], rel=1e-5), a["step"]
+    assert len(check_resume(train_stream_ldm, args, tmp_path)) == 5
     again = read_jsonl(tmp_path / "validation.jsonl")
     assert [r["step"] for r in again] == [3, 5]  # the step-3 validation was not repeated or lost
     assert again[1]["psi_pearson"] == pytest.approx(validations[1]["psi_pearson"], rel=1e-4, abs=1e-6)
@@ -140,10 +132,15 @@ def test_condition_dropout_trains_the_blank_sketch_and_records_the_sketch_guidan
     assert torch.allclose(blank, pipe.encode_condition(torch.zeros(1, 1, 32, 32)), atol=1e-6)
     cond = torch.randn(400, *blank.shape[1:])
     torch.manual_seed(0)
-    dropped = train_stream_ldm.drop_conditions(cond, blank, 0.25)
+    dropped = sketch_ldm_stage.drop_rows(cond, blank, 0.25)
     is_blank = (dropped == blank).flatten(1).all(1)
     assert 60 < int(is_blank.sum()) < 140 and torch.equal(dropped[~is_blank], cond[~is_blank])
-    assert train_stream_ldm.drop_conditions(cond, blank, 0.0) is cond
+    assert sketch_ldm_stage.drop_rows(cond, blank, 0.0) is cond
+    ids, empty = torch.arange(400 * 3).view(400, 3), torch.full((1, 3), -1)  # the first frame's prompt token ids
+    torch.manual_seed(0)
+    dropped_ids = sketch_ldm_stage.drop_rows(ids, empty, 0.25)
+    is_empty = (dropped_ids == empty).all(1)
+    assert torch.equal(is_empty, is_blank) and torch.equal(dropped_ids[~is_empty], ids[~is_empty])  # one RNG rule
 
 
 def test_stream_needs_a_stream_function_autoencoder(trained_autoencoders, micro_dataset, tmp_path, run_script, quick):
