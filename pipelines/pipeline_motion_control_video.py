@@ -23,6 +23,7 @@ from smoke_video.models.unet_motion_control import (
     UNetMotionControlModel,
     default_noise_correlation,
 )
+from smoke_video.pipelines.call_state import CallStateMixin
 from smoke_video.pipelines.latents import (
     encode_video_frames,
     extra_step_kwargs,
@@ -45,7 +46,9 @@ from smoke_video.text import warn_if_truncated
 DEFAULT_VIDEO_GUIDANCE_SCALE = 7.5  # diffusers' text guidance, for a pipeline whose config records no other
 
 
-class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipelineFolderMixin, DiffusionPipeline):
+class MotionControlVideoPipeline(
+    VideoGuideInputs, VideoCallChecks, CallStateMixin, CustomPipelineFolderMixin, DiffusionPipeline
+):
     r"""Text + first frame + ψ image(s) -> video, with `UNetMotionControlModel` and the OMCM `MotionControlAdapter`.
 
     Components: `vae` (`AutoencoderKL`, smoke frames), `text_encoder` (`CLIPTextModel`), `tokenizer`
@@ -133,18 +136,6 @@ class MotionControlVideoPipeline(VideoGuideInputs, VideoCallChecks, CustomPipeli
             details["motion_control_adapter"] = os.fspath(motion_control_adapter_path)
         pipe.provenance = Provenance("user-folder", details)
         return pipe
-
-    @property
-    def guidance_scale(self) -> float:
-        return self._guidance_scale
-
-    @property
-    def do_classifier_free_guidance(self) -> bool:
-        return self._guidance_scale > 1.0
-
-    @property
-    def num_timesteps(self) -> int:
-        return self._num_timesteps
 
     # Adapted from diffusers.pipelines.stable_diffusion.StableDiffusionPipeline.encode_prompt (no LoRA/TI/clip_skip).
     def encode_prompt(

@@ -23,6 +23,7 @@ from diffusers.image_processor import VaeImageProcessor
 from diffusers.schedulers.scheduling_utils import SchedulerMixin
 from diffusers.utils import BaseOutput
 
+from smoke_video.pipelines.call_state import CallStateMixin
 from smoke_video.pipelines.latents import (
     concat_condition,
     encode_sketch_condition,
@@ -44,7 +45,7 @@ class SketchConditionedLDMPipelineOutput(BaseOutput):
     images: list[PIL.Image.Image] | np.ndarray | torch.Tensor
 
 
-class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
+class SketchConditionedLDMPipeline(CallStateMixin, CustomPipelineFolderMixin, DiffusionPipeline):
     r"""Sketch-conditioned latent diffusion: E_s(sketch) concatenated to z_t, `UNet2DModel` denoiser.
 
     Args:
@@ -63,14 +64,6 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
         self.vae_scale_factor = 2 ** (len(self.vae.config.block_out_channels) - 1) if vae is not None else 8
         self.image_processor = VaeImageProcessor(vae_scale_factor=self.vae_scale_factor, do_normalize=True)
         self._guidance_scale = 1.0  # during a guided call of a subclass: its classifier-free guidance weight
-
-    @property
-    def guidance_scale(self) -> float:
-        return self._guidance_scale
-
-    @property
-    def do_classifier_free_guidance(self) -> bool:
-        return self._guidance_scale > 1.0
 
     @property
     def default_size(self) -> tuple[int, int]:
@@ -209,10 +202,6 @@ class SketchConditionedLDMPipeline(CustomPipelineFolderMixin, DiffusionPipeline)
 
     def latent_output(self, latents: torch.Tensor) -> BaseOutput:
         return SketchConditionedLDMPipelineOutput(images=latents)
-
-    @property
-    def num_timesteps(self) -> int:
-        return self._num_timesteps
 
     # Adapted from diffusers.pipelines.stable_diffusion.StableDiffusionPipeline.__call__ (condition concatenated
     # to the latent instead of cross-attention text; no guidance)
