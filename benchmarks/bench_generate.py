@@ -105,25 +105,22 @@ def bench_stages(example: str) -> dict[str, float]:
     labels = {"stream": "sketch -> psi", "first_frame": "first frame", "video": "video"}
     for stage, label in labels.items():
         pipe._stage_pipelines[stage] = _Timed(pipe._stage_pipelines[stage], label, times)
-    read = psv.decode_images
 
-    def timed_read(*args, **kwargs):
-        t = time.perf_counter()
-        try:
-            return read(*args, **kwargs)
-        finally:
-            times["sketch read + letterbox"] = times.get("sketch read + letterbox", 0.0) + time.perf_counter() - t
+    def timed(function, key: str):
+        """`function`, its seconds added to `times[key]`."""
 
-    letterbox = psv.sketch_tensor
+        def run(*args, **kwargs):
+            t = time.perf_counter()
+            try:
+                return function(*args, **kwargs)
+            finally:
+                times[key] = times.get(key, 0.0) + time.perf_counter() - t
 
-    def timed_letterbox(*args, **kwargs):
-        t = time.perf_counter()
-        try:
-            return letterbox(*args, **kwargs)
-        finally:
-            times["sketch read + letterbox"] = times.get("sketch read + letterbox", 0.0) + time.perf_counter() - t
+        return run
 
-    psv.decode_images, psv.sketch_tensor = timed_read, timed_letterbox
+    read, letterbox = psv.decode_images, psv.sketch_tensor
+    psv.decode_images = timed(read, "sketch read + letterbox")
+    psv.sketch_tensor = timed(letterbox, "sketch read + letterbox")
     try:
         sketch, prompt = str(sketch_path(example)), EXAMPLES[example]["prompt"]
         t0 = time.perf_counter()

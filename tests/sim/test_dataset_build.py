@@ -178,19 +178,26 @@ def test_verify_rebuilds_a_scene_whose_bytes_changed(reference, tmp_path):
     assert tree_bytes(tmp_path) == tree_bytes(reference)
 
 
-def test_resume_after_sigkill_matches_uninterrupted_build(reference, tmp_path):
-    argv = ["build-dataset", f"--out={tmp_path}", "--workers=1", "--quiet", *CLI_OVERRIDES]
+def _kill_build_after_its_first_scene(out: Path, workers: int, timeout: float, before_kill=lambda pid: None):
+    """Start `smoke-video build-dataset` into `out` in a child process and SIGKILL it once a scene is complete;
+    `before_kill(pid)` runs just before the kill (e.g. to list its workers)."""
+    argv = ["build-dataset", f"--out={out}", f"--workers={workers}", "--quiet", *CLI_OVERRIDES]
     code = f"import sys; from smoke_video.cli.main import main; sys.exit(main({argv!r}))"
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + timeout
     try:
-        while not list(tmp_path.glob("scenes/*/scene.json")):
+        while not list(out.glob("scenes/*/scene.json")):
             assert proc.poll() is None, "the build ended before it could be killed"
-            assert time.monotonic() < deadline, "no scene was written within 120 s"
+            assert time.monotonic() < deadline, f"no scene was written within {timeout:g} s"
             time.sleep(0.01)
+        before_kill(proc.pid)
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.wait()
+
+
+def test_resume_after_sigkill_matches_uninterrupted_build(reference, tmp_path):
+    _kill_build_after_its_first_scene(tmp_path, workers=1, timeout=120)
     done = len(list(tmp_path.glob("scenes/*/scene.json")))
     assert 1 <= done < CFG.n_scenes, f"expected the kill mid-way, {done} of {CFG.n_scenes} scenes were complete"
     result = build_dataset(CFG, tmp_path, progress=False)
@@ -222,19 +229,10 @@ def _alive(pid: int) -> bool:
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_workers_die_with_a_killed_parent_and_the_build_resumes_byte_identical(reference, tmp_path):
     """SIGKILL of the main build-dataset process takes its workers (and the resource tracker) with it."""
-    argv = ["build-dataset", f"--out={tmp_path}", "--workers=2", "--quiet", *CLI_OVERRIDES]
-    code = f"import sys; from smoke_video.cli.main import main; sys.exit(main({argv!r}))"
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 180
-    try:
-        while not list(tmp_path.glob("scenes/*/scene.json")):
-            assert proc.poll() is None, "the build ended before it could be killed"
-            assert time.monotonic() < deadline, "no scene was written within 180 s"
-            time.sleep(0.01)
-        children = _children(proc.pid)
-        os.kill(proc.pid, signal.SIGKILL)
-    finally:
-        proc.wait()
+    children: list[int] = []
+    _kill_build_after_its_first_scene(
+        tmp_path, workers=2, timeout=180, before_kill=lambda pid: children.extend(_children(pid))
+    )
     assert len(children) >= 2, f"expected the workers (and the resource tracker) as children, got {children}"
     deadline = time.monotonic() + 30
     while any(map(_alive, children)) and time.monotonic() < deadline:
