@@ -15,16 +15,16 @@ from smoke_video.sim.dataset_config import PRESETS, ConfigError, DatasetConfig, 
 EXCLUDE = ("preset",)  # chosen by --preset
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Register `build-dataset`, its options and one option per DatasetConfig field."""
-    parser = subparsers.add_parser(
-        "build-dataset",
-        help="simulate a dataset preset: frames, psi, sketches, masked sketches, prompts, manifest",
-        description=(
-            "Build (or resume) a dataset. Every DatasetConfig field can be overridden; the resolved config is "
-            "saved as OUT/config.json, and rerunning the same command finishes missing scenes."
-        ),
-    )
+COMMAND = "build-dataset"
+HELP = "simulate a dataset preset: frames, psi, sketches, masked sketches, prompts, manifest"
+DESCRIPTION = (
+    "Build (or resume) a dataset. Every DatasetConfig field can be overridden; the resolved config is "
+    "saved as OUT/config.json, and rerunning the same command finishes missing scenes."
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """`build-dataset`'s options and one option per DatasetConfig field."""
     parser.add_argument("--preset", default="tiny", help=f"starting config, one of {sorted(PRESETS)} (default: tiny)")
     parser.add_argument("--out", default=None, help="output directory (default: data/PRESET)")
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
@@ -34,8 +34,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--verify", action="store_true", help="check the sha256 of finished scenes; rebuild bad ones")
     group = parser.add_argument_group("config overrides (defaults come from the preset; tiny's shown)")
     config_flags.add_config_flags(group, DatasetConfig, PRESETS["tiny"], exclude=EXCLUDE, label="tiny")
-    parser.set_defaults(func=run)
-    return parser
 
 
 def parse_shard(text: str) -> tuple[int, int]:

@@ -26,14 +26,13 @@ SMOKE_VIDEO_LPIPS_WEIGHTS, SMOKE_VIDEO_ALEXNET_WEIGHTS, TORCH_HOME (hub cache).
 """
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    parser = subparsers.add_parser(
-        "eval",
-        help="evaluate generated videos against references (FVD, LPIPS, PSNR, SSIM, physics)",
-        description=__doc__,
-        epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+COMMAND = "eval"
+HELP = "evaluate generated videos against references (FVD, LPIPS, PSNR, SSIM, physics)"
+DESCRIPTION = __doc__
+PARSER_OPTIONS = {"epilog": EPILOG, "formatter_class": argparse.RawDescriptionHelpFormatter}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--pred", action="append", required=True, metavar="NAME=DIR", help="a method's videos (repeatable)"
     )
@@ -127,8 +126,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--device", default="cpu", help="torch device for I3D and LPIPS (default cpu)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap and of random-init backbones")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    parser.set_defaults(func=run)
-    return parser
 
 
 MAX_BOOTSTRAP = 100_000  # resamples of the FVD interval (each is one Frechet distance)

@@ -43,17 +43,17 @@ class Job:
     out: Path
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    parser = subparsers.add_parser(
-        "generate",
-        help="generate a smoke video from a streamline sketch and a prompt",
-        description=(
-            "Sketch + prompt -> OUT/video.mp4, plus the intermediates: OUT/psi.npy (physical stream function, "
-            "image layout; usable as `simulate --guide-psi`), OUT/psi.png (its rainbow image, the OMCM input), "
-            "OUT/masked_sketch.png, OUT/first_frame.png and OUT/generate.json (the settings and where the "
-            "weights came from). With --dataset: the same files in OUT/<scene>/ for every scene of --split."
-        ),
-    )
+COMMAND = "generate"
+HELP = "generate a smoke video from a streamline sketch and a prompt"
+DESCRIPTION = (
+    "Sketch + prompt -> OUT/video.mp4, plus the intermediates: OUT/psi.npy (physical stream function, "
+    "image layout; usable as `simulate --guide-psi`), OUT/psi.png (its rainbow image, the OMCM input), "
+    "OUT/masked_sketch.png, OUT/first_frame.png and OUT/generate.json (the settings and where the "
+    "weights came from). With --dataset: the same files in OUT/<scene>/ for every scene of --split."
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sketch", default=None, help="the streamline sketch: an image, any size and polarity")
     parser.add_argument("--prompt", default=None, help="text prompt, e.g. 'thick white smoke, black background'")
     parser.add_argument(
@@ -143,8 +143,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "busy machine each extra thread waits on the others: BENCHMARKS.md, bench_generate)",
     )
     parser.add_argument("--out", default="outputs/generate", help="output directory (default: outputs/generate)")
-    parser.set_defaults(func=run)
-    return parser
 
 
 def _check_file(flag: str, value: str | None) -> None:

@@ -1,7 +1,8 @@
 """Entry point of the `smoke-video` command.
 
-Each subcommand lives in its own module under `smoke_video.cli` and exposes
-`add_parser(subparsers) -> argparse.ArgumentParser` (which sets `func` via `set_defaults`).
+Each subcommand lives in its own module under `smoke_video.cli` and exposes `COMMAND`, `HELP` and `DESCRIPTION`
+(its name and texts; `PARSER_OPTIONS`: other `add_parser` keywords), `add_arguments(parser)` and `run(args)`;
+`build_parser` registers them all alike.
 Heavy imports (torch, diffusers) happen inside the subcommand's `run`, so `--help` is fast.
 """
 
@@ -66,7 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
             if err.name == f"smoke_video.cli.{name}":
                 continue  # subcommand not built yet
             raise
-        module.add_parser(subparsers)
+        options = getattr(module, "PARSER_OPTIONS", {})  # other `add_parser` keywords (eval: its epilog)
+        command = subparsers.add_parser(module.COMMAND, help=module.HELP, description=module.DESCRIPTION, **options)
+        module.add_arguments(command)
+        command.set_defaults(func=module.run)
     return parser
 
 

@@ -30,15 +30,15 @@ from smoke_video.image_range import from_signed
 TRAINED_STAGE = {"animatediff": "video", "vidsketch": "motion_control_sketch"}  # video stage of each baseline
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    parser = subparsers.add_parser(
-        "reproduce",
-        help="Tables 7.1/7.2 on our data: train what is missing, generate, evaluate, tables + figure",
-        description=(
-            "Reproduce the dissertation's comparison (ours vs AnimateDiff vs VidSketch) on a dataset: OUT/tables.md, "
-            "OUT/figure.png, OUT/summary.json. Resumable: each stage is skipped when its output exists."
-        ),
-    )
+COMMAND = "reproduce"
+HELP = "Tables 7.1/7.2 on our data: train what is missing, generate, evaluate, tables + figure"
+DESCRIPTION = (
+    "Reproduce the dissertation's comparison (ours vs AnimateDiff vs VidSketch) on a dataset: OUT/tables.md, "
+    "OUT/figure.png, OUT/summary.json. Resumable: each stage is skipped when its output exists."
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="dataset folder (its test split is evaluated)")
     parser.add_argument(
         "--runs", required=True, help="recipe run folder (smoke-video train --out); missing stages are trained"
@@ -74,8 +74,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--allow-random-backbones", action="store_true", help="FVD/LPIPS with random networks, labelled as such"
     )
     parser.add_argument("--parallel", type=int, default=2, help="training processes at once (default: 2)")
-    parser.set_defaults(func=run)
-    return parser
 
 
 def _given_methods(items: list[str]) -> dict[str, Path]:

@@ -19,17 +19,17 @@ if TYPE_CHECKING:  # numpy is imported inside the functions: no work at CLI star
     import numpy as np
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Register `simulate`: one option per SceneConfig field (as `build-dataset`), plus the preview's own."""
-    parser = subparsers.add_parser(
-        "simulate",
-        help="simulate one scene and write a preview video and its fields",
-        description=(
-            "Simulate one scene (the same seed -> scene recipe as build-dataset: `--seed` set to a scene's "
-            "seed from its scene.json, with the same scene options, gives that scene's flow). Writes "
-            "OUT/preview.mp4 (smoke | psi colormap | sketch side by side), OUT/fields.npz and OUT/scene.json."
-        ),
-    )
+COMMAND = "simulate"
+HELP = "simulate one scene and write a preview video and its fields"
+DESCRIPTION = (
+    "Simulate one scene (the same seed -> scene recipe as build-dataset: `--seed` set to a scene's "
+    "seed from its scene.json, with the same scene options, gives that scene's flow). Writes "
+    "OUT/preview.mp4 (smoke | psi colormap | sketch side by side), OUT/fields.npz and OUT/scene.json."
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """`simulate`'s options: one per SceneConfig field (as `build-dataset`), plus the preview's own."""
     config_flags.add_size_flag(parser)
     group = parser.add_argument_group("scene options (the dataset's SceneConfig fields)")
     config_flags.add_config_flags(group, SceneConfig, SceneConfig())
@@ -46,8 +46,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--guide-alpha", type=float, default=0.0, help="upward force alpha per unit density (0)")
     parser.add_argument("--out", default="outputs/preview", help="output directory (default: outputs/preview)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    parser.set_defaults(func=run)
-    return parser
 
 
 def scene_config(args: argparse.Namespace) -> SceneConfig:

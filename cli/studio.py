@@ -40,16 +40,16 @@ def default_pipeline() -> tuple[str, str | None]:
     )
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    parser = subparsers.add_parser(
-        "studio",
-        help="open the web app: draw a sketch, generate a smoke video, simulate from its psi",
-        description=(
-            "Serve the smoke-video studio locally (Gradio; no share link, no analytics) and print its URL. "
-            "Each run's files (sketch, psi.npy, psi.png, first_frame.png, video.mp4, video.gif, ...) go to "
-            "OUT/<time>-<id>/."
-        ),
-    )
+COMMAND = "studio"
+HELP = "open the web app: draw a sketch, generate a smoke video, simulate from its psi"
+DESCRIPTION = (
+    "Serve the smoke-video studio locally (Gradio; no share link, no analytics) and print its URL. "
+    "Each run's files (sketch, psi.npy, psi.png, first_frame.png, video.mp4, video.gif, ...) go to "
+    "OUT/<time>-<id>/."
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--pipeline",
         default=None,
@@ -62,8 +62,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     parser.add_argument("--port", type=int, default=7860, help="port (default: 7860)")
     parser.add_argument("--out", default=None, help="folder for the runs' files (default: a new temporary folder)")
-    parser.set_defaults(func=run)
-    return parser
 
 
 def run(args: argparse.Namespace) -> int:

@@ -16,16 +16,16 @@ from pathlib import Path
 from smoke_video.cli.errors import CLIError
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    parser = subparsers.add_parser(
-        "train",
-        help="train the whole stack with a recipe (dataset -> stages -> pipeline folder + report)",
-        description=(
-            "Run a training recipe: OUT/<stage>/ for each stage (checkpoints, logs, final/), OUT/pipeline (the "
-            "SmokeVideoPipeline folder with its model card) and OUT/report (metrics, loss curves, samples). "
-            "Resumable: rerun the same command after an interruption."
-        ),
-    )
+COMMAND = "train"
+HELP = "train the whole stack with a recipe (dataset -> stages -> pipeline folder + report)"
+DESCRIPTION = (
+    "Run a training recipe: OUT/<stage>/ for each stage (checkpoints, logs, final/), OUT/pipeline (the "
+    "SmokeVideoPipeline folder with its model card) and OUT/report (metrics, loss curves, samples). "
+    "Resumable: rerun the same command after an interruption."
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--recipe", default="cpu", help="a shipped recipe name (cpu, paper) or a YAML file (default: cpu)"
     )
@@ -60,8 +60,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     parser.add_argument("--report-samples", type=int, default=4, help="test sketches in the report (default: 4)")
     parser.add_argument("--no-report", action="store_true", help="stop after assembling the pipeline")
-    parser.set_defaults(func=run)
-    return parser
 
 
 def _inputs(items: list[str]) -> dict[str, str]:
