@@ -51,31 +51,32 @@ def smoke_mask(gray: np.ndarray, threshold: float = 0.1) -> np.ndarray:
     return np.abs(g - background) > threshold
 
 
-def resample_psi(psi: np.ndarray, height: int, width: int) -> np.ndarray:
-    """ψ (P, h, w) bilinearly resized to (P, H, W), values scaled by k² (k = H/h): flow in new pixels is k times larger."""
-    p, h, w = psi.shape
-    if (h, w) == (height, width):
-        return psi.astype(np.float32)
+def _resize_to_video(fields: np.ndarray, height: int, width: int, caller: str) -> tuple[np.ndarray, float, float]:
+    """Each field (h, w[, 2]) of `fields` (P, ...) bilinearly resized to (height, width), and the factors (ky, kx);
+    the fields must have the video's aspect ratio."""
+    h, w = fields.shape[1:3]
     ky, kx = height / h, width / w
     if abs(ky - kx) > 0.01 * max(ky, kx):
         raise ValueError(
-            f"resample_psi: expected psi with the video's aspect ratio, got psi {h}x{w} for video {height}x{width}"
+            f"{caller}: expected psi with the video's aspect ratio, got psi {h}x{w} for video {height}x{width}"
         )
-    out = np.stack([cv2.resize(f.astype(np.float32), (width, height), interpolation=cv2.INTER_LINEAR) for f in psi])
+    out = np.stack([cv2.resize(f.astype(np.float32), (width, height), interpolation=cv2.INTER_LINEAR) for f in fields])
+    return out, ky, kx
+
+
+def resample_psi(psi: np.ndarray, height: int, width: int) -> np.ndarray:
+    """ψ (P, h, w) bilinearly resized to (P, H, W), values scaled by k² (k = H/h): flow in new pixels is k times larger."""
+    if psi.shape[1:] == (height, width):
+        return psi.astype(np.float32)
+    out, ky, kx = _resize_to_video(psi, height, width, "resample_psi")
     return out * np.float32(ky * kx)
 
 
 def resample_flow(flow: np.ndarray, height: int, width: int) -> np.ndarray:
     """Flow (P, h, w, 2) in pixels bilinearly resized to (P, H, W, 2), values scaled by k = H/h (pixels get smaller)."""
-    p, h, w, _ = flow.shape
-    if (h, w) == (height, width):
+    if flow.shape[1:3] == (height, width):
         return flow.astype(np.float32)
-    ky, kx = height / h, width / w
-    if abs(ky - kx) > 0.01 * max(ky, kx):
-        raise ValueError(
-            f"resample_flow: expected psi with the video's aspect ratio, got psi {h}x{w} for video {height}x{width}"
-        )
-    out = np.stack([cv2.resize(f.astype(np.float32), (width, height), interpolation=cv2.INTER_LINEAR) for f in flow])
+    out, ky, kx = _resize_to_video(flow, height, width, "resample_flow")
     return out * np.asarray([kx, ky], np.float32)
 
 

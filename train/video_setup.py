@@ -121,11 +121,7 @@ def add_video_model_args(parser: argparse.ArgumentParser) -> None:
         help="SDEdit strength the pipelines sample with by default, saved in the U-Net's config [the U-Net's, 1].",
     )
     group.add_argument(
-        "--sampling_guidance_scale",
-        type=float,
-        default=None,
-        help="Classifier-free guidance the saved pipeline samples with by default (its `sampling_guidance_scale`) "
-        "[the video pipeline's; a new one: 7.5].",
+        "--sampling_guidance_scale", type=float, default=None, help="The saved text guidance [the base's, 7.5]."
     )
     group.add_argument(
         "--max_timestep", type=int, default=None, help="Draw training timesteps below this [all of them]."

@@ -307,23 +307,33 @@ def test_classifier_free_guidance_extrapolates_from_the_empty_prompt():
     assert torch.allclose(guided, empty + 3.0 * (plain - empty), atol=1e-5)
 
 
-def test_the_recorded_sampling_guidance_is_the_default_and_travels_with_the_folder(tmp_path):
+# (pipeline class, dummy components, call arguments after the sketch, the output field, a recorded guidance)
+RECORDED = [
+    (SketchToFirstFramePipeline, "frame", (PROMPT,), "images", 3.0),
+    (SketchToStreamPipeline, "psi", (), "latents", 2.0),
+]
+
+
+@pytest.mark.parametrize("cls, target, prompt, field, value", RECORDED)
+def test_the_recorded_sampling_guidance_is_the_default_and_travels_with_the_folder(
+    tmp_path, cls, target, prompt, field, value
+):
     """`sampling_guidance_scale` (model_index.json) is what a call without `guidance_scale` uses."""
-    components = get_dummy_components("frame")
-    pipe = SketchToFirstFramePipeline(**components, sampling_guidance_scale=3.0)
+    components = get_dummy_components(target)
+    pipe = cls(**components, sampling_guidance_scale=value)
     pipe.set_progress_bar_config(disable=True)
     latents = torch.randn(1, 2, 8, 8, generator=gen(5))
     kwargs = {"num_inference_steps": 1, "output_type": "latent", "latents": latents}
-    default = pipe(sketch(), PROMPT, **kwargs).images
-    assert torch.equal(default, pipe(sketch(), PROMPT, guidance_scale=3.0, **kwargs).images)
-    assert not torch.allclose(default, pipe(sketch(), PROMPT, guidance_scale=1.0, **kwargs).images)
+    default = getattr(pipe(sketch(), *prompt, **kwargs), field)
+    assert torch.equal(default, getattr(pipe(sketch(), *prompt, guidance_scale=value, **kwargs), field))
+    assert not torch.allclose(default, getattr(pipe(sketch(), *prompt, guidance_scale=1.0, **kwargs), field))
     pipe.save_pretrained(tmp_path)
-    assert json.loads((tmp_path / "model_index.json").read_text())["sampling_guidance_scale"] == 3.0
-    assert SketchToFirstFramePipeline.from_pretrained(tmp_path).config.sampling_guidance_scale == 3.0
-    assert frame_pipe().config.sampling_guidance_scale == 1.0  # untold: no guidance
+    assert json.loads((tmp_path / "model_index.json").read_text())["sampling_guidance_scale"] == value
+    assert cls.from_pretrained(tmp_path).config.sampling_guidance_scale == value
+    assert cls(**get_dummy_components(target)).config.sampling_guidance_scale == 1.0  # untold: no guidance
     for bad in (-1.0, float("nan"), "2"):
         with pytest.raises(ValueError, match="sampling_guidance_scale: expected a finite number >= 0"):
-            SketchToFirstFramePipeline(**components, sampling_guidance_scale=bad)
+            cls(**components, sampling_guidance_scale=bad)
 
 
 @pytest.mark.parametrize(
@@ -396,20 +406,3 @@ def test_sketch_guidance_extrapolates_from_the_blank_sketch():
     assert torch.equal(pipe.blank_condition(cond)[1], pipe.encode_condition(torch.zeros(1, 1, 16, 16))[0])
     with pytest.raises(ValueError, match="guidance_scale: expected a finite number >= 0"):
         pipe(sketch(), guidance_scale=float("nan"), **kwargs)
-
-
-def test_the_recorded_sketch_guidance_is_the_default_and_travels_with_the_folder(tmp_path):
-    components = get_dummy_components("psi")
-    pipe = SketchToStreamPipeline(**components, sampling_guidance_scale=2.0)
-    pipe.set_progress_bar_config(disable=True)
-    latents = torch.randn(1, 2, 8, 8, generator=gen(5))
-    kwargs = {"num_inference_steps": 1, "output_type": "latent", "latents": latents}
-    default = pipe(sketch(), **kwargs).latents
-    assert torch.equal(default, pipe(sketch(), guidance_scale=2.0, **kwargs).latents)
-    assert not torch.allclose(default, pipe(sketch(), guidance_scale=1.0, **kwargs).latents)
-    pipe.save_pretrained(tmp_path)
-    assert json.loads((tmp_path / "model_index.json").read_text())["sampling_guidance_scale"] == 2.0
-    assert SketchToStreamPipeline.from_pretrained(tmp_path).config.sampling_guidance_scale == 2.0
-    assert stream_pipe().config.sampling_guidance_scale == 1.0  # untold: no guidance
-    with pytest.raises(ValueError, match="sampling_guidance_scale: expected a finite number >= 0"):
-        SketchToStreamPipeline(**components, sampling_guidance_scale=-1.0)

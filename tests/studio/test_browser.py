@@ -97,8 +97,9 @@ def browser():
         browser.close()
 
 
-def _page_opener(browser, url: str):
-    """(`open_()` -> a fresh tab (its own Gradio session) on `url`, its contexts, the requests leaving loopback)."""
+def _pages(browser, url: str):
+    """Yields `open_()` -> a fresh tab (its own Gradio session) on `url`; afterwards closes the tabs and checks that
+    no request left loopback (Gradio must not phone home, nor fetch fonts or scripts from anywhere)."""
     contexts, outside = [], []
 
     def open_():
@@ -111,27 +112,22 @@ def _page_opener(browser, url: str):
         page.wait_for_selector("#canvas canvas")
         return page
 
-    return open_, contexts, outside
+    yield open_
+    for context in contexts:
+        context.close()
+    assert outside == []
 
 
 @pytest.fixture
 def open_page(browser, studio):
     """`open_page()` -> a fresh tab on the tiny studio; no request may leave loopback."""
-    open_, contexts, outside = _page_opener(browser, studio.url)
-    yield open_
-    for context in contexts:
-        context.close()
-    assert outside == []  # Gradio must not phone home, nor fetch fonts or scripts from anywhere
+    yield from _pages(browser, studio.url)
 
 
 @pytest.fixture
 def open_trained_page(browser, trained_studio):
     """`open_trained_page()` -> a fresh tab on the trained studio; no request may leave loopback."""
-    open_, contexts, outside = _page_opener(browser, trained_studio.url)
-    yield open_
-    for context in contexts:
-        context.close()
-    assert outside == []
+    yield from _pages(browser, trained_studio.url)
 
 
 def _leaves_loopback(url: str) -> bool:
