@@ -55,6 +55,14 @@ def check_float(
         raise ValueError(f"{name}: expected {wanted}, got {value!r}")
 
 
+def check_one_of(names: str, first: Any, second: Any, required: bool = True) -> None:
+    """Two alternative inputs (e.g. `prompt` / `prompt_embeds`): exactly one given, or at most one if not `required`."""
+    if first is not None and second is not None:
+        raise ValueError(f"{names}: expected {'exactly' if required else 'at most'} one of them, got both")
+    if required and first is None and second is None:
+        raise ValueError(f"{names}: expected exactly one of them, got neither")
+
+
 def check_bool(name: str, value: Any) -> None:
     if not isinstance(value, bool):
         raise ValueError(f"{name}: expected True or False, got {value!r}")

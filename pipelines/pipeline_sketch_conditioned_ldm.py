@@ -23,6 +23,7 @@ from diffusers.image_processor import VaeImageProcessor
 from diffusers.schedulers.scheduling_utils import SchedulerMixin
 from diffusers.utils import BaseOutput
 
+from smoke_video.pipelines.call_checks import check_one_of
 from smoke_video.pipelines.call_state import CallStateMixin
 from smoke_video.pipelines.latents import (
     concat_condition,
@@ -98,11 +99,7 @@ class SketchConditionedLDMPipeline(CallStateMixin, CustomPipelineFolderMixin, Di
         cond_latents: torch.Tensor | None = None,
     ) -> None:
         """Raise a ValueError saying what was expected and what came in."""
-        if (sketch is None) == (cond_latents is None):
-            raise ValueError(
-                "sketch / cond_latents: expected exactly one of them, got "
-                + ("both" if sketch is not None else "neither")
-            )
+        check_one_of("sketch / cond_latents", sketch, cond_latents)
         if cond_latents is not None:
             expected_cond = (
                 self.cond_vae.config.latent_channels,

@@ -21,6 +21,7 @@ from diffusers import AutoencoderKL, DiffusionPipeline, UNet2DModel
 from diffusers.schedulers.scheduling_utils import SchedulerMixin
 from transformers import CLIPTextModelWithProjection, CLIPTokenizer
 
+from smoke_video.pipelines.call_checks import check_one_of
 from smoke_video.pipelines.latents import concat_condition
 from smoke_video.pipelines.pipeline_sketch_conditioned_ldm import (
     SketchConditionedLDMPipeline,
@@ -98,13 +99,10 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
         batch_size: int,
     ) -> None:
         """Raise a ValueError saying what was expected and what came in."""
-        if (prompt is None) == (prompt_embeds is None):
-            raise ValueError(
-                "prompt / prompt_embeds: expected exactly one of them, got "
-                + ("both" if prompt is not None else "neither")
-            )
-        if negative_prompt is not None and negative_prompt_embeds is not None:
-            raise ValueError("negative_prompt / negative_prompt_embeds: expected at most one of them, got both")
+        check_one_of("prompt / prompt_embeds", prompt, prompt_embeds)
+        check_one_of(
+            "negative_prompt / negative_prompt_embeds", negative_prompt, negative_prompt_embeds, required=False
+        )
         if self.unet.config.class_embed_type != "identity":
             raise ValueError(
                 f"unet.class_embed_type: expected 'identity' (the prompt embedding is added to the time embedding), "

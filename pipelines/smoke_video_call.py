@@ -140,8 +140,7 @@ def check_call_inputs(
         raise ValueError(
             f"height/width: expected multiples of {multiple} (VAE x U-Net downsampling), got {height}x{width}"
         )
-    if first_frame_sketch is not None and erase_mask is not None:
-        raise ValueError("first_frame_sketch / erase_mask: expected at most one of them, got both")
+    call_checks.check_one_of("first_frame_sketch / erase_mask", first_frame_sketch, erase_mask, required=False)
     if style is not None and not callable(style):
         raise ValueError(f"style: expected a LoRAStyleStep (or a callable) or None, got {type(style).__name__}")
 

@@ -11,6 +11,7 @@ import math
 import torch
 
 from smoke_video import budget
+from smoke_video.pipelines.call_checks import check_one_of
 
 
 MAX_GUIDANCE_SCALE = 100.0  # classifier-free guidance; typical values are 1-15
@@ -36,11 +37,7 @@ class VideoCallChecks:
         negative_prompt_embeds: torch.Tensor | None = None,
     ) -> None:
         """Validate the call's arguments at the boundary (raise a ValueError saying what was expected and got)."""
-        if (prompt is None) == (prompt_embeds is None):
-            raise ValueError(
-                "prompt / prompt_embeds: expected exactly one of them, got "
-                + ("both" if prompt is not None else "neither")
-            )
+        check_one_of("prompt / prompt_embeds", prompt, prompt_embeds)
         if prompt_embeds is not None:
             dim = self.text_encoder.config.hidden_size
             if (
@@ -57,8 +54,9 @@ class VideoCallChecks:
             batch_size = len(prompt)
         else:
             raise ValueError(f"prompt: expected a string or a non-empty list of strings, got {prompt!r}")
-        if negative_prompt is not None and negative_prompt_embeds is not None:
-            raise ValueError("negative_prompt / negative_prompt_embeds: expected at most one of them, got both")
+        check_one_of(
+            "negative_prompt / negative_prompt_embeds", negative_prompt, negative_prompt_embeds, required=False
+        )
         if negative_prompt_embeds is not None and (
             prompt_embeds is None or tuple(negative_prompt_embeds.shape) != tuple(prompt_embeds.shape)
         ):
