@@ -51,14 +51,14 @@ class VideoTruthConfig:
     seeds: tuple[int, ...] = (0, 1)
     num_frames: int = 16
     num_inference_steps: int = 25
-    guidance_scale: float = 1.0  # the video stage's classifier-free guidance (1: none)
+    guidance_scale: float | None = None  # the video stage's classifier-free guidance; None: its recorded default
     strengths: tuple[float, ...] = ()  # extra learned rows: the shipped defaults at these SDEdit strengths
 
 
 def first_windows(data: str, config: VideoTruthConfig) -> list[dict[str, Any]]:
     """The first window of each of the split's first `n_scenes` scenes (the reader's "video" samples)."""
     dataset = SmokeDataset(data, "video", config.split, sample_frames=config.num_frames)
-    indices = [index for index in range(len(dataset)) if dataset._items[index][1] == 0][: config.n_scenes]
+    indices = [index for index in range(len(dataset)) if dataset.locate(index)[1] == 0][: config.n_scenes]
     if not indices:
         raise ValueError(f"first_windows: expected scenes in the {config.split!r} split of {data!r}, got none")
     return [dataset[i] for i in indices]

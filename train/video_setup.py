@@ -11,10 +11,15 @@
   should sample with another; `--noise_warp`: its shared part moving along ψ), the first-frame guide
   (`--first_frame_guide`, `--guide_frames_per_unit` measured on the train clips by `measure_guide_frames_per_unit`
   when not given, the physics guide's `--physics_*` settings), the default SDEdit strength of sampling
-  (`--sampling_strength`) and the frame-difference loss (`--motion_loss_weight`). What only shapes training:
+  (`--sampling_strength`) and the frame-difference loss (`--motion_loss_weight`); the pipeline records the
+  default guidance of sampling (`--sampling_guidance_scale`, `sampling_guidance`). What only shapes training:
   `--max_timestep` (timesteps drawn below it: a model sampled from its guide at strength s never sees t > s x T)
   and `--guide_dropout` (clips whose guide is the first frame repeated, so the OMCM must give their motion).
 - `wrap_physics_guide`: the train set with each clip's physics guide cached on disk (`PhysicsGuideCache`).
+- `video_prediction_type` / `video_schedulers`: the prediction type trained (the base's unless the whole U-Net
+  trains) and the DDPM (training) / DDIM (inference) schedulers of it.
+- `video_step_inputs`: one training step's encoded batch (prompts dropped, guides dropped) and noise.
+- `video_training_record`: what both scripts record in final/training.json about the video options.
 """
 
 from __future__ import annotations
@@ -22,16 +27,20 @@ from __future__ import annotations
 import argparse
 
 import torch
-from diffusers import AutoencoderKL
+from diffusers import AutoencoderKL, DDIMScheduler, DDPMScheduler
 from torch.utils.data import Dataset
+from transformers import CLIPTextModel, CLIPTokenizer
 
 from smoke_video.models.motion_control_adapter import CONDITIONS, MotionControlAdapter
 from smoke_video.models.unet_motion_control import FIRST_FRAME_GUIDES, UNetMotionControlModel
 from smoke_video.pipelines.latents import latent_flow, mixed_video_noise, warped_video_noise
+from smoke_video.pipelines.pipeline_motion_control_video import DEFAULT_VIDEO_GUIDANCE_SCALE
+from smoke_video.pipelines.pipeline_sketch_conditioned_ldm import check_guidance_scale
 from smoke_video.sim.dataset_reader import SmokeDataset
 from smoke_video.sim.video_guide import PhysicsGuideSettings
 from smoke_video.train.motion_control_gain import guide_settings
 from smoke_video.train.physics_guide_cache import PhysicsGuideCache
+from smoke_video.train.video_batch import VideoInputs, drop_prompts, encode_video_batch
 
 
 PHYSICS_FLAG_HELP = {  # the physics guide's float settings (`PhysicsGuideSettings`), one --physics_<key> flag each
@@ -122,6 +131,9 @@ def add_video_model_args(parser: argparse.ArgumentParser) -> None:
         "guide's own frames [the U-Net's, false].",
     )
     group.add_argument(
+        "--sampling_guidance_scale", type=float, default=None, help="The saved text guidance [the base's, 7.5]."
+    )
+    group.add_argument(
         "--max_timestep", type=int, default=None, help="Draw training timesteps below this [all of them]."
     )
     group.add_argument(
@@ -148,6 +160,8 @@ def check_video_model_args(args: argparse.Namespace) -> None:
         raise ValueError(f"--motion_loss_weight: expected >= 0, got {args.motion_loss_weight}")
     if args.guide_frames_per_unit is not None and not 0.0 < args.guide_frames_per_unit < 100.0:
         raise ValueError(f"--guide_frames_per_unit: expected (0, 100), got {args.guide_frames_per_unit}")
+    if args.sampling_guidance_scale is not None:
+        check_guidance_scale(args.sampling_guidance_scale, "--sampling_guidance_scale")
     if args.sampling_strength is not None and not 0.0 <= args.sampling_strength <= 1.0:
         raise ValueError(f"--sampling_strength: expected [0, 1], got {args.sampling_strength}")
     if args.max_timestep is not None and not 1 <= args.max_timestep <= 1000:
@@ -289,3 +303,60 @@ def new_omcm(
     )
     torch.manual_seed(seed)
     return MotionControlAdapter(**config)
+
+
+def video_prediction_type(requested: str | None, base: str, base_frozen: bool, base_name: str, unfreeze: str) -> str:
+    """`--prediction_type`, or the base's; a base that stays frozen cannot change what it predicts."""
+    prediction_type = requested or base
+    if prediction_type != base and base_frozen:
+        raise ValueError(
+            f"--prediction_type: expected {base_name} {base!r} unless {unfreeze} (a frozen U-Net cannot change what "
+            f"it predicts), got {prediction_type!r}"
+        )
+    return prediction_type
+
+
+def video_schedulers(scheduler_config: dict, prediction_type: str) -> tuple[DDPMScheduler, DDIMScheduler]:
+    """The training (DDPM) and inference (DDIM) schedulers of the base's config with `prediction_type`."""
+    return (
+        DDPMScheduler.from_config(scheduler_config, prediction_type=prediction_type),
+        DDIMScheduler.from_config(scheduler_config, prediction_type=prediction_type),
+    )
+
+
+def video_step_inputs(
+    batch: dict,
+    args: argparse.Namespace,
+    vae: AutoencoderKL,
+    tokenizer: CLIPTokenizer,
+    text_encoder: CLIPTextModel,
+    unet: UNetMotionControlModel,
+    guide: dict,
+    condition: str | None = None,
+) -> tuple[VideoInputs, torch.Tensor]:
+    """One training step's inputs: prompts dropped (`--prompt_dropout`), guides dropped (`--guide_dropout`), the
+    batch encoded (with the OMCM's `condition` when given) and the noise of `training_noise` (all from the global
+    RNG, in this order, so a resume draws the same)."""
+    prompts = drop_prompts(batch["prompt"], args.prompt_dropout)
+    static_rows = guide_dropout_rows(len(prompts), args.guide_dropout)
+    inputs = encode_video_batch(
+        batch, vae, tokenizer, text_encoder, condition, prompts, static_rows=static_rows, **guide
+    )
+    scale_factor = 2 ** (len(vae.config.block_out_channels) - 1)
+    noise = training_noise(unet, inputs.latents, batch["psi"][:, 0, 0], scale_factor)
+    return inputs, noise
+
+
+def video_training_record(unet: UNetMotionControlModel, guide: dict, args: argparse.Namespace) -> dict:
+    """The video options final/training.json records: the noise prior, the first-frame guide, the motion loss."""
+    config = getattr(unet, "module", unet).config
+    return {
+        "noise_correlation": float(config.noise_correlation),
+        "first_frame_guide": guide,
+        "motion_loss_weight": args.motion_loss_weight,
+    }
+
+
+def sampling_guidance(args: argparse.Namespace, base: float = DEFAULT_VIDEO_GUIDANCE_SCALE) -> float:
+    """The `sampling_guidance_scale` final/ records: `--sampling_guidance_scale`, else the base pipeline's."""
+    return base if args.sampling_guidance_scale is None else args.sampling_guidance_scale

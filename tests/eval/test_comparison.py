@@ -63,7 +63,7 @@ def test_tables_put_the_paper_beside_ours_and_keep_random_labels():
     rows = {line.split("|")[1].strip(): line for line in md.splitlines() if line.startswith("| ")}
     assert "FVD[random-I3D]↓ (ours)" in md and "| FVD↓ (paper)" in md  # the random label, never the real name
     assert "| FVD[random-I3D]" not in md.replace("FVD[random-I3D]↓ (ours)", "")
-    ours_means = [line for line in md.splitlines() if line.startswith("| Ours |")]
+    ours_means = [line for line in md.splitlines() if line.startswith("| Ours (shipped defaults) |")]
     assert f"{PAPER_MEANS['ours']['fvd']:.2f}" in ours_means[0] and "100.00" in ours_means[0]
     assert (
         f"{PAPER_STDS['animatediff']['psnr']:.2f}"
@@ -87,5 +87,6 @@ def test_every_physics_column_is_a_key_that_eval_computes():
     computed = video_physics(video, rng.normal(size=(1, 32, 32)).astype(np.float32))
     assert {key for key, _ in PHYSICS} <= set(computed)  # no column that can only print n/a
     md = comparison_markdown(aggregate([_summary(0.0)]))
-    ours = [line for line in md.splitlines() if line.startswith("| Ours |")][-1]  # the physics table's row
+    rows = [line for line in md.splitlines() if line.startswith("| Ours (shipped defaults) |")]
+    ours = rows[-1]  # the physics table's row
     assert "n/a" not in ours and "0.5000" in ours and "0.0100" in ours

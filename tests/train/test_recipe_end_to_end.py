@@ -139,7 +139,11 @@ def test_reproduce_quick_writes_both_tables_the_figure_and_the_summary(micro_run
 @pytest.mark.slow
 def test_reproduce_joins_given_video_stages_to_ours_and_keeps_psi_from_animatediff(micro_run, micro_dataset, tmp_path):
     out = tmp_path / "given"
-    pipeline, video, sketch = micro_run / "pipeline", micro_run / "video" / "final", micro_run / "motion_control_sketch"
+    pipeline, video, sketch = (
+        micro_run / "pipeline",
+        micro_run / "video" / "final",
+        micro_run / "motion_control_sketch",
+    )
     methods = ["ours", pipeline, "ours_paper", video, "animatediff", pipeline, "vidsketch", sketch / "final"]
     argv = ["reproduce", "--data", str(micro_dataset), "--runs", str(tmp_path / "none"), "--out", str(out), "--quick"]
     for name, folder in zip(methods[::2], methods[1::2], strict=True):
