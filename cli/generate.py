@@ -16,6 +16,13 @@ from pathlib import Path
 from typing import Any
 
 from smoke_video.cli.errors import CLIError
+from smoke_video.cli.generate_style import (
+    STYLED_FILE,
+    add_style_args,
+    check_style_args,
+    load_style_step,
+    style_settings,
+)
 from smoke_video.cli.output_dir import prepare_output_dir
 from smoke_video.examples import EXAMPLES, sketch_path
 from smoke_video.pipelines.presets import PRESETS  # plain data: no torch at start-up
@@ -50,8 +57,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         description=(
             "Sketch + prompt -> OUT/video.mp4, plus the intermediates: OUT/psi.npy (physical stream function, "
             "image layout; usable as `simulate --guide-psi`), OUT/psi.png (its rainbow image, the OMCM input), "
-            "OUT/masked_sketch.png, OUT/first_frame.png and OUT/generate.json (the settings and where the "
-            "weights came from). With --dataset: the same files in OUT/<scene>/ for every scene of --split."
+            "OUT/masked_sketch.png, OUT/first_frame.png (with --style also OUT/styled_first_frame.png, the frame "
+            "the video starts from) and OUT/generate.json (the settings and where the weights came from). With "
+            "--dataset: the same files in OUT/<scene>/ for every scene of --split."
         ),
     )
     parser.add_argument("--sketch", default=None, help="the streamline sketch: an image, any size and polarity")
@@ -133,6 +141,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default=None,
         help="move the video's initial noise along psi's flow (default: the model's own, its U-Net's noise_warp)",
     )
+    add_style_args(parser)
     parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     parser.add_argument("--fps", type=int, default=8, help="mp4 frame rate (default: 8)")
     parser.add_argument(
@@ -213,6 +222,7 @@ def _check_args(args: argparse.Namespace) -> None:
             if getattr(args, flag[2:].replace("-", "_")) is not None:
                 raise CLIError(f"{flag}: expected no {flag} with --dataset (each scene brings its own), got one")
     _check_file("--erase-mask", args.erase_mask)
+    check_style_args(args)
 
 
 def _dataset_jobs(args: argparse.Namespace, out: Path) -> list[Job]:
@@ -318,8 +328,9 @@ def check_finite(result) -> None:
 
     bad = [
         name
-        for name in ("frames", "psi", "psi_image", "first_frame")
-        if not np.all(np.isfinite(np.asarray(getattr(result, name), dtype=np.float32)))
+        for name in ("frames", "psi", "psi_image", "first_frame", "styled_first_frame")
+        if getattr(result, name) is not None
+        and not np.all(np.isfinite(np.asarray(getattr(result, name), dtype=np.float32)))
     ]
     if bad:
         raise CLIError(
@@ -347,16 +358,20 @@ def publish(job: Job, result, settings: dict, fps: int) -> None:
         "first_frame.png": _png_bytes(result.first_frame[0]),
         "generate.json": (json.dumps(settings, indent=1, sort_keys=True) + "\n").encode(),
     }
+    names = list(OUTPUT_FILES)
+    if result.styled_first_frame is not None:  # the frame the video starts from
+        contents[STYLED_FILE] = _png_bytes(result.styled_first_frame[0])
+        names.append(STYLED_FILE)
     job.out.mkdir(parents=True, exist_ok=True)
-    targets = [job.out / name for name in OUTPUT_FILES]
+    targets = [job.out / name for name in names]
     with atomic_paths(targets) as temporaries:
         encode_mp4(temporaries[0], _to_uint8(result.frames[0]), fps, targets[0])  # (F, H, W, 3)
-        for tmp, name in zip(temporaries[1:], OUTPUT_FILES[1:]):
+        for tmp, name in zip(temporaries[1:], names[1:]):
             tmp.write_bytes(contents[name])
 
 
 def write_contact_sheet(job: Job, result) -> None:
-    """OUT/contact_sheet.png: the sketch | ψ image | first frame | 6 frames of the video (one row)."""
+    """OUT/contact_sheet.png: the sketch | ψ image | first frame (| styled) | 6 frames of the video (one row)."""
     import numpy as np
 
     from smoke_video.contact_sheet import contact_sheet, write_png
@@ -366,8 +381,9 @@ def write_contact_sheet(job: Job, result) -> None:
     height, width = frames.shape[1:3]
     sketch = sketch_tensor(decode_images(job.sketch, "sketch"), height, width)[0, 0].numpy()  # strokes 1
     picks = np.linspace(0, len(frames) - 1, 6).round().astype(int)
-    row = [1.0 - sketch, result.psi_image[0], result.first_frame[0], *frames[picks]]
-    labels = ["sketch", "psi image", "first frame", *[f"frame {p}" for p in picks]]
+    styled = [] if result.styled_first_frame is None else [result.styled_first_frame[0]]
+    row = [1.0 - sketch, result.psi_image[0], result.first_frame[0], *styled, *frames[picks]]
+    labels = ["sketch", "psi image", "first frame", *["styled"] * len(styled), *[f"frame {p}" for p in picks]]
     write_png(job.out / "contact_sheet.png", contact_sheet([row], labels, cell=128))
 
 
@@ -405,6 +421,7 @@ def run(args: argparse.Namespace) -> int:
     if record is not None and record.is_random:
         print(f"note: --pipeline {args.pipeline!r} has random weights; the video shows the mechanics, not smoke")
     pipe.set_progress_bar_config(disable=True)
+    style = load_style_step(pipe, args)
     for job in jobs:
         try:
             result = pipe(
@@ -422,6 +439,7 @@ def run(args: argparse.Namespace) -> int:
                 noise_correlation=args.noise_correlation,
                 strength=args.strength,
                 noise_warp=None if args.noise_warp is None else args.noise_warp == "on",
+                style=style,
                 generator=torch.Generator().manual_seed(args.seed),
                 output_type="np",
             )
@@ -448,6 +466,7 @@ def run(args: argparse.Namespace) -> int:
         if args.dataset is not None:
             condition = "masked sketch of frame 0" if job.first_frame_sketch is not None else "the whole sketch"
             settings.update(scene=job.name, prompt=job.prompt, first_frame_condition=condition)
+        settings.update(style_settings(style))
         settings["weights"] = record.to_dict() if record is not None else {"source": "unknown"}
         settings["trained_weights"] = record is not None and not record.is_random
         publish(job, result, settings, args.fps)

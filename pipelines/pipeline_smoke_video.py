@@ -41,15 +41,14 @@ from smoke_video.pipelines.pipeline_sketch_conditioned_ldm import (
 )
 from smoke_video.pipelines.pipeline_sketch_to_first_frame import SketchToFirstFramePipeline
 from smoke_video.pipelines.pipeline_sketch_to_stream import SketchToStreamPipeline
-from smoke_video.pipelines.sketch_input import (
-    SketchInput,
-)
+from smoke_video.pipelines.sketch_input import SketchInput
 from smoke_video.pipelines.smoke_video_call import (
     PreparedCall,
     check_call_inputs,
     prepare_call,
 )
 from smoke_video.pipelines.style import LoRAStyleStep
+from smoke_video.pipelines.style_library import StyleLibraryMixin
 
 
 _STAGE_PIPELINES: dict[str, type[DiffusionPipeline]] = {
@@ -107,7 +106,7 @@ class SmokeVideoPipelineOutput(BaseOutput):
     styled_first_frame: Images | None
 
 
-class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
+class SmokeVideoPipeline(StyleLibraryMixin, CustomPipelineFolderMixin, DiffusionPipeline):
     r"""Sketch + prompt -> smoke video (sketch->ψ LDM, masked sketch->first frame LDM, optional style, OMCM video model).
 
     Components: `psi_cond_vae`, `psi_vae` ([`StreamFunctionAutoencoderKL`]), `psi_unet`, `psi_scheduler` (the ψ
@@ -354,7 +353,7 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
         *,
         first_frame_sketch: SketchInput | list[SketchInput] | None = None,
         erase_mask: SketchInput | list[SketchInput] | None = None,
-        style: LoRAStyleStep | None = None,
+        style: LoRAStyleStep | str | os.PathLike | None = None,
         num_frames: int = 16,
         height: int | None = None,
         width: int | None = None,
@@ -388,7 +387,8 @@ class SmokeVideoPipeline(CustomPipelineFolderMixin, DiffusionPipeline):
             first_frame_sketch: the masked sketch for the first frame; `erase_mask` instead erases a region of
                 `sketch` (white / 1 = erase; give it the sketch's size so both letterbox alike); neither: the whole
                 sketch conditions the first frame.
-            style: a `LoRAStyleStep` applied to the first frame before the video model.
+            style: a `LoRAStyleStep` applied to the first frame before the video model, or a style's name
+                (`available_styles()`) or LoRA folder: `load_style(style)` at the style's recorded settings.
             guidance_scale: the video stage's classifier-free guidance; None: the pipeline's `video_guidance_scale`
                 config (the trained model's recorded default).
             num_frames, negative_prompt, motion_scale, motion_control_timestep_threshold,

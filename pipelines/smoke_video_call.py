@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -142,8 +143,11 @@ def check_call_inputs(
         )
     if first_frame_sketch is not None and erase_mask is not None:
         raise ValueError("first_frame_sketch / erase_mask: expected at most one of them, got both")
-    if style is not None and not callable(style):
-        raise ValueError(f"style: expected a LoRAStyleStep (or a callable) or None, got {type(style).__name__}")
+    if style is not None and not callable(style) and not isinstance(style, (str, os.PathLike)):
+        raise ValueError(
+            f"style: expected a LoRAStyleStep (or a callable), a style name or LoRA folder, or None, got "
+            f"{type(style).__name__}"
+        )
 
 
 def check_cost(
@@ -237,7 +241,7 @@ def prepare_call(pipe: Any, o: dict[str, Any]) -> PreparedCall:
         psi_guidance_scale=o["psi_guidance_scale"],
         first_frame_guidance_scale=first_frame_guidance,
         first_frame_num_inference_steps=first_frame_steps,
-        style=o["style"],
+        style=pipe.load_style(o["style"]) if isinstance(o["style"], (str, os.PathLike)) else o["style"],
         generator=o["generator"],
         video_options={**video_options, "guidance_scale": guidance},
     )

@@ -17,7 +17,7 @@ from smoke_video.studio import canvas
 from smoke_video.studio.errors import StudioInputError
 from smoke_video.studio.run_files import new_run_dir, write_inputs, write_settings, write_stage
 from smoke_video.studio.simulate_psi import simulate_from_psi
-from smoke_video.studio.stages import STAGE_TITLES, STAGES, GenerationSettings, run_stages
+from smoke_video.studio.stages import NO_STYLE, STAGE_TITLES, STAGES, GenerationSettings, run_stages
 
 
 # Gradio must not phone home: no analytics or version checks (it reads this when a Blocks is built).
@@ -91,6 +91,9 @@ def build_app(
         steps: float | None,
         guidance_scale: float | None,
         motion_scale: float | None,
+        style: str | None,
+        style_strength: float | None,
+        style_scale: float | None,
         progress: gr.Progress = gr.Progress(),
     ):
         outputs = {"psi": None, "first_frame": None, "video": None, "simulated": None, "files": [], "run": None}
@@ -103,8 +106,9 @@ def build_app(
         try:
             sketch, erase_mask = canvas.sketch_from_editor(editor)
             settings = GenerationSettings.from_controls(
-                prompt, negative_prompt, seed, num_frames, steps, guidance_scale, motion_scale
-            )
+                prompt, negative_prompt, seed, num_frames, steps, guidance_scale, motion_scale,
+                style, style_strength, style_scale,
+            )  # fmt: skip
             settings.check(max_frames)
         except StudioInputError as err:  # the last results stay on the page
             yield (*[gr.skip()] * 5, _error(str(err)), gr.skip())
@@ -127,8 +131,9 @@ def build_app(
                     outputs["psi"] = str(run_dir / "psi.png")
                     outputs["run"] = str(run_dir)
                     status = f"ψ ready. Stage 2/3: {STAGE_TITLES['first_frame']} …"
-                elif result.stage == "first_frame":
-                    outputs["first_frame"] = str(run_dir / "first_frame.png")
+                elif result.stage == "first_frame":  # the frame the video starts from
+                    styled = result.styled_first_frame is not None
+                    outputs["first_frame"] = str(run_dir / ("styled_first_frame.png" if styled else "first_frame.png"))
                     status = f"First frame ready. Stage 3/3: {STAGE_TITLES['video']} …"
                 else:
                     outputs["video"] = str(run_dir / "video.mp4")
@@ -208,6 +213,19 @@ def build_app(
                         guidance_default = pipe.config.video_guidance_scale
                     guidance = gr.Slider(0.0, 15.0, guidance_default, step=0.5, label="Guidance")
                     motion = gr.Slider(0.0, 2.0, defaults.motion_scale, step=0.05, label="Motion scale")
+                with gr.Row():
+                    style_names = (
+                        [NO_STYLE, *pipe.available_styles()] if hasattr(pipe, "available_styles") else [NO_STYLE]
+                    )
+                    style = gr.Dropdown(
+                        style_names, value=defaults.style or NO_STYLE, label="Style (first frame)", elem_id="style"
+                    )
+                    style_strength = gr.Slider(
+                        0.05, 1.0, defaults.style_strength, step=0.05, label="Style strength", elem_id="style-strength"
+                    )
+                    style_scale = gr.Slider(
+                        0.0, 2.0, defaults.style_scale, step=0.1, label="Style LoRA scale", elem_id="style-scale"
+                    )
                 generate_button = gr.Button("Generate", variant="primary", elem_id="generate")
                 status = gr.Markdown(elem_id="status")
             with gr.Column(scale=1):
@@ -238,7 +256,7 @@ def build_app(
         upload.upload(on_upload, upload, [editor, status, upload])
         generate_button.click(
             generate,
-            [editor, prompt, negative, seed, num_frames, steps, guidance, motion],
+            [editor, prompt, negative, seed, num_frames, steps, guidance, motion, style, style_strength, style_scale],
             [psi_image, first_frame, video, simulated, downloads, status, run_state],
             show_progress_on=video,  # the per-stage progress bar; ψ and the first frame stay visible as they come
             concurrency_limit=1,

@@ -1,7 +1,8 @@
 """The files of one studio run, written atomically as each stage finishes: what the page offers for download.
 
 RUN/sketch.png, RUN/erase_mask.png (if painted), RUN/psi.npy (physical ψ, image layout: usable as
-`smoke-video simulate --guide-psi`), RUN/psi.png, RUN/masked_sketch.png, RUN/first_frame.png,
+`smoke-video simulate --guide-psi`), RUN/psi.png, RUN/masked_sketch.png, RUN/first_frame.png (with a style also
+RUN/styled_first_frame.png, the frame the video starts from),
 RUN/video.mp4, RUN/video.gif, RUN/settings.json; `simulate_psi` adds RUN/simulated/.
 """
 
@@ -57,7 +58,10 @@ def write_stage(run_dir: Path, result: StageResult, fps: int) -> list[Path]:
         return [psi_path, run_dir / "psi.png", run_dir / "masked_sketch.png"]
     if result.stage == "first_frame":
         write_png(run_dir / "first_frame.png", result.first_frame)
-        return [run_dir / "first_frame.png"]
+        if result.styled_first_frame is None:
+            return [run_dir / "first_frame.png"]
+        write_png(run_dir / "styled_first_frame.png", result.styled_first_frame)
+        return [run_dir / "first_frame.png", run_dir / "styled_first_frame.png"]
     if result.stage == "video":
         frames = to_uint8(result.frames)  # (F, H, W, 3)
         write_mp4(run_dir / "video.mp4", frames, fps)

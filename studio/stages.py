@@ -19,6 +19,8 @@ from smoke_video.studio.errors import StudioInputError
 
 
 STAGES = ("psi", "first_frame", "video")  # in the order they run
+NO_STYLE = "none"  # the style dropdown's entry for no style step
+MAX_STYLE_SCALE = 10.0  # as `pipelines.style_library.MAX_LORA_SCALE`
 STAGE_TITLES = {"psi": "sketch → ψ", "first_frame": "masked sketch → first frame", "video": "first frame + ψ → video"}
 
 
@@ -33,6 +35,9 @@ class GenerationSettings:
     steps: int = 25  # denoising steps of every stage
     guidance_scale: float | None = None  # the video stage's guidance; None: the model's own (video_guidance_scale)
     motion_scale: float = 1.0  # OMCM feature scale (0 = no motion control)
+    style: str | None = None  # a style the model ships (its `available_styles()`), or None: no style step
+    style_strength: float = 0.6  # how much of the first frame the style's img2img re-noises, in (0, 1]
+    style_scale: float = 1.0  # the style LoRA's weight (0 = img2img without it)
 
     @classmethod
     def from_controls(
@@ -44,6 +49,9 @@ class GenerationSettings:
         steps: Any,
         guidance_scale: Any,
         motion_scale: Any,
+        style: str | None = None,
+        style_strength: Any = 0.6,
+        style_scale: Any = 1.0,
     ) -> "GenerationSettings":
         """Settings from the page's raw control values (None for an emptied field); unreadable ones are named."""
 
@@ -66,6 +74,9 @@ class GenerationSettings:
             steps=number("steps", steps, True),
             guidance_scale=number("guidance", guidance_scale, False),
             motion_scale=number("motion scale", motion_scale, False),
+            style=None if style in (None, "", NO_STYLE) else style,
+            style_strength=number("style strength", style_strength, False),
+            style_scale=number("style scale", style_scale, False),
         )
 
     def check(self, max_frames: int) -> None:
@@ -84,6 +95,14 @@ class GenerationSettings:
                 continue
             if not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise StudioInputError(f"{name}: expected a finite number, got {value!r}")
+        if self.style is not None and not isinstance(self.style, str):
+            raise StudioInputError(f"style: expected a style name or none, got {self.style!r}")
+        if not (isinstance(self.style_strength, (int, float)) and 0.0 < self.style_strength <= 1.0):
+            raise StudioInputError(f"style strength: expected a number in (0, 1], got {self.style_strength!r}")
+        if not (isinstance(self.style_scale, (int, float)) and 0.0 <= self.style_scale <= MAX_STYLE_SCALE):
+            raise StudioInputError(
+                f"style scale: expected a number in [0, {MAX_STYLE_SCALE:g}], got {self.style_scale!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -95,6 +114,7 @@ class StageResult:
     psi_image: np.ndarray  # (H, W, 3) float32 in [0, 1], its rainbow image (the OMCM input)
     masked_sketch: np.ndarray  # (H, W) float32 in [0, 1], strokes 1: the first-frame condition
     first_frame: np.ndarray | None = None  # (H, W, 3) float32 in [0, 1]
+    styled_first_frame: np.ndarray | None = None  # (H, W, 3): the style step's, the video's start (None: no style)
     frames: np.ndarray | None = None  # (F, H, W, 3) float32 in [0, 1]
 
 
@@ -130,6 +150,9 @@ def run_stages(
     settings.check(pipe.unet.config.motion_max_seq_length)
     steps = settings.steps
     try:
+        style = None
+        if settings.style is not None:
+            style = pipe.load_style(settings.style, strength=settings.style_strength, lora_scale=settings.style_scale)
         call = pipe.prepare_call(
             sketch,
             settings.prompt,
@@ -139,6 +162,7 @@ def run_stages(
             guidance_scale=settings.guidance_scale,
             negative_prompt=settings.negative_prompt or None,
             motion_scale=settings.motion_scale,
+            style=style,
             generator=torch.Generator().manual_seed(settings.seed),
             output_type="np",
             callback_on_step_end=_step_callback(on_step, "video", steps),
@@ -162,9 +186,12 @@ def run_stages(
                 masked_sketch=call.masked_sketch[0, 0].float().numpy(),  # (H, W)
             )
         elif stage == "first_frame":
-            shown = out["first_frame"] if out["styled_first_frame"] is None else out["styled_first_frame"]
-            first_frame = shown[0].permute(1, 2, 0).float().numpy()  # (H, W, 3)
-            result = dataclasses.replace(result, stage="first_frame", first_frame=first_frame)
+            first_frame = out["first_frame"][0].permute(1, 2, 0).float().numpy()  # (H, W, 3)
+            styled = out["styled_first_frame"]
+            styled = None if styled is None else styled[0].permute(1, 2, 0).float().numpy()
+            result = dataclasses.replace(
+                result, stage="first_frame", first_frame=first_frame, styled_first_frame=styled
+            )
         else:
             frames = np.asarray(out["frames"][0], dtype=np.float32)  # (F, H, W, 3) in [0, 1]
             result = dataclasses.replace(result, stage="video", frames=frames)

@@ -2,6 +2,8 @@
 
     accelerate launch train/train_style_lora.py --pipeline SD_FOLDER --images STYLE_DIR --trigger sks \
         --output_dir OUT/style_lora
+    accelerate launch train/train_style_lora.py --pipeline OUT/image_unet/final --procedural_style inkwash \
+        --data DATA --output_dir OUT/style_inkwash
 
 Dissertation Sec. 6.2 (Fig. 6.5-6.7): a few stylised smoke images teach a LoRA on the U-Net's attention
 projections (to_q, to_k, to_v, to_out.0) of an SD-layout text-to-image model (`--pipeline`: any folder that
@@ -9,15 +11,21 @@ projections (to_q, to_k, to_v, to_out.0) of an SD-layout text-to-image model (`-
 U-Net, text encoder and autoencoder stay frozen. Each image's caption is its `NAME.txt` beside it, else
 `--caption`; `{trigger}` in either is replaced by `--trigger` (the prompt of `LoRAStyleStep` starts with it).
 As diffusers' `examples/text_to_image/train_text_to_image_lora.py`, the objective is the DDPM loss on the
-images' latents. Validation: the denoising loss of the style images at t = 500 with fixed noise, and img2img of
-`--validation_image` with the LoRA on and off ("lora_effect": their mean absolute difference). final/ = the LoRA
-saved with `save_lora_weights` (pytorch_lora_weights.safetensors), for `LoRAStyleStep.from_lora(pipe, final)`.
+images' latents. `--procedural_style NAME` (sim/procedural_style.py) instead of `--images`: the style's
+`--num_style_images` styled train frames of `--data` (train/style_images.py, written to OUT/style_images), its
+trigger and caption. Validation: the denoising loss of the style images at t = 500 with fixed noise, and img2img of
+`--validation_image` with the LoRA on and off ("lora_effect": their mean absolute difference); with a procedural
+style also the PSNR of `--num_validation_frames` val first frames restyled with and without the LoRA vs the
+style's exact answer (eval/style_fidelity.py). final/ = the LoRA saved with `save_lora_weights`
+(pytorch_lora_weights.safetensors), for `LoRAStyleStep.from_lora(pipe, final)`, and `style.json` (name, trigger,
+prompt and the img2img settings it was validated with: what `--style` uses by default).
 """
 
 from __future__ import annotations
 
 import argparse
-import functools
+import json
+import os
 import time
 from pathlib import Path
 
@@ -31,8 +39,11 @@ from diffusers.utils import convert_state_dict_to_diffusers, convert_unet_state_
 from peft import LoraConfig, get_peft_model_state_dict, set_peft_model_state_dict
 from torch.utils.data import TensorDataset
 
+from smoke_video.atomic import atomic_write_text
+from smoke_video.eval.style_fidelity import style_scores
 from smoke_video.image_range import from_signed
 from smoke_video.pipelines.latents import scale_latents
+from smoke_video.sim.procedural_style import get_style
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train.args import add_common_args, parse_with_config
 from smoke_video.train.bookkeeping import Bookkeeping
@@ -45,10 +56,13 @@ from smoke_video.train.runtime import (
     optimizer_step,
     trainable_parameters,
 )
+from smoke_video.train.style_images import spread_frames, write_style_images
 
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".webp", ".bmp")
+CAPTION = "{trigger} style smoke"
 LORA_TARGETS = ["to_k", "to_q", "to_v", "to_out.0"]
+STYLE_FILE = "style.json"  # final/'s record of the style: name, trigger, prompt, img2img settings
 VALIDATION_TIMESTEP = 500
 
 
@@ -61,7 +75,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--images", type=str, default=None, help="Folder of style images (+ optional NAME.txt captions)."
     )
     group.add_argument("--trigger", type=str, default=None, help="The LoRA's trigger word (start of its prompts).")
-    group.add_argument("--caption", type=str, default="{trigger} style smoke", help="Caption of images without .txt.")
+    group.add_argument(
+        "--procedural_style", type=str, default=None, help="A sim/procedural_style.py look instead of --images."
+    )
+    group.add_argument("--num_style_images", type=int, default=12, help="With --procedural_style: train frames.")
+    group.add_argument("--num_validation_frames", type=int, default=8, help="With --procedural_style: val frames.")
+    group.add_argument("--style_name", type=str, default=None, help="The style's name [procedural style / trigger].")
+    group.add_argument("--lora_targets", type=str, nargs="+", default=LORA_TARGETS, help="Modules given a LoRA.")
+    group.add_argument("--caption", type=str, default=CAPTION, help="Caption of images without .txt.")
     group.add_argument("--rank", type=int, default=4, help="LoRA rank (lora_alpha = rank).")
     group.add_argument(
         "--resolution", type=int, default=None, help="Training size [the U-Net's sample size x VAE factor]."
@@ -70,14 +91,31 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     group.add_argument(
         "--validation_image", type=str, default=None, help="Image restyled at validation [first image]."
     )
-    group.add_argument("--validation_strength", type=float, default=0.6)
+    group.add_argument("--validation_strength", type=float, default=0.6, help="(style.json's strength)")
     group.add_argument("--validation_inference_steps", type=int, default=20)
+    group.add_argument("--validation_guidance_scale", type=float, default=1.0)
     parser.set_defaults(
         train_batch_size=1, learning_rate=1e-4, max_train_steps=500, checkpointing_steps=100, validation_steps=100
     )
-    args = parse_with_config(parser, argv, required=("output_dir", "pipeline", "images", "trigger"))
+    args = parse_with_config(parser, argv, required=("output_dir", "pipeline"))
+    if args.procedural_style is not None:
+        style = get_style(args.procedural_style)
+        if args.data is None or args.images is not None:
+            raise ValueError(
+                "--procedural_style: expected --data (the renders it styles) and no --images, got "
+                f"--data {args.data!r}, --images {args.images!r}"
+            )
+        args.trigger = args.trigger or style.trigger
+        args.caption = style.caption if args.caption == CAPTION else args.caption
+    elif args.images is None or args.trigger is None:
+        raise ValueError(
+            f"--images/--trigger: expected both (or --procedural_style), got {args.images!r}/{args.trigger!r}"
+        )
     if args.rank < 1:
         raise ValueError(f"--rank: expected >= 1, got {args.rank}")
+    if not 0.0 < args.validation_strength <= 1.0:
+        raise ValueError(f"--validation_strength: expected 0 < strength <= 1, got {args.validation_strength}")
+    args.style_name = args.style_name or args.procedural_style or args.trigger
     return args
 
 
@@ -135,25 +173,52 @@ def log_validation(pipe, val: dict, args: argparse.Namespace) -> tuple[dict, dic
     target = prediction_target(val["scheduler"], val["latents"], val["noise"], t)
     values = {f"val_loss_t{VALIDATION_TIMESTEP}": float(denoising_loss(prediction, target))}
 
-    def restyle() -> torch.Tensor:
+    def restyle(image: torch.Tensor) -> torch.Tensor:
         return pipe(
-            prompt=val["prompt"],
-            image=val["image"],
+            prompt=[val["prompt"]] * image.shape[0],
+            image=image,
             strength=args.validation_strength,
             num_inference_steps=args.validation_inference_steps,
-            guidance_scale=1.0,
+            guidance_scale=args.validation_guidance_scale,
             generator=torch.Generator().manual_seed(args.seed),
             output_type="pt",
         ).images.cpu()
 
-    styled = restyle()
+    images = [val["image"]] + ([val["frames"]] if "frames" in val else [])
+    styled = [restyle(x) for x in images]
     unet.disable_adapters()
-    plain = restyle()
+    plain = [restyle(x) for x in images]
     unet.enable_adapters()
     unet.train()
-    values["lora_effect"] = float((styled - plain).abs().mean())
-    images = {"restyled": torch.cat([val["image"][0].cpu(), plain[0], styled[0]], dim=-1)}  # input | base | LoRA
-    return values, images
+    values["lora_effect"] = float((styled[0] - plain[0]).abs().mean())
+    shown = {"restyled": torch.cat([val["image"][0].cpu(), plain[0][0], styled[0][0]], dim=-1)}  # input | base | LoRA
+    if "frames" in val:  # vs the procedural style's exact answer
+
+        def hwc(x: torch.Tensor) -> np.ndarray:
+            return x.permute(0, 2, 3, 1).float().numpy()
+
+        for key, out in (("style_psnr", styled[1]), ("style_psnr_lora_off", plain[1])):
+            values[key] = float(np.mean(style_scores(hwc(out), val["targets"])["psnr"]))
+        values["style_psnr_unstyled"] = float(np.mean(style_scores(hwc(val["frames"].cpu()), val["targets"])["psnr"]))
+    return values, shown
+
+
+def write_style_record(folder: str, args: argparse.Namespace, prompt: str, description: str | None) -> None:
+    """final/style.json: what `LoRAStyleStep` needs to use the LoRA as it was validated (and how it was made)."""
+    record = {
+        "name": args.style_name,
+        "trigger": args.trigger,
+        "prompt": prompt,
+        "strength": args.validation_strength,
+        "lora_scale": 1.0,
+        "num_inference_steps": args.validation_inference_steps,
+        "guidance_scale": args.validation_guidance_scale,
+        "procedural_style": args.procedural_style,
+        "description": description,
+        "rank": args.rank,
+        "lora_targets": list(args.lora_targets),
+    }
+    atomic_write_text(os.path.join(folder, STYLE_FILE), json.dumps(record, indent=1) + "\n")
 
 
 def main(args: argparse.Namespace) -> None:
@@ -173,7 +238,9 @@ def main(args: argparse.Namespace) -> None:
     text_encoder.to(accelerator.device).eval()
     torch.manual_seed(args.seed)
     unet.add_adapter(
-        LoraConfig(r=args.rank, lora_alpha=args.rank, init_lora_weights="gaussian", target_modules=LORA_TARGETS)
+        LoraConfig(
+            r=args.rank, lora_alpha=args.rank, init_lora_weights="gaussian", target_modules=list(args.lora_targets)
+        )
     )
     unet.train()
     noise_scheduler = DDPMScheduler.from_config(pipe.scheduler.config)
@@ -182,6 +249,12 @@ def main(args: argparse.Namespace) -> None:
     factor = 2 ** (len(vae.config.block_out_channels) - 1)
     sample_size = unet.config.sample_size
     size = args.resolution or factor * (sample_size if isinstance(sample_size, int) else sample_size[0])
+    style = get_style(args.procedural_style) if args.procedural_style else None
+    if style is not None:
+        args.images = str(Path(args.output_dir) / "style_images")
+        if accelerator.is_main_process:
+            write_style_images(style, args.data, args.num_style_images, args.images)
+        accelerator.wait_for_everyone()
     images, captions = style_images(args.images, args.trigger, args.caption)
     pixels = torch.stack([to_tensor(im, size) for im in images]).to(accelerator.device)  # (N, 3, S, S)
     with torch.no_grad():
@@ -205,6 +278,10 @@ def main(args: argparse.Namespace) -> None:
         "prompt": captions[0],
         "image": from_signed(to_tensor(validation_image, size)[None]).to(accelerator.device),
     }
+    if style is not None:  # val first frames and their exact styled answers
+        frames = spread_frames(args.data, "val", args.num_validation_frames, first_frames=True)
+        val["frames"] = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).to(accelerator.device)
+        val["targets"] = np.stack([style(f) for f in frames])
 
     # 3. Optimizer over the LoRA only, EMA of it (registered with accelerate), hooks writing LoRA folders
     lora_parameters = trainable_parameters(unet)
@@ -253,9 +330,11 @@ def main(args: argparse.Namespace) -> None:
     run.close()
 
     # 6. Final: EMA weights, a last validation, the LoRA folder (written last)
-    run.finish(
-        functools.partial(save_lora, unwrapped), validate, [(ema, lora_params())], captions=captions, resolution=size
-    )
+    def save(folder: str) -> None:
+        save_lora(unwrapped, folder)
+        write_style_record(folder, args, captions[0], style.description if style else None)
+
+    run.finish(save, validate, [(ema, lora_params())], captions=captions, resolution=size)
 
 
 if __name__ == "__main__":
