@@ -112,9 +112,14 @@ def check_lora_fits(base: StableDiffusionImg2ImgPipeline, folder: str | os.PathL
                 f"{match.group(1)}.{path} that this model does not have"
             ) from None
         layer = getattr(layer, "base_layer", layer)  # a layer that holds a LoRA already
-        size = layer.in_features if kind in ("lora.down", "lora_A") else layer.out_features
-        side = 1 if kind in ("lora.down", "lora_A") else 0
-        if not isinstance(layer, torch.nn.Linear) or tensor.ndim != 2 or tensor.shape[side] != size:
+        down = kind in ("lora.down", "lora_A")
+        if isinstance(layer, torch.nn.Linear):
+            size, ndim = layer.in_features if down else layer.out_features, 2
+        elif isinstance(layer, torch.nn.Conv2d):
+            size, ndim = layer.in_channels if down else layer.out_channels, 4
+        else:
+            size, ndim = -1, -1
+        if tensor.ndim != ndim or tensor.shape[1 if down else 0] != size:
             raise ValueError(
                 f"style {os.fspath(folder)!r}: expected {what} (another architecture?), got {key} of shape "
                 f"{tuple(tensor.shape)} for a layer of {size} features"

@@ -22,6 +22,7 @@ from typing import Any
 
 from smoke_video import __version__, provenance
 from smoke_video.atomic import atomic_write_text
+from smoke_video.train.assemble_styles import add_styles, style_card, style_entries
 from smoke_video.train.recipe import _REF, Recipe
 
 
@@ -196,12 +197,20 @@ def assemble_pipeline(
     frame repeated (`first_frame_guide="static"`): a baseline that must not see ψ (AnimateDiff).
     """
     from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
+    from smoke_video.pipelines.presets import STAGES
 
     target = target or out / PIPELINE_DIR
-    pretrained = {stage: str(out / _REF.findall(ref)[0] / "final") for stage, ref in recipe.assemble.items()}
+
+    def final(ref: str) -> Path:
+        return out / _REF.findall(ref)[0] / "final"
+
+    pretrained = {stage: str(final(ref)) for stage, ref in recipe.assemble.items() if stage in STAGES}
     if video_stage is not None:
         pretrained["video"] = str(out / video_stage / "final")
-    if is_current(target / "model_index.json", [Path(folder) / "training.json" for folder in pretrained.values()]):
+    base_ref, style_refs = style_entries(recipe.assemble) if video_stage is None else (None, {})
+    base, styles = final(base_ref) if base_ref else None, {name: final(ref) for name, ref in style_refs.items()}
+    sources = [Path(folder) for folder in pretrained.values()] + ([base] if base else []) + list(styles.values())
+    if is_current(target / "model_index.json", [folder / "training.json" for folder in sources]):
         return target
     pipe = SmokeVideoPipeline.from_config({"preset": recipe.model_preset, "pretrained": pretrained})
     if static_guide:
@@ -209,6 +218,7 @@ def assemble_pipeline(
     tmp = target.with_name(target.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     pipe.save_pretrained(tmp)
+    add_styles(tmp, base, styles, out)  # the img2img base and the style LoRAs, when the recipe has them
     data_config = json.loads((data / "config.json").read_text())
     facts = stage_facts(out, recipe)
     info = {
@@ -231,7 +241,9 @@ def assemble_pipeline(
     provenance.write(
         tmp, "training-run", recipe=recipe.name, commit=info["commit"], finished=info["finished"], stages=pretrained
     )
-    atomic_write_text(tmp / "README.md", model_card(recipe, data_config, facts, walls, info))
+    atomic_write_text(
+        tmp / "README.md", "\n".join([model_card(recipe, data_config, facts, walls, info), *style_card(tmp)])
+    )
     strip_machine_paths(tmp, out)
     if target.exists():
         shutil.rmtree(target)

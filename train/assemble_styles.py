@@ -1,0 +1,116 @@
+"""The style step's part of an assembled model folder: the img2img base and the style LoRAs, with their card section.
+
+A recipe's `assemble` may name, beside the three stages, `style_base: "{image_unet}"` (an SD-layout folder,
+train_image_unet.py's final/) and `style_NAME: "{stage}"` entries (train_style_lora.py's final/ folders). They are
+written into the pipeline folder as `style_base/` (re-saved as a diffusers `StableDiffusionImg2ImgPipeline`, no
+safety checker or feature extractor) and `styles/NAME/` (the LoRA file, its `style.json` and `training.json`), the
+layout `pipelines/style_library.py` reads. Their records name no folder of the machine (`strip_machine_paths`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+from smoke_video import provenance
+from smoke_video.atomic import atomic_write_text
+from smoke_video.pipelines.style_library import LORA_FILE, STYLE_BASE, STYLE_FILE, STYLES
+
+
+STYLE_PREFIX = "style_"  # assemble keys style_<name>: a style LoRA stage; style_base: the img2img base
+
+
+def style_entries(assemble: dict[str, str]) -> tuple[str | None, dict[str, str]]:
+    """(the base's value or None, {style name: value}) of a recipe's `assemble` mapping."""
+    styles = {k[len(STYLE_PREFIX) :]: v for k, v in assemble.items() if k.startswith(STYLE_PREFIX) and k != STYLE_BASE}
+    return assemble.get(STYLE_BASE), styles
+
+
+def strip_machine_paths(folder: Path, root: Path) -> None:
+    """Component configs lose `_name_or_path`; absolute paths in the JSON records become relative to `root`."""
+    for path in sorted(folder.rglob("*.json")):
+        data = json.loads(path.read_text(encoding="utf-8"))
+        if isinstance(data, dict) and "_name_or_path" in data:
+            del data["_name_or_path"]
+        atomic_write_text(path, json.dumps(provenance.relative_paths(data, root), indent=1, sort_keys=True) + "\n")
+
+
+def write_style_base(image_unet: Path, target: Path) -> None:
+    """The SD-layout folder re-saved as a `StableDiffusionImg2ImgPipeline` folder at `target`."""
+    from diffusers import StableDiffusionImg2ImgPipeline
+
+    base = StableDiffusionImg2ImgPipeline.from_pretrained(
+        image_unet, safety_checker=None, requires_safety_checker=False, local_files_only=True
+    )
+    base.save_pretrained(target, safe_serialization=True)
+    shutil.copy2(image_unet / "training.json", target / "training.json")
+
+
+def write_style(final: Path, target: Path) -> None:
+    """A style LoRA stage's final/ (LoRA, style.json, training.json) copied to `target`."""
+    for name in (LORA_FILE, STYLE_FILE):
+        if not (final / name).is_file():
+            raise ValueError(f"{final}: expected a train_style_lora.py final/ folder with {name}, got none")
+    target.mkdir(parents=True, exist_ok=True)
+    for name in (LORA_FILE, STYLE_FILE, "training.json"):
+        if (final / name).is_file():
+            shutil.copy2(final / name, target / name)
+
+
+def add_styles(folder: Path, base: Path | None, styles: dict[str, Path], root: Path) -> None:
+    """Write the img2img base and the style LoRAs into the pipeline folder `folder` (replacing any there)."""
+    if styles and base is None:
+        raise ValueError(f"assemble: expected a {STYLE_BASE!r} entry for the styles {sorted(styles)}, got none")
+    if base is not None:
+        shutil.rmtree(folder / STYLE_BASE, ignore_errors=True)
+        write_style_base(base, folder / STYLE_BASE)
+        strip_machine_paths(folder / STYLE_BASE, root)
+    for name, final in styles.items():
+        shutil.rmtree(folder / STYLES / name, ignore_errors=True)
+        write_style(final, folder / STYLES / name)
+        strip_machine_paths(folder / STYLES / name, root)
+
+
+def style_card(folder: Path) -> list[str]:
+    """The model card's "Styles" section from the folder's `styles/*/style.json` and `training.json` ([] if none)."""
+    root = folder / STYLES
+    names = sorted(p.name for p in root.iterdir() if (p / LORA_FILE).is_file()) if root.is_dir() else []
+    if not names:
+        return []
+    lines = [
+        "## Styles",
+        "",
+        f"The optional first-frame style step (Dissertation Sec. 6.2): `{STYLE_BASE}/` is the recipe's image U-Net with",
+        "the first-frame autoencoder and the text encoder as a diffusers `StableDiffusionImg2ImgPipeline` (no safety",
+        f"checker), and each `{STYLES}/NAME/` a LoRA for it (`{LORA_FILE}`, diffusers' `save_lora_weights` format) with",
+        f"its `{STYLE_FILE}`. Use one with `smoke-video generate --style NAME` or `pipe(..., style=NAME)`. Each was",
+        "trained by `train_style_lora.py --procedural_style NAME` on a handful of this project's own train renders",
+        "passed through the style's image function (`sim/procedural_style.py`), so no outside art is in them.",
+        "",
+        "| style | trigger | made from | LoRA | steps | size | final validation (val first frames) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name in names:
+        record = json.loads((root / name / STYLE_FILE).read_text(encoding="utf-8"))
+        training: dict[str, Any] = {}
+        if (root / name / "training.json").is_file():
+            training = json.loads((root / name / "training.json").read_text(encoding="utf-8"))
+        args = training.get("args", {})
+        metrics = training.get("final_metrics", {})
+        shown = ", ".join(
+            f"{k} {metrics[k]:.2f}"
+            for k in ("style_psnr", "style_psnr_lora_off", "style_psnr_unstyled")
+            if k in metrics
+        )
+        size = os.path.getsize(root / name / LORA_FILE) / 1024
+        made = f"{args.get('num_style_images', '?')} styled train frames: {record.get('description') or '-'}"
+        lora = f"rank {record.get('rank')} on {', '.join(record.get('lora_targets', []))}"
+        lines.append(
+            f"| {name} | `{record.get('trigger')}` | {made} | {lora} | {training.get('steps', '?')} | "
+            f"{size:.0f} KiB | {shown or '-'} (img2img strength {record.get('strength')}) |"
+        )
+    lines.append("")
+    return lines
