@@ -113,6 +113,26 @@ def measure_style(pipe: SmokeVideoPipeline, name: str, windows: list[dict], seed
     }
 
 
+def sweep(pipe: SmokeVideoPipeline, name: str, windows: list[dict], strengths: list[float], seed: int) -> str:
+    """A markdown table of the LoRA step at other img2img strengths (choose the recorded one on the val split)."""
+    style = get_style(read_style_record(resolve_style(pipe._style_folder(), name)).get("procedural_style") or name)
+    frames = np.stack([unit_rgb(w["first_frame"]).permute(1, 2, 0).numpy() for w in windows])
+    targets = np.stack([style(f) for f in frames])
+    batch = torch.from_numpy(frames).permute(0, 3, 1, 2)
+    lines = [f"`{name}` by strength | PSNR LoRA on | off | SSIM on | IoU on", "|---|---|---|---|---|"]
+    for strength in strengths:
+        out = {}
+        for scale in (1.0, 0.0):
+            step = pipe.load_style(name, strength=strength, lora_scale=scale)
+            out[scale] = hwc(step(batch, "", generator=torch.Generator().manual_seed(seed)))
+        on, off = style_scores(out[1.0], targets), style_scores(out[0.0], targets)
+        lines.append(
+            f"| {strength} | {np.mean(on['psnr']):.2f} | {np.mean(off['psnr']):.2f} | {np.mean(on['ssim']):.3f} | "
+            f"{np.mean(shape_kept(out[1.0], frames)):.3f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def markdown(result: dict) -> str:
     m, iou, v = result["mean"], result["iou"], result["video"]
     s = result["settings"]
@@ -166,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", default=None, help="write every figure (per frame too) as JSON")
     parser.add_argument("--contact-sheet", default=None, help="write the contact sheet PNG")
+    parser.add_argument("--strengths", type=float, nargs="+", default=None, help="only sweep these strengths")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     folder = args.pipeline or str(default_pipeline_path())
@@ -176,6 +197,10 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"--pipeline: expected a model folder with styles/, got {folder!r} without")
     windows = first_windows(args.data, VideoTruthConfig(split=args.split, n_scenes=args.n_scenes, num_frames=16))
     start = time.perf_counter()
+    if args.strengths:
+        for name in styles:
+            print(sweep(pipe, name, windows, args.strengths, args.seed))
+        return 0
     results = [measure_style(pipe, name, windows, args.seed) for name in styles]
     print(
         f"# style step vs the exact styled frame: {os.path.basename(os.path.normpath(folder))}, {len(windows)} "

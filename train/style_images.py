@@ -22,6 +22,9 @@ from smoke_video.sim.dataset_reader import SmokeDataset
 from smoke_video.sim.procedural_style import ProceduralStyle
 
 
+SOURCES = "sources"  # the unstyled frames, same names, in a subfolder
+
+
 def spread_frames(data: str | Path, split: str, n: int, first_frames: bool = False) -> list[np.ndarray]:
     """`n` stored frames (H, W, 3) float32 in [0, 1] spread evenly over the split (first frames of scenes only,
     with `first_frames`: what the style step sees at generation)."""
@@ -37,7 +40,8 @@ def spread_frames(data: str | Path, split: str, n: int, first_frames: bool = Fal
 
 
 def write_style_images(style: ProceduralStyle, data: str | Path, n: int, folder: str | Path) -> list[Path]:
-    """`n` styled train frames as `folder/style_NNN.png` + `.txt` (the style's caption); returns the PNG paths.
+    """`n` styled train frames as `folder/style_NNN.png` + `.txt` (the style's caption), their unstyled sources
+    as `folder/sources/style_NNN.png`; returns the styled PNGs' paths.
 
     The folder is published whole (written as FOLDER.tmp, then renamed), so it holds every image or is absent."""
     folder = Path(folder)
@@ -47,9 +51,11 @@ def write_style_images(style: ProceduralStyle, data: str | Path, n: int, folder:
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     names = []
+    (tmp / SOURCES).mkdir()
     for i, frame in enumerate(spread_frames(data, "train", n)):
         name = f"style_{i:03d}"
         write_png(tmp / f"{name}.png", style(frame))
+        write_png(tmp / SOURCES / f"{name}.png", frame)  # its unstyled source (the paired objective's input)
         atomic_write_text(tmp / f"{name}.txt", style.caption + "\n")
         names.append(f"{name}.png")
     shutil.rmtree(folder, ignore_errors=True)

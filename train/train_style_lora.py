@@ -48,6 +48,7 @@ from smoke_video.train import checkpointing as ckpt
 from smoke_video.train.args import add_common_args, parse_with_config
 from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import denoising_loss, prediction_target, sample_timesteps
+from smoke_video.train.paired_style_objective import paired_noisy_latents
 from smoke_video.train.runtime import (
     make_accelerator,
     make_dataloader,
@@ -56,7 +57,7 @@ from smoke_video.train.runtime import (
     optimizer_step,
     trainable_parameters,
 )
-from smoke_video.train.style_images import spread_frames, write_style_images
+from smoke_video.train.style_images import SOURCES, spread_frames, write_style_images
 
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".webp", ".bmp")
@@ -81,6 +82,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     group.add_argument("--num_style_images", type=int, default=12, help="With --procedural_style: train frames.")
     group.add_argument("--num_validation_frames", type=int, default=8, help="With --procedural_style: val frames.")
     group.add_argument("--style_name", type=str, default=None, help="The style's name [procedural style / trigger].")
+    group.add_argument(
+        "--paired",
+        action="store_true",
+        help="With --procedural_style: learn img2img from each image's unstyled source (train/paired_style_objective.py).",
+    )
+    group.add_argument(
+        "--paired_max_timestep", type=int, default=None, help="Largest t of --paired [validation_strength x T]."
+    )
     group.add_argument("--lora_targets", type=str, nargs="+", default=LORA_TARGETS, help="Modules given a LoRA.")
     group.add_argument("--caption", type=str, default=CAPTION, help="Caption of images without .txt.")
     group.add_argument("--rank", type=int, default=4, help="LoRA rank (lora_alpha = rank).")
@@ -115,6 +124,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         raise ValueError(f"--rank: expected >= 1, got {args.rank}")
     if not 0.0 < args.validation_strength <= 1.0:
         raise ValueError(f"--validation_strength: expected 0 < strength <= 1, got {args.validation_strength}")
+    if args.paired and args.procedural_style is None:
+        raise ValueError("--paired: expected --procedural_style (its images' unstyled sources), got none")
     args.style_name = args.style_name or args.procedural_style or args.trigger
     return args
 
@@ -216,6 +227,7 @@ def write_style_record(folder: str, args: argparse.Namespace, prompt: str, descr
         "procedural_style": args.procedural_style,
         "description": description,
         "rank": args.rank,
+        "paired": args.paired,
         "lora_targets": list(args.lora_targets),
     }
     atomic_write_text(os.path.join(folder, STYLE_FILE), json.dumps(record, indent=1) + "\n")
@@ -256,10 +268,19 @@ def main(args: argparse.Namespace) -> None:
             write_style_images(style, args.data, args.num_style_images, args.images)
         accelerator.wait_for_everyone()
     images, captions = style_images(args.images, args.trigger, args.caption)
+    image_paths = sorted(p for p in Path(args.images).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    num_train = noise_scheduler.config.num_train_timesteps
+    max_t = min(args.paired_max_timestep or int(args.validation_strength * num_train), num_train - 1)
     pixels = torch.stack([to_tensor(im, size) for im in images]).to(accelerator.device)  # (N, 3, S, S)
     with torch.no_grad():
         posterior = vae.encode(pixels).latent_dist
         flipped = vae.encode(pixels.flip(-1)).latent_dist if args.random_flip else posterior
+        source = None
+        if args.paired:  # the unstyled sources, same names, same flips
+            sources = [PIL.Image.open(Path(args.images) / SOURCES / p.name).convert("RGB") for p in image_paths]
+            source_pixels = torch.stack([to_tensor(im, size) for im in sources]).to(accelerator.device)
+            source = vae.encode(source_pixels).latent_dist
+            source_flipped = vae.encode(source_pixels.flip(-1)).latent_dist if args.random_flip else source
         ids = tokenizer(
             captions, padding="max_length", max_length=tokenizer.model_max_length, truncation=True, return_tensors="pt"
         )
@@ -320,8 +341,18 @@ def main(args: argparse.Namespace) -> None:
                 std = torch.where(flip, flipped.std[i], std)
             latents = scale_latents(vae, mean + std * torch.randn_like(mean))
             noise = torch.randn_like(latents)
-            timesteps = sample_timesteps(latents.shape[0], noise_scheduler).to(latents.device)
-            noisy = noise_scheduler.add_noise(latents, noise, timesteps)
+            if source is None:
+                timesteps = sample_timesteps(latents.shape[0], noise_scheduler).to(latents.device)
+                noisy = noise_scheduler.add_noise(latents, noise, timesteps)
+            else:
+                src_mean, src_std = source.mean[i], source.std[i]
+                if args.random_flip:
+                    src_mean = torch.where(flip, source_flipped.mean[i], src_mean)
+                    src_std = torch.where(flip, source_flipped.std[i], src_std)
+                src = scale_latents(vae, src_mean + src_std * torch.randn_like(src_mean))
+                timesteps = sample_timesteps(latents.shape[0], noise_scheduler, high=max_t + 1).to(latents.device)
+                mix = torch.rand(latents.shape[0], device=latents.device)
+                noisy, noise = paired_noisy_latents(latents, src, noise, timesteps, noise_scheduler, max_t, mix)
             prediction = unet(noisy, timesteps, encoder_hidden_states=embeds[i]).sample
             loss = denoising_loss(prediction, prediction_target(noise_scheduler, latents, noise, timesteps))
             optimizer_step(accelerator, loss, lora_parameters, optimizer, lr_scheduler, args.max_grad_norm)

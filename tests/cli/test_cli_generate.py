@@ -144,3 +144,35 @@ def test_missing_sketch_and_pipeline_folder_without_index(tmp_path, capsys, run_
     argv = ["generate", f"--sketch={tmp_path / 's.png'}", "--prompt=smoke", f"--pipeline={tmp_path / 'empty'}"]
     code, err = run_cli(argv)
     assert code == 2 and "model_index.json" in err
+
+
+def test_generate_passes_the_style_through_and_writes_both_first_frames(sketch_files, tiny_styled_model, tmp_path):
+    out = tmp_path / "styled"
+    argv = ["generate", f"--sketch={sketch_files / 'sketch.png'}", *FAST, f"--pipeline={tiny_styled_model}"]
+    style = ["--style=tiny", "--style-strength=0.5", "--style-scale=0.8"]
+    assert main([*argv, *style, "--contact-sheet", f"--out={out}"]) == 0
+    settings = json.loads((out / "generate.json").read_text())
+    assert settings["style"] == "tiny" and settings["style_step"]["strength"] == 0.5
+    assert settings["style_step"]["lora_scale"] == 0.8 and settings["style_step"]["prompt"] == "sks style smoke"
+    styled, plain = cv2.imread(str(out / "styled_first_frame.png")), cv2.imread(str(out / "first_frame.png"))
+    assert styled.shape == plain.shape and np.abs(styled.astype(int) - plain).max() > 0
+    assert main([*argv, f"--out={tmp_path / 'plain'}"]) == 0
+    assert not (tmp_path / "plain" / "styled_first_frame.png").exists()
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--style=nope"], "--style: style: expected one of the model's styles ['tiny'] or a folder holding"),
+        (["--style=tiny", "--style-strength=0"], "--style-strength: expected a number in (0, 1], got 0.0"),
+        (["--style=tiny", "--style-strength=1.5"], "--style-strength: expected a number in (0, 1], got 1.5"),
+        (["--style=tiny", "--style-scale=-1"], "--style-scale: expected a number in [0, 10], got -1.0"),
+        (["--style-strength=0.5"], "--style-strength/--style-scale: expected --style NAME|FOLDER with them"),
+        (["--style={other}"], "(another architecture?)"),
+    ],
+)
+def test_bad_style_arguments_are_one_line(sketch_files, tiny_styled_model, tmp_path, run_cli, extra, message):
+    extra = [e.replace("{other}", str(tiny_styled_model.parent / "other_lora")) for e in extra]
+    argv = ["generate", f"--sketch={sketch_files / 'sketch.png'}", *FAST, f"--pipeline={tiny_styled_model}"]
+    code, err = run_cli([*argv, *extra, f"--out={tmp_path / 'bad'}"])
+    assert code == 2 and message in err and len(err.strip().splitlines()) == 1

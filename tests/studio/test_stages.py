@@ -112,3 +112,20 @@ def test_settings_from_the_page_controls():
         GenerationSettings.from_controls("smoke", None, None, 8, 20, 7.5, 1)  # an emptied number field
     with pytest.raises(StudioInputError, match="number of frames: expected an integer, got 2.5"):
         GenerationSettings.from_controls("smoke", None, 0, 2.5, 20, 7.5, 1)
+
+
+def test_the_style_controls_reach_the_pipeline(tiny_styled_model, sketch):
+    from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
+
+    styled_pipe = SmokeVideoPipeline.from_pretrained(tiny_styled_model)
+    styled_pipe.set_progress_bar_config(disable=True)
+    settings = GenerationSettings.from_controls("smoke", None, 3, 3, 2, 1.0, 1.0, "tiny", 0.5, 1.0)
+    assert (settings.style, settings.style_strength, settings.style_scale) == ("tiny", 0.5, 1.0)
+    assert GenerationSettings.from_controls("smoke", None, 3, 3, 2, 1.0, 1.0, "none", 0.5, 1.0).style is None
+    first = [r for r in run_stages(styled_pipe, sketch, settings) if r.stage == "first_frame"][0]
+    assert first.styled_first_frame is not None and first.styled_first_frame.shape == first.first_frame.shape
+    assert np.abs(first.styled_first_frame - first.first_frame).max() > 1e-3
+    with pytest.raises(StudioInputError, match=r"style strength: expected a number in \(0, 1\], got 0.0"):
+        next(run_stages(styled_pipe, sketch, dataclasses.replace(settings, style_strength=0.0)))
+    with pytest.raises(StudioInputError, match="style: expected one of the model's styles"):
+        next(run_stages(styled_pipe, sketch, dataclasses.replace(settings, style="nope")))

@@ -37,7 +37,7 @@ def micro_run(micro_dataset, tmp_path_factory):
 @pytest.mark.slow
 def test_cpu_recipe_end_to_end_then_generate(micro_run, micro_dataset, tmp_path, capsys):
     stages = ("ae_psi", "ae_first_frame", "ae_first_frame_decoder", "ldm_stream", "ldm_first_frame", "image_unet")
-    stages += ("video",)
+    stages += ("video", "style_inkwash", "style_pencil")
     for stage in stages:
         assert (micro_run / stage / "final").is_dir(), stage
     pipeline = micro_run / "pipeline"
@@ -66,6 +66,15 @@ def test_cpu_recipe_end_to_end_then_generate(micro_run, micro_dataset, tmp_path,
     decoder = AutoencoderKL.from_pretrained(micro_run / "ae_first_frame_decoder" / "final").state_dict()
     assert all(torch.equal(shipped[k], decoder[k]) for k in shipped)
     assert all(torch.equal(shipped[k], encoder[k]) for k in shipped if k.startswith(("encoder.", "quant_conv.")))
+    # the style step: the image U-Net as a diffusers img2img base and a LoRA per style, listed in the card
+    from diffusers import StableDiffusionImg2ImgPipeline
+
+    base = StableDiffusionImg2ImgPipeline.from_pretrained(pipeline / "style_base")
+    base.load_lora_weights(pipeline / "styles" / "inkwash")
+    assert sorted(p.name for p in (pipeline / "styles").iterdir()) == ["inkwash", "pencil"]
+    assert "## Styles" in card and "| inkwash | `inkwash` |" in card and "| pencil | `pencilart` |" in card
+    style_args = json.loads((pipeline / "styles" / "pencil" / "training.json").read_text())["args"]
+    assert style_args["procedural_style"] == "pencil" and style_args["pipeline"] == "image_unet/final"
     record = json.loads((pipeline / "smoke_video_provenance.json").read_text())
     assert record["source"] == "training-run" and record["details"]["recipe"] == "cpu"
     for name in ("report.md", "loss_curves.png", "samples.png", "samples.mp4"):
@@ -103,9 +112,11 @@ def test_cpu_recipe_end_to_end_then_generate(micro_run, micro_dataset, tmp_path,
             str(pipeline),
         ]
         + ["--num-frames", "4", "--steps", "2", "--out", str(out), "--contact-sheet"]
+        + ["--style", "inkwash", "--style-strength", "0.5"]
     )
     assert code == 0
     settings = json.loads((out / "generate.json").read_text())
+    assert settings["style_step"]["strength"] == 0.5 and (out / "styled_first_frame.png").is_file()
     assert settings["trained_weights"] is True and settings["weights"]["source"] == "training-run"
     assert (out / "contact_sheet.png").is_file() and (out / "video.mp4").is_file()
 

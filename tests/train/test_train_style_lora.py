@@ -180,3 +180,44 @@ def test_images_folder_must_hold_images(img2img_folder, tmp_path, run_script, qu
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="--images: expected a folder with"):
         run_script(train_style_lora, args_for(img2img_folder, tmp_path / "empty", tmp_path / "out", quick))
+
+
+def test_a_procedural_paired_style_on_the_image_unet_loads_into_the_shipped_layout(
+    image_unet_final, micro_dataset, tmp_path, run_script, quick
+):
+    """--procedural_style makes its own images (and sources); the assembled style_base/ + styles/NAME/ load."""
+    from smoke_video.pipelines.style_library import check_lora_fits, load_style_base, read_style_record
+    from smoke_video.train.assemble_styles import add_styles, style_card
+
+    out = tmp_path / "style"
+    argv = ["--pipeline", image_unet_final, "--procedural_style", "inkwash", "--paired", "--data", micro_dataset]
+    argv += ["--output_dir", out, *quick, "--num_style_images", 3, "--num_validation_frames", 1, "--rank", 2]
+    argv += [
+        "--lora_targets",
+        "to_q",
+        "to_v",
+        "conv1",
+        "--validation_inference_steps",
+        2,
+        "--validation_strength",
+        0.5,
+    ]
+    run_script(train_style_lora, argv)
+    assert len(list((out / "style_images").glob("*.png"))) == 3
+    assert len(list((out / "style_images" / "sources").glob("*.png"))) == 3
+    record = read_style_record(out / "final")
+    assert (record["trigger"], record["strength"], record["paired"]) == ("inkwash", 0.5, True)
+    assert record["prompt"].startswith("inkwash style, ink wash painting of smoke")
+    metrics = json.loads((out / "final" / "training.json").read_text())["final_metrics"]
+    assert {"style_psnr", "style_psnr_lora_off", "style_psnr_unstyled"} <= set(metrics)
+
+    model = tmp_path / "model"
+    model.mkdir()
+    add_styles(model, image_unet_final, {"inkwash": out / "final"}, tmp_path)
+    base = load_style_base(model)
+    check_lora_fits(base, model / "styles" / "inkwash")  # conv LoRA tensors included
+    base.load_lora_weights(model / "styles" / "inkwash")
+    assert any("| inkwash | `inkwash` |" in line for line in style_card(model))
+    from smoke_video.provenance import absolute_paths_in
+
+    assert absolute_paths_in(model) == []

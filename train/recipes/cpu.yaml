@@ -87,4 +87,17 @@ stages:
     script: train_motion_control
     cost: 50
     args: {video_pipeline: "{video}", condition: sketch, first_frame_guide: static, noise_warp: "false", trainable: all, adapter_lr_multiplier: 10, motion_control_mid_block: true, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 100, max_train_steps: 1000, validation_steps: 1000, checkpointing_steps: 200, gain_windows: 48, gain_seeds: [0, 1, 2, 3]}
-assemble: {stream: "{ldm_stream}", first_frame: "{ldm_first_frame}", video: "{video}"}
+  # The optional style step (Dissertation Sec. 6.2): a LoRA per style on the image U-Net above (shipped as the model's
+  # img2img base, `style_base/`), each from a handful of our own train renders passed through a procedural style
+  # (sim/procedural_style.py: an exact answer for any frame, so benchmarks/bench_style.py measures the LoRA against
+  # it). The LoRA covers every linear and conv layer of the U-Net (attention alone, rank 8, moved the val first
+  # frames' PSNR vs the exact style by +0.2 dB in 300 steps: the 500-step image U-Net is no image model to steer).
+  style_inkwash:
+    script: train_style_lora
+    cost: 5
+    args: &style {pipeline: "{image_unet}", procedural_style: inkwash, num_style_images: 16, random_flip: true, rank: 16, lora_targets: [to_q, to_k, to_v, to_out.0, proj_in, proj_out, ff.net.0.proj, ff.net.2, conv1, conv2, time_emb_proj, conv_in, conv_out, conv_shortcut], train_batch_size: 8, learning_rate: 5.0e-3, lr_warmup_steps: 20, max_train_steps: 400, validation_steps: 200, validation_strength: 0.6}
+  style_pencil:
+    script: train_style_lora
+    cost: 5
+    args: {<<: *style, procedural_style: pencil}
+assemble: {stream: "{ldm_stream}", first_frame: "{ldm_first_frame}", video: "{video}", style_base: "{image_unet}", style_inkwash: "{style_inkwash}", style_pencil: "{style_pencil}"}
