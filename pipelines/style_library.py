@@ -8,7 +8,7 @@ its images were captioned with and the img2img settings it was validated with). 
 package:
 
     base = StableDiffusionImg2ImgPipeline.from_pretrained("smoke-cpu/style_base")
-    base.load_lora_weights("smoke-cpu/styles/inkwash")
+    base.load_lora_weights("smoke-cpu/styles/inkwash", weight_name="pytorch_lora_weights.safetensors")
 
 `StyleLibraryMixin` gives `SmokeVideoPipeline` `available_styles()` and `load_style(name or folder, strength,
 lora_scale)`, the `style=` of its call; the base and each LoRA load once per pipeline. A LoRA is checked against the
@@ -126,6 +126,25 @@ def check_lora_fits(base: StableDiffusionImg2ImgPipeline, folder: str | os.PathL
             )
 
 
+def check_lora_loaded(base: StableDiffusionImg2ImgPipeline, folder: str | os.PathLike, adapter: str) -> None:
+    """Raise a ValueError unless diffusers gave every layer the file names its LoRA (it skips what it cannot map)."""
+    state, _ = StableDiffusionImg2ImgPipeline.lora_state_dict(os.fspath(folder), weight_name=LORA_FILE)
+    wanted = {m.group(1) + "." + m.group(2) for m in map(_LORA_KEY.match, state) if m}
+    models = {"unet": base.unet, "text_encoder": base.text_encoder}
+    loaded = {
+        f"{prefix}.{name}"
+        for prefix, model in models.items()
+        for name, module in model.named_modules()
+        if adapter in getattr(module, "lora_A", {})
+    }
+    if wanted - loaded:
+        missing = sorted(wanted - loaded)
+        raise ValueError(
+            f"style {os.fspath(folder)!r}: expected all {len(wanted)} LoRA layers to load, got {len(missing)} that "
+            f"diffusers did not apply (e.g. {missing[0]}: a file mixing peft and diffusers key names?)"
+        )
+
+
 class StyleLibraryMixin:
     """`available_styles()` and `load_style()` for a pipeline loaded from a model folder (its `name_or_path`)."""
 
@@ -171,6 +190,11 @@ class StyleLibraryMixin:
             check_lora_fits(base, folder)
             adapter = f"style_{len(cache['adapters'])}"
             base.load_lora_weights(os.fspath(folder), weight_name=LORA_FILE, adapter_name=adapter)
+            try:
+                check_lora_loaded(base, folder, adapter)
+            except ValueError:
+                base.delete_adapters(adapter)
+                raise
             cache["adapters"][os.path.realpath(folder)] = adapter
         settings = {key: record[key] for key in ("prompt", "num_inference_steps", "guidance_scale") if key in record}
         return LoRAStyleStep(

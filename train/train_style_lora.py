@@ -35,7 +35,7 @@ import torch
 from accelerate.utils import set_seed
 from diffusers import DDPMScheduler, StableDiffusionImg2ImgPipeline
 from diffusers.training_utils import EMAModel
-from diffusers.utils import convert_state_dict_to_diffusers, convert_unet_state_dict_to_peft
+from diffusers.utils import convert_unet_state_dict_to_peft
 from peft import LoraConfig, get_peft_model_state_dict, set_peft_model_state_dict
 from torch.utils.data import TensorDataset
 
@@ -156,8 +156,10 @@ def to_tensor(image: PIL.Image.Image, size: int) -> torch.Tensor:
 
 
 def save_lora(unet: torch.nn.Module, folder: str) -> None:
-    """The U-Net's LoRA in diffusers' format (pytorch_lora_weights.safetensors)."""
-    layers = convert_state_dict_to_diffusers(get_peft_model_state_dict(unet))
+    """The U-Net's LoRA as `save_lora_weights` writes it (pytorch_lora_weights.safetensors), peft's key names kept:
+    `convert_state_dict_to_diffusers` renames only the attention layers' keys (`to_q.lora.down`), and a file that
+    mixes both namings loads in diffusers without its attention LoRA, silently."""
+    layers = get_peft_model_state_dict(unet)
     StableDiffusionImg2ImgPipeline.save_lora_weights(folder, unet_lora_layers=layers, safe_serialization=True)
 
 

@@ -6,6 +6,7 @@ from diffusers import StableDiffusionImg2ImgPipeline
 
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 from smoke_video.pipelines.style import LoRAStyleStep
+from smoke_video.pipelines.style_library import LORA_FILE
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +26,7 @@ def run(step: LoRAStyleStep) -> torch.Tensor:
 
 def test_the_base_is_a_plain_diffusers_img2img_folder_that_takes_the_lora(tiny_styled_model):
     base = StableDiffusionImg2ImgPipeline.from_pretrained(tiny_styled_model / "style_base")
-    base.load_lora_weights(tiny_styled_model / "styles" / "tiny")  # diffusers alone, no smoke_video code
+    base.load_lora_weights(tiny_styled_model / "styles" / "tiny", weight_name=LORA_FILE)  # diffusers alone
     assert "default_0" in base.unet.peft_config
 
 
@@ -69,7 +70,9 @@ def test_bad_styles_are_one_clear_error(pipe, style, kwargs, message):
 
 
 def test_a_lora_of_another_architecture_is_refused(pipe, tiny_styled_model):
-    with pytest.raises(ValueError, match=r"expected LoRA weights for this model's UNet2DConditionModel \(another arch"):
+    with pytest.raises(
+        ValueError, match=r"expected LoRA weights for this model's UNet2DConditionModel \(another arch"
+    ):
         pipe.load_style(tiny_styled_model.parent / "other_lora")
 
 
@@ -78,3 +81,18 @@ def test_a_pipeline_without_a_folder_has_no_styles():
     assert pipe.available_styles() == []
     with pytest.raises(ValueError, match="expected one of the model's styles"):
         pipe.load_style("inkwash")
+
+
+def test_a_file_that_diffusers_would_load_only_in_part_is_refused(pipe, tmp_path):
+    """convert_state_dict_to_diffusers renames only attention keys; diffusers then drops them without an error."""
+    from diffusers import StableDiffusionImg2ImgPipeline as Img2Img
+    from diffusers.utils import convert_state_dict_to_diffusers
+    from peft import LoraConfig
+    from peft.utils import get_peft_model_state_dict
+
+    unet = Img2Img.from_pretrained(pipe._style_folder() + "/style_base").unet
+    unet.add_adapter(LoraConfig(r=2, lora_alpha=2, target_modules=["to_q", "conv1"], init_lora_weights=False))
+    mixed = convert_state_dict_to_diffusers(get_peft_model_state_dict(unet))
+    Img2Img.save_lora_weights(tmp_path, unet_lora_layers=mixed, safe_serialization=True)
+    with pytest.raises(ValueError, match="LoRA layers to load, got .* that diffusers did not apply"):
+        pipe.load_style(tmp_path)

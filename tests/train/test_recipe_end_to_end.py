@@ -70,7 +70,7 @@ def test_cpu_recipe_end_to_end_then_generate(micro_run, micro_dataset, tmp_path,
     from diffusers import StableDiffusionImg2ImgPipeline
 
     base = StableDiffusionImg2ImgPipeline.from_pretrained(pipeline / "style_base")
-    base.load_lora_weights(pipeline / "styles" / "inkwash")
+    base.load_lora_weights(pipeline / "styles" / "inkwash", weight_name="pytorch_lora_weights.safetensors")
     assert sorted(p.name for p in (pipeline / "styles").iterdir()) == ["inkwash", "pencil"]
     assert "## Styles" in card and "| inkwash | `inkwash` |" in card and "| pencil | `pencilart` |" in card
     style_args = json.loads((pipeline / "styles" / "pencil" / "training.json").read_text())["args"]

@@ -216,7 +216,7 @@ def test_a_procedural_paired_style_on_the_image_unet_loads_into_the_shipped_layo
     add_styles(model, image_unet_final, {"inkwash": out / "final"}, tmp_path)
     base = load_style_base(model)
     check_lora_fits(base, model / "styles" / "inkwash")  # conv LoRA tensors included
-    base.load_lora_weights(model / "styles" / "inkwash")
+    base.load_lora_weights(model / "styles" / "inkwash", weight_name="pytorch_lora_weights.safetensors")
     assert any("| inkwash | `inkwash` |" in line for line in style_card(model))
     from smoke_video.provenance import absolute_paths_in
 

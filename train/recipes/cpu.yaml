@@ -91,11 +91,15 @@ stages:
   # img2img base, `style_base/`), each from a handful of our own train renders passed through a procedural style
   # (sim/procedural_style.py: an exact answer for any frame, so benchmarks/bench_style.py measures the LoRA against
   # it). The LoRA covers every linear and conv layer of the U-Net (attention alone, rank 8, moved the val first
-  # frames' PSNR vs the exact style by +0.2 dB in 300 steps: the 500-step image U-Net is no image model to steer).
+  # frames' PSNR vs the exact style by +0.2 dB in 300 steps: the 500-step image U-Net is no image model to steer),
+  # and learns img2img from each image's unstyled source (`paired`, train/paired_style_objective.py): trained on the
+  # styled images alone it painted blank paper at the strength its background change needs (val smoke-mask IoU 0.01
+  # at 0.6). Strength 0.3 (t <= 300): val PSNR vs the exact style 22.2 dB (inkwash; unstyled 11.8, img2img without
+  # the LoRA 12.1).
   style_inkwash:
     script: train_style_lora
     cost: 5
-    args: &style {pipeline: "{image_unet}", procedural_style: inkwash, num_style_images: 16, random_flip: true, rank: 16, lora_targets: [to_q, to_k, to_v, to_out.0, proj_in, proj_out, ff.net.0.proj, ff.net.2, conv1, conv2, time_emb_proj, conv_in, conv_out, conv_shortcut], train_batch_size: 8, learning_rate: 5.0e-3, lr_warmup_steps: 20, max_train_steps: 400, validation_steps: 200, validation_strength: 0.6}
+    args: &style {pipeline: "{image_unet}", procedural_style: inkwash, num_style_images: 16, random_flip: true, rank: 16, lora_targets: [to_q, to_k, to_v, to_out.0, proj_in, proj_out, ff.net.0.proj, ff.net.2, conv1, conv2, time_emb_proj, conv_in, conv_out, conv_shortcut], paired: true, train_batch_size: 8, learning_rate: 5.0e-3, lr_warmup_steps: 20, max_train_steps: 400, validation_steps: 200, validation_strength: 0.3}
   style_pencil:
     script: train_style_lora
     cost: 5
