@@ -58,6 +58,7 @@ def write_style(final: Path, target: Path) -> None:
     for name in (LORA_FILE, STYLE_FILE, "training.json"):
         if (final / name).is_file():
             shutil.copy2(final / name, target / name)
+            (target / name).chmod(0o644)  # save_lora_weights leaves its file 0600
 
 
 def add_styles(folder: Path, base: Path | None, styles: dict[str, Path], root: Path) -> None:
