@@ -384,7 +384,7 @@ def _file(path: str) -> dict:
     return {"path": path, "meta": {"_type": "gradio.FileData"}, "orig_name": Path(path).name}
 
 
-GOOD = ["white smoke", "", 0, 2, 1, 1.0, 1.0]  # prompt, negative, seed, frames, steps, guidance, motion
+GOOD = ["white smoke", "", 0, 2, 1, 1.0, 1.0, "none", 0.3, 1.0]  # prompt ... motion, style, its strength, scale
 API_CASES = {
     "generate-malformed-editor": ("generate", lambda s: ["not an editor", *GOOD]),
     "generate-too-few-values": ("generate", lambda s: [None]),
@@ -392,7 +392,10 @@ API_CASES = {
         "generate",
         lambda s: [{"background": _upload(s.url, "notes.png", b"just text"), "layers": [], "composite": None}, *GOOD],
     ),
-    "generate-frames-a-string": ("generate", lambda s: [None, "white smoke", "", 0, "many", 1, 1.0, 1.0]),
+    "generate-frames-a-string": (
+        "generate",
+        lambda s: [None, "white smoke", "", 0, "many", 1, 1.0, 1.0, "none", 0.3, 1.0],
+    ),
     "upload-never-uploaded-path": ("on_upload", lambda s: [_file("/etc/hostname")]),
     "upload-text-file": ("on_upload", lambda s: [_upload(s.url, "notes.txt", b"just text")]),
     "simulate-malformed-run": ("simulate", lambda s: [{"a": 1}, 7, 32, 8, 1.0]),
