@@ -83,14 +83,14 @@ def test_a_pipeline_without_a_folder_has_no_styles():
         pipe.load_style("inkwash")
 
 
-def test_a_file_that_diffusers_would_load_only_in_part_is_refused(pipe, tmp_path):
+def test_a_file_that_diffusers_would_load_only_in_part_is_refused(pipe, tiny_styled_model, tmp_path):
     """convert_state_dict_to_diffusers renames only attention keys; diffusers then drops them without an error."""
     from diffusers import StableDiffusionImg2ImgPipeline as Img2Img
     from diffusers.utils import convert_state_dict_to_diffusers
     from peft import LoraConfig
     from peft.utils import get_peft_model_state_dict
 
-    unet = Img2Img.from_pretrained(pipe._style_folder() + "/style_base").unet
+    unet = Img2Img.from_pretrained(tiny_styled_model / "style_base").unet
     unet.add_adapter(LoraConfig(r=2, lora_alpha=2, target_modules=["to_q", "conv1"], init_lora_weights=False))
     mixed = convert_state_dict_to_diffusers(get_peft_model_state_dict(unet))
     Img2Img.save_lora_weights(tmp_path, unet_lora_layers=mixed, safe_serialization=True)

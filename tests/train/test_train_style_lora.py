@@ -191,7 +191,7 @@ def test_a_procedural_paired_style_on_the_image_unet_loads_into_the_shipped_layo
 
     out = tmp_path / "style"
     argv = ["--pipeline", image_unet_final, "--procedural_style", "inkwash", "--paired", "--data", micro_dataset]
-    argv += ["--output_dir", out, *quick, "--num_style_images", 3, "--num_validation_frames", 1, "--rank", 2]
+    argv += ["--output_dir", out, *quick, "--num_style_images", 4, "--num_validation_frames", 1, "--rank", 2]
     argv += [
         "--lora_targets",
         "to_q",
@@ -203,8 +203,8 @@ def test_a_procedural_paired_style_on_the_image_unet_loads_into_the_shipped_layo
         0.5,
     ]
     run_script(train_style_lora, argv)
-    assert len(list((out / "style_images").glob("*.png"))) == 3
-    assert len(list((out / "style_images" / "sources").glob("*.png"))) == 3
+    assert len(list((out / "style_images").glob("*.png"))) == 4
+    assert len(list((out / "style_images" / "sources").glob("*.png"))) == 4
     record = read_style_record(out / "final")
     assert (record["trigger"], record["strength"], record["paired"]) == ("inkwash", 0.5, True)
     assert record["prompt"].startswith("inkwash style, ink wash painting of smoke")
