@@ -26,9 +26,10 @@ def run_cli(capsys):
     return run
 
 
-def _tiny_img2img():
+def _tiny_img2img(cross_attention_dim: int = 16):
     """A tiny random SD img2img pipeline, built like diffusers' `get_dummy_components` for
-    StableDiffusionImg2ImgPipeline, smaller: each part seeded with 0, so every call builds the same weights."""
+    StableDiffusionImg2ImgPipeline, smaller: each part seeded with 0, so every call builds the same weights
+    (`cross_attention_dim`: another architecture, for a LoRA that must not load)."""
     import torch
     from diffusers import AutoencoderKL, DDIMScheduler, StableDiffusionImg2ImgPipeline, UNet2DConditionModel
     from transformers import CLIPTextConfig, CLIPTextModel
@@ -45,7 +46,7 @@ def _tiny_img2img():
         out_channels=4,
         down_block_types=("DownBlock2D", "CrossAttnDownBlock2D"),
         up_block_types=("CrossAttnUpBlock2D", "UpBlock2D"),
-        cross_attention_dim=16,
+        cross_attention_dim=cross_attention_dim,
         attention_head_dim=2,
         norm_num_groups=2,
     )
@@ -63,7 +64,7 @@ def _tiny_img2img():
     text_encoder = CLIPTextModel(
         CLIPTextConfig(
             vocab_size=len(tokenizer),
-            hidden_size=16,
+            hidden_size=cross_attention_dim,
             intermediate_size=32,
             num_hidden_layers=1,
             num_attention_heads=2,
@@ -93,3 +94,43 @@ def tiny_img2img():
     """`tiny_img2img()`: a new tiny random SD img2img pipeline (the LoRA style step's base), the same weights on
     every call."""
     return _tiny_img2img
+
+
+def _save_random_lora(pipe, folder, seed: int = 1) -> None:
+    """A random (non-zero) LoRA on the U-Net's attention projections, in diffusers' `save_lora_weights` format."""
+    import torch
+    from diffusers import StableDiffusionImg2ImgPipeline
+    from diffusers.utils import convert_state_dict_to_diffusers
+    from peft import LoraConfig
+    from peft.utils import get_peft_model_state_dict
+
+    unet = pipe.unet
+    torch.manual_seed(seed)
+    config = LoraConfig(r=4, lora_alpha=4, target_modules=["to_q", "to_k", "to_v", "to_out.0"], init_lora_weights=False)
+    unet.add_adapter(config, adapter_name="saved")
+    layers = convert_state_dict_to_diffusers(get_peft_model_state_dict(unet, adapter_name="saved"))
+    StableDiffusionImg2ImgPipeline.save_lora_weights(folder, unet_lora_layers=layers, safe_serialization=True)
+    unet.delete_adapters("saved")
+
+
+@pytest.fixture(scope="session")
+def tiny_styled_model(tmp_path_factory):
+    """A saved tiny-preset SmokeVideoPipeline folder with the style layout: `style_base/` (a tiny img2img
+    pipeline) and `styles/tiny/` (a random LoRA of it and its style.json); also `other_lora/`, a LoRA of another
+    architecture (a wider cross-attention). Returns the folder."""
+    import json
+
+    from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
+
+    root = tmp_path_factory.mktemp("styled_model")
+    folder = root / "model"
+    SmokeVideoPipeline.from_preset("tiny").save_pretrained(folder)
+    base = _tiny_img2img()
+    base.save_pretrained(folder / "style_base")
+    style = folder / "styles" / "tiny"
+    _save_random_lora(base, style)
+    record = {"name": "tiny", "trigger": "sks", "prompt": "sks style smoke", "strength": 0.6, "lora_scale": 1.0,
+              "num_inference_steps": 4, "guidance_scale": 1.0}  # fmt: skip
+    (style / "style.json").write_text(json.dumps(record))
+    _save_random_lora(_tiny_img2img(cross_attention_dim=24), root / "other_lora")
+    return folder
