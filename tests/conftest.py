@@ -106,7 +106,9 @@ def _save_random_lora(pipe, folder, seed: int = 1) -> None:
 
     unet = pipe.unet
     torch.manual_seed(seed)
-    config = LoraConfig(r=4, lora_alpha=4, target_modules=["to_q", "to_k", "to_v", "to_out.0"], init_lora_weights=False)
+    config = LoraConfig(
+        r=4, lora_alpha=4, target_modules=["to_q", "to_k", "to_v", "to_out.0"], init_lora_weights=False
+    )
     unet.add_adapter(config, adapter_name="saved")
     layers = convert_state_dict_to_diffusers(get_peft_model_state_dict(unet, adapter_name="saved"))
     StableDiffusionImg2ImgPipeline.save_lora_weights(folder, unet_lora_layers=layers, safe_serialization=True)
