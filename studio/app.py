@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from smoke_video.studio import canvas
-from smoke_video.studio.errors import StudioInputError
+from smoke_video.studio.errors import StudioInputError, answer_refused_requests
 from smoke_video.studio.run_files import new_run_dir, write_inputs, write_settings, write_stage
 from smoke_video.studio.simulate_psi import simulate_from_psi
 from smoke_video.studio.stages import NO_STYLE, STAGE_TITLES, STAGES, GenerationSettings, run_stages
@@ -78,7 +78,7 @@ def build_app(
         except StudioInputError as err:
             return gr.skip(), _error(str(err)), None
         except Exception as err:  # a request the page would never send (a path that was never uploaded, ...)
-            raise gr.Error(_message("upload", err)) from None
+            raise gr.Error(_message("upload", err), print_exception=False) from None
         value = {"background": background, "layers": [], "composite": None}
         return value, "Sketch loaded: draw more strokes, or paint an erase mask on its layer.", None
 
@@ -114,7 +114,7 @@ def build_app(
             yield (*[gr.skip()] * 5, _error(str(err)), gr.skip())
             return
         except Exception as err:  # a malformed request (not what the page sends): a message, not {"error": null}
-            raise gr.Error(_message("generate", err)) from None
+            raise gr.Error(_message("generate", err), print_exception=False) from None
         run_dir = new_run_dir(out_root)
         outputs["files"] = [*write_inputs(run_dir, sketch, erase_mask)]
         outputs["files"].append(write_settings(run_dir, settings, pipeline_name, trained, FPS))
@@ -149,7 +149,7 @@ def build_app(
         try:
             files = [f if isinstance(f, str) else getattr(f, "path", str(f)) for f in (files or [])]
         except TypeError as err:
-            raise gr.Error(_message("simulate", err)) from None
+            raise gr.Error(_message("simulate", err), print_exception=False) from None
         if not run or not isinstance(run, str):
             return None, files, _error("Simulate from ψ: generate first (there is no ψ yet).")
         try:
@@ -270,6 +270,7 @@ def build_app(
             concurrency_limit=1,
             concurrency_id="simulation",
         )
+    answer_refused_requests(demo)
     return demo
 
 

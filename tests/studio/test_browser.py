@@ -400,11 +400,13 @@ API_CASES = {
 
 
 @pytest.mark.parametrize("name, data", list(API_CASES.values()), ids=list(API_CASES))
-def test_every_bad_api_request_gets_a_message(studio, name, data):
+def test_every_bad_api_request_gets_a_message(studio, name, data, capfd):
     """A request the page would not send gets a message (a gr.Error or the page's status line), never
-    `{"error": null}`; and the studio keeps serving. (A payload that fails Gradio's own preprocessing, before our
-    handlers run, still prints Gradio's traceback on the studio's terminal; errors in our handlers do not.)"""
+    `{"error": null}`, and no traceback on the studio's terminal (a payload that fails Gradio's own preprocessing
+    included); and the studio keeps serving."""
+    capfd.readouterr()
     event, payload = _api(studio.url, name, data(studio))
+    assert "Traceback" not in capfd.readouterr().err, name
     if event == "error":
         assert payload not in ("", "null", "None"), f"{name}: an error without a message"
     else:
