@@ -450,7 +450,9 @@ def run(args: argparse.Namespace) -> int:
         if settings["noise_correlation"] is None:  # record the value the model's config supplied
             settings["noise_correlation"] = default_noise_correlation(pipe.unet.config)
         # the video stage's starting point as it ran (the model's own unless told)
-        settings["strength"], noise_warp = pipe.video_pipeline.sampling_options(args.strength, None)
+        settings["strength"], noise_warp, settings["guide_residual"] = pipe.video_pipeline.sampling_options(
+            args.strength, None
+        )
         settings["noise_warp"] = noise_warp if args.noise_warp is None else args.noise_warp == "on"
         # likewise the first frame's guidance and steps (the model's own unless told; SmokeVideoPipeline's rule)
         settings["first_frame_guidance_scale"], settings["first_frame_steps"] = pipe.first_frame_sampling(

@@ -68,6 +68,19 @@ def check_bool(name: str, value: Any) -> None:
         raise ValueError(f"{name}: expected True or False, got {value!r}")
 
 
+def check_generator(generator: Any, batch_size: int) -> None:
+    """None, a torch.Generator, or a list of `batch_size` of them; else a ValueError."""
+    if generator is None or isinstance(generator, torch.Generator):
+        return
+    if isinstance(generator, (list, tuple)) and all(isinstance(g, torch.Generator) for g in generator):
+        if len(generator) != batch_size:
+            raise ValueError(f"generator: expected {batch_size} generators (one per sample), got {len(generator)}")
+        return
+    raise ValueError(
+        f"generator: expected a torch.Generator (or a list of them) or None, got {type(generator).__name__}"
+    )
+
+
 def _train_steps(scheduler: Any) -> int:
     return int(scheduler.config.get("num_train_timesteps", 1000))
 

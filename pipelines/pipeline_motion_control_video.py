@@ -322,11 +322,11 @@ class MotionControlVideoPipeline(
             prompt_embeds,
             negative_prompt_embeds,
         )
-        self.check_call_types(callback_on_step_end, generator, return_dict, first_frame_replacement)
         if prompt_embeds is not None:
             batch_size = prompt_embeds.shape[0]
         else:
             batch_size = 1 if isinstance(prompt, str) else len(prompt)
+        self.check_call_types(callback_on_step_end, generator, return_dict, first_frame_replacement, batch_size)
         self.check_scales(
             guidance_scale,
             motion_scale,
@@ -335,9 +335,10 @@ class MotionControlVideoPipeline(
             eta,
             decode_chunk_size,
         )
-        strength, noise_warp = self.sampling_options(strength, noise_warp)
-        guide_residual = self.guide_residual_option(guide_residual)
-        self.check_sampling(noise_correlation, guide_scale, strength, noise_warp, first_frame_replacement)
+        strength, noise_warp, guide_residual = self.sampling_options(strength, noise_warp, guide_residual)
+        self.check_sampling(
+            noise_correlation, guide_scale, strength, noise_warp, first_frame_replacement, guide_residual
+        )
         self._guidance_scale = guidance_scale
         device = self._execution_device
         copies = 2 if self.do_classifier_free_guidance else 1
@@ -365,9 +366,7 @@ class MotionControlVideoPipeline(
         needs_psi = (guide_type != "static" and scale != 0.0) or noise_warp
         psi_field = self.prepare_psi_field(psi, batch_size, height, width) if needs_psi else None
         guide_latents = frames = None
-        sampled = (
-            num_inference_steps if strength >= 1.0 else min(round(num_inference_steps * strength), num_inference_steps)
-        )
+        sampled = num_inference_steps if strength >= 1.0 else round(num_inference_steps * strength)  # steps run
         if guide_type != "static" or strength < 1.0 or guide_residual:
             frames = self.guide_frames(image, psi_field, num_frames, scale)  # (B, F, 3, H, W)
             if guide_residual and sampled == 0 and output_type != "latent":  # no step: the guide is the video

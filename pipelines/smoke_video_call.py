@@ -59,19 +59,6 @@ class PreparedCall:
     video_options: dict[str, Any] = field(default_factory=dict)  # VIDEO_OPTIONS and guidance_scale
 
 
-def check_generator(generator: Any, batch_size: int) -> None:
-    """None, a torch.Generator, or a list of `batch_size` of them; else a ValueError."""
-    if generator is None or isinstance(generator, torch.Generator):
-        return
-    if isinstance(generator, (list, tuple)) and all(isinstance(g, torch.Generator) for g in generator):
-        if len(generator) != batch_size:
-            raise ValueError(f"generator: expected {batch_size} generators (one per sketch), got {len(generator)}")
-        return
-    raise ValueError(
-        f"generator: expected a torch.Generator (or a list of them) or None, got {type(generator).__name__}"
-    )
-
-
 def masked_sketch_condition(
     sketch: torch.Tensor,
     sketch_sizes: list[tuple[int, int]],
@@ -215,7 +202,7 @@ def prepare_call(pipe: Any, o: dict[str, Any]) -> PreparedCall:
         o["callback_on_step_end_tensor_inputs"],
     )  # fmt: skip
     video.check_scales(guidance, o["motion_scale"], o["motion_control_timestep_threshold"], steps)
-    check_generator(o["generator"], batch_size)
+    call_checks.check_generator(o["generator"], batch_size)
     copies = 2 if guidance > 1 else 1  # the whole call's time, the video stage's included, is check_cost's
     video.check_memory(batch_size, num_frames, height, width, copies=copies, max_seconds=math.inf)
     # the sketch stages' and the letterboxing's memory, and the whole call's time, before the letterboxing

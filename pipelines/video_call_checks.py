@@ -15,6 +15,7 @@ from smoke_video.pipelines.call_checks import (
     MACS_PER_SECOND,
     MAX_CALL_SECONDS,
     check_bool,
+    check_generator,
     check_int,
     check_one_of,
     unet_macs,
@@ -127,17 +128,15 @@ class VideoCallChecks:
         generator: object,
         return_dict: object,
         first_frame_replacement: object,
+        batch_size: int,
     ) -> None:
-        """The call's remaining arguments: a callable callback, torch generators, and booleans."""
+        """The call's remaining arguments: a callable callback, torch generators (one per prompt in a list), and
+        booleans."""
         if callback_on_step_end is not None and not callable(callback_on_step_end):
             raise ValueError(
                 f"callback_on_step_end: expected a callable or None, got {type(callback_on_step_end).__name__}"
             )
-        generators = generator if isinstance(generator, list) else [generator]
-        if generator is not None and not all(isinstance(g, torch.Generator) for g in generators):
-            raise ValueError(
-                f"generator: expected a torch.Generator, a list of them or None, got {type(generator).__name__}"
-            )
+        check_generator(generator, batch_size)
         check_bool("return_dict", return_dict)
         check_bool("first_frame_replacement", first_frame_replacement)
 
@@ -224,23 +223,19 @@ class VideoCallChecks:
                 f"{num_inference_steps} steps on one CPU core; use a smaller size, fewer frames or fewer steps"
             )
 
-    def sampling_options(self, strength: float | None, noise_warp: bool | None) -> tuple[float, bool]:
-        """`strength` and `noise_warp` with None replaced by the U-Net's recorded defaults (`sampling_strength`, else
-        1; `noise_warp`, else False)."""
+    def sampling_options(
+        self, strength: float | None, noise_warp: bool | None, guide_residual: bool | None = None
+    ) -> tuple[float, bool, bool]:
+        """`strength`, `noise_warp` and `guide_residual` with None replaced by the U-Net's recorded defaults
+        (`sampling_strength`, else 1; `noise_warp`, else False; `guide_residual`, else False)."""
         if strength is None:
             strength = getattr(self.unet.config, "sampling_strength", None)
             strength = 1.0 if strength is None else strength
         if noise_warp is None:
             noise_warp = bool(getattr(self.unet.config, "noise_warp", False))
-        return strength, noise_warp
-
-    def guide_residual_option(self, guide_residual: bool | None) -> bool:
-        """`guide_residual`, None replaced by the U-Net's recorded default (else False), checked."""
         if guide_residual is None:
             guide_residual = bool(getattr(self.unet.config, "guide_residual", False))
-        if not isinstance(guide_residual, bool):
-            raise ValueError(f"guide_residual: expected True, False or None, got {guide_residual!r}")
-        return guide_residual
+        return strength, noise_warp, guide_residual
 
     def check_sampling(
         self,
@@ -249,6 +244,7 @@ class VideoCallChecks:
         strength: float,
         noise_warp: bool,
         first_frame_replacement: bool,
+        guide_residual: bool = False,
     ) -> None:
         """The starting point's settings: the noise prior, the guide's scale, SDEdit's strength, the warped noise."""
         if noise_correlation is not None and (
@@ -269,6 +265,8 @@ class VideoCallChecks:
             raise ValueError(f"strength: expected a number in [0, 1] or None, got {strength!r}")
         if not isinstance(noise_warp, bool):
             raise ValueError(f"noise_warp: expected True, False or None, got {noise_warp!r}")
+        if not isinstance(guide_residual, bool):
+            raise ValueError(f"guide_residual: expected True, False or None, got {guide_residual!r}")
         if (first_frame_replacement or strength < 1.0) and not hasattr(self.scheduler, "add_noise"):
             raise ValueError(
                 f"first_frame_replacement / strength: expected a scheduler with add_noise, got "
