@@ -17,6 +17,8 @@ import platform
 import shutil
 import subprocess
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -180,6 +182,18 @@ def is_current(artifact: Path, sources: list[Path]) -> bool:
     return artifact.stat().st_mtime >= newest
 
 
+@contextmanager
+def staged_folder(target: Path) -> Iterator[Path]:
+    """A fresh `target`.tmp to write a folder into; when the block ends without an error it replaces `target` whole,
+    so a reader never sees a half-written folder."""
+    tmp = target.with_name(target.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    yield tmp
+    if target.exists():
+        shutil.rmtree(target)
+    os.replace(tmp, target)
+
+
 # A video stage that must not see ψ (the AnimateDiff baseline): the first frame repeated in its first-frame
 # channels, its noise not warped along ψ, sampled from pure noise (a static guide at strength 0 would be the first
 # frame frozen), decoded as it is.
@@ -204,15 +218,11 @@ def combine_video_stage(base: Path, video: Path | None, target: Path, static_gui
         )
     if static_guide:
         pipe.unet.register_to_config(**STATIC_GUIDE)
-    tmp = target.with_name(target.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    pipe.save_pretrained(tmp)
-    record = {"source": "combined", "base": str(base), "video_stage": str(video) if video else None}
-    record["static_guide"] = static_guide
-    atomic_write_text(tmp / "training.json", json.dumps(record, indent=1, sort_keys=True) + "\n")
-    if target.exists():
-        shutil.rmtree(target)
-    os.replace(tmp, target)
+    with staged_folder(target) as tmp:
+        pipe.save_pretrained(tmp)
+        record = {"source": "combined", "base": str(base), "video_stage": str(video) if video else None}
+        record["static_guide"] = static_guide
+        atomic_write_text(tmp / "training.json", json.dumps(record, indent=1, sort_keys=True) + "\n")
     return target
 
 
@@ -251,37 +261,38 @@ def assemble_pipeline(
     pipe = SmokeVideoPipeline.from_config({"preset": recipe.model_preset, "pretrained": pretrained})
     if static_guide:
         pipe.unet.register_to_config(**STATIC_GUIDE)
-    tmp = target.with_name(target.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    pipe.save_pretrained(tmp)
-    add_styles(tmp, base, styles, out)  # the img2img base and the style LoRAs, when the recipe has them
-    data_config = json.loads((data / "config.json").read_text())
-    facts = stage_facts(out, recipe)
-    info = {
-        "version": __version__,
-        "commit": git_commit(),
-        "finished": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-        "machine": machine_description(),
-    }
-    record = {
-        "source": "training-run",
-        "recipe": recipe.name,
-        "model_preset": recipe.model_preset,
-        "stage_folders": pretrained,
-        "stages": facts,
-        "stage_wall_seconds": walls,
-        "dataset_config": data_config,
-        **info,
-    }
-    atomic_write_text(tmp / "training.json", json.dumps(record, indent=1, sort_keys=True) + "\n")
-    provenance.write(
-        tmp, "training-run", recipe=recipe.name, commit=info["commit"], finished=info["finished"], stages=pretrained
-    )
-    atomic_write_text(
-        tmp / "README.md", "\n".join([model_card(recipe, data_config, facts, walls, info), *style_card(tmp)])
-    )
-    strip_machine_paths(tmp, out)
-    if target.exists():
-        shutil.rmtree(target)
-    os.replace(tmp, target)
+    with staged_folder(target) as tmp:
+        pipe.save_pretrained(tmp)
+        add_styles(tmp, base, styles, out)  # the img2img base and the style LoRAs, when the recipe has them
+        data_config = json.loads((data / "config.json").read_text())
+        facts = stage_facts(out, recipe)
+        info = {
+            "version": __version__,
+            "commit": git_commit(),
+            "finished": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            "machine": machine_description(),
+        }
+        record = {
+            "source": "training-run",
+            "recipe": recipe.name,
+            "model_preset": recipe.model_preset,
+            "stage_folders": pretrained,
+            "stages": facts,
+            "stage_wall_seconds": walls,
+            "dataset_config": data_config,
+            **info,
+        }
+        atomic_write_text(tmp / "training.json", json.dumps(record, indent=1, sort_keys=True) + "\n")
+        provenance.write(
+            tmp,
+            "training-run",
+            recipe=recipe.name,
+            commit=info["commit"],
+            finished=info["finished"],
+            stages=pretrained,
+        )
+        atomic_write_text(
+            tmp / "README.md", "\n".join([model_card(recipe, data_config, facts, walls, info), *style_card(tmp)])
+        )
+        strip_machine_paths(tmp, out)
     return target
