@@ -339,10 +339,11 @@ class MotionControlVideoPipeline(
         self.check_sampling(
             noise_correlation, guide_scale, strength, noise_warp, first_frame_replacement, guide_residual
         )
+        sampled = num_inference_steps if strength >= 1.0 else round(num_inference_steps * strength)  # steps run
         self._guidance_scale = guidance_scale
         device = self._execution_device
         copies = 2 if self.do_classifier_free_guidance else 1
-        self.check_memory(batch_size, num_frames, height, width, decode_chunk_size, copies, num_inference_steps)
+        self.check_memory(batch_size, num_frames, height, width, decode_chunk_size, copies, sampled)
 
         # 2. Encode the prompt (negative first, as in diffusers), one copy per frame.
         prompt_embeds, negative_prompt_embeds = self.encode_prompt(
@@ -366,7 +367,6 @@ class MotionControlVideoPipeline(
         needs_psi = (guide_type != "static" and scale != 0.0) or noise_warp
         psi_field = self.prepare_psi_field(psi, batch_size, height, width) if needs_psi else None
         guide_latents = frames = None
-        sampled = num_inference_steps if strength >= 1.0 else round(num_inference_steps * strength)  # steps run
         if guide_type != "static" or strength < 1.0 or guide_residual:
             frames = self.guide_frames(image, psi_field, num_frames, scale)  # (B, F, 3, H, W)
             if guide_residual and sampled == 0 and output_type != "latent":  # no step: the guide is the video
