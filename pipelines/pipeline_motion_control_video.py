@@ -366,8 +366,9 @@ class MotionControlVideoPipeline(
         image = self.prepare_first_frame(first_frame, batch_size, height, width)  # (B, 3, H, W) in [0, 1]
         needs_psi = (guide_type != "static" and scale != 0.0) or noise_warp
         psi_field = self.prepare_psi_field(psi, batch_size, height, width) if needs_psi else None
+        residual = bool(getattr(self.unet.config, "residual_to_guide", False))  # the U-Net denoises z - z_guide
         guide_latents = frames = None
-        if guide_type != "static" or strength < 1.0 or guide_residual:
+        if guide_type != "static" or strength < 1.0 or guide_residual or residual:
             frames = self.guide_frames(image, psi_field, num_frames, scale)  # (B, F, 3, H, W)
             if guide_residual and sampled == 0 and output_type != "latent":  # no step: the guide is the video
                 video = self.video_processor.postprocess_video(frames.permute(0, 2, 1, 3, 4).float(), output_type)
@@ -414,12 +415,11 @@ class MotionControlVideoPipeline(
             flow,
         )
         noise = latents / self.scheduler.init_noise_sigma
+        start = torch.zeros_like(guide_latents) if residual else guide_latents  # "the guide, unchanged"
         if strength < 1.0:
-            latents = (
-                self.scheduler.add_noise(guide_latents, noise, timesteps[:1]) if len(timesteps) else guide_latents
-            )
+            latents = self.scheduler.add_noise(start, noise, timesteps[:1]) if len(timesteps) else start
         step_kwargs = extra_step_kwargs(self.scheduler, generator, eta)
-        known = known_first if first_frame_replacement else None
+        known = (torch.zeros_like(known_first) if residual else known_first) if first_frame_replacement else None
         if known is not None:
             known_noise = noise[:, :, 0]
             frame0 = self.scheduler.add_noise(known, known_noise, timesteps[:1]) if len(timesteps) else known
@@ -468,6 +468,8 @@ class MotionControlVideoPipeline(
                 f"latents: expected finite values after denoising, got NaN or Inf (guidance_scale={guidance_scale}, "
                 f"motion_scale={motion_scale}: too large for these weights, or the weights are broken)"
             )
+        if residual:
+            latents = guide_latents + latents  # the residual sampled -> the video's latents
         if output_type == "latent":
             video = latents
         else:

@@ -78,6 +78,7 @@ def guide_settings(unet: torch.nn.Module) -> dict:
         "guide": getattr(config, "first_frame_guide", "static") or "static",
         "frames_per_unit": float(getattr(config, "guide_frames_per_unit", 1.0) or 1.0),
         "physics": dict(getattr(config, "physics_guide", None) or {}),
+        "residual": bool(getattr(config, "residual_to_guide", False)),
     }
 
 
@@ -121,6 +122,7 @@ def prepare_gain_windows(
     guide: str = "static",
     frames_per_unit: float = 1.0,
     physics: dict | None = None,
+    residual: bool = False,
 ) -> GainWindows:
     """Encode up to `max_windows` evenly spread windows of a "video" `SmokeDataset` (latent means, prompts, condition).
 
@@ -128,6 +130,8 @@ def prepare_gain_windows(
     (or "physics", with the `physics` settings) is built twice: along each window's own ψ and along the other
     window's ψ, so that G's "another clip's ψ"
     swaps everything ψ feeds (the OMCM's image and the guide); `omcm_gain` then swaps the OMCM's image alone.
+    `residual` (a `residual_to_guide` U-Net): the latents are each window's residual to its own guide, the
+    sample the U-Net denoises; swapping conditions leaves that noisy input as it is, as for the latents.
     """
     if dataset.kind != "video":
         raise ValueError(f"prepare_gain_windows: expected a 'video' SmokeDataset, got kind {dataset.kind!r}")
@@ -147,6 +151,7 @@ def prepare_gain_windows(
             guide=guide,
             frames_per_unit=frames_per_unit,
             physics=physics,
+            residual=residual,
         )
         frames = inputs.latents.shape[2]
         parts["latents"].append(inputs.latents)

@@ -93,7 +93,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     group.add_argument("--train_unet", type=str, default="motion_and_conv_in", choices=TRAIN_UNET)
     group.add_argument(
-        "--prediction_type", type=str, default=None, choices=["epsilon", "v_prediction"], help="[the base's]"
+        "--prediction_type",
+        type=str,
+        default=None,
+        choices=["epsilon", "v_prediction", "sample"],
+        help='[the base\'s]; "sample" (x0) with --residual_to_guide true: the one-step sample at t = T is the '
+        "model's mean residual",
+    )
+    group.add_argument(
+        "--zero_init_output",
+        action="store_true",
+        help="Zero the U-Net's output convolution before training: with --prediction_type sample and "
+        "--residual_to_guide true the untrained model predicts the zero residual, i.e. returns the guide.",
     )
     add_video_data_args(parser)
     add_video_model_args(parser)
@@ -103,6 +114,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = parse_with_config(parser, argv, required=("data", "output_dir", "image_unet"))
     check_video_data_args(args)
     check_video_model_args(args)
+    if args.zero_init_output and args.train_unet != "all":
+        raise ValueError(
+            f"--zero_init_output: expected --train_unet all (a zeroed output layer must train), got {args.train_unet}"
+        )
     return args
 
 
@@ -195,6 +210,9 @@ def main(args: argparse.Namespace) -> None:
     omcm = new_omcm(config["motion_control_adapter"], unet, vae, "psi_image", args.seed)
     omcm.requires_grad_(False)
     omcm.to(accelerator.device)
+    if args.zero_init_output:
+        torch.nn.init.zeros_(unet.conv_out.weight)
+        torch.nn.init.zeros_(unet.conv_out.bias)
     select_trainable(unet, args.train_unet)
     if args.gradient_checkpointing:
         unet.enable_gradient_checkpointing()

@@ -38,7 +38,7 @@ READER_RANGES = {"psi_image": (-1.0, 1.0), "sketch": (0.0, 1.0)}  # value range 
 class VideoInputs:
     """Encoded inputs of one batch of clips."""
 
-    latents: torch.Tensor  # (B, C, F, h, w) scaled VAE latents
+    latents: torch.Tensor  # (B, C, F, h, w) scaled VAE latents (with `residual`: minus the guide's)
     first_frame_latents: torch.Tensor  # (B, C, h, w) = latents[:, :, 0], or (B, C, F, h, w): the advected guide
     prompt_embeds: torch.Tensor  # (B * F, L, D)
     conditions: torch.Tensor | None  # (B, c, F, H, W) in [0, 1], None when no condition was asked for
@@ -118,12 +118,14 @@ def encode_video_batch(
     frames_per_unit: float = 1.0,
     physics: dict | None = None,
     static_rows: torch.Tensor | None = None,
+    residual: bool = False,
 ) -> VideoInputs:
     """Encode one reader batch; `prompts` overrides `batch["prompt"]` (e.g. after `drop_prompts`).
 
     `guide` / `frames_per_unit` / `physics`: the U-Net's `first_frame_guide`, `guide_frames_per_unit` and
     `physics_guide` settings (see the module doc). `static_rows` (B,) bool: clips whose guide is replaced by the
-    first frame repeated (guide dropout: the OMCM must then give the motion alone).
+    first frame repeated (guide dropout: the OMCM must then give the motion alone). `residual` (the U-Net's
+    `residual_to_guide`): `latents` are then the clip's residual to its guide, z - z_guide (zero at frame 0).
     """
     latents = encode_video_frames(vae, batch["video"])
     num_frames = latents.shape[2]
@@ -144,6 +146,8 @@ def encode_video_batch(
         first[static_rows.to(first.device)] = latents[static_rows.to(latents.device), :, :1].expand(
             -1, -1, num_frames, -1, -1
         )
+    if residual:
+        latents = latents - (first if first.ndim == 5 else first[:, :, None])
     prompts = list(batch["prompt"]) if prompts is None else prompts
     embeds = encode_prompts(tokenizer, text_encoder, prompts, latents.device)  # (B, L, D)
     conditions = None if condition is None else condition_images(batch, condition).to(latents.device)

@@ -131,6 +131,14 @@ def add_video_model_args(parser: argparse.ArgumentParser) -> None:
         "guide's own frames [the U-Net's, false].",
     )
     group.add_argument(
+        "--residual_to_guide",
+        type=str,
+        default=None,
+        choices=["true", "false"],
+        help="Denoise the clip's residual to its guide's latents, z - z_guide, instead of z (saved in the U-Net's "
+        "config; the pipeline adds the guide back) [the U-Net's, false].",
+    )
+    group.add_argument(
         "--sampling_guidance_scale", type=float, default=None, help="The saved text guidance [the base's, 7.5]."
     )
     group.add_argument(
@@ -200,6 +208,8 @@ def apply_video_model_args(unet: UNetMotionControlModel, args: argparse.Namespac
         unet.register_to_config(sampling_strength=args.sampling_strength)
     if args.guide_residual is not None:
         unet.register_to_config(guide_residual=args.guide_residual == "true")
+    if args.residual_to_guide is not None:
+        unet.register_to_config(residual_to_guide=args.residual_to_guide == "true")
     return guide_settings(unet)
 
 

@@ -110,6 +110,11 @@ class UNetMotionControlModel(UNetMotionModel):
             default (SDEdit; 1 = start from pure noise, the guide only in the first-frame channels). `None`: 1.
         guide_residual (`bool`, defaults to `False`): the video pipeline's default for decoding only what
             sampling changed on top of the guide's own frames (at strength 0: the guide itself).
+        residual_to_guide (`bool`, defaults to `False`): what the model denoises. `False`: the video's latents z.
+            `True`: their residual to the guide's latents, z - z_guide (zero at frame 0, where the guide is the
+            first frame), so that "the guide, unchanged" is the zero sample and sampling adds only what the model
+            learned the guide gets wrong (residual video diffusion, cf. Yang et al. 2022); the pipeline adds the
+            guide's latents back after the last step. Needs a guide ("advected" or "physics") or the static one.
     """
 
     # Signature copied from diffusers.models.unets.unet_motion_model.UNetMotionModel.__init__, plus the
@@ -170,6 +175,7 @@ class UNetMotionControlModel(UNetMotionModel):
         noise_warp: bool = False,
         sampling_strength: float | None = None,
         guide_residual: bool = False,
+        residual_to_guide: bool = False,
     ):
         if not 0.0 <= noise_correlation < 1.0:
             raise ValueError(f"noise_correlation: expected a value in [0, 1), got {noise_correlation}")
@@ -189,6 +195,8 @@ class UNetMotionControlModel(UNetMotionModel):
             raise ValueError(f"sampling_strength: expected a number in [0, 1] or None, got {sampling_strength!r}")
         if not isinstance(guide_residual, bool):
             raise ValueError(f"guide_residual: expected a bool, got {guide_residual!r}")
+        if not isinstance(residual_to_guide, bool):
+            raise ValueError(f"residual_to_guide: expected a bool, got {residual_to_guide!r}")
         expected_in = 2 * out_channels + 1 if first_frame_conditioning else out_channels
         if in_channels != expected_in:
             raise ValueError(

@@ -7,6 +7,7 @@ import torch
 from diffusers import AnimateDiffPipeline, DiffusionPipeline
 
 from smoke_video.pipelines.components import build_stage_components, build_video_base
+from smoke_video.pipelines.latents import encode_video_frames
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.psi_image import psi_to_rgb
 
@@ -414,3 +415,29 @@ def test_the_guide_residual_keeps_the_guides_pixels_where_sampling_leaves_them(c
     assert np.abs(default - guide).max() < 1e-6
     with pytest.raises(ValueError, match="guide_residual: expected True, False or None"):
         guided(**_inputs(psi=psi, guide_residual="yes"))
+
+
+def test_a_residual_u_net_samples_the_residual_and_gets_the_guide_added_back(components):
+    guided = _guided_pipe(components, first_frame_guide="physics", residual_to_guide=True)
+    psi = _uniform_psi(0.5)
+    image = guided.prepare_first_frame(_inputs()["first_frame"], 1, S, S)
+    frames = guided.guide_frames(image, guided.prepare_psi_field(psi, 1, S, S), F, 1.0)
+    guide_latents = encode_video_frames(guided.vae, frames)
+    # strength 0: no step, the zero residual -> exactly the guide's latents
+    unchanged = guided(**_inputs(psi=psi, strength=0.0, output_type="latent")).frames
+    assert torch.allclose(unchanged, guide_latents, atol=1e-6)
+    # the loop denoises the residual (what the callback sees); the output is the guide's latents plus it
+    seen = {}
+
+    def keep(pipe, i, t, kwargs):
+        seen["latents"] = kwargs["latents"].clone()
+        return kwargs
+
+    out = guided(**_inputs(psi=psi, strength=1.0, output_type="latent", callback_on_step_end=keep)).frames
+    assert torch.allclose(out, guide_latents + seen["latents"], atol=1e-5)
+    assert not torch.allclose(out, guide_latents, atol=1e-3)
+    # frame 0's residual is pinned to zero with first_frame_replacement: frame 0 is the first frame's latent
+    pinned = guided(**_inputs(psi=psi, strength=1.0, output_type="latent", first_frame_replacement=True)).frames
+    assert torch.allclose(pinned[:, :, 0], guide_latents[:, :, 0], atol=1e-5)
+    with pytest.raises(ValueError, match="residual_to_guide: expected a bool"):
+        type(guided.unet)(residual_to_guide="yes")

@@ -10,6 +10,7 @@ from diffusers import UNet2DConditionModel
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.train import train_video
 from smoke_video.train.validation import read_jsonl
+from smoke_video.train.video_batch import encode_video_batch
 
 
 VIDEO_QUICK = ["--num_validation_windows", 4, "--validation_videos", 1, "--validation_inference_steps", 2]
@@ -79,6 +80,8 @@ def test_a_frozen_base_cannot_switch_its_prediction_type(micro_dataset, image_un
         run_script(train_video, args + ["--prediction_type", "v_prediction", "--train_unet", "motion"])
     with pytest.raises(ValueError, match="--image_unet: expected a folder with unet/"):
         run_script(train_video, ["--image_unet", tmp_path, "--data", micro_dataset, "--output_dir", tmp_path])
+    with pytest.raises(ValueError, match="--zero_init_output: expected --train_unet all"):
+        run_script(train_video, args + ["--zero_init_output"])
 
 
 def test_noise_prior_advected_guide_and_motion_loss_resume_exactly_and_are_recorded(
@@ -105,9 +108,14 @@ def test_a_physics_guided_run_records_its_sampling_defaults_and_caches_each_clip
     argv += ["--num_validation_windows", 2, "--validation_videos", 0, "--train_unet", "all"]
     argv += ["--first_frame_guide", "physics", "--physics_buoyancy", 0.03, "--noise_correlation", 0.5]
     argv += ["--noise_warp", "true", "--sampling_strength", 0.4, "--max_timestep", 500, "--guide_dropout", 0.5]
+    argv += ["--residual_to_guide", "true", "--prediction_type", "sample", "--zero_init_output"]
     run_script(train_video, argv)
-    config = MotionControlVideoPipeline.from_pretrained(out / "final").unet.config
+    trained = MotionControlVideoPipeline.from_pretrained(out / "final")
+    config = trained.unet.config
+    assert trained.scheduler.config.prediction_type == "sample"
+    assert 0.0 < trained.unet.conv_out.weight.abs().max() < 1e-2  # started from zero, moved by the steps
     assert config.first_frame_guide == "physics" and config.noise_warp is True and config.sampling_strength == 0.4
+    assert config.residual_to_guide is True
     assert config.physics_guide["buoyancy"] == 0.03 and config.physics_guide["steps_per_frame"] >= 1
     cached = sorted((out / "physics_guide").glob("*/*.npy"))
     assert cached, "each clip's physics guide is simulated once and kept"
@@ -132,3 +140,21 @@ def test_a_warm_start_fine_tunes_a_trained_video_unet_on_another_guide(
         assert torch.allclose(value, trained_weights[key], atol=1e-8), key
     with pytest.raises(ValueError, match="--init_video_unet: expected a folder with a video U-Net in unet/"):
         run_script(train_video, argv[:-6] + ["--init_video_unet", tmp_path, "--output_dir", tmp_path / "bad"])
+
+
+def test_a_residual_batch_is_each_clips_latents_minus_its_guides(video_run):
+    pipe = MotionControlVideoPipeline.from_pretrained(video_run / "final")
+    g = torch.Generator().manual_seed(0)
+    batch = {
+        "video": torch.rand(2, 4, 3, 32, 32, generator=g) * 2 - 1,
+        "psi": torch.rand(2, 4, 1, 32, 32, generator=g),
+        "prompt": ["red smoke", "grey smoke"],
+    }
+    keys = {"guide": "advected", "frames_per_unit": 1.0}
+    plain = encode_video_batch(batch, pipe.vae, pipe.tokenizer, pipe.text_encoder, **keys)
+    residual = encode_video_batch(batch, pipe.vae, pipe.tokenizer, pipe.text_encoder, residual=True, **keys)
+    assert torch.allclose(residual.latents, plain.latents - plain.first_frame_latents, atol=1e-6)
+    assert residual.latents[:, :, 0].abs().max() < 1e-5  # the guide's frame 0 is the first frame
+    assert residual.latents[:, :, 1:].abs().max() > 1e-3
+    static = encode_video_batch(batch, pipe.vae, pipe.tokenizer, pipe.text_encoder, residual=True)
+    assert torch.allclose(static.latents, plain.latents - plain.latents[:, :, :1], atol=1e-6)
