@@ -2,7 +2,9 @@
 
 Dissertation Sec. 6.1.2, 7.1.4, Fig. 7.6; Rombach et al. 2022: the sketch is encoded by its own autoencoder E_s
 into a condition latent c, concatenated to the noisy target latent z_t along channels, and a `UNet2DModel`
-denoises z_t with any diffusers scheduler (DDIM by default); the target autoencoder decodes the result.
+denoises z_t with any diffusers scheduler (DDIM by default); the target autoencoder decodes the result. A call's
+`guidance_scale` > 1 guides it (classifier-free guidance, Ho & Salimans 2022) against the blank sketch as the
+unconditional input; a stage may guide with something else instead (`predict_noise`, `prepare_call`).
 `SketchToStreamPipeline` (`pipeline_sketch_to_stream`) decodes with a `StreamFunctionAutoencoderKL` and returns
 physical ψ and its rainbow image; `SketchToFirstFramePipeline` (`pipeline_sketch_to_first_frame`) returns the
 first smoke frame.
@@ -58,13 +60,15 @@ class SketchConditionedLDMPipeline(CallStateMixin, CustomPipelineFolderMixin, Di
 
     model_cpu_offload_seq = "cond_vae->unet->vae"
     _callback_tensor_inputs = ["latents", "cond_latents"]
+    sketch_argument = "sketch"  # the call's name for the sketch, in the errors of reading it
 
     def __init__(self, cond_vae: AutoencoderKL, vae: AutoencoderKL, unet: UNet2DModel, scheduler: SchedulerMixin):
         super().__init__()
         self.register_modules(cond_vae=cond_vae, vae=vae, unet=unet, scheduler=scheduler)
         self.vae_scale_factor = 2 ** (len(self.vae.config.block_out_channels) - 1) if vae is not None else 8
         self.image_processor = VaeImageProcessor(vae_scale_factor=self.vae_scale_factor, do_normalize=True)
-        self._guidance_scale = 1.0  # during a guided call of a subclass: its classifier-free guidance weight
+        self._guidance_scale = 1.0  # during a call: its classifier-free guidance weight
+        self._blank_latents: torch.Tensor | None = None  # during a guided call: E_s(blank sketch), (B, Cc, h, w)
 
     @property
     def default_size(self) -> tuple[int, int]:
@@ -101,11 +105,7 @@ class SketchConditionedLDMPipeline(CallStateMixin, CustomPipelineFolderMixin, Di
         """Raise a ValueError saying what was expected and what came in."""
         check_one_of("sketch / cond_latents", sketch, cond_latents)
         if cond_latents is not None:
-            expected_cond = (
-                self.cond_vae.config.latent_channels,
-                height // self.vae_scale_factor,
-                width // self.vae_scale_factor,
-            )
+            expected_cond = (self.cond_vae.config.latent_channels, *self.latent_shape(height, width)[1:])
             if (
                 not isinstance(cond_latents, torch.Tensor)
                 or cond_latents.ndim != 4
@@ -148,44 +148,47 @@ class SketchConditionedLDMPipeline(CallStateMixin, CustomPipelineFolderMixin, Di
             raise ValueError(
                 f"expected callback_on_step_end_tensor_inputs in {self._callback_tensor_inputs}, got {unknown}"
             )
-        if latents is not None and latents.shape[1:] != (
-            self.vae.config.latent_channels,
-            height // self.vae_scale_factor,
-            width // self.vae_scale_factor,
-        ):
-            raise ValueError(
-                f"expected latents (B, {self.vae.config.latent_channels}, {height // self.vae_scale_factor}, "
-                f"{width // self.vae_scale_factor}), got {tuple(latents.shape)}"
-            )
+        expected = self.latent_shape(height, width)
+        if latents is not None and latents.shape[1:] != expected:
+            raise ValueError(f"expected latents (B, {', '.join(map(str, expected))}), got {tuple(latents.shape)}")
 
     def encode_condition(self, sketch: torch.Tensor) -> torch.Tensor:
         """Sketch (B, 1, H, W) in [0, 1] -> scaled condition latent (B, Cc, h, w), the posterior mode."""
         return encode_sketch_condition(self.cond_vae, sketch, self._execution_device)
 
-    # Adapted from diffusers.pipelines.stable_diffusion.StableDiffusionPipeline.prepare_latents
-    def prepare_latents(
-        self,
-        batch_size: int,
-        height: int,
-        width: int,
-        dtype: torch.dtype,
-        device: torch.device,
-        generator: torch.Generator | list[torch.Generator] | None,
-        latents: torch.Tensor | None = None,
-    ) -> torch.Tensor:
-        """Initial noise (B, C, h, w) from `randn_tensor`, scaled by the scheduler's init sigma."""
-        shape = (
-            batch_size,
-            self.vae.config.latent_channels,
-            height // self.vae_scale_factor,
-            width // self.vae_scale_factor,
-        )
-        return initial_noise(shape, self.scheduler, generator, latents, dtype, device)
+    def latent_shape(self, height: int, width: int) -> tuple[int, int, int]:
+        """(C, h, w) of one target latent at an image size of height x width."""
+        return self.vae.config.latent_channels, height // self.vae_scale_factor, width // self.vae_scale_factor
 
-    def predict_noise(self, latents: torch.Tensor, t: torch.Tensor, cond_latents: torch.Tensor) -> torch.Tensor:
+    def conditional_noise(self, latents: torch.Tensor, t: torch.Tensor, cond_latents: torch.Tensor) -> torch.Tensor:
         """The U-Net's output for one denoising step: z_t and the condition latent concatenated."""
         model_input = concat_condition(self.scheduler.scale_model_input(latents, t), cond_latents)
         return self.unet(model_input.to(self.unet.dtype), t).sample
+
+    def blank_condition(self, like: torch.Tensor) -> torch.Tensor:
+        """E_s of the blank sketch (no strokes), broadcast like `like` (B, Cc, h, w): the unconditional input."""
+        scale = self.vae_scale_factor
+        blank = torch.zeros(1, 1, like.shape[-2] * scale, like.shape[-1] * scale)
+        return self.encode_condition(blank).to(like).expand_as(like)
+
+    def predict_noise(self, latents: torch.Tensor, t: torch.Tensor, cond_latents: torch.Tensor) -> torch.Tensor:
+        """The U-Net's output; guided against the blank sketch when guidance_scale > 1."""
+        if not self.do_classifier_free_guidance:
+            return self.conditional_noise(latents, t, cond_latents)
+        if self._blank_latents is None:  # once per call: E_s(blank sketch) at this call's size and batch
+            self._blank_latents = self.blank_condition(cond_latents)
+        both = torch.cat([self._blank_latents, cond_latents])
+        unconditional, conditional = self.conditional_noise(torch.cat([latents] * 2), t, both).chunk(2)
+        return unconditional + self.guidance_scale * (conditional - unconditional)
+
+    def prepare_call(self, batch_size: int) -> None:
+        """Before the denoising loop, once the condition's batch size is known: a stage's own inputs checked and
+        encoded (none here)."""
+
+    def end_call(self) -> None:
+        """After a call, failed or not: its state cleared."""
+        self._blank_latents = None
+        self._guidance_scale = 1.0
 
     def decode_latents(self, latents: torch.Tensor) -> torch.Tensor:
         """Scaled latents (B, C, h, w) -> decoded sample (B, C_out, H, W), nominally in [-1, 1]."""
@@ -201,7 +204,7 @@ class SketchConditionedLDMPipeline(CallStateMixin, CustomPipelineFolderMixin, Di
         return SketchConditionedLDMPipelineOutput(images=latents)
 
     # Adapted from diffusers.pipelines.stable_diffusion.StableDiffusionPipeline.__call__ (condition concatenated
-    # to the latent instead of cross-attention text; no guidance)
+    # to the latent instead of cross-attention text, guided against the blank sketch)
     @torch.no_grad()
     def __call__(
         self,
@@ -209,6 +212,7 @@ class SketchConditionedLDMPipeline(CallStateMixin, CustomPipelineFolderMixin, Di
         height: int | None = None,
         width: int | None = None,
         num_inference_steps: int = 50,
+        guidance_scale: float | None = None,
         eta: float = 0.0,
         generator: torch.Generator | list[torch.Generator] | None = None,
         latents: torch.Tensor | None = None,
@@ -226,12 +230,17 @@ class SketchConditionedLDMPipeline(CallStateMixin, CustomPipelineFolderMixin, Di
                 normalised sketch), as diffusers pipelines take `prompt_embeds`: no sketch rules run again.
             height, width: output size in pixels; default the condition latents' size, else the U-Net's.
             num_inference_steps: denoising steps. eta: DDIM η (ignored by other schedulers).
+            guidance_scale: classifier-free guidance weight (1 = none; `predict_noise`); None: the pipeline's
+                `sampling_guidance_scale` (its training's record), 1 where it records none.
             generator: a `torch.Generator` (or one per sketch) for reproducible sampling.
             latents: initial noise (B, C, h, w) instead of sampling it.
             output_type: "pil", "np", "pt" or "latent". return_dict: return the output dataclass, else a tuple.
             callback_on_step_end: `fn(pipe, step, timestep, tensors) -> dict`, may replace "latents".
         """
         # 1. Check inputs
+        if guidance_scale is None:
+            guidance_scale = self.config.get("sampling_guidance_scale", 1.0)
+        check_guidance_scale(guidance_scale, "guidance_scale")
         height, width = self.resolve_size(height, width, cond_latents)
         self.check_inputs(
             height,
@@ -247,45 +256,52 @@ class SketchConditionedLDMPipeline(CallStateMixin, CustomPipelineFolderMixin, Di
 
         # 2. Normalise the sketch and encode it (unless given encoded)
         if cond_latents is None:
-            cond_latents = self.encode_condition(load_sketch(sketch, height, width))  # (B, Cc, h, w)
+            sketch = load_sketch(sketch, height, width, name=self.sketch_argument)
+            cond_latents = self.encode_condition(sketch)  # (B, Cc, h, w)
         cond_latents = cond_latents.to(device)
         batch_size = cond_latents.shape[0]
 
-        # 3. Timesteps
-        self.scheduler.set_timesteps(num_inference_steps, device=device)
-        timesteps = self.scheduler.timesteps
-        self._num_timesteps = len(timesteps)
+        # 3. The stage's own inputs (`prepare_call`), timesteps
+        self._guidance_scale = float(guidance_scale)  # the blank condition is encoded at the first guided step
+        try:
+            self.prepare_call(batch_size)
+            self.scheduler.set_timesteps(num_inference_steps, device=device)
+            timesteps = self.scheduler.timesteps
+            self._num_timesteps = len(timesteps)
 
-        # 4. Initial latents
-        latents = self.prepare_latents(batch_size, height, width, cond_latents.dtype, device, generator, latents)
-        step_kwargs = extra_step_kwargs(self.scheduler, generator, eta)
+            # 4. Initial latents
+            shape = (batch_size, *self.latent_shape(height, width))  # noise from `randn_tensor` x init sigma
+            latents = initial_noise(shape, self.scheduler, generator, latents, cond_latents.dtype, device)
+            step_kwargs = extra_step_kwargs(self.scheduler, generator, eta)
 
-        # 5. Denoising loop
-        with self.progress_bar(total=num_inference_steps) as progress_bar:
-            for i, t in enumerate(timesteps):
-                model_output = self.predict_noise(latents, t, cond_latents)
-                latents = self.scheduler.step(model_output, t, latents, **step_kwargs).prev_sample
-                if callback_on_step_end is not None:
-                    step_tensors = {"latents": latents, "cond_latents": cond_latents}
-                    callback_kwargs = {k: step_tensors[k] for k in callback_on_step_end_tensor_inputs}
-                    callback_outputs = callback_on_step_end(self, i, t, callback_kwargs)
-                    latents = callback_outputs.pop("latents", latents)
-                progress_bar.update()
+            # 5. Denoising loop
+            with self.progress_bar(total=num_inference_steps) as progress_bar:
+                for i, t in enumerate(timesteps):
+                    model_output = self.predict_noise(latents, t, cond_latents)
+                    latents = self.scheduler.step(model_output, t, latents, **step_kwargs).prev_sample
+                    if callback_on_step_end is not None:
+                        step_tensors = {"latents": latents, "cond_latents": cond_latents}
+                        callback_kwargs = {k: step_tensors[k] for k in callback_on_step_end_tensor_inputs}
+                        callback_outputs = callback_on_step_end(self, i, t, callback_kwargs)
+                        latents = callback_outputs.pop("latents", latents)
+                    progress_bar.update()
 
-        # 6. Decode and post-process (a NaN/Inf anywhere is an error, never an output)
-        if not bool(torch.isfinite(latents).all()):
-            raise ValueError("latents: expected finite values after denoising, got NaN or Inf (broken weights?)")
-        if output_type == "latent":
-            output = self.latent_output(latents)
-        else:
-            sample = self.decode_latents(latents)
-            if not bool(torch.isfinite(sample).all()):
-                raise ValueError("output: expected finite values from the VAE decoder, got NaN or Inf")
-            output = self.postprocess(sample, output_type)
+            # 6. Decode and post-process (a NaN/Inf anywhere is an error, never an output)
+            if not bool(torch.isfinite(latents).all()):
+                raise ValueError("latents: expected finite values after denoising, got NaN or Inf (broken weights?)")
+            if output_type == "latent":
+                output = self.latent_output(latents)
+            else:
+                sample = self.decode_latents(latents)
+                if not bool(torch.isfinite(sample).all()):
+                    raise ValueError("output: expected finite values from the VAE decoder, got NaN or Inf")
+                output = self.postprocess(sample, output_type)
 
-        # 7. Offload
-        self.maybe_free_model_hooks()
-        return output if return_dict else output.to_tuple()
+            # 7. Offload
+            self.maybe_free_model_hooks()
+            return output if return_dict else output.to_tuple()
+        finally:
+            self.end_call()
 
 
 def check_guidance_scale(value: Any, name: str) -> None:

@@ -29,7 +29,7 @@ from smoke_video.pipelines.pipeline_sketch_conditioned_ldm import (
     check_guidance_scale,
     check_num_inference_steps,
 )
-from smoke_video.pipelines.sketch_input import SketchInput, load_sketch
+from smoke_video.pipelines.sketch_input import SketchInput
 
 
 def tokenize_prompts(tokenizer: CLIPTokenizer, prompts: list[str]) -> torch.Tensor:
@@ -67,6 +67,7 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
     """
 
     model_cpu_offload_seq = "text_encoder->cond_vae->unet->vae"
+    sketch_argument = "masked_sketch"
 
     def __init__(
         self,
@@ -87,6 +88,7 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
             sampling_guidance_scale=float(sampling_guidance_scale),
             sampling_num_inference_steps=sampling_num_inference_steps,
         )
+        self._prompt_inputs: tuple | None = None  # during a call: its prompt arguments, for `prepare_call`
         self._prompt_embeds: torch.Tensor | None = None  # during a call: (B, P), or (2B, P) [negative, positive]
 
     def check_prompt_inputs(
@@ -203,31 +205,35 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
             num_inference_steps: None: the pipeline's `sampling_num_inference_steps`, or 50 if it records none.
             The rest as in [`SketchConditionedLDMPipeline.__call__`].
         """
-        # 1. Check inputs; the condition first (it sets the batch size), then the prompt
+        # The base call: the condition first (it sets the batch size), then the prompt (`prepare_call`)
         if num_inference_steps is None:
             num_inference_steps = self.config.sampling_num_inference_steps or DEFAULT_NUM_INFERENCE_STEPS
-        height, width = self.resolve_size(height, width, cond_latents)
-        self.check_inputs(
-            height,
-            width,
-            num_inference_steps,
-            output_type,
-            latents,
-            callback_on_step_end_tensor_inputs,
-            sketch=masked_sketch,
-            cond_latents=cond_latents,
-        )
-        if cond_latents is None:
-            cond_latents = self.encode_condition(load_sketch(masked_sketch, height, width, name="masked_sketch"))
-        batch_size = cond_latents.shape[0]
-        if guidance_scale is None:
-            guidance_scale = self.config.sampling_guidance_scale
-        self.check_prompt_inputs(
-            prompt, prompt_embeds, negative_prompt, negative_prompt_embeds, guidance_scale, batch_size
-        )
+        self._prompt_inputs = (prompt, prompt_embeds, negative_prompt, negative_prompt_embeds)
+        try:
+            return super().__call__(
+                masked_sketch,
+                height=height,
+                width=width,
+                num_inference_steps=num_inference_steps,
+                guidance_scale=guidance_scale,
+                eta=eta,
+                generator=generator,
+                latents=latents,
+                output_type=output_type,
+                return_dict=return_dict,
+                callback_on_step_end=callback_on_step_end,
+                callback_on_step_end_tensor_inputs=callback_on_step_end_tensor_inputs,
+                cond_latents=cond_latents,
+            )
+        finally:
+            self._prompt_inputs = None
 
-        # 2. Encode the prompt (negative first, as diffusers concatenates them)
-        self._guidance_scale = float(guidance_scale)
+    def prepare_call(self, batch_size: int) -> None:
+        """The call's prompt checked and encoded (negative first, as diffusers concatenates them)."""
+        prompt, prompt_embeds, negative_prompt, negative_prompt_embeds = self._prompt_inputs
+        self.check_prompt_inputs(
+            prompt, prompt_embeds, negative_prompt, negative_prompt_embeds, self.guidance_scale, batch_size
+        )
         positive, negative = self.encode_prompt(
             prompt,
             batch_size,
@@ -239,20 +245,6 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
         )
         self._prompt_embeds = positive if negative is None else torch.cat([negative, positive])
 
-        # 3. Denoise and decode (the base loop, with `predict_noise` above)
-        try:
-            return super().__call__(
-                height=height,
-                width=width,
-                num_inference_steps=num_inference_steps,
-                eta=eta,
-                generator=generator,
-                latents=latents,
-                output_type=output_type,
-                return_dict=return_dict,
-                callback_on_step_end=callback_on_step_end,
-                callback_on_step_end_tensor_inputs=callback_on_step_end_tensor_inputs,
-                cond_latents=cond_latents,
-            )
-        finally:
-            self._prompt_embeds = None
+    def end_call(self) -> None:
+        super().end_call()
+        self._prompt_embeds = None

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import PIL.Image
 import torch
-from diffusers import AutoencoderKL, DiffusionPipeline, UNet2DModel
+from diffusers import AutoencoderKL, UNet2DModel
 from diffusers.schedulers.scheduling_utils import SchedulerMixin
 from diffusers.utils import BaseOutput
 
@@ -17,7 +16,6 @@ from smoke_video.pipelines.pipeline_sketch_conditioned_ldm import (
     SketchConditionedLDMPipeline,
     check_guidance_scale,
 )
-from smoke_video.pipelines.sketch_input import SketchInput
 from smoke_video.psi_image_torch import psi_to_rgb
 
 
@@ -38,9 +36,10 @@ class SketchToStreamPipelineOutput(BaseOutput):
 class SketchToStreamPipeline(SketchConditionedLDMPipeline):
     r"""Sketch -> physical stream function ψ and its rainbow image (Dissertation Sec. 7.1.4, the ψ generator).
 
-    Sketch guidance: classifier-free guidance (Ho & Salimans 2022) with the blank sketch as the unconditional
-    input, ε̂ = ε̂(blank) + w (ε̂(sketch) − ε̂(blank)), so w > 1 follows the strokes more closely than the plain
-    conditional sample (the image guidance of InstructPix2Pix, with the sketch as the image). It needs a U-Net
+    Sketch guidance (the base pipeline's `guidance_scale`): classifier-free guidance (Ho & Salimans 2022) with the
+    blank sketch as the unconditional input, ε̂ = ε̂(blank) + w (ε̂(sketch) − ε̂(blank)), so w > 1 follows the
+    strokes more closely than the plain conditional sample (the image guidance of InstructPix2Pix, with the sketch
+    as the image). It needs a U-Net
     trained on blank sketches too (`train_sketch_ldm --task stream --condition_dropout p`); a U-Net trained without
     them has never seen a blank sketch, and its w > 1 output means nothing.
 
@@ -61,68 +60,6 @@ class SketchToStreamPipeline(SketchConditionedLDMPipeline):
         super().__init__(cond_vae=cond_vae, vae=vae, unet=unet, scheduler=scheduler)
         check_guidance_scale(sampling_guidance_scale, "sampling_guidance_scale")
         self.register_to_config(sampling_guidance_scale=float(sampling_guidance_scale))
-        self._blank_latents: torch.Tensor | None = None  # during a guided call: E_s(blank sketch), (B, Cc, h, w)
-
-    def blank_condition(self, like: torch.Tensor) -> torch.Tensor:
-        """E_s of the blank sketch (no strokes), broadcast like `like` (B, Cc, h, w): the unconditional input."""
-        scale = self.vae_scale_factor
-        blank = torch.zeros(1, 1, like.shape[-2] * scale, like.shape[-1] * scale)
-        return self.encode_condition(blank).to(like).expand_as(like)
-
-    def predict_noise(self, latents: torch.Tensor, t: torch.Tensor, cond_latents: torch.Tensor) -> torch.Tensor:
-        """The U-Net's output; sketch-guided against the blank sketch when guidance_scale > 1."""
-        if not self.do_classifier_free_guidance:
-            return super().predict_noise(latents, t, cond_latents)
-        if self._blank_latents is None:  # once per call: E_s(blank sketch) at this call's size and batch
-            self._blank_latents = self.blank_condition(cond_latents)
-        both = torch.cat([self._blank_latents, cond_latents])
-        unconditional, conditional = super().predict_noise(torch.cat([latents] * 2), t, both).chunk(2)
-        return unconditional + self.guidance_scale * (conditional - unconditional)
-
-    @torch.no_grad()
-    def __call__(
-        self,
-        sketch: SketchInput | list[SketchInput] | None = None,
-        height: int | None = None,
-        width: int | None = None,
-        num_inference_steps: int = 50,
-        guidance_scale: float | None = None,
-        eta: float = 0.0,
-        generator: torch.Generator | list[torch.Generator] | None = None,
-        latents: torch.Tensor | None = None,
-        output_type: str = "pil",
-        return_dict: bool = True,
-        callback_on_step_end: Callable[[DiffusionPipeline, int, int, dict], dict] | None = None,
-        callback_on_step_end_tensor_inputs: list[str] = ["latents"],  # noqa: B006 (diffusers' signature)
-        cond_latents: torch.Tensor | None = None,
-    ) -> SketchToStreamPipelineOutput | tuple:
-        r"""Generate one ψ per sketch: the base call's arguments (see `SketchConditionedLDMPipeline.__call__`) and
-
-        guidance_scale: sketch guidance against the blank sketch (1 = none); None: the pipeline's
-            `sampling_guidance_scale` (its training's record, 1 for an untrained stage).
-        """
-        if guidance_scale is None:
-            guidance_scale = self.config.sampling_guidance_scale
-        check_guidance_scale(guidance_scale, "guidance_scale")
-        self._guidance_scale = float(guidance_scale)  # the blank condition is encoded at the first guided step
-        try:
-            return super().__call__(
-                sketch,
-                height=height,
-                width=width,
-                num_inference_steps=num_inference_steps,
-                eta=eta,
-                generator=generator,
-                latents=latents,
-                output_type=output_type,
-                return_dict=return_dict,
-                callback_on_step_end=callback_on_step_end,
-                callback_on_step_end_tensor_inputs=callback_on_step_end_tensor_inputs,
-                cond_latents=cond_latents,
-            )
-        finally:
-            self._blank_latents = None
-            self._guidance_scale = 1.0
 
     def postprocess(self, sample: torch.Tensor, output_type: str) -> SketchToStreamPipelineOutput:
         psi = self.vae.denormalize_psi(sample.float())  # (B, 1, H, W), physical units
