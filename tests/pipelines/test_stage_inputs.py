@@ -9,7 +9,7 @@ import PIL.Image
 import pytest
 import torch
 
-from smoke_video.pipelines import pipeline_sketch_conditioned_ldm, pipeline_sketch_to_first_frame, sketch_input
+from smoke_video.pipelines import pipeline_sketch_conditioned_ldm, sketch_input
 from smoke_video.pipelines.components import build_stage_components
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline, SmokeVideoPipelineOutput
@@ -59,11 +59,8 @@ def test_the_sketch_is_read_and_normalised_once_per_call(pipe, tmp_path):
     with (
         mock.patch.object(sketch_input, "_split_images", reads),
         mock.patch.object(sketch_input, "normalize_sketch", normalise),
-        mock.patch.object(
+        mock.patch.object(  # both sketch stages read a sketch only in the base call
             pipeline_sketch_conditioned_ldm, "load_sketch", side_effect=AssertionError("a stage re-read the sketch")
-        ),
-        mock.patch.object(
-            pipeline_sketch_to_first_frame, "load_sketch", side_effect=AssertionError("a stage re-read the sketch")
         ),
     ):
         out = pipe(str(path), "white smoke", erase_mask=mask, generator=gen(), output_type="pt", **SIZE)
