@@ -6,7 +6,8 @@
 - `make_dataloader`: a shuffling `DataLoader` with its own seeded generator, so iterating it never draws from
   the global RNG that the training noise comes from.
 - `make_optimizer` / `make_lr_scheduler`: AdamW and diffusers' `get_scheduler` (warm-up + cosine by default),
-  stepped once per process per optimizer step as diffusers' examples count it.
+  stepped once per process per optimizer step as diffusers' examples count it; `prepare_training` makes both and
+  hands them, the trained model and the data loader to `accelerator.prepare`.
 - `resume_position`: where the loop continues after `load_checkpoint`.
 """
 
@@ -90,6 +91,24 @@ def make_lr_scheduler(
         num_warmup_steps=warmup_steps(args) * accelerator.num_processes,
         num_training_steps=args.max_train_steps * accelerator.num_processes,
     )
+
+
+def prepare_training(
+    accelerator: Accelerator,
+    model: torch.nn.Module,
+    parameters: Iterable[torch.nn.Parameter] | list[dict],
+    train_dataloader: DataLoader,
+    args: argparse.Namespace,
+    ema: Any | None = None,
+) -> tuple[torch.nn.Module, torch.optim.Optimizer, DataLoader, Any]:
+    """(model, optimizer, data loader, LR schedule) after `accelerator.prepare`: AdamW over `parameters` and its
+    schedule (`make_optimizer`, `make_lr_scheduler`); the EMA of the weights, if any, moved to the device."""
+    optimizer = make_optimizer(parameters, args)
+    lr_scheduler = make_lr_scheduler(optimizer, args, accelerator)
+    prepared = accelerator.prepare(model, optimizer, train_dataloader, lr_scheduler)
+    if ema is not None:
+        ema.to(accelerator.device)
+    return prepared
 
 
 def num_epochs(args: argparse.Namespace, batches_per_epoch: int) -> int:

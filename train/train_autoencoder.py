@@ -54,9 +54,8 @@ from smoke_video.train.objectives import check_smoke_weight, smoke_pixel_weights
 from smoke_video.train.runtime import (
     make_accelerator,
     make_dataloader,
-    make_lr_scheduler,
-    make_optimizer,
     optimizer_step,
+    prepare_training,
 )
 
 
@@ -317,13 +316,9 @@ def main(args: argparse.Namespace) -> None:
         ema=ema,
     )
     ckpt.register_checkpoint_hooks(accelerator, {"vae": checkpointed})
-    optimizer = make_optimizer([p for p in vae.parameters() if p.requires_grad], args)
-    lr_scheduler = make_lr_scheduler(optimizer, args, accelerator)
-    objective, optimizer, train_dataloader, lr_scheduler = accelerator.prepare(
-        objective, optimizer, train_dataloader, lr_scheduler
+    objective, optimizer, train_dataloader, lr_scheduler = prepare_training(
+        accelerator, objective, [p for p in vae.parameters() if p.requires_grad], train_dataloader, args, ema
     )
-    if ema is not None:
-        ema.to(accelerator.device)
 
     # 3. Resume, logs
     run = Bookkeeping(accelerator, args, "train_autoencoder.py", start, psi_scale=psi_scale)

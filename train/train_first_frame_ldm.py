@@ -42,9 +42,8 @@ from smoke_video.train.objectives import check_smoke_weight, conditional_ldm_los
 from smoke_video.train.runtime import (
     make_accelerator,
     make_dataloader,
-    make_lr_scheduler,
-    make_optimizer,
     optimizer_step,
+    prepare_training,
 )
 from smoke_video.train.sketch_ldm_data import (
     PixelWeights,
@@ -183,17 +182,13 @@ def main(args: argparse.Namespace) -> None:
         checkpointed["text_encoder"] = ckpt.CheckpointedModel(text_encoder)
         parameters += list(text_encoder.parameters())
     ckpt.register_checkpoint_hooks(accelerator, checkpointed)
-    optimizer = make_optimizer(parameters, args)
-    lr_scheduler = make_lr_scheduler(optimizer, args, accelerator)
-    unet, optimizer, train_dataloader, lr_scheduler = accelerator.prepare(
-        unet, optimizer, train_dataloader, lr_scheduler
+    unet, optimizer, train_dataloader, lr_scheduler = prepare_training(
+        accelerator, unet, parameters, train_dataloader, args, ema
     )
     trained_models = [unet]
     if train_text:
         text_encoder = accelerator.prepare(text_encoder)
         trained_models.append(text_encoder)
-    if ema is not None:
-        ema.to(accelerator.device)
     if text_ema is not None:
         text_ema.to(accelerator.device)
 

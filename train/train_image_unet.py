@@ -40,9 +40,8 @@ from smoke_video.train.objectives import denoising_loss, prediction_target, samp
 from smoke_video.train.runtime import (
     make_accelerator,
     make_dataloader,
-    make_lr_scheduler,
-    make_optimizer,
     optimizer_step,
+    prepare_training,
 )
 
 
@@ -234,13 +233,9 @@ def main(args: argparse.Namespace) -> None:
             unet.parameters(), decay=args.ema_decay, model_cls=UNet2DConditionModel, model_config=unet.config
         )
     ckpt.register_checkpoint_hooks(accelerator, {"unet": ckpt.CheckpointedModel(unet, ema=ema)})
-    optimizer = make_optimizer(unet.parameters(), args)
-    lr_scheduler = make_lr_scheduler(optimizer, args, accelerator)
-    unet, optimizer, train_dataloader, lr_scheduler = accelerator.prepare(
-        unet, optimizer, train_dataloader, lr_scheduler
+    unet, optimizer, train_dataloader, lr_scheduler = prepare_training(
+        accelerator, unet, unet.parameters(), train_dataloader, args, ema
     )
-    if ema is not None:
-        ema.to(accelerator.device)
 
     # 3. Resume
     run = Bookkeeping(accelerator, args, "train_image_unet.py", start)

@@ -31,9 +31,8 @@ from smoke_video.train.objectives import conditional_ldm_loss
 from smoke_video.train.runtime import (
     make_accelerator,
     make_dataloader,
-    make_lr_scheduler,
-    make_optimizer,
     optimizer_step,
+    prepare_training,
 )
 from smoke_video.train.sketch_ldm_data import SketchPairs, cache_latents, training_latents, validation_samples
 
@@ -104,13 +103,9 @@ def main(args: argparse.Namespace) -> None:
     ema = stage.unet_ema(unet, args)
     ckpt.register_checkpoint_hooks(accelerator, {"unet": ckpt.CheckpointedModel(unet, ema=ema)})
     parameters = list(unet.parameters())
-    optimizer = make_optimizer(parameters, args)
-    lr_scheduler = make_lr_scheduler(optimizer, args, accelerator)
-    unet, optimizer, train_dataloader, lr_scheduler = accelerator.prepare(
-        unet, optimizer, train_dataloader, lr_scheduler
+    unet, optimizer, train_dataloader, lr_scheduler = prepare_training(
+        accelerator, unet, parameters, train_dataloader, args, ema
     )
-    if ema is not None:
-        ema.to(accelerator.device)
 
     # 3. Resume, logs, the stage pipeline that validates and is saved
     run = Bookkeeping(accelerator, args, "train_stream_ldm.py", start)

@@ -52,9 +52,8 @@ from smoke_video.train.paired_style_objective import paired_noisy_latents
 from smoke_video.train.runtime import (
     make_accelerator,
     make_dataloader,
-    make_lr_scheduler,
-    make_optimizer,
     optimizer_step,
+    prepare_training,
     trainable_parameters,
 )
 from smoke_video.train.style_images import SOURCES, spread_frames, write_style_images
@@ -312,13 +311,10 @@ def main(args: argparse.Namespace) -> None:
     ckpt.register_checkpoint_hooks(
         accelerator, {"unet_lora": ckpt.CheckpointedModel(unet, save=save_lora, load=load_lora)}
     )
-    optimizer = make_optimizer(lora_parameters, args)
-    lr_scheduler = make_lr_scheduler(optimizer, args, accelerator)
-    unet, optimizer, train_dataloader, lr_scheduler = accelerator.prepare(
-        unet, optimizer, train_dataloader, lr_scheduler
+    unet, optimizer, train_dataloader, lr_scheduler = prepare_training(
+        accelerator, unet, lora_parameters, train_dataloader, args, ema
     )
     if ema is not None:
-        ema.to(accelerator.device)
         accelerator.register_for_checkpointing(ema)
 
     # 4. Resume
