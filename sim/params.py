@@ -97,12 +97,9 @@ class SimParams:
                 raise ValueError(f"SimParams.{name}: expected a positive integer, got {value!r}")
         if not isinstance(self.warmup_steps, int) or self.warmup_steps < 0:
             raise ValueError(f"SimParams.warmup_steps: expected an integer >= 0, got {self.warmup_steps!r}")
-        if self.family not in FAMILIES:
-            raise ValueError(f"SimParams.family: expected one of {FAMILIES}, got {self.family!r}")
-        if self.projection not in PROJECTIONS:
-            raise ValueError(f"SimParams.projection: expected one of {PROJECTIONS}, got {self.projection!r}")
-        if self.dtype not in DTYPES:
-            raise ValueError(f"SimParams.dtype: expected one of {DTYPES}, got {self.dtype!r}")
+        for name, choices in (("family", FAMILIES), ("projection", PROJECTIONS), ("dtype", DTYPES)):
+            if getattr(self, name) not in choices:
+                raise ValueError(f"SimParams.{name}: expected one of {choices}, got {getattr(self, name)!r}")
         if not (self.cg_tol > 0):
             raise ValueError(f"SimParams.cg_tol: expected > 0, got {self.cg_tol!r}")
         if self.sources is not None:

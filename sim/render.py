@@ -55,12 +55,13 @@ class RenderParams:
     thickness: str = "soft"  # key of THICKNESS_OPACITY: the look `fit_gain` fits the gain to
 
     def __post_init__(self) -> None:
-        if self.thickness not in THICKNESS_OPACITY:
-            raise ValueError(f"thickness: expected one of {sorted(THICKNESS_OPACITY)}, got {self.thickness!r}")
-        if self.smoke_colour not in SMOKE_COLOURS:
-            raise ValueError(f"smoke_colour: expected one of {sorted(SMOKE_COLOURS)}, got {self.smoke_colour!r}")
-        if self.background not in BACKGROUNDS:
-            raise ValueError(f"background: expected one of {sorted(BACKGROUNDS)}, got {self.background!r}")
+        for name, table in (
+            ("thickness", THICKNESS_OPACITY),
+            ("smoke_colour", SMOKE_COLOURS),
+            ("background", BACKGROUNDS),
+        ):
+            if getattr(self, name) not in table:
+                raise ValueError(f"{name}: expected one of {sorted(table)}, got {getattr(self, name)!r}")
         if not (np.isfinite(self.gain) and self.gain > 0.0):
             raise ValueError(f"gain: expected a finite value > 0, got {self.gain}")
 
