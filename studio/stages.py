@@ -44,16 +44,17 @@ class GenerationSettings:
         cls,
         prompt: str | None,
         negative_prompt: str | None,
-        seed: Any,
-        num_frames: Any,
-        steps: Any,
-        guidance_scale: Any,
-        motion_scale: Any,
+        seed: float | None,
+        num_frames: float | None,
+        steps: float | None,
+        guidance_scale: float | None,
+        motion_scale: float | None,
         style: str | None = None,
-        style_strength: Any = 0.3,
-        style_scale: Any = 1.0,
+        style_strength: float | None = 0.3,
+        style_scale: float | None = 1.0,
     ) -> "GenerationSettings":
-        """Settings from the page's raw control values (None for an emptied field); unreadable ones are named."""
+        """Settings from the page's raw control values, as its number fields send them (None for an emptied
+        field); unreadable ones (anything else a request brings) are named."""
 
         def number(name: str, value: Any, integer: bool) -> int | float:
             try:
