@@ -67,34 +67,36 @@ def test_simulate_with_a_scene_seed_replays_that_dataset_scene(tmp_path, capsys)
         )
 
 
-@pytest.mark.parametrize(
-    "argv, flag",
-    [
-        (["build-dataset", "--size=0"], "--size"),
-        (["build-dataset", "--height=0"], "--height"),
-        (["build-dataset", "--dt=-0.5"], "--dt"),
-        (["build-dataset", "--preset=huge"], "--preset"),
-        (["build-dataset", "--shard=3/2"], "--shard"),
-        (["build-dataset", "--shard=two"], "--shard"),
-        (["build-dataset", "--workers=0"], "--workers"),
-        (["build-dataset", "--clip-end=999"], "--clip-end"),
-        (["build-dataset", "--family=storm"], "--family"),
-        (["build-dataset", "--n-scenes=many"], "--n-scenes"),
-        (["simulate", "--size=0"], "--size"),
-        (["simulate", "--dt=-1"], "--dt"),
-        (["simulate", "--frames=0"], "--frames"),
-        (["simulate", "--family=storm"], "--family"),
-        (["build-dataset", "--shard=1/0"], "--shard"),
-        (["build-dataset", "--shard=-1/2"], "--shard"),
-        (["build-dataset", "--workers=-1"], "--workers"),
-        (["build-dataset", "--size=3.5"], "--size"),
-        (["build-dataset", "--dt=inf"], "--dt"),
-        (["simulate", "--size=abc"], "--size"),
-        (["simulate", "--dt=inf"], "--dt"),
-        (["simulate", "--guide-c=inf"], "--guide-c"),
-        (["simulate", "--guide-alpha=nan"], "--guide-alpha"),
-    ],
-)
+# (argv, the flag its one error line names); the first six also run through the console script
+BAD_ARGUMENTS = [
+    (["build-dataset", "--size=0"], "--size"),
+    (["build-dataset", "--dt=-1"], "--dt"),
+    (["build-dataset", "--preset=huge"], "--preset"),
+    (["build-dataset", "--shard=3/2"], "--shard"),
+    (["simulate", "--size=0"], "--size"),
+    (["simulate", "--dt=-1"], "--dt"),
+    (["build-dataset", "--height=0"], "--height"),
+    (["build-dataset", "--dt=-0.5"], "--dt"),
+    (["build-dataset", "--shard=two"], "--shard"),
+    (["build-dataset", "--workers=0"], "--workers"),
+    (["build-dataset", "--clip-end=999"], "--clip-end"),
+    (["build-dataset", "--family=storm"], "--family"),
+    (["build-dataset", "--n-scenes=many"], "--n-scenes"),
+    (["simulate", "--frames=0"], "--frames"),
+    (["simulate", "--family=storm"], "--family"),
+    (["build-dataset", "--shard=1/0"], "--shard"),
+    (["build-dataset", "--shard=-1/2"], "--shard"),
+    (["build-dataset", "--workers=-1"], "--workers"),
+    (["build-dataset", "--size=3.5"], "--size"),
+    (["build-dataset", "--dt=inf"], "--dt"),
+    (["simulate", "--size=abc"], "--size"),
+    (["simulate", "--dt=inf"], "--dt"),
+    (["simulate", "--guide-c=inf"], "--guide-c"),
+    (["simulate", "--guide-alpha=nan"], "--guide-alpha"),
+]
+
+
+@pytest.mark.parametrize("argv, flag", BAD_ARGUMENTS)
 def test_bad_arguments_give_one_line_naming_the_argument(argv, flag, tmp_path, capsys, run_cli):
     code, err = run_cli([*argv, f"--out={tmp_path / 'x'}"])
     assert code == 2
@@ -121,17 +123,7 @@ def test_empty_out_and_unallocatable_size_are_one_line_errors(command, tmp_path,
     assert code == 2 and len(err.strip().splitlines()) == 1 and "--size" in err and "memory" in err
 
 
-@pytest.mark.parametrize(
-    "argv, flag",
-    [
-        (["build-dataset", "--size=0"], "--size"),
-        (["build-dataset", "--dt=-1"], "--dt"),
-        (["build-dataset", "--preset=huge"], "--preset"),
-        (["build-dataset", "--shard=3/2"], "--shard"),
-        (["simulate", "--size=0"], "--size"),
-        (["simulate", "--dt=-1"], "--dt"),
-    ],
-)
+@pytest.mark.parametrize("argv, flag", BAD_ARGUMENTS[:6])
 def test_console_script_prints_no_traceback(argv, flag, tmp_path):
     code = "import sys; from smoke_video.cli.main import main; sys.exit(main(sys.argv[1:]))"
     proc = subprocess.run(

@@ -23,6 +23,7 @@ SIM = ["simulate", "--size=16", "--frames=2", "--quiet"]
 BUILD = ["build-dataset", "--size=16", "--n-scenes=1", "--n-frames=6", "--clip-start=1", "--clip-end=5"]
 BUILD += ["--sample-frames=2", "--pairs-per-scene=1", "--quiet"]
 EVAL = ["eval", "--pred=ours={bad}/preds", "--ref={bad}/refs", "--metrics=psnr,ssim", "--no-progress"]
+EVAL_DATA = ["eval", "--pred=gt={data}", "--no-progress"]  # the dataset as the prediction; add its --ref, --metrics
 
 # (id, argv with {placeholders}, text the one error line must contain)
 CLI_CASES = [
@@ -151,26 +152,14 @@ CLI_CASES = [
         "--i3d-torchscript",
     ),
     # -- broken datasets: the error names the scene and the file ------------------------------------------------
-    (
-        "eval-dataset-bad-crc",
-        ["eval", "--ref={broken:crc}", "--pred=gt={data}", "--metrics=psnr", "--no-progress"],
-        "rgb.zip",
-    ),
+    ("eval-dataset-bad-crc", [*EVAL_DATA, "--ref={broken:crc}", "--metrics=psnr"], "rgb.zip"),
     (
         "eval-dataset-truncated-manifest",
-        ["eval", "--ref={broken:manifest}", "--pred=gt={data}", "--metrics=psnr", "--no-progress"],
+        [*EVAL_DATA, "--ref={broken:manifest}", "--metrics=psnr"],
         "manifest.jsonl: line",
     ),
-    (
-        "eval-dataset-psi-missing",
-        ["eval", "--ref={broken:psi_missing}", "--pred=gt={data}", "--metrics=physics", "--no-progress"],
-        "psi.npy",
-    ),
-    (
-        "eval-dataset-psi-truncated",
-        ["eval", "--ref={broken:psi_truncated}", "--pred=gt={data}", "--metrics=physics", "--no-progress"],
-        "psi.npy",
-    ),
+    ("eval-dataset-psi-missing", [*EVAL_DATA, "--ref={broken:psi_missing}", "--metrics=physics"], "psi.npy"),
+    ("eval-dataset-psi-truncated", [*EVAL_DATA, "--ref={broken:psi_truncated}", "--metrics=physics"], "psi.npy"),
     (
         "gen-dataset-bad-crc",
         ["generate", "--dataset={broken:sketch_crc}", "--steps=1", "--num-frames=2"],

@@ -54,6 +54,12 @@ def remove(relative: str):
     return damage
 
 
+def bad_config(case_id: str, relative: str, **change):
+    """A case that sets one field of a JSON file: the message names its component (or the file) and the field."""
+    (field,) = change
+    return case_id, edit_json(relative, **change), [relative.split("/")[0], field]
+
+
 # (id, damage, texts the message must contain besides the folder's name)
 CASES = [
     ("unet-weight-missing", drop_weight("unet"), ["unet", "missing"]),
@@ -65,61 +71,21 @@ CASES = [
     ("psi-vae-weight-unexpected", extra_weight("psi_vae"), ["psi_vae", "unexpected", "bogus.weight"]),
     ("tokenizer-json-deleted", remove("tokenizer/tokenizer.json"), ["tokenizer", "tokenizer.json"]),
     ("frame-tokenizer-json-deleted", remove("frame_tokenizer/tokenizer.json"), ["frame_tokenizer", "tokenizer"]),
-    ("scheduler-beta-end-5", edit_json("scheduler/scheduler_config.json", beta_end=5), ["scheduler", "beta_end"]),
-    (
-        "psi-scheduler-beta-start-negative",
-        edit_json("psi_scheduler/scheduler_config.json", beta_start=-0.1),
-        ["psi_scheduler", "beta_start"],
-    ),
-    (
-        "frame-scheduler-unknown-schedule",
-        edit_json("frame_scheduler/scheduler_config.json", beta_schedule="bogus"),
-        ["frame_scheduler", "beta_schedule"],
-    ),
-    (
-        "scheduler-timesteps-0",
-        edit_json("scheduler/scheduler_config.json", num_train_timesteps=0),
-        ["scheduler", "num_train_timesteps"],
-    ),
-    ("unet-sample-size-600", edit_json("unet/config.json", sample_size=600), ["unet", "sample_size"]),
-    ("psi-unet-sample-size-1e9", edit_json("psi_unet/config.json", sample_size=1e9), ["psi_unet", "sample_size"]),
-    ("frame-unet-norm-eps-0", edit_json("frame_unet/config.json", norm_eps=0), ["frame_unet", "norm_eps"]),
-    ("vae-layers-negative", edit_json("vae/config.json", layers_per_block=-1), ["vae", "layers_per_block"]),
-    (
-        "frame-vae-scaling-nan",
-        edit_json("frame_vae/config.json", scaling_factor=float("nan")),
-        ["frame_vae", "scaling_factor"],
-    ),
-    (
-        "text-encoder-hidden-size-string",
-        edit_json("text_encoder/config.json", hidden_size="32"),
-        ["text_encoder", "hidden_size"],
-    ),
-    (
-        "adapter-channels-zero",
-        edit_json("motion_control_adapter/config.json", in_channels=0),
-        ["motion_control_adapter", "in_channels"],
-    ),
-    (
-        "index-first-frame-steps-1e6",
-        edit_json("model_index.json", first_frame_num_inference_steps=1000000),
-        ["model_index.json", "first_frame_num_inference_steps"],
-    ),
-    (
-        "index-first-frame-steps-0",
-        edit_json("model_index.json", first_frame_num_inference_steps=0),
-        ["model_index.json", "first_frame_num_inference_steps"],
-    ),
-    (
-        "index-psi-guidance-inf",
-        edit_json("model_index.json", psi_guidance_scale=float("inf")),
-        ["model_index.json", "psi_guidance_scale"],
-    ),
-    (
-        "index-first-frame-guidance-string",
-        edit_json("model_index.json", first_frame_guidance_scale="high"),
-        ["model_index.json", "first_frame_guidance_scale"],
-    ),
+    bad_config("scheduler-beta-end-5", "scheduler/scheduler_config.json", beta_end=5),
+    bad_config("psi-scheduler-beta-start-negative", "psi_scheduler/scheduler_config.json", beta_start=-0.1),
+    bad_config("frame-scheduler-unknown-schedule", "frame_scheduler/scheduler_config.json", beta_schedule="bogus"),
+    bad_config("scheduler-timesteps-0", "scheduler/scheduler_config.json", num_train_timesteps=0),
+    bad_config("unet-sample-size-600", "unet/config.json", sample_size=600),
+    bad_config("psi-unet-sample-size-1e9", "psi_unet/config.json", sample_size=1e9),
+    bad_config("frame-unet-norm-eps-0", "frame_unet/config.json", norm_eps=0),
+    bad_config("vae-layers-negative", "vae/config.json", layers_per_block=-1),
+    bad_config("frame-vae-scaling-nan", "frame_vae/config.json", scaling_factor=float("nan")),
+    bad_config("text-encoder-hidden-size-string", "text_encoder/config.json", hidden_size="32"),
+    bad_config("adapter-channels-zero", "motion_control_adapter/config.json", in_channels=0),
+    bad_config("index-first-frame-steps-1e6", "model_index.json", first_frame_num_inference_steps=1000000),
+    bad_config("index-first-frame-steps-0", "model_index.json", first_frame_num_inference_steps=0),
+    bad_config("index-psi-guidance-inf", "model_index.json", psi_guidance_scale=float("inf")),
+    bad_config("index-first-frame-guidance-string", "model_index.json", first_frame_guidance_scale="high"),
 ]
 
 
