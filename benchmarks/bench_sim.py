@@ -198,6 +198,12 @@ def bench_phiflow(n: int, warmup: int, steps: int) -> tuple[float, float, float]
     return wall, cpu, vmax
 
 
+def print_header(columns: str) -> None:
+    """A Markdown table's header row ("a | b | c": its columns) and the separator row under it."""
+    print(f"| {columns} |")
+    print("|" + "---|" * (columns.count("|") + 1))
+
+
 def main() -> None:
     """Time our simulator (and PhiFlow when importable) at each size; print the BENCHMARKS.md tables."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -217,11 +223,10 @@ def main() -> None:
         f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}"
     )
     results = {}
-    print(
-        "| grid | step ms wall / CPU | steps/s wall / CPU | CFL substeps now / mean | advection ms | forces ms | "
-        "projection ms | derived ms/frame (psi + sketch) | PCG projection + obstacle ms |"
+    print_header(
+        "grid | step ms wall / CPU | steps/s wall / CPU | CFL substeps now / mean | advection ms | forces ms | "
+        "projection ms | derived ms/frame (psi + sketch) | PCG projection + obstacle ms"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
     for n in args.sizes:
         r = bench_ours(n, args.repeats, args.spin_steps)
         results[n] = r
@@ -238,11 +243,10 @@ def main() -> None:
             f"\nLike for like: the same plume, {args.warmup} warm-up steps from rest, then {args.steps} timed steps "
             "(seconds per step, wall / CPU)"
         )
-        print(
-            "| grid | PhiFlow plume | ours, same plume | speed-up wall / CPU | max abs(v) after warm-up PhiFlow / ours "
-            "| ours, dataset scene (all forces) | its CFL substeps | PhiFlow plume / ours all forces, CPU |"
+        print_header(
+            "grid | PhiFlow plume | ours, same plume | speed-up wall / CPU | max abs(v) after warm-up PhiFlow / ours "
+            "| ours, dataset scene (all forces) | its CFL substeps | PhiFlow plume / ours all forces, CPU"
         )
-        print("|---|---|---|---|---|---|---|---|")
         for n in args.sizes:
             phi = bench_phiflow(n, args.warmup, args.steps)
             if phi is None:
