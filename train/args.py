@@ -1,7 +1,7 @@
 """Command-line arguments shared by the training scripts, `--config FILE.yaml|json` loading and the saved config.
 
-Every script builds its parser from `add_common_args` plus its own group and parses with `parse_with_config`:
-a config file's keys are argument dest names (`learning_rate`, not `--learning-rate`); anything also given on
+Every script builds its parser from `add_common_args` plus its own group (`script_parser`) and parses with
+`parse_with_config`: a config file's keys are argument dest names (`learning_rate`, not `--learning-rate`); anything also given on
 the command line wins. The resolved arguments are written to `OUTPUT/train_config.json` (`save_resolved_config`)
 with the git commit and the dataset config's hash under `_`-prefixed keys, so that file works as `--config` again.
 """
@@ -22,6 +22,13 @@ from smoke_video.atomic import atomic_write_text
 TRAIN_CONFIG = "train_config.json"
 MIXED_PRECISION = ("no", "fp16", "bf16")
 LR_SCHEDULERS = ("linear", "cosine", "cosine_with_restarts", "polynomial", "constant", "constant_with_warmup")
+
+
+def script_parser(description: str, group: str) -> tuple[argparse.ArgumentParser, argparse._ArgumentGroup]:
+    """A training script's parser: the common arguments (`add_common_args`) and the group for its own."""
+    parser = argparse.ArgumentParser(description=description)
+    add_common_args(parser)
+    return parser, parser.add_argument_group(group)
 
 
 def add_common_args(parser: argparse.ArgumentParser) -> None:

@@ -48,7 +48,7 @@ from smoke_video.sim.dataset_reader import SmokeDataset
 from smoke_video.sim.recolour import RecolouredDataset
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train import metrics
-from smoke_video.train.args import add_common_args, parse_with_config
+from smoke_video.train.args import parse_with_config, script_parser
 from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import check_smoke_weight, smoke_pixel_weights
 from smoke_video.train.runtime import (
@@ -81,9 +81,7 @@ FRAME_TARGETS = ("frame", "video_frame")  # RGB smoke frames: PSNR and colour va
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description="Train a KL autoencoder (psi, sketch, masked sketch or frame).")
-    add_common_args(parser)
-    group = parser.add_argument_group("autoencoder")
+    parser, group = script_parser("Train a KL autoencoder (psi, sketch, masked sketch or frame).", "autoencoder")
     group.add_argument("--target", type=str, default=None, choices=sorted(TARGETS), help="What to encode.")
     group.add_argument("--kl_weight", type=float, default=1e-6, help="Weight of the KL term (Rombach et al.: 1e-6).")
     group.add_argument(

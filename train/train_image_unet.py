@@ -34,7 +34,7 @@ from smoke_video.pipelines.components import build_scheduler, build_stage_compon
 from smoke_video.pipelines.latents import scale_latents
 from smoke_video.sim.dataset_reader import SmokeDataset
 from smoke_video.train import checkpointing as ckpt
-from smoke_video.train.args import add_common_args, parse_with_config
+from smoke_video.train.args import parse_with_config, script_parser
 from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import denoising_loss, prediction_target, sample_timesteps
 from smoke_video.train.runtime import (
@@ -49,9 +49,7 @@ VALIDATION_TIMESTEP = 500
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description="Train the text-conditioned base image U-Net on smoke frames.")
-    add_common_args(parser)
-    group = parser.add_argument_group("image U-Net")
+    parser, group = script_parser("Train the text-conditioned base image U-Net on smoke frames.", "image U-Net")
     group.add_argument("--vae", type=str, default=None, help="Frame autoencoder folder (train_autoencoder final/).")
     group.add_argument(
         "--prediction_type", type=str, default=None, choices=["epsilon", "v_prediction"], help="[the preset's]"

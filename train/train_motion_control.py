@@ -37,7 +37,7 @@ from diffusers.training_utils import EMAModel
 from smoke_video.models.motion_control_adapter import CONDITIONS
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.train import checkpointing as ckpt
-from smoke_video.train.args import add_common_args, parse_with_config
+from smoke_video.train.args import parse_with_config, script_parser
 from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.motion_control_gain import GAIN_SEEDS, GAIN_TIMESTEPS, motion_control_gain, prepare_gain_windows
 from smoke_video.train.objectives import sample_motion_control_timesteps, video_loss
@@ -71,9 +71,7 @@ TRAINABLE = ("omcm", "omcm_and_motion", "all")
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description="Train the OMCM of the video model (MotionCtrl's recipe).")
-    add_common_args(parser)
-    group = parser.add_argument_group("motion control")
+    parser, group = script_parser("Train the OMCM of the video model (MotionCtrl's recipe).", "motion control")
     group.add_argument("--video_pipeline", type=str, default=None, help="MotionControlVideoPipeline folder.")
     group.add_argument("--condition", type=str, default="psi_image", choices=sorted(CONDITIONS))
     group.add_argument("--trainable", type=str, default="omcm", choices=TRAINABLE, help="[omcm: base frozen]")

@@ -45,7 +45,7 @@ from smoke_video.image_range import from_signed
 from smoke_video.pipelines.latents import scale_latents
 from smoke_video.sim.procedural_style import get_style
 from smoke_video.train import checkpointing as ckpt
-from smoke_video.train.args import add_common_args, parse_with_config
+from smoke_video.train.args import parse_with_config, script_parser
 from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import denoising_loss, prediction_target, sample_timesteps
 from smoke_video.train.paired_style_objective import paired_noisy_latents
@@ -67,9 +67,7 @@ VALIDATION_TIMESTEP = 500
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description="Train a style LoRA on an SD-layout img2img-capable pipeline.")
-    add_common_args(parser)
-    group = parser.add_argument_group("style LoRA")
+    parser, group = script_parser("Train a style LoRA on an SD-layout img2img-capable pipeline.", "style LoRA")
     group.add_argument("--pipeline", type=str, default=None, help="SD-layout folder (unet/, vae/, text_encoder/...).")
     group.add_argument(
         "--images", type=str, default=None, help="Folder of style images (+ optional NAME.txt captions)."
