@@ -1,8 +1,8 @@
 """Command-line arguments shared by the training scripts, `--config FILE.yaml|json` loading and the saved config.
 
 Every script builds its parser from `add_common_args` plus its own group (`script_parser`) and parses with
-`parse_with_config`: a config file's keys are argument dest names (`learning_rate`, not `--learning-rate`); anything also given on
-the command line wins. The resolved arguments are written to `OUTPUT/train_config.json` (`save_resolved_config`)
+`parse_with_config`: a config file's keys are argument dest names (`learning_rate`, not `--learning-rate`);
+anything also given on the command line wins. The resolved arguments are written to `OUTPUT/train_config.json` (`save_resolved_config`)
 with the git commit and the dataset config's hash under `_`-prefixed keys, so that file works as `--config` again.
 """
 
