@@ -2,7 +2,7 @@
 
 Run: python benchmarks/bench_video_stage.py --pipeline FOLDER --data DATASET_DIR
          [--split test] [--n-scenes 20] [--seeds 0 1] [--steps 25] [--threads 1] [--out FILE.json]
-         [--strengths 0.04 0.2 0.5 1] [--contact-sheet FILE.png]
+         [--strengths 0.04 0.2 0.5 1] [--samplings 1:1] [--contact-sheet FILE.png]
 
 FOLDER is a `SmokeVideoPipeline` folder (its video stage is measured) or a `MotionControlVideoPipeline` folder
 (a trained video stage alone, e.g. `train_video.py`'s final/). Prints a markdown table (rows: learned ways of
@@ -63,6 +63,18 @@ def truth_sheet(pipe: MotionControlVideoPipeline, windows: list[dict], config: V
     return contact_sheet(rows, labels, cell=96)
 
 
+def parse_sampling(text: str) -> tuple[float, int]:
+    """ "S:N" -> (strength S in [0, 1], N >= 1 denoising steps)."""
+    try:
+        strength, steps = text.split(":")
+        result = float(strength), int(steps)
+    except ValueError:
+        raise SystemExit(f"--samplings: expected STRENGTH:STEPS such as 1:1, got {text!r}") from None
+    if not (0.0 <= result[0] <= 1.0 and result[1] >= 1):
+        raise SystemExit(f"--samplings: expected a strength in [0, 1] and steps >= 1, got {text!r}")
+    return result
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pipeline", required=True)
@@ -74,6 +86,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument(
         "--strengths", type=float, nargs="*", default=[], help="extra rows: the shipped defaults at these strengths"
+    )
+    parser.add_argument(
+        "--samplings",
+        nargs="*",
+        default=[],
+        metavar="S:N",
+        help="extra rows: the shipped defaults at strength S with N denoising steps (e.g. 1:1, an x0 model's mean)",
     )
     parser.add_argument("--out", default=None, help="write the per-window values and the summary as JSON")
     parser.add_argument(
@@ -89,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         seeds=tuple(args.seeds),
         num_inference_steps=args.steps,
         strengths=tuple(args.strengths),
+        samplings=tuple(parse_sampling(text) for text in args.samplings),
     )
     pipe = load_video_stage(args.pipeline)
     torch.set_num_threads(args.threads)  # loading may reset it

@@ -9,7 +9,8 @@ colour error, frame 0 vs the first frame):
 - learned: `shipped` (the stage's recorded defaults), `OMCM alone` (guide_scale 0: the guide is the first frame
   repeated, only the OMCM sees ψ), `motion off` (motion_scale 0: neither sees ψ), and `strength S` for each of
   `VideoTruthConfig.strengths` (the shipped defaults but SDEdit's strength: how much the learned refinement adds
-  to, or takes from, the guide);
+  to, or takes from, the guide), `strength S, N steps` for each (S, N) of `VideoTruthConfig.samplings` (the same
+  with N denoising steps; strength 1 with one step from t = T is an x0-predicting model's mean);
 - not learned: `frozen` (the first frame repeated), `advected guide` (the first frame carried along ψ's steady
   flow, `psi_advection`), `physics guide` (the first frame's smoke simulated under ψ guidance and buoyancy,
   `sim.video_guide`, with the stage's recorded settings); `autoencoder round trip` (the true frames through the
@@ -53,6 +54,7 @@ class VideoTruthConfig:
     num_inference_steps: int = 25
     guidance_scale: float | None = None  # the video stage's classifier-free guidance; None: its recorded default
     strengths: tuple[float, ...] = ()  # extra learned rows: the shipped defaults at these SDEdit strengths
+    samplings: tuple[tuple[float, int], ...] = ()  # extra learned rows: (strength, denoising steps)
 
 
 def first_windows(data: str, config: VideoTruthConfig) -> list[dict[str, Any]]:
@@ -92,11 +94,13 @@ def learned_video(
 ) -> np.ndarray:
     """One learned row's frames (F, H, W, 3) in [0, 1]: the stage at its recorded defaults, or an ablation."""
     scales = {"shipped": (1.0, None), "OMCM alone": (1.0, 0.0), "motion off": (0.0, None)}
-    strength = None
+    strength, steps = None, config.num_inference_steps
     if name.startswith("strength "):
-        strength, name = float(name.removeprefix("strength ")), "shipped"
+        value, _, count = name.removeprefix("strength ").partition(", ")
+        strength, name = float(value), "shipped"
+        steps = int(count.removesuffix(" steps").removesuffix(" step")) if count else steps
     if name not in scales:
-        raise ValueError(f"learned_video: expected one of {LEARNED} or 'strength S', got {name!r}")
+        raise ValueError(f"learned_video: expected one of {LEARNED} or 'strength S[, N steps]', got {name!r}")
     motion_scale, guide_scale = scales[name]
     psi = window["psi"][0, 0]
     first = unit_rgb(window["first_frame"])
@@ -110,7 +114,7 @@ def learned_video(
         num_frames=config.num_frames,
         height=height,
         width=width,
-        num_inference_steps=config.num_inference_steps,
+        num_inference_steps=steps,
         guidance_scale=config.guidance_scale,
         motion_scale=motion_scale,
         guide_scale=guide_scale,
@@ -131,7 +135,9 @@ def video_truth_quality(
         scores = [video_fidelity(baseline_video(name, pipe, w, config.num_frames), _unit(w["video"])) for w in windows]
         results[name] = {k: [s[k] for s in scores] for k in FIDELITY_KEYS}
         log(f"{name}: done")
-    for name in (*LEARNED, *(f"strength {s:g}" for s in config.strengths)):
+    extra = [f"strength {s:g}" for s in config.strengths]
+    extra += [f"strength {s:g}, {n} step{'s' if n != 1 else ''}" for s, n in config.samplings]
+    for name in (*LEARNED, *extra):
         for seed in config.seeds:
             scores = [video_fidelity(learned_video(name, pipe, w, seed, config), _unit(w["video"])) for w in windows]
             results[f"{name} (seed {seed})"] = {k: [s[k] for s in scores] for k in FIDELITY_KEYS}

@@ -101,6 +101,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "model's mean residual",
     )
     group.add_argument(
+        "--timestep_spacing",
+        type=str,
+        default=None,
+        choices=["linspace", "leading", "trailing"],
+        help="The saved inference scheduler's spacing [the base's]; \"trailing\": a one-step call starts at t = T "
+        "(with linspace it would run t = 0 only).",
+    )
+    group.add_argument(
         "--zero_init_output",
         action="store_true",
         help="Zero the U-Net's output convolution before training: with --prediction_type sample and "
@@ -217,7 +225,9 @@ def main(args: argparse.Namespace) -> None:
     if args.gradient_checkpointing:
         unet.enable_gradient_checkpointing()
     unet.train()
-    noise_scheduler, inference_scheduler = video_schedulers(base["scheduler_config"], prediction_type)
+    noise_scheduler, inference_scheduler = video_schedulers(
+        base["scheduler_config"], prediction_type, args.timestep_spacing
+    )
 
     # 2. Data and validation sets
     train_dataset, val_windows_dataset, val_clips_dataset = video_datasets(args, unet.config.motion_max_seq_length)

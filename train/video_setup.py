@@ -326,11 +326,15 @@ def video_prediction_type(requested: str | None, base: str, base_frozen: bool, b
     return prediction_type
 
 
-def video_schedulers(scheduler_config: dict, prediction_type: str) -> tuple[DDPMScheduler, DDIMScheduler]:
-    """The training (DDPM) and inference (DDIM) schedulers of the base's config with `prediction_type`."""
+def video_schedulers(
+    scheduler_config: dict, prediction_type: str, timestep_spacing: str | None = None
+) -> tuple[DDPMScheduler, DDIMScheduler]:
+    """The training (DDPM) and inference (DDIM) schedulers of the base's config with `prediction_type`; the
+    inference one saved with the stage, with `timestep_spacing` when given (else the base's)."""
+    spacing = {} if timestep_spacing is None else {"timestep_spacing": timestep_spacing}
     return (
         DDPMScheduler.from_config(scheduler_config, prediction_type=prediction_type),
-        DDIMScheduler.from_config(scheduler_config, prediction_type=prediction_type),
+        DDIMScheduler.from_config(scheduler_config, prediction_type=prediction_type, **spacing),
     )
 
 

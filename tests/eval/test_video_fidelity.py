@@ -60,3 +60,24 @@ def test_the_table_and_the_rows_carry_the_targets():
     assert "≥ 28.50" in markdown_table(summary)
     rows = quality_rows(summary, (0,), 1)
     assert [r.met for r in rows] == [True, True, True, True, True]
+
+
+def test_the_extra_learned_rows_run_the_strength_and_steps_they_name():
+    import torch
+
+    from smoke_video.eval.video_truth_quality import VideoTruthConfig, learned_video
+
+    class Recorder:
+        def __call__(self, prompt, **kwargs):
+            self.kwargs = kwargs
+            return type("Out", (), {"frames": [np.zeros((2, 8, 8, 3), np.float32)]})()
+
+    window = {"prompt": "smoke", "psi": torch.rand(1, 1, 8, 8), "first_frame": torch.rand(3, 8, 8) * 2 - 1}
+    pipe, config = Recorder(), VideoTruthConfig(num_frames=2, num_inference_steps=25)
+    for name, strength, steps in [("shipped", None, 25), ("strength 0.2", 0.2, 25), ("strength 1, 1 step", 1.0, 1)]:
+        learned_video(name, pipe, window, 0, config)
+        assert (pipe.kwargs["strength"], pipe.kwargs["num_inference_steps"]) == (strength, steps)
+    learned_video("strength 0.5, 3 steps", pipe, window, 0, config)
+    assert (pipe.kwargs["strength"], pipe.kwargs["num_inference_steps"]) == (0.5, 3)
+    with pytest.raises(ValueError, match="expected one of"):
+        learned_video("sharpest", pipe, window, 0, config)

@@ -126,7 +126,12 @@ def test_noise_prior_guide_and_motion_loss_are_trained_and_recorded(
     assert config.motion_control_timestep_threshold == 0 and config.sampling_noise_correlation == 0.7
     training = json.loads((tmp_path / "final" / "training.json").read_text())
     assert training["motion_loss_weight"] == 2 and training["noise_correlation"] == 0.5
-    assert training["first_frame_guide"] == {"guide": "advected", "frames_per_unit": 0.8, "physics": {}}
+    assert training["first_frame_guide"] == {
+        "guide": "advected",
+        "frames_per_unit": 0.8,
+        "physics": {},
+        "residual": False,
+    }
     record = read_jsonl(tmp_path / "validation.jsonl")[-1]
     assert "motion_control_gain" in record and "motion_cosine" in record  # validation videos ran with ψ given
     assert 0.0 < record["omcm_gain"] < 2.0  # G swaps the guide's ψ too; omcm_gain swaps the OMCM's image alone

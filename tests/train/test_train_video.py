@@ -109,10 +109,12 @@ def test_a_physics_guided_run_records_its_sampling_defaults_and_caches_each_clip
     argv += ["--first_frame_guide", "physics", "--physics_buoyancy", 0.03, "--noise_correlation", 0.5]
     argv += ["--noise_warp", "true", "--sampling_strength", 0.4, "--max_timestep", 500, "--guide_dropout", 0.5]
     argv += ["--residual_to_guide", "true", "--prediction_type", "sample", "--zero_init_output"]
+    argv += ["--timestep_spacing", "trailing"]
     run_script(train_video, argv)
     trained = MotionControlVideoPipeline.from_pretrained(out / "final")
     config = trained.unet.config
     assert trained.scheduler.config.prediction_type == "sample"
+    assert trained.scheduler.config.timestep_spacing == "trailing"
     assert 0.0 < trained.unet.conv_out.weight.abs().max() < 1e-2  # started from zero, moved by the steps
     assert config.first_frame_guide == "physics" and config.noise_warp is True and config.sampling_strength == 0.4
     assert config.residual_to_guide is True
