@@ -82,20 +82,8 @@ def build_app(
         value = {"background": background, "layers": [], "composite": None}
         return value, "Sketch loaded: draw more strokes, or paint an erase mask on its layer.", None
 
-    def generate(
-        editor: dict | None,
-        prompt: str | None,
-        negative_prompt: str | None,
-        seed: float | None,
-        num_frames: float | None,
-        steps: float | None,
-        guidance_scale: float | None,
-        motion_scale: float | None,
-        style: str | None,
-        style_strength: float | None,
-        style_scale: float | None,
-        progress: gr.Progress = gr.Progress(),
-    ):
+    def generate(editor: dict | None, *controls: str | float | None, progress: gr.Progress = gr.Progress()):
+        """The page's sketch editor and its controls, in `GenerationSettings.from_controls`' order."""
         outputs = {"psi": None, "first_frame": None, "video": None, "simulated": None, "files": [], "run": None}
 
         def emit(status: str) -> tuple:
@@ -105,10 +93,7 @@ def build_app(
 
         try:
             sketch, erase_mask = canvas.sketch_from_editor(editor)
-            settings = GenerationSettings.from_controls(
-                prompt, negative_prompt, seed, num_frames, steps, guidance_scale, motion_scale,
-                style, style_strength, style_scale,
-            )  # fmt: skip
+            settings = GenerationSettings.from_controls(*controls)
             settings.check(max_frames)
         except StudioInputError as err:  # the last results stay on the page
             yield (*[gr.skip()] * 5, _error(str(err)), gr.skip())

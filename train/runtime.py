@@ -23,14 +23,15 @@ from typing import Any
 
 import torch
 from accelerate import Accelerator
-from accelerate.utils import DataLoaderConfiguration, ProjectConfiguration
+from accelerate.utils import DataLoaderConfiguration, ProjectConfiguration, set_seed
 from torch.utils.data import DataLoader, Dataset
 
 from smoke_video.train.args import warmup_steps
 
 
 def make_accelerator(args: argparse.Namespace) -> Accelerator:
-    """An `Accelerator` for `args` (output_dir, gradient_accumulation_steps, mixed_precision, report_to, seed)."""
+    """An `Accelerator` for `args` (output_dir, gradient_accumulation_steps, mixed_precision, report_to, seed), with
+    every RNG seeded from `args.seed` (accelerate's `set_seed`) before the script builds anything."""
     torch.set_num_threads(args.threads)
     project_config = ProjectConfiguration(
         project_dir=args.output_dir, logging_dir=os.path.join(args.output_dir, "logs")
@@ -45,6 +46,7 @@ def make_accelerator(args: argparse.Namespace) -> Accelerator:
     logging.basicConfig(format="%(asctime)s %(levelname)s %(name)s: %(message)s", level=logging.WARNING)
     if args.mixed_precision == "fp16" and accelerator.device.type == "cpu":
         raise ValueError("--mixed_precision: expected 'no' or 'bf16' on CPU, got 'fp16' (CPU has no fp16 autocast)")
+    set_seed(args.seed)
     return accelerator
 
 

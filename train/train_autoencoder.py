@@ -34,7 +34,6 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 import torch.nn.functional as F
-from accelerate.utils import set_seed
 from diffusers import AutoencoderKL
 from diffusers.training_utils import EMAModel
 from torch.utils.data import DataLoader, Dataset
@@ -51,12 +50,7 @@ from smoke_video.train import metrics
 from smoke_video.train.args import parse_with_config, script_parser
 from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import check_smoke_weight, smoke_pixel_weights
-from smoke_video.train.runtime import (
-    make_accelerator,
-    make_dataloader,
-    optimizer_step,
-    prepare_training,
-)
+from smoke_video.train.runtime import make_accelerator, make_dataloader, optimizer_step, prepare_training
 
 
 @dataclass(frozen=True)
@@ -284,7 +278,6 @@ def measure_latent_statistics(vae: AutoencoderKL, loader: DataLoader, max_sample
 
 def main(args: argparse.Namespace) -> None:
     accelerator = make_accelerator(args)
-    set_seed(args.seed)
     start = time.perf_counter()
 
     # 1. Data: ψ is normalised by the train split's max |ψ|, the constant the autoencoder stores.

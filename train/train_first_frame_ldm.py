@@ -25,7 +25,6 @@ import argparse
 import time
 
 import torch
-from accelerate.utils import set_seed
 from diffusers import DDPMScheduler
 from diffusers.training_utils import EMAModel
 
@@ -39,12 +38,7 @@ from smoke_video.train import sketch_ldm_stage as stage
 from smoke_video.train.args import parse_with_config
 from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import check_smoke_weight, conditional_ldm_loss, smoke_pixel_weights
-from smoke_video.train.runtime import (
-    make_accelerator,
-    make_dataloader,
-    optimizer_step,
-    prepare_training,
-)
+from smoke_video.train.runtime import make_accelerator, make_dataloader, optimizer_step, prepare_training
 from smoke_video.train.sketch_ldm_data import (
     PixelWeights,
     SketchPairs,
@@ -144,7 +138,6 @@ def log_validation(pipe, samples: dict, args: argparse.Namespace) -> tuple[dict,
 
 def main(args: argparse.Namespace) -> None:
     accelerator = make_accelerator(args)
-    set_seed(args.seed)
     start = time.perf_counter()
 
     # 1. Frozen autoencoders, the stage's text encoder, data (cached latents by default), the U-Net

@@ -22,7 +22,6 @@ import time
 
 import numpy as np
 import torch
-from accelerate.utils import set_seed
 from diffusers import AutoencoderKL, DDPMScheduler, StableDiffusionPipeline, UNet2DConditionModel
 from diffusers.training_utils import EMAModel
 from torch.utils.data import DataLoader, Dataset, TensorDataset
@@ -37,12 +36,7 @@ from smoke_video.train import checkpointing as ckpt
 from smoke_video.train.args import parse_with_config, script_parser
 from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import denoising_loss, prediction_target, sample_timesteps
-from smoke_video.train.runtime import (
-    make_accelerator,
-    make_dataloader,
-    optimizer_step,
-    prepare_training,
-)
+from smoke_video.train.runtime import make_accelerator, make_dataloader, optimizer_step, prepare_training
 
 
 VALIDATION_TIMESTEP = 500
@@ -191,7 +185,6 @@ def log_validation(pipe: StableDiffusionPipeline, noise_scheduler, val: dict, ar
 
 def main(args: argparse.Namespace) -> None:
     accelerator = make_accelerator(args)
-    set_seed(args.seed)
     start = time.perf_counter()
     config = presets.resolve_config(args.model_preset)
 

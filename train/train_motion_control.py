@@ -31,7 +31,6 @@ import time
 from pathlib import Path
 
 import torch
-from accelerate.utils import set_seed
 from diffusers.training_utils import EMAModel
 
 from smoke_video.models.motion_control_adapter import CONDITIONS
@@ -149,7 +148,6 @@ def select_trainable(unet, mode: str) -> None:
 
 def main(args: argparse.Namespace) -> None:
     accelerator = make_accelerator(args)
-    set_seed(args.seed)
     start = time.perf_counter()
 
     # 1. The video model (frozen VAE, text encoder; the U-Net as --trainable says) and the OMCM

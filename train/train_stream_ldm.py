@@ -17,7 +17,6 @@ import argparse
 import time
 
 import torch
-from accelerate.utils import set_seed
 from diffusers import AutoencoderKL, DDPMScheduler
 
 from smoke_video.eval.psi_agreement import pearson, velocity_cosine
@@ -28,12 +27,7 @@ from smoke_video.train import sketch_ldm_stage as stage
 from smoke_video.train.args import parse_with_config
 from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.objectives import conditional_ldm_loss
-from smoke_video.train.runtime import (
-    make_accelerator,
-    make_dataloader,
-    optimizer_step,
-    prepare_training,
-)
+from smoke_video.train.runtime import make_accelerator, make_dataloader, optimizer_step, prepare_training
 from smoke_video.train.sketch_ldm_data import SketchPairs, cache_latents, training_latents, validation_samples
 
 
@@ -83,7 +77,6 @@ def log_validation(pipe, samples: dict, args: argparse.Namespace) -> tuple[dict,
 
 def main(args: argparse.Namespace) -> None:
     accelerator = make_accelerator(args)
-    set_seed(args.seed)
     start = time.perf_counter()
 
     # 1. Frozen autoencoders, data (cached latents by default), the U-Net

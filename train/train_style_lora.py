@@ -32,7 +32,6 @@ from pathlib import Path
 import numpy as np
 import PIL.Image
 import torch
-from accelerate.utils import set_seed
 from diffusers import DDPMScheduler, StableDiffusionImg2ImgPipeline
 from diffusers.training_utils import EMAModel
 from diffusers.utils import convert_unet_state_dict_to_peft
@@ -234,7 +233,6 @@ def write_style_record(folder: str, args: argparse.Namespace, prompt: str, descr
 
 def main(args: argparse.Namespace) -> None:
     accelerator = make_accelerator(args)
-    set_seed(args.seed)
     start = time.perf_counter()
 
     # 1. The frozen base pipeline, a LoRA on its U-Net

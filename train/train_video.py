@@ -31,7 +31,6 @@ import time
 from pathlib import Path
 
 import torch
-from accelerate.utils import set_seed
 from diffusers import AutoencoderKL, DDIMScheduler, MotionAdapter, UNet2DConditionModel
 from diffusers.training_utils import EMAModel
 from transformers import CLIPTextModel, CLIPTokenizer
@@ -75,39 +74,35 @@ TRAIN_UNET = ("motion", "motion_and_conv_in", "all")
 IMAGE_FOLDER_PARTS = ("unet", "vae", "text_encoder", "tokenizer", "scheduler")
 
 
+FOLDER_FLAGS = {  # where the video model's parts come from
+    "--image_unet": "Folder with unet/ vae/ text_encoder/ tokenizer/ scheduler/.",
+    "--motion_adapter": "AnimateDiff MotionAdapter folder [new, zero-initialised].",
+    "--init_video_unet": "Warm start: a folder whose unet/ is a trained video U-Net (then --image_unet's unet/ is not "
+    "read).",
+}
+SCHEDULER_FLAGS = {  # what the stage's schedulers are built with; not given: the base's
+    "--prediction_type": (
+        ["epsilon", "v_prediction", "sample"],
+        "[the base's]; \"sample\" (x0) with --residual_to_guide true: the one-step sample at t = T is the model's "
+        "mean residual",
+    ),
+    "--timestep_spacing": (
+        ["linspace", "leading", "trailing"],
+        "The saved inference scheduler's spacing [the base's]; \"trailing\": a one-step call starts at t = T (with "
+        "linspace it would run t = 0 only).",
+    ),
+}
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description="Train the video U-Net: motion modules + first-frame channels.")
     add_common_args(parser)
     group = parser.add_argument_group("video U-Net")
-    group.add_argument(
-        "--image_unet", type=str, default=None, help="Folder with unet/ vae/ text_encoder/ tokenizer/ scheduler/."
-    )
-    group.add_argument(
-        "--motion_adapter", type=str, default=None, help="AnimateDiff MotionAdapter folder [new, zero-initialised]."
-    )
-    group.add_argument(
-        "--init_video_unet",
-        type=str,
-        default=None,
-        help="Warm start: a folder whose unet/ is a trained video U-Net (then --image_unet's unet/ is not read).",
-    )
+    for flag, help_text in FOLDER_FLAGS.items():
+        group.add_argument(flag, type=str, default=None, help=help_text)
     group.add_argument("--train_unet", type=str, default="motion_and_conv_in", choices=TRAIN_UNET)
-    group.add_argument(
-        "--prediction_type",
-        type=str,
-        default=None,
-        choices=["epsilon", "v_prediction", "sample"],
-        help='[the base\'s]; "sample" (x0) with --residual_to_guide true: the one-step sample at t = T is the '
-        "model's mean residual",
-    )
-    group.add_argument(
-        "--timestep_spacing",
-        type=str,
-        default=None,
-        choices=["linspace", "leading", "trailing"],
-        help="The saved inference scheduler's spacing [the base's]; \"trailing\": a one-step call starts at t = T "
-        "(with linspace it would run t = 0 only).",
-    )
+    for flag, (choices, help_text) in SCHEDULER_FLAGS.items():
+        group.add_argument(flag, type=str, default=None, choices=choices, help=help_text)
     group.add_argument(
         "--zero_init_output",
         action="store_true",
@@ -184,7 +179,6 @@ def select_trainable(unet: UNetMotionControlModel, mode: str) -> None:
 
 def main(args: argparse.Namespace) -> None:
     accelerator = make_accelerator(args)
-    set_seed(args.seed)
     start = time.perf_counter()
     config = presets.resolve_config(args.model_preset)
 

@@ -51,6 +51,14 @@ PHYSICS_FLAG_HELP = {  # the physics guide's float settings (`PhysicsGuideSettin
     "decay": "the smoke's decay rate per unit time [the U-Net's, 0.01]",
 }
 
+SWITCH_FLAG_HELP = {  # the U-Net's on/off settings, one --<key> true|false flag each (not given: the U-Net's own)
+    "noise_warp": "Move the shared noise along ψ's flow (training and the sampling default) [the U-Net's, false].",
+    "guide_residual": "Sampling default saved in the U-Net's config: decode only what sampling changed, on top of "
+    "the guide's own frames [the U-Net's, false].",
+    "residual_to_guide": "Denoise the clip's residual to its guide's latents, z - z_guide, instead of z (saved in the "
+    "U-Net's config; the pipeline adds the guide back) [the U-Net's, false].",
+}
+
 
 def add_video_data_args(parser: argparse.ArgumentParser) -> None:
     """Clip sampling and validation-video arguments shared by the two video scripts."""
@@ -109,34 +117,13 @@ def add_video_model_args(parser: argparse.ArgumentParser) -> None:
         help="Physics guide: simulator steps per video frame [the U-Net's, else the data's sample stride x its "
         "steps per stored frame].",
     )
-    group.add_argument(
-        "--noise_warp",
-        type=str,
-        default=None,
-        choices=["true", "false"],
-        help="Move the shared noise along ψ's flow (training and the sampling default) [the U-Net's, false].",
-    )
+    for key, help_text in SWITCH_FLAG_HELP.items():
+        group.add_argument(f"--{key}", type=str, default=None, choices=["true", "false"], help=help_text)
     group.add_argument(
         "--sampling_strength",
         type=float,
         default=None,
         help="SDEdit strength the pipelines sample with by default, saved in the U-Net's config [the U-Net's, 1].",
-    )
-    group.add_argument(
-        "--guide_residual",
-        type=str,
-        default=None,
-        choices=["true", "false"],
-        help="Sampling default saved in the U-Net's config: decode only what sampling changed, on top of the "
-        "guide's own frames [the U-Net's, false].",
-    )
-    group.add_argument(
-        "--residual_to_guide",
-        type=str,
-        default=None,
-        choices=["true", "false"],
-        help="Denoise the clip's residual to its guide's latents, z - z_guide, instead of z (saved in the U-Net's "
-        "config; the pipeline adds the guide back) [the U-Net's, false].",
     )
     group.add_argument(
         "--sampling_guidance_scale", type=float, default=None, help="The saved text guidance [the base's, 7.5]."
@@ -202,14 +189,11 @@ def apply_video_model_args(unet: UNetMotionControlModel, args: argparse.Namespac
             if value is not None:
                 settings[key] = value
         unet.register_to_config(physics_guide=PhysicsGuideSettings.from_dict(settings).to_dict())
-    if args.noise_warp is not None:
-        unet.register_to_config(noise_warp=args.noise_warp == "true")
     if args.sampling_strength is not None:
         unet.register_to_config(sampling_strength=args.sampling_strength)
-    if args.guide_residual is not None:
-        unet.register_to_config(guide_residual=args.guide_residual == "true")
-    if args.residual_to_guide is not None:
-        unet.register_to_config(residual_to_guide=args.residual_to_guide == "true")
+    for key in SWITCH_FLAG_HELP:
+        if getattr(args, key) is not None:
+            unet.register_to_config(**{key: getattr(args, key) == "true"})
     return guide_settings(unet)
 
 

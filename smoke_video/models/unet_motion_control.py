@@ -187,16 +187,17 @@ class UNetMotionControlModel(UNetMotionModel):
             raise ValueError(f"first_frame_guide: expected one of {FIRST_FRAME_GUIDES}, got {first_frame_guide!r}")
         if physics_guide is not None and not isinstance(physics_guide, dict):
             raise ValueError(f"physics_guide: expected a dict of settings or None, got {type(physics_guide).__name__}")
-        if not isinstance(noise_warp, bool):
-            raise ValueError(f"noise_warp: expected a bool, got {noise_warp!r}")
+        for name, value in (
+            ("noise_warp", noise_warp),
+            ("guide_residual", guide_residual),
+            ("residual_to_guide", residual_to_guide),
+        ):
+            if not isinstance(value, bool):
+                raise ValueError(f"{name}: expected a bool, got {value!r}")
         if sampling_strength is not None and not (
             isinstance(sampling_strength, (int, float)) and 0.0 <= sampling_strength <= 1.0
         ):
             raise ValueError(f"sampling_strength: expected a number in [0, 1] or None, got {sampling_strength!r}")
-        if not isinstance(guide_residual, bool):
-            raise ValueError(f"guide_residual: expected a bool, got {guide_residual!r}")
-        if not isinstance(residual_to_guide, bool):
-            raise ValueError(f"residual_to_guide: expected a bool, got {residual_to_guide!r}")
         expected_in = 2 * out_channels + 1 if first_frame_conditioning else out_channels
         if in_channels != expected_in:
             raise ValueError(

@@ -337,6 +337,13 @@ def _uniform_psi(speed: float = 2.0) -> torch.Tensor:
     return speed * (S - rows)  # u = dψ/dy = speed: everything moves right
 
 
+def _guide_latents(guided: MotionControlVideoPipeline, psi: torch.Tensor) -> torch.Tensor:
+    """The encoded guide (1, C, F, h, w) of `_inputs()`'s first frame along `psi`, as the pipeline builds it."""
+    image = guided.prepare_first_frame(_inputs()["first_frame"], 1, S, S)
+    frames = guided.guide_frames(image, guided.prepare_psi_field(psi, 1, S, S), F, 1.0)
+    return encode_video_frames(guided.vae, frames)
+
+
 def test_a_physics_guide_needs_psi_and_follows_it(components):
     guided = _guided_pipe(components, first_frame_guide="physics", physics_guide={"guidance": 1.0, "buoyancy": 0.0})
     with pytest.raises(ValueError, match="psi: expected the stream function"):
@@ -352,13 +359,9 @@ def test_a_physics_guide_needs_psi_and_follows_it(components):
 
 
 def test_strength_0_returns_the_guide_through_the_vae_and_below_1_runs_the_last_steps(components):
-    from smoke_video.pipelines.latents import encode_video_frames
-
     guided = _guided_pipe(components, first_frame_guide="physics")
     psi = _uniform_psi(0.5)
-    image = guided.prepare_first_frame(_inputs()["first_frame"], 1, S, S)
-    frames = guided.guide_frames(image, guided.prepare_psi_field(psi, 1, S, S), F, 1.0)
-    guide_latents = encode_video_frames(guided.vae, frames)
+    guide_latents = _guide_latents(guided, psi)
     latents = guided(**_inputs(psi=psi, strength=0.0, output_type="latent")).frames
     assert torch.allclose(latents, guide_latents, atol=1e-5)
     steps = []
@@ -420,9 +423,7 @@ def test_the_guide_residual_keeps_the_guides_pixels_where_sampling_leaves_them(c
 def test_a_residual_u_net_samples_the_residual_and_gets_the_guide_added_back(components):
     guided = _guided_pipe(components, first_frame_guide="physics", residual_to_guide=True)
     psi = _uniform_psi(0.5)
-    image = guided.prepare_first_frame(_inputs()["first_frame"], 1, S, S)
-    frames = guided.guide_frames(image, guided.prepare_psi_field(psi, 1, S, S), F, 1.0)
-    guide_latents = encode_video_frames(guided.vae, frames)
+    guide_latents = _guide_latents(guided, psi)
     # strength 0: no step, the zero residual -> exactly the guide's latents
     unchanged = guided(**_inputs(psi=psi, strength=0.0, output_type="latent")).frames
     assert torch.allclose(unchanged, guide_latents, atol=1e-6)
