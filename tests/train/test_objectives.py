@@ -4,6 +4,7 @@ import pytest
 import torch
 from diffusers import DDPMScheduler, UNet2DModel
 
+from smoke_video.pipelines.components import build_stage_components
 from smoke_video.pipelines.latents import concat_condition
 from smoke_video.train.objectives import (
     conditional_ldm_loss,
@@ -16,18 +17,8 @@ from smoke_video.train.objectives import (
 
 
 def tiny_ldm_unet() -> UNet2DModel:
-    torch.manual_seed(0)
-    return UNet2DModel(
-        sample_size=8,
-        in_channels=4,
-        out_channels=2,
-        block_out_channels=(8, 8),
-        layers_per_block=1,
-        norm_num_groups=2,
-        down_block_types=("DownBlock2D", "AttnDownBlock2D"),
-        up_block_types=("AttnUpBlock2D", "UpBlock2D"),
-        attention_head_dim=4,
-    )
+    """The tiny preset's sketch -> ψ U-Net: 4 latent + 4 condition channels in, 4 out, 8², random weights."""
+    return build_stage_components("stream", "tiny", seed=0)["unet"]
 
 
 def gen(seed: int = 0) -> torch.Generator:
@@ -58,7 +49,7 @@ class OracleUNet(torch.nn.Module):
 
 def test_conditional_ldm_loss_backward_seeded_and_conditioned():
     unet = tiny_ldm_unet()
-    latents, cond = torch.randn(2, 2, 8, 8), torch.randn(2, 2, 8, 8)
+    latents, cond = torch.randn(2, 4, 8, 8), torch.randn(2, 4, 8, 8)
     loss = conditional_ldm_loss(unet, DDPMScheduler(), latents, cond, generator=gen())
     assert loss.ndim == 0 and torch.isfinite(loss)
     loss.backward()
@@ -111,7 +102,7 @@ def test_video_loss_on_5d_latents_passes_conditions_and_fixed_noise_compares():
 def test_loss_rejects_mismatched_shapes_and_unknown_prediction_type():
     unet = tiny_ldm_unet()
     with pytest.raises(ValueError, match="in_channels"):
-        conditional_ldm_loss(unet, DDPMScheduler(), torch.randn(1, 2, 8, 8), torch.randn(1, 3, 8, 8))
+        conditional_ldm_loss(unet, DDPMScheduler(), torch.randn(1, 4, 8, 8), torch.randn(1, 3, 8, 8))
     with pytest.raises(ValueError, match="same batch and spatial size"):
         concat_condition(torch.randn(1, 2, 8, 8), torch.randn(1, 2, 4, 4))
     scheduler = DDPMScheduler()
