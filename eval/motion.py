@@ -64,14 +64,6 @@ def _resize_to_video(fields: np.ndarray, height: int, width: int, caller: str) -
     return out, ky, kx
 
 
-def resample_psi(psi: np.ndarray, height: int, width: int) -> np.ndarray:
-    """ψ (P, h, w) bilinearly resized to (P, H, W), values scaled by k² (k = H/h): flow in new pixels is k times larger."""
-    if psi.shape[1:] == (height, width):
-        return psi.astype(np.float32)
-    out, ky, kx = _resize_to_video(psi, height, width, "resample_psi")
-    return out * np.float32(ky * kx)
-
-
 def resample_flow(flow: np.ndarray, height: int, width: int) -> np.ndarray:
     """Flow (P, h, w, 2) in pixels bilinearly resized to (P, H, W, 2), values scaled by k = H/h (pixels get smaller)."""
     if flow.shape[1:3] == (height, width):

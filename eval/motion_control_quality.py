@@ -9,7 +9,7 @@ window's first-frame ψ, which the OMCM sees for every frame. The motion target 
   image fed to the OMCM; also scored against the ψ it was fed, which a ψ-following video matches);
 - floor: the random-weight pipeline at motion_scale = 1; ceiling: the window's ground-truth video.
 
-Issue 10's target: cosine ≥ 0.35 and ≥ 0.10 above both controls. Frame 0 is compared with the conditioning
+The target: cosine ≥ 0.35 and ≥ 0.10 above both controls. Frame 0 is compared with the conditioning
 frame (PSNR, every clip ≥ 22 dB); its ceiling is the video VAE's round trip of that frame.
 """
 

@@ -431,11 +431,12 @@ def test_a_residual_u_net_samples_the_residual_and_gets_the_guide_added_back(com
     seen = {}
 
     def keep(pipe, i, t, kwargs):
-        seen["latents"] = kwargs["latents"].clone()
+        seen["latents"], seen["steps"] = kwargs["latents"].clone(), pipe.num_timesteps
         return kwargs
 
     out = guided(**_inputs(psi=psi, strength=1.0, output_type="latent", callback_on_step_end=keep)).frames
     assert torch.allclose(out, guide_latents + seen["latents"], atol=1e-5)
+    assert seen["steps"] == 2  # the call's denoising steps, as diffusers' pipelines report them to callbacks
     assert not torch.allclose(out, guide_latents, atol=1e-3)
     # frame 0's residual is pinned to zero with first_frame_replacement: frame 0 is the first frame's latent
     pinned = guided(**_inputs(psi=psi, strength=1.0, output_type="latent", first_frame_replacement=True)).frames

@@ -7,8 +7,13 @@ from smoke_video.sim.advect import advect_maccormack, advect_velocity
 from smoke_video.sim.analytic import random_velocity, taylor_green_psi
 from smoke_video.sim.grid import divergence
 from smoke_video.sim.guide import GuideField
-from smoke_video.sim.kernels import advect_maccormack_fast, advect_velocity_fast, divergence_fast
-from smoke_video.sim.project import project_direct
+from smoke_video.sim.kernels import (
+    advect_maccormack_fast,
+    advect_velocity_fast,
+    divergence_fast,
+    subtract_gradient_inplace,
+)
+from smoke_video.sim.project import project_direct, subtract_gradient
 from smoke_video.sim.scene import random_scene_params
 from smoke_video.sim.simulate import warm_up
 from smoke_video.sim.step import reference_substep, step, substep
@@ -31,6 +36,12 @@ def test_advection_kernels_match_reference():
     rho = _smooth_density(h, w)
     assert np.abs(advect_maccormack_fast(rho, u, v, 1.3) - advect_maccormack(rho, u, v, 1.3)).max() <= 1e-4
     assert np.abs(divergence_fast(u, v) - divergence(u, v)).max() == 0
+    p = _smooth_density(h, w)  # any cell field stands in for a pressure
+    ref_u, ref_v = subtract_gradient(u, v, p)
+    fast_u, fast_v = u.copy(), v.copy()
+    subtract_gradient_inplace(fast_u, fast_v, p)
+    assert np.abs(fast_u - ref_u).max() <= 1e-6 and np.abs(fast_v - ref_v).max() <= 1e-6
+    assert np.abs(ref_u - u).max() > 1e-3  # the gradient was subtracted
 
 
 @pytest.mark.parametrize("family", ["wind", "noise"])
