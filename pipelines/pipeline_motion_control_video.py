@@ -285,8 +285,9 @@ class MotionControlVideoPipeline(
             strength: how far the guide (the first frame repeated for a "static" U-Net) is noised to start from
                 (SDEdit, Meng et al. 2022; `strength` in diffusers' video-to-video pipelines): the last
                 round(strength x num_inference_steps) steps run, from the guide's latents noised to the first of
-                them. 1 = from pure noise; 0 = no step at all: the guide through the VAE. Default: the U-Net's
-                `sampling_strength`, else 1.
+                them (a `residual_to_guide` U-Net: from the zero residual noised, the same start; its samples get
+                the guide's latents added back). 1 = from pure noise; 0 = no step at all: the guide through the
+                VAE. Default: the U-Net's `sampling_strength`, else 1.
             noise_warp: move the shared part of the initial noise along ψ's flow from frame to frame
                 (`warped_video_noise`, the idea of Go-with-the-Flow) instead of keeping it in place (PYoCo's mixed
                 prior). Needs `psi`. Default: the U-Net's `noise_warp` (what it was trained with).
