@@ -1,6 +1,6 @@
 """`smoke-video generate` end to end: the whole process (import + load + call + write), and where its time goes.
 
-Run: python benchmarks/bench_generate.py [--runs 5] [--example swirl] [--skip-process] [--skip-stages]
+Run: python benchmarks/bench_generate.py [--runs 5] [--example swirl] [--style NAME] [--skip-process] [--skip-stages]
 
 1. Whole process: `smoke-video generate --example NAME --out TMP` run `--runs` times as a fresh process; the
    median wall and the median CPU seconds (user + sys of the child, which contention by other processes inflates
@@ -10,6 +10,8 @@ Run: python benchmarks/bench_generate.py [--runs 5] [--example swirl] [--skip-pr
 3. In this process: the pipeline's load (`from_pretrained` of the shipped folder, its checks included) and one
    call, broken down by stage (sketch read + letterbox, sketch -> psi, first frame, video, the rest), each stage
    timed by a thin wrapper around its stage pipeline, then the files written as `generate` writes them.
+4. With `--style NAME`: what `generate --style NAME` adds, runs without and with it alternated, the median of the
+   per-pair differences.
 """
 
 from __future__ import annotations
@@ -56,6 +58,24 @@ def bench_process(example: str, runs: int, extra: list[str]) -> dict[str, Any]:
         "wall_median_s": round(statistics.median(walls), 2),
         "wall_s": [round(w, 2) for w in walls],
         "cpu_median_s": round(statistics.median(cpus), 2),
+    }
+
+
+def bench_style_cost(example: str, runs: int, style: str) -> dict[str, Any]:
+    """What `--style NAME` adds to the whole process: runs without and with it alternated (load drift hits both),
+    the median of the per-pair differences."""
+    exe = str(Path(sys.executable).with_name("smoke-video"))
+    plain, styled = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(runs):
+            base = [exe, "generate", "--example", example]
+            plain.append(run_process([*base, "--out", f"{tmp}/plain{i}"])[0])
+            styled.append(run_process([*base, "--style", style, "--out", f"{tmp}/styled{i}"])[0])
+    return {
+        "runs": runs,
+        "without_s": [round(w, 2) for w in plain],
+        "with_s": [round(w, 2) for w in styled],
+        "added_median_s": round(statistics.median(b - a for a, b in zip(plain, styled)), 2),
     }
 
 
@@ -154,6 +174,7 @@ def main() -> None:
     parser.add_argument(
         "--threads", default="", help="comma-separated --threads values to time the process with (default: its own)"
     )
+    parser.add_argument("--style", default=None, help="also time what `--style NAME` adds (alternated pairs)")
     parser.add_argument("--skip-process", action="store_true")
     parser.add_argument("--skip-stages", action="store_true")
     args = parser.parse_args()
@@ -168,6 +189,10 @@ def main() -> None:
             name = " ".join(["generate --example", args.example, *extra])
             report[name] = bench_process(args.example, args.runs, extra)
         report["imports (fresh process, median of 3, wall s)"] = bench_imports()
+    if args.style:
+        report[f"generate --example {args.example} --style {args.style} - without"] = bench_style_cost(
+            args.example, args.runs, args.style
+        )
     if not args.skip_stages:
         import torch
 
