@@ -135,12 +135,16 @@ def sample_timesteps(
     noise_scheduler: SchedulerMixin,
     generator: torch.Generator | None = None,
     high: int | None = None,
+    low: int | None = None,
 ) -> torch.Tensor:
-    """t ~ U{0, ..., T-1} (Ho et al. 2020), or U{0, ..., high-1}, int64 (batch_size,) on the generator's device."""
+    """t ~ U{0, ..., T-1} (Ho et al. 2020), or U{low, ..., high-1}, int64 (batch_size,) on the generator's device."""
     device = generator.device if generator is not None else torch.device("cpu")
     num_train = noise_scheduler.config.num_train_timesteps
     high = num_train if high is None else min(int(high), num_train)
-    return torch.randint(0, high, (batch_size,), generator=generator, device=device)
+    low = 0 if low is None else int(low)
+    if not 0 <= low < high:
+        raise ValueError(f"timesteps: expected 0 <= low < high = {high}, got low = {low}")
+    return torch.randint(low, high, (batch_size,), generator=generator, device=device)
 
 
 def conditional_ldm_loss(

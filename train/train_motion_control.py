@@ -123,6 +123,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.gain_windows < 2:
         raise ValueError(f"--gain_windows: expected >= 2, got {args.gain_windows}")
     check_video_model_args(args)
+    if args.min_timestep is not None:
+        raise ValueError(
+            "--min_timestep: train_motion_control draws its timesteps with --high_timestep_probability; "
+            f"--min_timestep is train_video's, got {args.min_timestep}"
+        )
     if args.motion_control_timestep_threshold is not None and not 0 <= args.motion_control_timestep_threshold < 1000:
         raise ValueError(
             f"--motion_control_timestep_threshold: expected [0, 1000), got {args.motion_control_timestep_threshold}"

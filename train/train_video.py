@@ -282,7 +282,9 @@ def main(args: argparse.Namespace) -> None:
     for batch in run.batches(train_dataloader):
         with accelerator.accumulate(unet):
             inputs, noise = video_step_inputs(batch, args, vae, tokenizer, text_encoder, unet, guide)
-            timesteps = sample_timesteps(inputs.latents.shape[0], noise_scheduler, high=args.max_timestep)
+            timesteps = sample_timesteps(
+                inputs.latents.shape[0], noise_scheduler, high=args.max_timestep, low=args.min_timestep
+            )
             loss = video_loss(
                 unet,
                 noise_scheduler,

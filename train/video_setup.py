@@ -132,6 +132,13 @@ def add_video_model_args(parser: argparse.ArgumentParser) -> None:
         "--max_timestep", type=int, default=None, help="Draw training timesteps below this [all of them]."
     )
     group.add_argument(
+        "--min_timestep",
+        type=int,
+        default=None,
+        help="Draw training timesteps at or above this [0]: a model sampled in one step from t = T (an x0 "
+        "model's mean) is trained where it is used.",
+    )
+    group.add_argument(
         "--guide_dropout",
         type=float,
         default=0.0,
@@ -161,6 +168,12 @@ def check_video_model_args(args: argparse.Namespace) -> None:
         raise ValueError(f"--sampling_strength: expected [0, 1], got {args.sampling_strength}")
     if args.max_timestep is not None and not 1 <= args.max_timestep <= 1000:
         raise ValueError(f"--max_timestep: expected an integer in [1, 1000], got {args.max_timestep}")
+    if args.min_timestep is not None:
+        high = 1000 if args.max_timestep is None else args.max_timestep
+        if not 0 <= args.min_timestep < high:
+            raise ValueError(
+                f"--min_timestep: expected an integer in [0, {high}) (below --max_timestep), got {args.min_timestep}"
+            )
     if not 0.0 <= args.guide_dropout <= 1.0:
         raise ValueError(f"--guide_dropout: expected [0, 1], got {args.guide_dropout}")
     physics = {key: getattr(args, f"physics_{key}") for key in (*PHYSICS_FLAG_HELP, "steps_per_frame")}

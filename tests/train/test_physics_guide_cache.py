@@ -1,6 +1,7 @@
 """The video scripts' physics guide: cached per clip, encoded like the pipeline's, dropped per clip on request."""
 
 import numpy as np
+import pytest
 import torch
 
 from smoke_video.sim.dataset_reader import SmokeDataset
@@ -35,3 +36,7 @@ def test_timesteps_can_be_drawn_below_a_bound():
 
     t = sample_timesteps(4096, Scheduler(), torch.Generator().manual_seed(0), high=300)
     assert int(t.max()) < 300 and int(t.min()) >= 0 and int(t.max()) > 250
+    t = sample_timesteps(4096, Scheduler(), torch.Generator().manual_seed(0), low=900)
+    assert int(t.min()) == 900 and int(t.max()) == 999  # t = T - 1 included: the one-step mean's timestep
+    with pytest.raises(ValueError, match="timesteps: expected 0 <= low < high = 300, got low = 300"):
+        sample_timesteps(4, Scheduler(), high=300, low=300)

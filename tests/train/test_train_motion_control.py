@@ -148,3 +148,7 @@ def test_bad_video_model_arguments(micro_dataset, video_final, tmp_path, run_scr
         run_script(train_motion_control, args + ["--sampling_noise_correlation", 1.0])
     with pytest.raises(ValueError, match="--motion_loss_weight: expected >= 0, got -1.0"):
         run_script(train_motion_control, args + ["--motion_loss_weight", -1])
+    with pytest.raises(ValueError, match=r"--min_timestep: expected an integer in \[0, 500\)"):
+        run_script(train_motion_control, args + ["--max_timestep", 500, "--min_timestep", 500])
+    with pytest.raises(ValueError, match="--min_timestep: train_motion_control draws its timesteps with"):
+        run_script(train_motion_control, args + ["--min_timestep", 900])

@@ -108,6 +108,7 @@ def test_a_physics_guided_run_records_its_sampling_defaults_and_caches_each_clip
     argv += ["--num_validation_windows", 2, "--validation_videos", 0, "--train_unet", "all"]
     argv += ["--first_frame_guide", "physics", "--physics_buoyancy", 0.03, "--noise_correlation", 0.5]
     argv += ["--noise_warp", "true", "--sampling_strength", 0.4, "--max_timestep", 500, "--guide_dropout", 0.5]
+    argv += ["--min_timestep", 100]
     argv += ["--residual_to_guide", "true", "--prediction_type", "sample", "--zero_init_output"]
     argv += ["--timestep_spacing", "trailing"]
     run_script(train_video, argv)
