@@ -34,6 +34,7 @@ from smoke_video.pipelines.pipeline_sketch_to_first_frame import (
     SketchToFirstFramePipeline,
 )
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
+from smoke_video.threads import set_torch_threads
 
 
 def parse_sampler(text: str) -> tuple[str, int, float]:
@@ -77,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", default=None, help="write the results here as JSON")
     args = parser.parse_args(argv)
-    torch.set_num_threads(args.threads)
+    set_torch_threads(args.threads)
     start = time.perf_counter()
     stage = load_stage(args.stage)
     stage.set_progress_bar_config(disable=True)

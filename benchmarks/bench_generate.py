@@ -194,9 +194,9 @@ def main() -> None:
             args.example, args.runs, args.style
         )
     if not args.skip_stages:
-        import torch
+        from smoke_video.threads import set_torch_threads
 
-        torch.set_num_threads(1)  # as `generate` (its --threads default)
+        set_torch_threads(1)  # as `generate` (its --threads default)
         report["stages (this process, 1 torch thread, s)"] = bench_stages(args.example)
     report["load_average_after"] = [round(x, 2) for x in os.getloadavg()]
     print(json.dumps(report, indent=1))

@@ -36,6 +36,7 @@ from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 from smoke_video.pipelines.style_library import LORA_FILE, read_style_record, resolve_style
 from smoke_video.pretrained import default_pipeline_path
 from smoke_video.sim.procedural_style import get_style
+from smoke_video.threads import set_torch_threads
 
 
 LATE_FRAME = 15
@@ -188,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--contact-sheet", default=None, help="write the contact sheet PNG")
     parser.add_argument("--strengths", type=float, nargs="+", default=None, help="only sweep these strengths")
     args = parser.parse_args(argv)
-    torch.set_num_threads(args.threads)
+    set_torch_threads(args.threads)
     folder = args.pipeline or str(default_pipeline_path())
     pipe = SmokeVideoPipeline.from_pretrained(folder)
     pipe.set_progress_bar_config(disable=True)

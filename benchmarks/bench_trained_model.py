@@ -28,6 +28,7 @@ from smoke_video.eval.quality_table import markdown_table, rows_json
 from smoke_video.models.unet_motion_control import default_noise_correlation
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 from smoke_video.pipelines.presets import PRESETS
+from smoke_video.threads import set_torch_threads
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -102,7 +103,7 @@ def load_pipeline(name: str) -> tuple[SmokeVideoPipeline, str]:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    torch.set_num_threads(args.threads)
+    set_torch_threads(args.threads)
     config = QualityConfig(
         split=args.split,
         n_sketches=args.n_sketches,

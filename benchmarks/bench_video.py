@@ -18,6 +18,8 @@ from collections.abc import Callable
 
 import torch
 
+from smoke_video.threads import set_torch_threads
+
 
 def _rss_bytes() -> int:
     """Current resident set size of this process (Linux /proc)."""
@@ -146,7 +148,7 @@ def main() -> None:
     parser.add_argument("--skip-sd15", action="store_true", help="skip the SD1.5-sized step")
     args = parser.parse_args()
     if args.threads is not None:
-        torch.set_num_threads(args.threads)
+        set_torch_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     bench_tiny(args.steps, args.repeats)
     if not args.skip_sd15:

@@ -37,6 +37,7 @@ from smoke_video.eval.video_truth_quality import (
 from smoke_video.image_range import unit_rgb
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
+from smoke_video.threads import set_torch_threads
 
 
 def load_video_stage(folder: str) -> MotionControlVideoPipeline:
@@ -101,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         help="write a PNG: for six windows, the truth's frames 0/5/10/15 then the shipped video's (seed 0)",
     )
     args = parser.parse_args(argv)
-    torch.set_num_threads(args.threads)
+    set_torch_threads(args.threads)
     config = VideoTruthConfig(
         split=args.split,
         n_scenes=args.n_scenes,
@@ -111,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         samplings=tuple(parse_sampling(text) for text in args.samplings),
     )
     pipe = load_video_stage(args.pipeline)
-    torch.set_num_threads(args.threads)  # loading may reset it
+    set_torch_threads(args.threads)  # loading may reset it (accelerate, transformers)
     start = time.perf_counter()
     windows = first_windows(args.data, config)
     results = video_truth_quality(pipe, windows, config, log=lambda m: print(m, file=sys.stderr, flush=True))

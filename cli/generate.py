@@ -404,9 +404,10 @@ def run(args: argparse.Namespace) -> int:
 
     from smoke_video.models.unet_motion_control import default_noise_correlation
     from smoke_video.pipelines.pipeline_smoke_video import RandomWeightsWarning
+    from smoke_video.threads import set_torch_threads
 
     _check_args(args)
-    torch.set_num_threads(args.threads)
+    set_torch_threads(args.threads)
     out = prepare_output_dir(args.out)  # before any work: a bad --out costs nothing
     if args.dataset is not None:
         jobs = _dataset_jobs(args, out)

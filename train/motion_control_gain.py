@@ -40,6 +40,7 @@ from smoke_video.models.unet_motion_control import UNetMotionControlModel
 from smoke_video.pipelines.latents import mixed_video_noise
 from smoke_video.sim.dataset_reader import SmokeDataset
 from smoke_video.sim.video_guide import PhysicsGuideSettings
+from smoke_video.threads import set_torch_threads
 from smoke_video.train.video_batch import advected_guide_latents, encode_video_batch, physics_guide_latents
 
 
@@ -324,7 +325,7 @@ def main(argv: list[str] | None = None) -> dict:
     from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 
     args = parse_args(argv)
-    torch.set_num_threads(args.threads)
+    set_torch_threads(args.threads)
     pipe = MotionControlVideoPipeline.from_pretrained(args.pipeline, local_files_only=True)
     dataset = SmokeDataset(
         args.data, "video", args.split, args.num_frames, args.sample_stride, window_step=args.window_step

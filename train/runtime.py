@@ -26,13 +26,14 @@ from accelerate import Accelerator
 from accelerate.utils import DataLoaderConfiguration, ProjectConfiguration, set_seed
 from torch.utils.data import DataLoader, Dataset
 
+from smoke_video.threads import set_torch_threads
 from smoke_video.train.args import warmup_steps
 
 
 def make_accelerator(args: argparse.Namespace) -> Accelerator:
     """An `Accelerator` for `args` (output_dir, gradient_accumulation_steps, mixed_precision, report_to, seed), with
     every RNG seeded from `args.seed` (accelerate's `set_seed`) before the script builds anything."""
-    torch.set_num_threads(args.threads)
+    set_torch_threads(args.threads)
     project_config = ProjectConfiguration(
         project_dir=args.output_dir, logging_dir=os.path.join(args.output_dir, "logs")
     )
