@@ -7,6 +7,7 @@ import pytest
 
 from smoke_video.threads import set_torch_threads
 
+
 PROGRAM = """
 import numpy as np, torch
 from smoke_video.sim.kernels import divergence_fast
