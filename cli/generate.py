@@ -136,6 +136,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "the autoencoder, 1 = from pure noise (default: the model's own, its U-Net's sampling_strength)",
     )
     parser.add_argument(
+        "--residual-scale",
+        type=float,
+        default=None,
+        help="for a video U-Net that samples a residual to its guide: the multiplier of that residual, in [0, 2] "
+        "(1 = as sampled, 0 = the guide; default: the model's own, its U-Net's sampling_residual_scale, else 1)",
+    )
+    parser.add_argument(
         "--noise-warp",
         choices=["on", "off"],
         default=None,
@@ -206,6 +213,10 @@ def _check_args(args: argparse.Namespace) -> None:
         raise CLIError(f"--noise-correlation: expected a number in [0, 1), got {args.noise_correlation}")
     if args.strength is not None and not (math.isfinite(args.strength) and 0.0 <= args.strength <= 1.0):
         raise CLIError(f"--strength: expected a number in [0, 1], got {args.strength}")
+    if args.residual_scale is not None and not (
+        math.isfinite(args.residual_scale) and 0.0 <= args.residual_scale <= 2.0
+    ):
+        raise CLIError(f"--residual-scale: expected a number in [0, 2], got {args.residual_scale}")
     if not 0 <= args.seed <= MAX_SEED:
         raise CLIError(f"--seed: expected an integer in [0, 2**63 - 1], got {args.seed}")
     if args.dataset is None:
@@ -438,6 +449,7 @@ def run(args: argparse.Namespace) -> int:
                 noise_correlation=args.noise_correlation,
                 strength=args.strength,
                 noise_warp=None if args.noise_warp is None else args.noise_warp == "on",
+                residual_scale=args.residual_scale,
                 style=style,
                 generator=torch.Generator().manual_seed(args.seed),
                 output_type="np",
@@ -455,6 +467,8 @@ def run(args: argparse.Namespace) -> int:
             args.strength, None
         )
         settings["noise_warp"] = noise_warp if args.noise_warp is None else args.noise_warp == "on"
+        if pipe.unet.config.residual_to_guide:
+            settings["residual_scale"] = pipe.video_pipeline.residual_scale_option(args.residual_scale)
         # likewise the first frame's guidance and steps (the model's own unless told; SmokeVideoPipeline's rule)
         settings["first_frame_guidance_scale"], settings["first_frame_steps"] = pipe.first_frame_sampling(
             args.first_frame_guidance_scale, ldm_steps=args.steps

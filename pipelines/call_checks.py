@@ -99,6 +99,7 @@ def check_call_arguments(pipe: Any, args: dict[str, Any]) -> None:
     check_float("strength", args["strength"], 0.0, 1.0, allow_none=True)
     if args["noise_warp"] is not None:
         check_bool("noise_warp", args["noise_warp"])
+    pipe.video_pipeline.residual_scale_option(args["residual_scale"])  # its range, and a residual U-Net for it
     for name in ("first_frame_guidance_scale", "psi_guidance_scale"):
         check_float(name, args[name], 0.0, MAX_GUIDANCE_SCALE, allow_none=True)
     check_float("motion_scale", args["motion_scale"], -100.0, 100.0)

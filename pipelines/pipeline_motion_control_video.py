@@ -248,6 +248,7 @@ class MotionControlVideoPipeline(
         strength: float | None = None,
         noise_warp: bool | None = None,
         guide_residual: bool | None = None,
+        residual_scale: float | None = None,
         eta: float = 0.0,
         generator: torch.Generator | list[torch.Generator] | None = None,
         latents: torch.Tensor | None = None,
@@ -296,6 +297,10 @@ class MotionControlVideoPipeline(
                 instead of the VAE's round trip of them (at strength 0 the output is the guide itself). Needs a
                 guide (an "advected" or "physics" U-Net, or strength < 1). Default: the U-Net's `guide_residual`,
                 else False.
+            residual_scale: for a `residual_to_guide` U-Net, the sampled residual is multiplied by this before the
+                guide's latents are added back: 1 = as sampled, 0 = the guide, in between the learned correction
+                shrunk toward the guide (what a one-step mean over-corrects, it corrects less). Default: the
+                U-Net's `sampling_residual_scale`, else 1. Other U-Nets: None or 1.
             first_frame_replacement: after every step, set frame 0 of the latents to the first frame's latent noised
                 to the next timestep (clean after the last), as inpainting samplers do for known pixels: frame 0
                 is then the first frame through the VAE, and the other frames are denoised beside it.
@@ -337,6 +342,7 @@ class MotionControlVideoPipeline(
             decode_chunk_size,
         )
         strength, noise_warp, guide_residual = self.sampling_options(strength, noise_warp, guide_residual)
+        residual_scale = self.residual_scale_option(residual_scale)
         self.check_sampling(
             noise_correlation, guide_scale, strength, noise_warp, first_frame_replacement, guide_residual
         )
@@ -470,7 +476,7 @@ class MotionControlVideoPipeline(
                 f"motion_scale={motion_scale}: too large for these weights, or the weights are broken)"
             )
         if residual:
-            latents = guide_latents + latents  # the residual sampled -> the video's latents
+            latents = guide_latents + residual_scale * latents  # the residual sampled -> the video's latents
         if output_type == "latent":
             video = latents
         else:

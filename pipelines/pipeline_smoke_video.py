@@ -365,6 +365,7 @@ class SmokeVideoPipeline(StyleLibraryMixin, CustomPipelineFolderMixin, Diffusion
         guide_scale: float | None = None,
         strength: float | None = None,
         noise_warp: bool | None = None,
+        residual_scale: float | None = None,
         noise_correlation: float | None = None,
         first_frame_replacement: bool = True,
         generator: torch.Generator | list[torch.Generator] | None = None,
@@ -388,10 +389,10 @@ class SmokeVideoPipeline(StyleLibraryMixin, CustomPipelineFolderMixin, Diffusion
             guidance_scale: the video stage's classifier-free guidance; None: the pipeline's `video_guidance_scale`
                 config (the trained model's recorded default).
             num_frames, negative_prompt, motion_scale, motion_control_timestep_threshold,
-            guide_scale, strength, noise_warp, noise_correlation, first_frame_replacement,
+            guide_scale, strength, noise_warp, residual_scale, noise_correlation, first_frame_replacement,
             latents, callback_on_step_end(_tensor_inputs): the video model's (`MotionControlVideoPipeline`; the
                 generated ψ feeds its advected or physics first-frame guide when its U-Net has one, and the warped
-                noise; `strength` and `noise_warp` default to what the video U-Net records);
+                noise; `strength`, `noise_warp` and `residual_scale` default to what the video U-Net records);
                 `negative_prompt` is also the first frame's when `first_frame_guidance_scale` > 1.
             first_frame_guidance_scale: the first-frame stage's classifier-free guidance (1 = none); None: the
                 pipeline's `first_frame_guidance_scale` config (the trained stage's, 1 for a preset).

@@ -31,6 +31,7 @@ VIDEO_OPTIONS = (
     "guide_scale",
     "strength",
     "noise_warp",
+    "residual_scale",
     "noise_correlation",
     "first_frame_replacement",
     "latents",

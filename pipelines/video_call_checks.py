@@ -11,6 +11,7 @@ import math
 import torch
 
 from smoke_video import budget
+from smoke_video.models.unet_motion_control import check_residual_scale
 from smoke_video.pipelines.call_checks import (
     MACS_PER_SECOND,
     MAX_CALL_SECONDS,
@@ -236,6 +237,20 @@ class VideoCallChecks:
         if guide_residual is None:
             guide_residual = bool(getattr(self.unet.config, "guide_residual", False))
         return strength, noise_warp, guide_residual
+
+    def residual_scale_option(self, residual_scale: float | None) -> float:
+        """`residual_scale` checked, None replaced by the U-Net's `sampling_residual_scale` (else 1); only a
+        `residual_to_guide` U-Net samples a residual to scale."""
+        if residual_scale is None:
+            recorded = getattr(self.unet.config, "sampling_residual_scale", None)
+            return 1.0 if recorded is None else float(recorded)
+        check_residual_scale(residual_scale)
+        if not getattr(self.unet.config, "residual_to_guide", False) and residual_scale != 1.0:
+            raise ValueError(
+                f"residual_scale: expected None or 1 for a U-Net with residual_to_guide=False (it samples the "
+                f"video's latents, not a residual to the guide), got {residual_scale!r}"
+            )
+        return float(residual_scale)
 
     def check_sampling(
         self,

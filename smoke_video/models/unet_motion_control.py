@@ -53,6 +53,13 @@ FIRST_FRAME_GUIDES = (
     "advected",
     "physics",
 )  # what the first-frame channels hold for frames f > 0 (see the class)
+MAX_RESIDUAL_SCALE = 2.0  # of the sampled residual to the guide: 0 = the guide, 1 = as sampled
+
+
+def check_residual_scale(value: Any, name: str = "residual_scale") -> None:
+    """A multiplier of the sampled residual to the guide: a finite number in [0, MAX_RESIDUAL_SCALE]."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= MAX_RESIDUAL_SCALE:
+        raise ValueError(f"{name}: expected a number in [0, {MAX_RESIDUAL_SCALE}], got {value!r}")
 
 
 class _EmptyFp32ListFilter(logging.Filter):
@@ -115,6 +122,9 @@ class UNetMotionControlModel(UNetMotionModel):
             first frame), so that "the guide, unchanged" is the zero sample and sampling adds only what the model
             learned the guide gets wrong (residual video diffusion, cf. Yang et al. 2022); the pipeline adds the
             guide's latents back after the last step. Needs a guide ("advected" or "physics") or the static one.
+        sampling_residual_scale (`float`, *optional*): for a `residual_to_guide` model, the video pipeline's default
+            multiplier of the sampled residual before the guide's latents are added back (`residual_scale`: 1 = as
+            sampled, 0 = the guide; below 1 shrinks the learned correction toward the guide). `None`: 1.
     """
 
     # Signature copied from diffusers.models.unets.unet_motion_model.UNetMotionModel.__init__, plus the
@@ -176,6 +186,7 @@ class UNetMotionControlModel(UNetMotionModel):
         sampling_strength: float | None = None,
         guide_residual: bool = False,
         residual_to_guide: bool = False,
+        sampling_residual_scale: float | None = None,
     ):
         if not 0.0 <= noise_correlation < 1.0:
             raise ValueError(f"noise_correlation: expected a value in [0, 1), got {noise_correlation}")
@@ -198,6 +209,13 @@ class UNetMotionControlModel(UNetMotionModel):
             isinstance(sampling_strength, (int, float)) and 0.0 <= sampling_strength <= 1.0
         ):
             raise ValueError(f"sampling_strength: expected a number in [0, 1] or None, got {sampling_strength!r}")
+        if sampling_residual_scale is not None:
+            check_residual_scale(sampling_residual_scale, "sampling_residual_scale")
+            if not residual_to_guide:
+                raise ValueError(
+                    f"sampling_residual_scale: expected None for a U-Net with residual_to_guide=False (it scales the "
+                    f"residual to the guide such a U-Net samples), got {sampling_residual_scale!r}"
+                )
         expected_in = 2 * out_channels + 1 if first_frame_conditioning else out_channels
         if in_channels != expected_in:
             raise ValueError(

@@ -44,9 +44,11 @@ def test_generate_defaults_to_the_shipped_trained_pipeline(tmp_path, capsys):
     assert "--strength: expected a number in [0, 1], got 1.5" in capsys.readouterr().err
     refined = tmp_path / "refined"
     argv = ["generate", "--example=swirl", "--num-frames=4", "--steps=4", "--strength=0.5", "--noise-warp=off"]
-    assert main([*argv, f"--out={refined}"]) == 0
+    assert main([*argv, "--residual-scale=0.5", f"--out={refined}"]) == 0
     settings = json.loads((refined / "generate.json").read_text())
-    assert (settings["strength"], settings["noise_warp"]) == (0.5, False)
+    assert (settings["strength"], settings["noise_warp"], settings["residual_scale"]) == (0.5, False, 0.5)
+    assert main(["generate", "--example=swirl", "--residual-scale=3", f"--out={tmp_path / 'z'}"]) == 2
+    assert "--residual-scale: expected a number in [0, 2], got 3.0" in capsys.readouterr().err
 
 
 def test_generate_writes_video_and_intermediates(sketch_files, tmp_path, capsys):

@@ -443,3 +443,28 @@ def test_a_residual_u_net_samples_the_residual_and_gets_the_guide_added_back(com
     assert torch.allclose(pinned[:, :, 0], guide_latents[:, :, 0], atol=1e-5)
     with pytest.raises(ValueError, match="residual_to_guide: expected a bool"):
         type(guided.unet)(residual_to_guide="yes")
+
+
+def test_the_residual_scale_shrinks_the_sampled_residual_toward_the_guide(components):
+    guided = _guided_pipe(components, first_frame_guide="physics", residual_to_guide=True)
+    psi = _uniform_psi(0.5)
+    guide_latents = _guide_latents(guided, psi)
+    full = guided(**_inputs(psi=psi, strength=1.0, output_type="latent")).frames
+    half = guided(**_inputs(psi=psi, strength=1.0, output_type="latent", residual_scale=0.5)).frames
+    none = guided(**_inputs(psi=psi, strength=1.0, output_type="latent", residual_scale=0.0)).frames
+    assert torch.allclose(half, guide_latents + 0.5 * (full - guide_latents), atol=1e-5)  # the same noise
+    assert torch.allclose(none, guide_latents, atol=1e-6)
+    guided.unet.register_to_config(sampling_residual_scale=0.5)  # the U-Net's recorded default
+    assert torch.allclose(guided(**_inputs(psi=psi, strength=1.0, output_type="latent")).frames, half, atol=1e-6)
+    for bad in (-0.1, 2.5, float("nan"), True, "1"):
+        with pytest.raises(ValueError, match=r"residual_scale: expected a number in \[0, 2.0\], got"):
+            guided(**_inputs(psi=psi, residual_scale=bad))
+    with pytest.raises(ValueError, match=r"sampling_residual_scale: expected a number in \[0, 2.0\], got 3"):
+        type(guided.unet)(residual_to_guide=True, sampling_residual_scale=3)
+    with pytest.raises(ValueError, match="sampling_residual_scale: expected None for a U-Net with residual_to_guide"):
+        type(guided.unet)(sampling_residual_scale=0.5)
+    plain = _guided_pipe(components, first_frame_guide="physics")
+    with pytest.raises(
+        ValueError, match="residual_scale: expected None or 1 for a U-Net with residual_to_guide=False"
+    ):
+        plain(**_inputs(psi=psi, residual_scale=0.5))

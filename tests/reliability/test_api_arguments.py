@@ -51,6 +51,8 @@ CASES = [
     ("num_frames", True),
     ("prompt", None),
     ("prompt", [5]),
+    ("residual_scale", float("nan")),
+    ("residual_scale", 0.5),  # the tiny preset's U-Net samples the video, not a residual to scale
 ]
 
 
@@ -91,6 +93,7 @@ VIDEO_CASES = [
     ("guide_scale", "1"),
     ("strength", 2.0),
     ("noise_warp", "on"),
+    ("residual_scale", -1.0),
     ("negative_prompt_embeds", [1]),
     ("first_frame", "frame.png"),
     ("first_frame", torch.full((1, 3, 32, 32), float("nan"))),
