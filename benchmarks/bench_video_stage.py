@@ -64,15 +64,21 @@ def truth_sheet(pipe: MotionControlVideoPipeline, windows: list[dict], config: V
     return contact_sheet(rows, labels, cell=96)
 
 
-def parse_sampling(text: str) -> tuple[float, int]:
-    """ "S:N" -> (strength S in [0, 1], N >= 1 denoising steps)."""
+def parse_sampling(text: str) -> tuple[float, int, float | None]:
+    """ "S:N[:R]" -> (strength S in [0, 1], N >= 1 denoising steps, residual scale R in [0, 2] or None)."""
     try:
-        strength, steps = text.split(":")
-        result = float(strength), int(steps)
+        strength, steps, *scale = text.split(":")
+        if len(scale) > 1:
+            raise ValueError(text)
+        result = float(strength), int(steps), float(scale[0]) if scale else None
     except ValueError:
-        raise SystemExit(f"--samplings: expected STRENGTH:STEPS such as 1:1, got {text!r}") from None
-    if not (0.0 <= result[0] <= 1.0 and result[1] >= 1):
-        raise SystemExit(f"--samplings: expected a strength in [0, 1] and steps >= 1, got {text!r}")
+        raise SystemExit(
+            f"--samplings: expected STRENGTH:STEPS[:RESIDUAL_SCALE] such as 1:1:0.5, got {text!r}"
+        ) from None
+    if not (0.0 <= result[0] <= 1.0 and result[1] >= 1 and (result[2] is None or 0.0 <= result[2] <= 2.0)):
+        raise SystemExit(
+            f"--samplings: expected a strength in [0, 1], steps >= 1 and a residual scale in [0, 2], got {text!r}"
+        )
     return result
 
 
@@ -92,8 +98,9 @@ def main(argv: list[str] | None = None) -> int:
         "--samplings",
         nargs="*",
         default=[],
-        metavar="S:N",
-        help="extra rows: the shipped defaults at strength S with N denoising steps (e.g. 1:1, an x0 model's mean)",
+        metavar="S:N[:R]",
+        help="extra rows: the shipped defaults at strength S with N denoising steps (e.g. 1:1, an x0 model's mean), "
+        "and the sampled residual scaled by R (a residual U-Net's residual_scale)",
     )
     parser.add_argument("--out", default=None, help="write the per-window values and the summary as JSON")
     parser.add_argument(

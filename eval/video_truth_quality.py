@@ -54,7 +54,8 @@ class VideoTruthConfig:
     num_inference_steps: int = 25
     guidance_scale: float | None = None  # the video stage's classifier-free guidance; None: its recorded default
     strengths: tuple[float, ...] = ()  # extra learned rows: the shipped defaults at these SDEdit strengths
-    samplings: tuple[tuple[float, int], ...] = ()  # extra learned rows: (strength, denoising steps)
+    # extra learned rows: (strength, denoising steps[, residual_scale]); the scale None: the recorded default
+    samplings: tuple[tuple[float, int] | tuple[float, int, float | None], ...] = ()
 
 
 def first_windows(data: str, config: VideoTruthConfig) -> list[dict[str, Any]]:
@@ -94,13 +95,19 @@ def learned_video(
 ) -> np.ndarray:
     """One learned row's frames (F, H, W, 3) in [0, 1]: the stage at its recorded defaults, or an ablation."""
     scales = {"shipped": (1.0, None), "OMCM alone": (1.0, 0.0), "motion off": (0.0, None)}
-    strength, steps = None, config.num_inference_steps
+    strength, steps, residual_scale = None, config.num_inference_steps, None
     if name.startswith("strength "):
-        value, _, count = name.removeprefix("strength ").partition(", ")
+        value, *rest = name.removeprefix("strength ").split(", ")
         strength, name = float(value), "shipped"
-        steps = int(count.removesuffix(" steps").removesuffix(" step")) if count else steps
+        for part in rest:
+            if part.startswith("residual "):
+                residual_scale = float(part.removeprefix("residual "))
+            else:
+                steps = int(part.removesuffix(" steps").removesuffix(" step"))
     if name not in scales:
-        raise ValueError(f"learned_video: expected one of {LEARNED} or 'strength S[, N steps]', got {name!r}")
+        raise ValueError(
+            f"learned_video: expected one of {LEARNED} or 'strength S[, N steps][, residual R]', got {name!r}"
+        )
     motion_scale, guide_scale = scales[name]
     psi = window["psi"][0, 0]
     first = unit_rgb(window["first_frame"])
@@ -119,9 +126,16 @@ def learned_video(
         motion_scale=motion_scale,
         guide_scale=guide_scale,
         strength=strength,
+        residual_scale=residual_scale,
         generator=torch.Generator().manual_seed(seed),
         output_type="np",
     ).frames[0]
+
+
+def sampling_row(strength: float, steps: int, residual_scale: float | None = None) -> str:
+    """The row name of one `VideoTruthConfig.samplings` entry, e.g. "strength 1, 1 step, residual 0.5"."""
+    name = f"strength {strength:g}, {steps} step{'s' if steps != 1 else ''}"
+    return name if residual_scale is None else f"{name}, residual {residual_scale:g}"
 
 
 def video_truth_quality(
@@ -136,7 +150,7 @@ def video_truth_quality(
         results[name] = {k: [s[k] for s in scores] for k in FIDELITY_KEYS}
         log(f"{name}: done")
     extra = [f"strength {s:g}" for s in config.strengths]
-    extra += [f"strength {s:g}, {n} step{'s' if n != 1 else ''}" for s, n in config.samplings]
+    extra += [sampling_row(*sampling) for sampling in config.samplings]
     for name in (*LEARNED, *extra):
         for seed in config.seeds:
             scores = [video_fidelity(learned_video(name, pipe, w, seed, config), _unit(w["video"])) for w in windows]

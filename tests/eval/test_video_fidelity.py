@@ -65,7 +65,7 @@ def test_the_table_and_the_rows_carry_the_targets():
 def test_the_extra_learned_rows_run_the_strength_and_steps_they_name():
     import torch
 
-    from smoke_video.eval.video_truth_quality import VideoTruthConfig, learned_video
+    from smoke_video.eval.video_truth_quality import VideoTruthConfig, learned_video, sampling_row
 
     class Recorder:
         def __call__(self, prompt, **kwargs):
@@ -79,5 +79,25 @@ def test_the_extra_learned_rows_run_the_strength_and_steps_they_name():
         assert (pipe.kwargs["strength"], pipe.kwargs["num_inference_steps"]) == (strength, steps)
     learned_video("strength 0.5, 3 steps", pipe, window, 0, config)
     assert (pipe.kwargs["strength"], pipe.kwargs["num_inference_steps"]) == (0.5, 3)
+    assert pipe.kwargs["residual_scale"] is None  # the U-Net's recorded default
+    row = sampling_row(1.0, 1, 0.6)
+    assert row == "strength 1, 1 step, residual 0.6" and sampling_row(0.5, 3) == "strength 0.5, 3 steps"
+    learned_video(row, pipe, window, 0, config)
+    assert (pipe.kwargs["strength"], pipe.kwargs["num_inference_steps"], pipe.kwargs["residual_scale"]) == (1, 1, 0.6)
     with pytest.raises(ValueError, match="expected one of"):
         learned_video("sharpest", pipe, window, 0, config)
+
+
+def test_the_benchmarks_sampling_rows_parse_with_an_optional_residual_scale():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_video_stage.py"
+    spec = importlib.util.spec_from_file_location("bench_video_stage", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench.parse_sampling("1:1") == (1.0, 1, None)
+    assert bench.parse_sampling("1:1:0.6") == (1.0, 1, 0.6)
+    for bad in ("1", "1:0", "1:1:3", "1:1:0.5:2", "x:1"):
+        with pytest.raises(SystemExit, match="--samplings: expected"):
+            bench.parse_sampling(bad)
