@@ -96,8 +96,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--steps",
         type=int,
-        default=25,
-        help=f"denoising steps of the video and the sketch->ψ stage (the first frame: the model's own steps if it records them), <= {MAX_STEPS} (25)",
+        default=None,
+        help=f"denoising steps of the video and the sketch->ψ stage, <= {MAX_STEPS} (default: the model's own for the "
+        "video, its U-Net's sampling_num_inference_steps, else 25; 25 for sketch->ψ; the first frame: the model's "
+        "own steps if it records them)",
     )
     parser.add_argument(
         "--guidance-scale",
@@ -192,6 +194,8 @@ def _check_args(args: argparse.Namespace) -> None:
         ("--fps", args.fps, MAX_FPS),
         ("--threads", args.threads, MAX_THREADS),
     ):
+        if value is None and flag == "--steps":  # the model's own
+            continue
         if value < 1 or (high is not None and value > high):
             wanted = f"an integer in [1, {high}]" if high else "an integer >= 1"
             raise CLIError(f"{flag}: expected {wanted}, got {value}")
@@ -415,6 +419,7 @@ def run(args: argparse.Namespace) -> int:
 
     from smoke_video.models.unet_motion_control import default_noise_correlation
     from smoke_video.pipelines.pipeline_smoke_video import RandomWeightsWarning
+    from smoke_video.pipelines.smoke_video_call import sketch_steps
     from smoke_video.threads import set_torch_threads
 
     _check_args(args)
@@ -471,8 +476,10 @@ def run(args: argparse.Namespace) -> int:
             settings["residual_scale"] = pipe.video_pipeline.residual_scale_option(args.residual_scale)
         # likewise the first frame's guidance and steps (the model's own unless told; SmokeVideoPipeline's rule)
         settings["first_frame_guidance_scale"], settings["first_frame_steps"] = pipe.first_frame_sampling(
-            args.first_frame_guidance_scale, ldm_steps=args.steps
+            args.first_frame_guidance_scale, ldm_steps=sketch_steps(args.steps, None)
         )
+        settings["steps"] = pipe.video_pipeline.num_inference_steps_option(args.steps)  # the video's, as it ran
+        settings["sketch_steps"] = sketch_steps(args.steps, None)
         settings["first_frame_scheduler"] = type(pipe.frame_scheduler).__name__
         if settings["psi_guidance_scale"] is None:  # the sketch guidance the model's config supplied
             settings["psi_guidance_scale"] = pipe.config.psi_guidance_scale

@@ -89,7 +89,7 @@ def check_call_arguments(pipe: Any, args: dict[str, Any]) -> None:
     """Every argument of `SmokeVideoPipeline.__call__` (as a dict), under its own name; see the module doc."""
     video_steps, psi_steps = _train_steps(pipe.scheduler), _train_steps(pipe.psi_scheduler)
     frame_steps = _train_steps(pipe.frame_scheduler)
-    check_int("num_inference_steps", args["num_inference_steps"], 1, video_steps)
+    check_int("num_inference_steps", args["num_inference_steps"], 1, video_steps, True)
     check_int("sketch_num_inference_steps", args["sketch_num_inference_steps"], 1, min(psi_steps, frame_steps), True)
     check_int("first_frame_num_inference_steps", args["first_frame_num_inference_steps"], 1, frame_steps, True)
     check_int("num_frames", args["num_frames"], 1, pipe.unet.config.motion_max_seq_length)

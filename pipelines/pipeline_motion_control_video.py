@@ -236,7 +236,7 @@ class MotionControlVideoPipeline(
         num_frames: int = 16,
         height: int | None = None,
         width: int | None = None,
-        num_inference_steps: int = 25,
+        num_inference_steps: int | None = None,
         guidance_scale: float | None = None,
         negative_prompt: str | list[str] | None = None,
         motion_scale: float = 1.0,
@@ -270,6 +270,8 @@ class MotionControlVideoPipeline(
                 `(H, W, 3)` / `(F, H, W, 3)` / `(B, F, H, W, 3)` arrays, a PIL image or a list of PIL frames;
                 F = 1 is broadcast over all frames. Resized to (height, width).
             height, width: output size; default the first frame's size. Multiples of the VAE's scale factor.
+            num_inference_steps: denoising steps of the whole schedule (strength < 1 runs the last part of it);
+                None: the U-Net's `sampling_num_inference_steps`, else 25.
             guidance_scale: classifier-free guidance (1 = none); None: the pipeline's `sampling_guidance_scale`.
             motion_scale: OMCM feature multiplier (0 disables motion control).
             motion_control_timestep_threshold: features apply for t >= this (default: the U-Net's config).
@@ -310,6 +312,7 @@ class MotionControlVideoPipeline(
         """
         # 0. The first frame as a tensor (read once); the default size is its size; the recorded guidance.
         guidance_scale = self.config.sampling_guidance_scale if guidance_scale is None else guidance_scale
+        num_inference_steps = self.num_inference_steps_option(num_inference_steps)
         first_frame = rgb_to_tensor(first_frame, "first_frame", sequence_axis="batch")
         height = first_frame.shape[-2] if height is None else height
         width = first_frame.shape[-1] if width is None else width

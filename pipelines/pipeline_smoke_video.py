@@ -353,7 +353,7 @@ class SmokeVideoPipeline(StyleLibraryMixin, CustomPipelineFolderMixin, Diffusion
         num_frames: int = 16,
         height: int | None = None,
         width: int | None = None,
-        num_inference_steps: int = 25,
+        num_inference_steps: int | None = None,
         sketch_num_inference_steps: int | None = None,
         guidance_scale: float | None = None,
         first_frame_guidance_scale: float | None = None,
@@ -396,8 +396,9 @@ class SmokeVideoPipeline(StyleLibraryMixin, CustomPipelineFolderMixin, Diffusion
                 `negative_prompt` is also the first frame's when `first_frame_guidance_scale` > 1.
             first_frame_guidance_scale: the first-frame stage's classifier-free guidance (1 = none); None: the
                 pipeline's `first_frame_guidance_scale` config (the trained stage's, 1 for a preset).
-            num_inference_steps: video denoising steps; `sketch_num_inference_steps` those of the two LDMs
-                (default the same). first_frame_num_inference_steps: the first-frame LDM's; None: the pipeline's
+            num_inference_steps: video denoising steps; None: the video U-Net's `sampling_num_inference_steps`
+                (the trained stage's), else 25. `sketch_num_inference_steps` those of the two LDMs (default
+                `num_inference_steps` when given, else 25). first_frame_num_inference_steps: the first-frame LDM's; None: the pipeline's
                 `first_frame_num_inference_steps` config (the trained stage's `sampling_num_inference_steps`),
                 or the LDMs' steps when it records none. generator: shared by all stages, in order.
             psi_guidance_scale: the sketch->ψ stage's sketch guidance against the blank sketch (1 = none; > 1

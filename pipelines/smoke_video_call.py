@@ -10,6 +10,7 @@ from typing import Any
 
 import torch
 
+from smoke_video.models.unet_motion_control import DEFAULT_NUM_INFERENCE_STEPS
 from smoke_video.pipelines import call_checks
 from smoke_video.pipelines.pipeline_sketch_conditioned_ldm import OUTPUT_TYPES
 from smoke_video.pipelines.sketch_input import (
@@ -137,6 +138,13 @@ def check_call_inputs(
         )
 
 
+def sketch_steps(num_inference_steps: int | None, sketch_num_inference_steps: int | None) -> int:
+    """The two LDMs' steps: `sketch_num_inference_steps`, else the call's `num_inference_steps`, else 25."""
+    if sketch_num_inference_steps is not None:
+        return sketch_num_inference_steps
+    return DEFAULT_NUM_INFERENCE_STEPS if num_inference_steps is None else num_inference_steps
+
+
 def check_cost(
     pipe: Any,
     batch_size: int,
@@ -152,12 +160,13 @@ def check_cost(
 ) -> None:
     """Refuse a call whose sketch stages, letterboxing and video U-Net would not fit in memory or would run
     longer than `max_call_seconds`, naming the size that would (`call_checks.check_call_cost`)."""
-    ldm_steps = num_inference_steps if sketch_num_inference_steps is None else sketch_num_inference_steps
+    ldm_steps = sketch_steps(num_inference_steps, sketch_num_inference_steps)
     frame_guidance, frame_steps = pipe.first_frame_sampling(
         first_frame_guidance_scale, first_frame_num_inference_steps, ldm_steps
     )
     psi_guidance = pipe.config.psi_guidance_scale if psi_guidance_scale is None else psi_guidance_scale
-    steps = {"stream": ldm_steps, "first_frame": frame_steps, "video": num_inference_steps, "frames": num_frames}
+    video_steps = pipe.video_pipeline.num_inference_steps_option(num_inference_steps)
+    steps = {"stream": ldm_steps, "first_frame": frame_steps, "video": video_steps, "frames": num_frames}
     copies = {"stream": 2 if psi_guidance > 1 else 1, "first_frame": 2 if frame_guidance > 1 else 1}
     copies["video"] = 2 if guidance_scale > 1 else 1
     multiple = math.lcm(pipe.stream_pipeline.size_multiple, pipe.first_frame_pipeline.size_multiple,
@@ -178,7 +187,8 @@ def prepare_call(pipe: Any, o: dict[str, Any]) -> PreparedCall:
         raise ValueError(f"height/width: expected positive integers, got {height!r} x {width!r}")
     guidance = pipe.config.video_guidance_scale if o["guidance_scale"] is None else o["guidance_scale"]
     sketch_images = decode_images(sketch, "sketch")
-    batch_size, num_frames, steps = len(sketch_images), o["num_frames"], o["num_inference_steps"]
+    batch_size, num_frames = len(sketch_images), o["num_frames"]
+    steps = pipe.video_pipeline.num_inference_steps_option(o["num_inference_steps"])  # the video's
     first_frame_sketch, erase_mask, negative_prompt = (
         o["first_frame_sketch"],
         o["erase_mask"],
@@ -207,17 +217,17 @@ def prepare_call(pipe: Any, o: dict[str, Any]) -> PreparedCall:
     copies = 2 if guidance > 1 else 1  # the whole call's time, the video stage's included, is check_cost's
     video.check_memory(batch_size, num_frames, height, width, copies=copies, max_seconds=math.inf)
     # the sketch stages' and the letterboxing's memory, and the whole call's time, before the letterboxing
-    check_cost(pipe, batch_size, num_frames, height, width, steps, o["sketch_num_inference_steps"],
+    check_cost(pipe, batch_size, num_frames, height, width, o["num_inference_steps"], o["sketch_num_inference_steps"],
                     o["first_frame_num_inference_steps"], guidance, o["first_frame_guidance_scale"],
                     o["psi_guidance_scale"])  # fmt: skip
     sketches = sketch_tensor(sketch_images, height, width)  # (B, 1, H, W), strokes 1
-    ldm_steps = o["sketch_num_inference_steps"] or steps
+    ldm_steps = sketch_steps(o["num_inference_steps"], o["sketch_num_inference_steps"])
     first_frame_guidance, first_frame_steps = pipe.first_frame_sampling(
         o["first_frame_guidance_scale"], o["first_frame_num_inference_steps"], ldm_steps
     )
     sizes = [tuple(image.shape[:2]) for image in sketch_images]
     masked_sketch = masked_sketch_condition(sketches, sizes, first_frame_sketch, erase_mask, height, width)
-    video_options = {key: o[key] for key in VIDEO_OPTIONS}
+    video_options = {**{key: o[key] for key in VIDEO_OPTIONS}, "num_inference_steps": steps}
     return PreparedCall(
         sketches=sketches,
         masked_sketch=masked_sketch,

@@ -11,7 +11,7 @@ import math
 import torch
 
 from smoke_video import budget
-from smoke_video.models.unet_motion_control import check_residual_scale
+from smoke_video.models.unet_motion_control import DEFAULT_NUM_INFERENCE_STEPS, check_residual_scale
 from smoke_video.pipelines.call_checks import (
     MACS_PER_SECOND,
     MAX_CALL_SECONDS,
@@ -237,6 +237,14 @@ class VideoCallChecks:
         if guide_residual is None:
             guide_residual = bool(getattr(self.unet.config, "guide_residual", False))
         return strength, noise_warp, guide_residual
+
+    def num_inference_steps_option(self, num_inference_steps: int | None) -> int | None:
+        """`num_inference_steps`, None replaced by the U-Net's `sampling_num_inference_steps` (else 25); a given
+        value is returned as it is, for `check_inputs` to check."""
+        if num_inference_steps is not None:
+            return num_inference_steps
+        recorded = getattr(self.unet.config, "sampling_num_inference_steps", None)
+        return DEFAULT_NUM_INFERENCE_STEPS if recorded is None else int(recorded)
 
     def residual_scale_option(self, residual_scale: float | None) -> float:
         """`residual_scale` checked, None replaced by the U-Net's `sampling_residual_scale` (else 1); only a

@@ -191,7 +191,7 @@ def build_app(
                     num_frames = gr.Slider(
                         1, max_frames, defaults.num_frames, step=1, label="Frames", elem_id="frames"
                     )
-                    steps = gr.Slider(1, 100, defaults.steps, step=1, label="Steps", elem_id="steps")
+                    steps = gr.Slider(1, 100, defaults.steps, step=1, label="Steps (sketch → ψ)", elem_id="steps")
                 with gr.Row():
                     guidance_default = defaults.guidance_scale
                     if guidance_default is None:  # the model's recorded default

@@ -32,7 +32,7 @@ class GenerationSettings:
     negative_prompt: str | None = None
     seed: int = 0
     num_frames: int = 16
-    steps: int = 25  # denoising steps of every stage
+    steps: int = 25  # denoising steps of the sketch->ψ stage (the video and the first frame: the model's own)
     guidance_scale: float | None = None  # the video stage's guidance; None: the model's own (video_guidance_scale)
     motion_scale: float = 1.0  # OMCM feature scale (0 = no motion control)
     style: str | None = None  # a style the model ships (its `available_styles()`), or None: no style step
@@ -149,7 +149,7 @@ def run_stages(
     `on_step(stage, done, total)` is called after every denoising step.
     """
     settings.check(pipe.unet.config.motion_max_seq_length)
-    steps = settings.steps
+    video_steps = pipe.video_pipeline.num_inference_steps_option(None)  # the model's own, as `generate`'s
     try:
         style = None
         if settings.style is not None:
@@ -159,14 +159,14 @@ def run_stages(
             settings.prompt,
             erase_mask=erase_mask,
             num_frames=settings.num_frames,
-            num_inference_steps=steps,
+            sketch_num_inference_steps=settings.steps,
             guidance_scale=settings.guidance_scale,
             negative_prompt=settings.negative_prompt or None,
             motion_scale=settings.motion_scale,
             style=style,
             generator=torch.Generator().manual_seed(settings.seed),
             output_type="np",
-            callback_on_step_end=_step_callback(on_step, "video", steps),
+            callback_on_step_end=_step_callback(on_step, "video", video_steps),
         )
         if call.sketches.shape[0] != 1:
             raise ValueError(f"sketch: expected one image, got {call.sketches.shape[0]}")

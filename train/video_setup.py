@@ -32,7 +32,7 @@ from torch.utils.data import Dataset
 from transformers import CLIPTextModel, CLIPTokenizer
 
 from smoke_video.models.motion_control_adapter import CONDITIONS, MotionControlAdapter
-from smoke_video.models.unet_motion_control import FIRST_FRAME_GUIDES, UNetMotionControlModel
+from smoke_video.models.unet_motion_control import FIRST_FRAME_GUIDES, UNetMotionControlModel, check_residual_scale
 from smoke_video.pipelines.latents import latent_flow, mixed_video_noise, warped_video_noise
 from smoke_video.pipelines.pipeline_motion_control_video import DEFAULT_VIDEO_GUIDANCE_SCALE
 from smoke_video.pipelines.pipeline_sketch_conditioned_ldm import check_guidance_scale
@@ -129,6 +129,20 @@ def add_video_model_args(parser: argparse.ArgumentParser) -> None:
         "--sampling_guidance_scale", type=float, default=None, help="The saved text guidance [the base's, 7.5]."
     )
     group.add_argument(
+        "--sampling_num_inference_steps",
+        type=int,
+        default=None,
+        help="Denoising steps the pipelines sample with by default, saved in the U-Net's config (1 with "
+        "--sampling_strength 1 and --timestep_spacing trailing: an x0 model's one-step mean) [the U-Net's, 25].",
+    )
+    group.add_argument(
+        "--sampling_residual_scale",
+        type=float,
+        default=None,
+        help="For a --residual_to_guide U-Net: the multiplier of the sampled residual the pipelines apply by "
+        "default, saved in its config [the U-Net's, 1].",
+    )
+    group.add_argument(
         "--max_timestep", type=int, default=None, help="Draw training timesteps below this [all of them]."
     )
     group.add_argument(
@@ -166,6 +180,12 @@ def check_video_model_args(args: argparse.Namespace) -> None:
         check_guidance_scale(args.sampling_guidance_scale, "--sampling_guidance_scale")
     if args.sampling_strength is not None and not 0.0 <= args.sampling_strength <= 1.0:
         raise ValueError(f"--sampling_strength: expected [0, 1], got {args.sampling_strength}")
+    if args.sampling_num_inference_steps is not None and not 1 <= args.sampling_num_inference_steps <= 1000:
+        raise ValueError(
+            f"--sampling_num_inference_steps: expected an integer in [1, 1000], got {args.sampling_num_inference_steps}"
+        )
+    if args.sampling_residual_scale is not None:
+        check_residual_scale(args.sampling_residual_scale, "--sampling_residual_scale")
     if args.max_timestep is not None and not 1 <= args.max_timestep <= 1000:
         raise ValueError(f"--max_timestep: expected an integer in [1, 1000], got {args.max_timestep}")
     if args.min_timestep is not None:
@@ -207,6 +227,15 @@ def apply_video_model_args(unet: UNetMotionControlModel, args: argparse.Namespac
     for key in SWITCH_FLAG_HELP:
         if getattr(args, key) is not None:
             unet.register_to_config(**{key: getattr(args, key) == "true"})
+    if args.sampling_num_inference_steps is not None:
+        unet.register_to_config(sampling_num_inference_steps=args.sampling_num_inference_steps)
+    if args.sampling_residual_scale is not None:
+        if not unet.config.residual_to_guide:
+            raise ValueError(
+                "--sampling_residual_scale: expected a --residual_to_guide true U-Net (it scales the residual to the "
+                f"guide such a U-Net samples), got one that samples the video; value {args.sampling_residual_scale}"
+            )
+        unet.register_to_config(sampling_residual_scale=args.sampling_residual_scale)
     return guide_settings(unet)
 
 

@@ -53,6 +53,7 @@ FIRST_FRAME_GUIDES = (
     "advected",
     "physics",
 )  # what the first-frame channels hold for frames f > 0 (see the class)
+DEFAULT_NUM_INFERENCE_STEPS = 25  # a video U-Net that records no sampling_num_inference_steps
 MAX_RESIDUAL_SCALE = 2.0  # of the sampled residual to the guide: 0 = the guide, 1 = as sampled
 
 
@@ -122,6 +123,8 @@ class UNetMotionControlModel(UNetMotionModel):
             first frame), so that "the guide, unchanged" is the zero sample and sampling adds only what the model
             learned the guide gets wrong (residual video diffusion, cf. Yang et al. 2022); the pipeline adds the
             guide's latents back after the last step. Needs a guide ("advected" or "physics") or the static one.
+        sampling_num_inference_steps (`int`, *optional*): the video pipeline's default number of denoising steps
+            (1 with `sampling_strength` 1 and a trailing schedule: an x0 model's one-step mean). `None`: 25.
         sampling_residual_scale (`float`, *optional*): for a `residual_to_guide` model, the video pipeline's default
             multiplier of the sampled residual before the guide's latents are added back (`residual_scale`: 1 = as
             sampled, 0 = the guide; below 1 shrinks the learned correction toward the guide). `None`: 1.
@@ -187,6 +190,7 @@ class UNetMotionControlModel(UNetMotionModel):
         guide_residual: bool = False,
         residual_to_guide: bool = False,
         sampling_residual_scale: float | None = None,
+        sampling_num_inference_steps: int | None = None,
     ):
         if not 0.0 <= noise_correlation < 1.0:
             raise ValueError(f"noise_correlation: expected a value in [0, 1), got {noise_correlation}")
@@ -209,6 +213,15 @@ class UNetMotionControlModel(UNetMotionModel):
             isinstance(sampling_strength, (int, float)) and 0.0 <= sampling_strength <= 1.0
         ):
             raise ValueError(f"sampling_strength: expected a number in [0, 1] or None, got {sampling_strength!r}")
+        if sampling_num_inference_steps is not None and (
+            isinstance(sampling_num_inference_steps, bool)
+            or not isinstance(sampling_num_inference_steps, int)
+            or not 1 <= sampling_num_inference_steps <= 1000
+        ):
+            raise ValueError(
+                f"sampling_num_inference_steps: expected an integer in [1, 1000] or None, got "
+                f"{sampling_num_inference_steps!r}"
+            )
         if sampling_residual_scale is not None:
             check_residual_scale(sampling_residual_scale, "sampling_residual_scale")
             if not residual_to_guide:

@@ -468,3 +468,27 @@ def test_the_residual_scale_shrinks_the_sampled_residual_toward_the_guide(compon
         ValueError, match="residual_scale: expected None or 1 for a U-Net with residual_to_guide=False"
     ):
         plain(**_inputs(psi=psi, residual_scale=0.5))
+
+
+def test_the_video_u_nets_recorded_step_count_is_the_default(components):
+    guided = _guided_pipe(components, first_frame_guide="physics", residual_to_guide=True)
+    psi, seen = _uniform_psi(0.5), []
+
+    def count(pipe, i, t, kwargs):
+        seen.append(pipe.num_timesteps)
+        return kwargs
+
+    inputs = {
+        k: v for k, v in _inputs(psi=psi, strength=1.0, output_type="latent").items() if k != "num_inference_steps"
+    }
+    guided(**inputs, callback_on_step_end=count)
+    assert seen[-1] == 25  # no recorded count: 25, diffusers' usual default
+    guided.unet.register_to_config(sampling_num_inference_steps=1)
+    seen.clear()
+    guided(**inputs, callback_on_step_end=count)
+    assert seen == [1]  # one step from t = T: an x0 model's mean
+    guided(**inputs, num_inference_steps=3, callback_on_step_end=count)
+    assert seen[-1] == 3  # a given count wins
+    for bad in (0, 1.5, True, 1001):
+        with pytest.raises(ValueError, match=r"sampling_num_inference_steps: expected an integer in \[1, 1000\]"):
+            type(guided.unet)(sampling_num_inference_steps=bad)

@@ -30,7 +30,7 @@ CASES = [
     ("sketch_num_inference_steps", "3"),
     ("sketch_num_inference_steps", 10**6),
     ("num_inference_steps", 2.0),
-    ("num_inference_steps", None),
+    ("num_inference_steps", 0),  # None: the video U-Net's recorded steps
     ("first_frame_num_inference_steps", 10**6),
     ("first_frame_guidance_scale", float("nan")),
     ("psi_guidance_scale", "2"),

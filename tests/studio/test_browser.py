@@ -59,6 +59,7 @@ def studio(tmp_path_factory):
     diffusers_logging.set_verbosity_error()
     pipe = SmokeVideoPipeline.from_preset("tiny")
     pipe.set_progress_bar_config(disable=True)
+    pipe.unet.register_to_config(sampling_num_inference_steps=2)  # the video's own steps, as a trained model records
     out = tmp_path_factory.mktemp("studio-runs")
     defaults = GenerationSettings(prompt="white smoke", num_frames=4, steps=2)
     demo = build_app(

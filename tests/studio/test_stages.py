@@ -16,6 +16,7 @@ def pipe():
 
     pipe = SmokeVideoPipeline.from_preset("tiny")
     pipe.set_progress_bar_config(disable=True)
+    pipe.unet.register_to_config(sampling_num_inference_steps=2)  # the video's own steps, as a trained model records
     return pipe
 
 
@@ -52,7 +53,7 @@ def test_same_seed_same_results_as_the_combined_pipeline(pipe, sketch, with_mask
         SETTINGS.prompt,
         erase_mask=mask,
         num_frames=SETTINGS.num_frames,
-        num_inference_steps=SETTINGS.steps,
+        sketch_num_inference_steps=SETTINGS.steps,  # the video: the model's own steps, as `generate`'s default
         guidance_scale=SETTINGS.guidance_scale,
         motion_scale=SETTINGS.motion_scale,
         generator=torch.Generator().manual_seed(SETTINGS.seed),
@@ -73,10 +74,16 @@ def test_another_seed_another_video(pipe, sketch):
 
 
 def test_every_step_is_reported(pipe, sketch):
-    seen = []
-    for result in run_stages(pipe, sketch, SETTINGS, on_step=lambda *step: seen.append(step)):
-        assert seen[-1] == (result.stage, SETTINGS.steps, SETTINGS.steps)  # reported before its result
-    assert seen == [(stage, i, 2) for stage in STAGES for i in (1, 2)]
+    steps = {"psi": SETTINGS.steps, "first_frame": SETTINGS.steps, "video": 3}  # the video: the model's own
+    pipe.unet.register_to_config(sampling_num_inference_steps=3)
+    try:
+        seen = []
+        for result in run_stages(pipe, sketch, SETTINGS, on_step=lambda *step: seen.append(step)):
+            n = steps[result.stage]
+            assert seen[-1] == (result.stage, n, n)  # reported before its result
+    finally:
+        pipe.unet.register_to_config(sampling_num_inference_steps=2)
+    assert seen == [(stage, i, steps[stage]) for stage in STAGES for i in range(1, steps[stage] + 1)]
 
 
 @pytest.mark.parametrize(

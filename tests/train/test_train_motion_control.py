@@ -150,5 +150,11 @@ def test_bad_video_model_arguments(micro_dataset, video_final, tmp_path, run_scr
         run_script(train_motion_control, args + ["--motion_loss_weight", -1])
     with pytest.raises(ValueError, match=r"--min_timestep: expected an integer in \[0, 500\)"):
         run_script(train_motion_control, args + ["--max_timestep", 500, "--min_timestep", 500])
+    with pytest.raises(ValueError, match=r"--sampling_residual_scale: expected a number in \[0, 2.0\], got -1"):
+        run_script(train_motion_control, args + ["--sampling_residual_scale", -1])
+    with pytest.raises(ValueError, match="--sampling_residual_scale: expected a --residual_to_guide true U-Net"):
+        run_script(train_motion_control, args + ["--sampling_residual_scale", 0.5])
+    with pytest.raises(ValueError, match=r"--sampling_num_inference_steps: expected an integer in \[1, 1000\], got 0"):
+        run_script(train_motion_control, args + ["--sampling_num_inference_steps", 0])
     with pytest.raises(ValueError, match="--min_timestep: train_motion_control draws its timesteps with"):
         run_script(train_motion_control, args + ["--min_timestep", 900])

@@ -108,7 +108,7 @@ def test_a_physics_guided_run_records_its_sampling_defaults_and_caches_each_clip
     argv += ["--num_validation_windows", 2, "--validation_videos", 0, "--train_unet", "all"]
     argv += ["--first_frame_guide", "physics", "--physics_buoyancy", 0.03, "--noise_correlation", 0.5]
     argv += ["--noise_warp", "true", "--sampling_strength", 0.4, "--max_timestep", 500, "--guide_dropout", 0.5]
-    argv += ["--min_timestep", 100]
+    argv += ["--min_timestep", 100, "--sampling_num_inference_steps", 1, "--sampling_residual_scale", 0.6]
     argv += ["--residual_to_guide", "true", "--prediction_type", "sample", "--zero_init_output"]
     argv += ["--timestep_spacing", "trailing"]
     run_script(train_video, argv)
@@ -119,6 +119,7 @@ def test_a_physics_guided_run_records_its_sampling_defaults_and_caches_each_clip
     assert 0.0 < trained.unet.conv_out.weight.abs().max() < 1e-2  # started from zero, moved by the steps
     assert config.first_frame_guide == "physics" and config.noise_warp is True and config.sampling_strength == 0.4
     assert config.residual_to_guide is True
+    assert config.sampling_num_inference_steps == 1 and config.sampling_residual_scale == 0.6
     assert config.physics_guide["buoyancy"] == 0.03 and config.physics_guide["steps_per_frame"] >= 1
     cached = sorted((out / "physics_guide").glob("*/*.npy"))
     assert cached, "each clip's physics guide is simulated once and kept"
