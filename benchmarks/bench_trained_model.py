@@ -1,7 +1,7 @@
 """Does a pipeline meet its quality targets? Every figure beside its floor, baseline and ceiling, on a test split.
 
 Run: python benchmarks/bench_trained_model.py --pipeline FOLDER|PRESET|CONFIG --data DATASET_DIR
-         [--split test] [--n-sketches 20] [--seeds 0 1] [--steps 25] [--num-frames 16] [--threads 1] [--out DIR]
+         [--split test] [--n-sketches 20] [--seeds 0 1] [--steps N] [--num-frames 16] [--threads 1] [--out DIR]
 
 Prints a markdown table (metric | model | floor | baseline | ceiling | target | met?) and its rows as JSON, for
 BENCHMARKS.md; `--out DIR` also gets `quality.md` and `quality.json` (rows, per-sample values, settings). The
@@ -28,6 +28,7 @@ from smoke_video.eval.quality_table import markdown_table, rows_json
 from smoke_video.models.unet_motion_control import default_noise_correlation
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 from smoke_video.pipelines.presets import PRESETS
+from smoke_video.pipelines.smoke_video_call import sketch_steps
 from smoke_video.threads import set_torch_threads
 
 
@@ -38,7 +39,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--split", default="test", choices=("train", "val", "test"))
     p.add_argument("--n-sketches", type=int, default=20, help="samples per measurement (default 20)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
-    p.add_argument("--steps", type=int, default=25, help="denoising steps of every stage (default 25)")
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="denoising steps of every stage (default: the model's own, as generate: the video U-Net's, 25 for ψ)",
+    )
     p.add_argument("--num-frames", type=int, default=16)
     p.add_argument(
         "--guidance-scale",
@@ -79,7 +85,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", type=Path, default=None, help="write quality.md and quality.json here")
     args = p.parse_args(argv)
     for name in ("n_sketches", "steps", "num_frames", "cost_runs", "threads"):
-        if getattr(args, name) < 1:
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')}: expected an integer >= 1, got {getattr(args, name)}")
     if args.n_sketches < 2:
         p.error(f"--n-sketches: expected at least 2 (each sample is compared with another), got {args.n_sketches}")
@@ -127,7 +133,9 @@ def main(argv: list[str] | None = None) -> int:
     origin = "the model's own" if args.noise_correlation is None else "given"
     ff_guidance = args.first_frame_guidance_scale
     ff_origin = "the model's own" if ff_guidance is None else "given"
-    ff_guidance, ff_steps = pipe.first_frame_sampling(ff_guidance, ldm_steps=config.num_inference_steps)
+    ff_guidance, ff_steps = pipe.first_frame_sampling(
+        ff_guidance, ldm_steps=sketch_steps(config.num_inference_steps, None)
+    )
     psi_guidance = pipe.config.psi_guidance_scale if args.psi_guidance_scale is None else args.psi_guidance_scale
     psi_origin = "the model's own" if args.psi_guidance_scale is None else "given"
     guidance = pipe.config.video_guidance_scale if args.guidance_scale is None else args.guidance_scale
@@ -143,7 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     header = (
         f"Pipeline: {source}. Data: {args.data} ({args.split} split); {pairing}. Seeds {list(config.seeds)}, "
-        f"{config.num_inference_steps} steps, {config.num_frames} frames, guidance {guidance:g} ({guidance_origin}), "
+        f"{pipe.video_pipeline.num_inference_steps_option(config.num_inference_steps)} video steps "
+        f"({sketch_steps(config.num_inference_steps, None)} for ψ), {config.num_frames} frames, guidance {guidance:g} ({guidance_origin}), "
         f"noise correlation {correlation:g} ({origin}), first-frame guidance {ff_guidance:g} ({ff_origin}), "
         f"first frame sampled by {type(pipe.frame_scheduler).__name__} in {ff_steps} steps, "
         f"sketch guidance of ψ {psi_guidance:g} ({psi_origin}). "

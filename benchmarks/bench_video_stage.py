@@ -1,7 +1,7 @@
 """The video stage against the truth, beside the non-learned baselines it is given (`eval.video_truth_quality`).
 
 Run: python benchmarks/bench_video_stage.py --pipeline FOLDER --data DATASET_DIR
-         [--split test] [--n-scenes 20] [--seeds 0 1] [--steps 25] [--threads 1] [--out FILE.json]
+         [--split test] [--n-scenes 20] [--seeds 0 1] [--steps N] [--threads 1] [--out FILE.json]
          [--strengths 0.04 0.2 0.5 1] [--samplings 1:1] [--contact-sheet FILE.png]
 
 FOLDER is a `SmokeVideoPipeline` folder (its video stage is measured) or a `MotionControlVideoPipeline` folder
@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--split", default="test")
     parser.add_argument("--n-scenes", type=int, default=20)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
-    parser.add_argument("--steps", type=int, default=25)
+    parser.add_argument("--steps", type=int, default=None, help="[the video U-Net's recorded count, else 25]")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument(
         "--strengths", type=float, nargs="*", default=[], help="extra rows: the shipped defaults at these strengths"
@@ -127,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     unet = pipe.unet.config
     print(
         f"# video stage vs the truth: {args.pipeline}, {len(windows)} {args.split} windows x seeds {args.seeds}, "
-        f"{args.steps} steps, guide {unet.first_frame_guide}, strength {getattr(unet, 'sampling_strength', None)}, "
+        f"{pipe.num_inference_steps_option(args.steps)} steps, residual scale {pipe.residual_scale_option(None):g}, "
+        f"guide {unet.first_frame_guide}, strength {getattr(unet, 'sampling_strength', None)}, "
         f"noise warp {getattr(unet, 'noise_warp', False)}, guide residual {getattr(unet, 'guide_residual', False)}; "
         f"{platform.node()} {platform.processor() or platform.machine()}, "
         f"{torch.get_num_threads()} thread(s), {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, "

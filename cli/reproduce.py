@@ -59,7 +59,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="generation seeds (default: 0 1)")
     parser.add_argument("--num-frames", type=int, default=16, help="frames per video (default: 16)")
-    parser.add_argument("--steps", type=int, default=25, help="denoising steps (default: 25)")
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="denoising steps, as generate's --steps (default: each model's own: its video U-Net's, 25 for ψ)",
+    )
     parser.add_argument(
         "--noise-correlation",
         type=float,
@@ -206,7 +211,7 @@ def generate_all(
     pipes: dict[str, Path],
     out: Path,
     seeds: list[int],
-    steps: int,
+    steps: int | None,
     noise_correlation: float | None,
 ) -> dict:
     """Stage 3: OUT/generated/<method>/seed-<s>/<scene>/ for every test scene (skipped when done), every method
@@ -229,7 +234,8 @@ def generate_all(
                         "--seed",
                         str(seed),
                     ]
-                    + ["--num-frames", str(args.num_frames), "--steps", str(steps), "--out", str(folder)]
+                    + ["--num-frames", str(args.num_frames), "--out", str(folder)]
+                    + ([] if steps is None else ["--steps", str(steps)])
                     + ([] if noise_correlation is None else ["--noise-correlation", str(noise_correlation)])
                 )
                 done.write_text("")
@@ -307,14 +313,14 @@ def run(args: argparse.Namespace) -> int:
         ("--steps", args.steps),
         ("--figure-rows", args.figure_rows),
     ):
-        if value < 1:
+        if value is not None and value < 1:
             raise CLIError(f"{flag}: expected an integer >= 1, got {value}")
     if args.noise_correlation is not None and not 0.0 <= args.noise_correlation < 1.0:
         raise CLIError(f"--noise-correlation: expected a number in [0, 1), got {args.noise_correlation}")
     out = prepare_output_dir(args.out)
     start = time.monotonic()
     seeds = args.seeds[:1] if args.quick else list(dict.fromkeys(args.seeds))
-    steps = min(args.steps, 8) if args.quick else args.steps
+    steps = min(args.steps or 8, 8) if args.quick else args.steps
     weighted = args.i3d_weights or args.alexnet_weights or args.allow_random_backbones
     metrics = "psnr,ssim,physics" if args.quick or not weighted else "fvd,lpips,psnr,ssim,physics"
     pipes = method_pipelines(args, out)

@@ -36,6 +36,7 @@ from smoke_video.eval.psnr_ssim import psnr_per_frame
 from smoke_video.eval.quality_table import QualityRow, at_least
 from smoke_video.image_range import unit_rgb
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
+from smoke_video.pipelines.smoke_video_call import sketch_steps
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,9 @@ class QualityConfig:
     n_sketches: int = 20  # samples per measurement (fewer when the split has fewer)
     seeds: tuple[int, ...] = (0, 1)  # generator seeds: every sample runs once per seed
     num_frames: int = 16  # frames per generated video
-    num_inference_steps: int = 25  # denoising steps of every stage (as `smoke-video generate`)
+    # denoising steps of every stage, as `smoke-video generate --steps`; None: the model's own (the video U-Net's
+    # recorded count; 25 for sketch->ψ)
+    num_inference_steps: int | None = None
     guidance_scale: float | None = None  # classifier-free guidance of the video stage; None: the model's own
     noise_correlation: float | None = None  # frame correlation of the video's initial noise; None: the model's own
     first_frame_guidance_scale: float | None = None  # the first-frame stage's guidance; None: the model's own
@@ -163,7 +166,9 @@ def stream_quality(
     for name, source in (("model", pipe), ("floor", floor)):
         generated = np.concatenate(
             [
-                generate_psi(source, sketches, s, config.num_inference_steps, config.psi_guidance_scale)
+                generate_psi(
+                    source, sketches, s, sketch_steps(config.num_inference_steps, None), config.psi_guidance_scale
+                )
                 for s in config.seeds
             ]
         )
@@ -413,10 +418,11 @@ def generate_seconds(pipe: SmokeVideoPipeline, sample: dict, config: QualityConf
         times.append(time.perf_counter() - start)
     seconds, threads = statistics.median(times), torch.get_num_threads()
     met = None  # decided only for the target's setting: >= 16 frames, >= 25 steps, and 2 threads unless faster
-    if config.num_frames >= 16 and config.num_inference_steps >= 25:
+    steps = "the model's own" if config.num_inference_steps is None else str(config.num_inference_steps)
+    if config.num_frames >= 16 and (config.num_inference_steps is None or config.num_inference_steps >= 25):
         met = True if seconds <= 5.0 else (False if threads >= 2 else None)
     row = QualityRow(
-        f"generate: {config.num_frames} frames, {config.num_inference_steps} steps, {threads} thread(s) (s)",
+        f"generate: {config.num_frames} frames, {steps} steps, {threads} thread(s) (s)",
         seconds,
         target="≤ 5 s on 2 cores",
         met=met,

@@ -51,7 +51,7 @@ class VideoTruthConfig:
     n_scenes: int = 20  # windows: the first of each of this many scenes of the split
     seeds: tuple[int, ...] = (0, 1)
     num_frames: int = 16
-    num_inference_steps: int = 25
+    num_inference_steps: int | None = None  # the video stage's; None: its recorded default (its U-Net's)
     guidance_scale: float | None = None  # the video stage's classifier-free guidance; None: its recorded default
     strengths: tuple[float, ...] = ()  # extra learned rows: the shipped defaults at these SDEdit strengths
     # extra learned rows: (strength, denoising steps[, residual_scale]); the scale None: the recorded default

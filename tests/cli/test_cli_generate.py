@@ -26,7 +26,7 @@ FAST = ["--num-frames=4", "--steps=2", "--prompt=thick white smoke, black backgr
 
 def test_generate_defaults_to_the_shipped_trained_pipeline(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["generate", "--example=swirl", "--num-frames=4", "--steps=2", "--contact-sheet", f"--out={out}"]) == 0
+    assert main(["generate", "--example=swirl", "--num-frames=4", "--contact-sheet", f"--out={out}"]) == 0
     assert "random weights" not in capsys.readouterr().out
     settings = json.loads((out / "generate.json").read_text())
     assert settings["trained_weights"] is True and settings["weights"]["source"] == "training-run"
@@ -35,7 +35,9 @@ def test_generate_defaults_to_the_shipped_trained_pipeline(tmp_path, capsys):
     # every sampling default is the shipped model's recorded one (model_index.json), none the CLI's own
     assert (settings["guidance_scale"], settings["psi_guidance_scale"]) == (1.0, 3.0)
     assert (settings["first_frame_guidance_scale"], settings["first_frame_steps"]) == (1.5, 100)
-    assert (settings["strength"], settings["noise_warp"]) == (0.0, True)  # the video U-Net's recorded defaults
+    # the video U-Net's recorded defaults: one step from t = T (its mean residual), the residual halved
+    assert (settings["strength"], settings["noise_warp"]) == (1.0, True)
+    assert (settings["steps"], settings["residual_scale"], settings["sketch_steps"]) == (1, 0.5, 25)
     sheet = cv2.imread(str(out / "contact_sheet.png"))
     assert sheet is not None and sheet.shape[1] > 8 * 128  # sketch | psi | first frame | 6 frames
     assert main(["generate", "--example=nope", f"--out={tmp_path / 'x'}"]) == 2
