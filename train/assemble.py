@@ -196,8 +196,15 @@ def staged_folder(target: Path) -> Iterator[Path]:
 
 # A video stage that must not see ψ (the AnimateDiff baseline): the first frame repeated in its first-frame
 # channels, its noise not warped along ψ, sampled from pure noise (a static guide at strength 0 would be the first
-# frame frozen), decoded as it is.
-STATIC_GUIDE = {"first_frame_guide": "static", "noise_warp": False, "sampling_strength": 1.0, "guide_residual": False}
+# frame frozen) in diffusers' usual 25 steps with the whole sampled residual (a residual U-Net's), decoded as it is.
+STATIC_GUIDE = {
+    "first_frame_guide": "static",
+    "noise_warp": False,
+    "sampling_strength": 1.0,
+    "guide_residual": False,
+    "sampling_num_inference_steps": 25,
+    "sampling_residual_scale": None,
+}
 
 
 def combine_video_stage(base: Path, video: Path | None, target: Path, static_guide: bool = False) -> Path:
