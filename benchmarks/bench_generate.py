@@ -147,9 +147,7 @@ def bench_stages(example: str) -> dict[str, float]:
         result = pipe(
             sketch,
             prompt,
-            num_frames=16,
-            num_inference_steps=25,
-            guidance_scale=1.0,
+            num_frames=16,  # steps and guidance: the model's own, as `generate`'s defaults
             generator=torch.Generator().manual_seed(0),
             output_type="np",
         )
