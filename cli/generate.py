@@ -194,7 +194,7 @@ def _check_args(args: argparse.Namespace) -> None:
         ("--fps", args.fps, MAX_FPS),
         ("--threads", args.threads, MAX_THREADS),
     ):
-        if value is None and flag == "--steps":  # the model's own
+        if value is None:  # --steps: the model's own
             continue
         if value < 1 or (high is not None and value > high):
             wanted = f"an integer in [1, {high}]" if high else "an integer >= 1"
@@ -475,11 +475,11 @@ def run(args: argparse.Namespace) -> int:
         if pipe.unet.config.residual_to_guide:
             settings["residual_scale"] = pipe.video_pipeline.residual_scale_option(args.residual_scale)
         # likewise the first frame's guidance and steps (the model's own unless told; SmokeVideoPipeline's rule)
-        settings["first_frame_guidance_scale"], settings["first_frame_steps"] = pipe.first_frame_sampling(
-            args.first_frame_guidance_scale, ldm_steps=sketch_steps(args.steps, None)
-        )
         settings["steps"] = pipe.video_pipeline.num_inference_steps_option(args.steps)  # the video's, as it ran
         settings["sketch_steps"] = sketch_steps(args.steps, None)
+        settings["first_frame_guidance_scale"], settings["first_frame_steps"] = pipe.first_frame_sampling(
+            args.first_frame_guidance_scale, ldm_steps=settings["sketch_steps"]
+        )
         settings["first_frame_scheduler"] = type(pipe.frame_scheduler).__name__
         if settings["psi_guidance_scale"] is None:  # the sketch guidance the model's config supplied
             settings["psi_guidance_scale"] = pipe.config.psi_guidance_scale

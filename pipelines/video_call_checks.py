@@ -238,7 +238,7 @@ class VideoCallChecks:
             guide_residual = bool(getattr(self.unet.config, "guide_residual", False))
         return strength, noise_warp, guide_residual
 
-    def num_inference_steps_option(self, num_inference_steps: int | None) -> int | None:
+    def num_inference_steps_option(self, num_inference_steps: int | None) -> int:
         """`num_inference_steps`, None replaced by the U-Net's `sampling_num_inference_steps` (else 25); a given
         value is returned as it is, for `check_inputs` to check."""
         if num_inference_steps is not None:

@@ -39,7 +39,7 @@ from smoke_video.models.unet_motion_control import UNetMotionControlModel, zero_
 from smoke_video.pipelines import presets
 from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVideoPipeline
 from smoke_video.train import checkpointing as ckpt
-from smoke_video.train.args import add_common_args, parse_with_config
+from smoke_video.train.args import parse_with_config, script_parser
 from smoke_video.train.bookkeeping import Bookkeeping
 from smoke_video.train.motion_control_gain import prepare_gain_windows
 from smoke_video.train.objectives import sample_timesteps, video_loss
@@ -95,9 +95,7 @@ SCHEDULER_FLAGS = {  # what the stage's schedulers are built with; not given: th
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description="Train the video U-Net: motion modules + first-frame channels.")
-    add_common_args(parser)
-    group = parser.add_argument_group("video U-Net")
+    parser, group = script_parser("Train the video U-Net: motion modules + first-frame channels.", "video U-Net")
     for flag, help_text in FOLDER_FLAGS.items():
         group.add_argument(flag, type=str, default=None, help=help_text)
     group.add_argument("--train_unet", type=str, default="motion_and_conv_in", choices=TRAIN_UNET)
