@@ -41,6 +41,7 @@ from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVid
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train.args import parse_with_config, script_parser
 from smoke_video.train.bookkeeping import Bookkeeping
+from smoke_video.train.mirror import mirror_clips, mirror_rows
 from smoke_video.train.motion_control_gain import prepare_gain_windows
 from smoke_video.train.objectives import sample_timesteps, video_loss
 from smoke_video.train.runtime import (
@@ -107,6 +108,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="Zero the U-Net's output convolution before training: with --prediction_type sample and "
         "--residual_to_guide true the untrained model predicts the zero residual, i.e. returns the guide.",
     )
+    group.add_argument(
+        "--mirror_probability",
+        type=float,
+        default=0.0,
+        help="Probability that a training clip is seen in a left-right mirror, its ψ, ψ image, guide and prompt "
+        "mirrored with it (train/mirror.py: the same physics, twice the clips) [0].",
+    )
     add_video_data_args(parser)
     add_video_model_args(parser)
     parser.set_defaults(
@@ -115,6 +123,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = parse_with_config(parser, argv, required=("data", "output_dir", "image_unet"))
     check_video_data_args(args)
     check_video_model_args(args)
+    if not 0.0 <= args.mirror_probability <= 1.0:
+        raise ValueError(f"--mirror_probability: expected a probability in [0, 1], got {args.mirror_probability}")
     if args.zero_init_output and args.train_unet != "all":
         raise ValueError(
             f"--zero_init_output: expected --train_unet all (a zeroed output layer must train), got {args.train_unet}"
@@ -279,6 +289,9 @@ def main(args: argparse.Namespace) -> None:
     # 5. Train
     for batch in run.batches(train_dataloader):
         with accelerator.accumulate(unet):
+            mirrored = mirror_rows(len(batch["prompt"]), args.mirror_probability)
+            if mirrored is not None:
+                batch = mirror_clips(batch, mirrored)
             inputs, noise = video_step_inputs(batch, args, vae, tokenizer, text_encoder, unet, guide)
             timesteps = sample_timesteps(
                 inputs.latents.shape[0], noise_scheduler, high=args.max_timestep, low=args.min_timestep

@@ -82,16 +82,20 @@ def test_a_frozen_base_cannot_switch_its_prediction_type(micro_dataset, image_un
         run_script(train_video, ["--image_unet", tmp_path, "--data", micro_dataset, "--output_dir", tmp_path])
     with pytest.raises(ValueError, match="--zero_init_output: expected --train_unet all"):
         run_script(train_video, args + ["--zero_init_output"])
+    with pytest.raises(ValueError, match=r"--mirror_probability: expected a probability in \[0, 1\], got 1.5"):
+        run_script(train_video, args + ["--mirror_probability", 1.5])
 
 
 def test_noise_prior_advected_guide_and_motion_loss_resume_exactly_and_are_recorded(
     micro_dataset, image_unet_final, tmp_path, run_script, check_resume, quick
 ):
-    """The recipe's video options; the guide's frames-per-unit scale is measured on the train clips when not given."""
+    """The recipe's video options (and mirrored clips, drawn from the RNG a resume restores); the guide's
+    frames-per-unit scale is measured on the train clips when not given."""
     args = ["--image_unet", image_unet_final, "--data", micro_dataset, "--output_dir", tmp_path, *quick]
     args += ["--max_train_steps", 4, "--checkpoints_total_limit", 3, "--validation_steps", 100, "--train_unet", "all"]
     args += ["--num_validation_windows", 2, "--validation_videos", 1, "--validation_inference_steps", 2]
     args += ["--noise_correlation", 0.9, "--first_frame_guide", "advected", "--motion_loss_weight", 1.0]
+    args += ["--mirror_probability", 0.5]
     run_script(train_video, args)
     config = MotionControlVideoPipeline.from_pretrained(tmp_path / "final").unet.config
     assert config.noise_correlation == 0.9 and config.first_frame_guide == "advected"
