@@ -8,7 +8,9 @@ of each of the split's first `--n-scenes` scenes (the dataset's true render, the
 to make), per style: PSNR / SSIM vs `style(frame)` of the LoRA step (the style's recorded img2img settings), of the
 same img2img without the LoRA (`lora_scale` 0: same prompt, strength, steps and seed), and of the unstyled frame;
 the smoke's shape kept (IoU of the smoke masks of the styled and the unstyled frame, eval/style_fidelity.py; the
-exact styled frame's own IoU beside it, the best a style allows); how much style survives in the video: the video
+exact styled frame's own IoU beside it, what the style itself allows; and the IoU with the exact styled frame's
+mask, which a style's own outlines or washes do not lower); the ceiling: `style(frame)` through the base's
+autoencoder; how much style survives in the video: the video
 stage fed the window's true ψ and the styled (or the unstyled) first frame, frame 15 of each vs
 `style(frame 15 of the unstyled video)`, the gain in dB beside the same gain at frame 0; and the wall of the style
 step (the LoRA's first load, and one call on one frame). Prints markdown for BENCHMARKS.md.
@@ -29,9 +31,10 @@ import torch
 from smoke_video.atomic import atomic_write_text
 from smoke_video.contact_sheet import contact_sheet, write_png
 from smoke_video.eval.motion_control_quality import psi_image_tensor
+from smoke_video.eval.pipeline_quality import reconstruct
 from smoke_video.eval.style_fidelity import shape_kept, style_scores
 from smoke_video.eval.video_truth_quality import VideoTruthConfig, first_windows
-from smoke_video.image_range import unit_rgb
+from smoke_video.image_range import to_signed, unit_rgb
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
 from smoke_video.pipelines.style_library import LORA_FILE, read_style_record, resolve_style
 from smoke_video.pretrained import default_pipeline_path
@@ -40,6 +43,7 @@ from smoke_video.threads import set_torch_threads
 
 
 LATE_FRAME = 15
+ROUND_TRIP = "style(frame) through the autoencoder"
 
 
 def hwc(x: torch.Tensor) -> np.ndarray:
@@ -83,10 +87,15 @@ def measure_style(pipe: SmokeVideoPipeline, name: str, windows: list[dict], seed
     call_seconds = time.perf_counter() - start
     on = hwc(on_step(batch, prompts, generator=torch.Generator().manual_seed(seed)))
     off = hwc(off_step(batch, prompts, generator=torch.Generator().manual_seed(seed)))
-    rows = {"LoRA step": on, "img2img without LoRA": off, "unstyled frame": frames}
+    with torch.no_grad():  # the ceiling: the exact answer itself through the base's autoencoder
+        ceiling = hwc(
+            unit_rgb(reconstruct(on_step.pipeline.vae, to_signed(torch.from_numpy(targets).permute(0, 3, 1, 2))))
+        )
+    rows = {"LoRA step": on, "img2img without LoRA": off, "unstyled frame": frames, ROUND_TRIP: ceiling}
     scores = {row: style_scores(images, targets) for row, images in rows.items()}
     iou = {row: shape_kept(images, frames) for row, images in rows.items()}
     iou["exact style(frame)"] = shape_kept(targets, frames)
+    iou_style = {row: shape_kept(images, targets) for row, images in rows.items()}
     # the style in the video: frame 15 (and 0) of the styled and the unstyled video vs style(the unstyled video's)
     late = {"styled": [], "unstyled": [], "styled_0": [], "unstyled_0": []}
     videos = []
@@ -106,10 +115,11 @@ def measure_style(pipe: SmokeVideoPipeline, name: str, windows: list[dict], seed
         "lora_bytes": os.path.getsize(folder / LORA_FILE),
         "mean": mean,
         "iou": {row: float(np.mean(v)) for row, v in iou.items()},
+        "iou_with_style": {row: float(np.mean(v)) for row, v in iou_style.items()},
         "video": {k: float(np.mean(v)) for k, v in late.items()},
         "load_seconds": load_seconds,
         "call_seconds": call_seconds,
-        "per_frame": {"scores": scores, "iou": iou, "video_psnr": late},
+        "per_frame": {"scores": scores, "iou": iou, "iou_with_style": iou_style, "video_psnr": late},
         "_images": {"frames": frames, "targets": targets, "off": off, "on": on, "videos": videos},
     }
 
@@ -135,18 +145,21 @@ def sweep(pipe: SmokeVideoPipeline, name: str, windows: list[dict], strengths: l
 
 
 def markdown(result: dict) -> str:
-    m, iou, v = result["mean"], result["iou"], result["video"]
+    m, iou, iou_style, v = result["mean"], result["iou"], result["iou_with_style"], result["video"]
     s = result["settings"]
     lines = [
         f"### `{result['style']}` (trigger `{result['trigger']}`; strength {s['strength']}, LoRA scale "
         f"{s['lora_scale']}, {s['num_inference_steps']} steps; LoRA {result['lora_bytes'] / 1024:.0f} KiB)",
         "",
-        "| vs style(first frame) | PSNR (dB) | SSIM | smoke-mask IoU with the unstyled frame |",
-        "|---|---|---|---|",
+        "| vs style(first frame) | PSNR (dB) | SSIM | smoke-mask IoU with the unstyled frame | smoke-mask IoU with "
+        "style(frame) |",
+        "|---|---|---|---|---|",
     ]
-    for row in ("LoRA step", "img2img without LoRA", "unstyled frame"):
-        lines.append(f"| {row} | {m[row]['psnr']:.2f} | {m[row]['ssim']:.3f} | {iou[row]:.3f} |")
-    lines.append(f"| exact style(frame) | - | - | {iou['exact style(frame)']:.3f} |")
+    for row in ("LoRA step", "img2img without LoRA", "unstyled frame", ROUND_TRIP):
+        lines.append(
+            f"| {row} | {m[row]['psnr']:.2f} | {m[row]['ssim']:.3f} | {iou[row]:.3f} | {iou_style[row]:.3f} |"
+        )
+    lines.append(f"| exact style(frame) | - | - | {iou['exact style(frame)']:.3f} | 1.000 |")
     gain = m["LoRA step"]["psnr"] - max(m["img2img without LoRA"]["psnr"], m["unstyled frame"]["psnr"])
     late_gain, first_gain = v["styled"] - v["unstyled"], v["styled_0"] - v["unstyled_0"]
     lines += [

@@ -47,6 +47,11 @@ def from_signed(x: Any) -> Any:
     return (x + 1.0) / 2.0
 
 
+def to_signed(x: Any) -> Any:
+    """[0, 1] -> diffusers' model-input range [-1, 1]: 2 x - 1, the inverse of `from_signed`."""
+    return x * 2.0 - 1.0
+
+
 def unit_rgb(x: Any) -> Any:
     """A tensor of [-1, 1] images (the dataset reader's and the autoencoders' convention) -> float32 in [0, 1],
     clamped (decoder overshoot)."""

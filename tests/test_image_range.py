@@ -8,7 +8,7 @@ import torch
 
 from smoke_video.checksum import sha256_file, sha256_named_files
 from smoke_video.eval.video_io import content_digest, to_unit_rgb
-from smoke_video.image_range import FLOAT_TOLERANCE, to_unit_range
+from smoke_video.image_range import FLOAT_TOLERANCE, from_signed, to_signed, to_unit_range
 from smoke_video.pipelines.sketch_input import decode_images
 from smoke_video.pipelines.video_input import rgb_to_tensor
 
@@ -27,6 +27,11 @@ from smoke_video.pipelines.video_input import rgb_to_tensor
 def test_the_rule(array, expected):
     out = to_unit_range(array, "x")
     assert out.dtype == np.float32 and np.allclose(out, expected, atol=1e-6)
+
+
+def test_to_signed_is_the_inverse_of_from_signed():
+    x = torch.tensor([0.0, 0.25, 1.0])
+    assert torch.equal(to_signed(x), torch.tensor([-1.0, -0.5, 1.0])) and torch.equal(from_signed(to_signed(x)), x)
 
 
 @pytest.mark.parametrize(
