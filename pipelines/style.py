@@ -6,6 +6,11 @@ that keeps the smoke's shape; its prompt starts with the LoRA's trigger token. H
 `load_lora_weights` (peft) from a local folder or file into any pipeline that has it and takes
 `image=` + `strength=` - `StableDiffusionImg2ImgPipeline`, or `StableDiffusionXLImg2ImgPipeline` where a user
 has SDXL. Two knobs: `strength` (how much of the frame is re-noised, 0..1) and `lora_scale` (the LoRA's weight).
+
+`timestep_spacing` (optional): the step samples with the pipeline's scheduler re-made with this spacing (swapped in
+for the call only). With "trailing", img2img at `strength` s and `num_inference_steps` N starts at t = s T for any
+N, so a style LoRA trained for one step (`train_style_lora.py --paired_one_step`: int(N s) = 1) runs exactly the
+step it learned; with the other spacings the last steps of a schedule sit near t = 0.
 """
 
 from __future__ import annotations
@@ -14,6 +19,30 @@ import os
 
 import torch
 from diffusers import DiffusionPipeline
+from diffusers.schedulers.scheduling_utils import SchedulerMixin
+
+
+TIMESTEP_SPACINGS = (None, "linspace", "leading", "trailing")
+ONE_STEP_SPACING = "trailing"  # a one-step style's spacing: img2img at strength s then starts at t = s T
+
+
+def img2img_timesteps(scheduler: SchedulerMixin, num_inference_steps: int, strength: float) -> list[int]:
+    """The timesteps diffusers' img2img runs at `strength` of a `num_inference_steps` schedule (its
+    `get_timesteps`), on a copy of `scheduler` (its own state is left alone)."""
+    schedule = type(scheduler).from_config(scheduler.config)
+    schedule.set_timesteps(num_inference_steps)
+    start = max(num_inference_steps - min(int(num_inference_steps * strength), num_inference_steps), 0)
+    return [int(t) for t in schedule.timesteps[start * schedule.order :]]
+
+
+def one_step_timestep(scheduler: SchedulerMixin, num_inference_steps: int, strength: float) -> int:
+    """The one timestep img2img runs at `strength` of `num_inference_steps`; an error unless it is exactly one."""
+    steps = img2img_timesteps(scheduler, num_inference_steps, strength)
+    if len(steps) != 1:
+        raise ValueError(
+            f"one-step style: expected one img2img step at strength {strength} of {num_inference_steps}, got {steps}"
+        )
+    return steps[0]
 
 
 class LoRAStyleStep:
@@ -29,6 +58,7 @@ class LoRAStyleStep:
         num_inference_steps: int = 20,
         guidance_scale: float = 7.5,
         negative_prompt: str | None = None,
+        timestep_spacing: str | None = None,
     ):
         for attr in ("load_lora_weights", "set_adapters"):
             if not hasattr(pipeline, attr):
@@ -40,6 +70,15 @@ class LoRAStyleStep:
             raise ValueError(f"LoRAStyleStep: expected 0 < strength <= 1, got {strength}")
         if not isinstance(num_inference_steps, int) or num_inference_steps < 1:
             raise ValueError(f"LoRAStyleStep: expected num_inference_steps >= 1, got {num_inference_steps!r}")
+        if timestep_spacing not in TIMESTEP_SPACINGS:
+            raise ValueError(
+                f"LoRAStyleStep: expected timestep_spacing in {TIMESTEP_SPACINGS}, got {timestep_spacing!r}"
+            )
+        if int(num_inference_steps * strength) < 1:
+            raise ValueError(
+                f"LoRAStyleStep: expected num_inference_steps x strength >= 1 (at least one img2img step), got "
+                f"{num_inference_steps} x {strength}"
+            )
         self.pipeline = pipeline
         self.prompt = prompt  # None: use the video prompt; a LoRA's trigger token belongs at its start
         self.strength = strength
@@ -48,6 +87,11 @@ class LoRAStyleStep:
         self.num_inference_steps = num_inference_steps
         self.guidance_scale = guidance_scale
         self.negative_prompt = negative_prompt
+        self.scheduler = (
+            None
+            if timestep_spacing is None
+            else type(pipeline.scheduler).from_config(pipeline.scheduler.config, timestep_spacing=timestep_spacing)
+        )
 
     @classmethod
     def from_lora(
@@ -83,14 +127,20 @@ class LoRAStyleStep:
             raise ValueError(f"LoRAStyleStep: expected {batch} prompts (one per frame), got {len(prompts)}")
         if self.adapter_name is not None:
             self.pipeline.set_adapters([self.adapter_name], adapter_weights=[self.lora_scale])
-        styled = self.pipeline(
-            prompt=prompts,
-            image=image,
-            strength=self.strength,
-            num_inference_steps=self.num_inference_steps,
-            guidance_scale=self.guidance_scale,
-            negative_prompt=self.negative_prompt,
-            generator=generator,
-            output_type="pt",
-        ).images  # (B, 3, H, W) in [0, 1]
+        scheduler = self.pipeline.scheduler
+        if self.scheduler is not None:
+            self.pipeline.scheduler = self.scheduler
+        try:
+            styled = self.pipeline(
+                prompt=prompts,
+                image=image,
+                strength=self.strength,
+                num_inference_steps=self.num_inference_steps,
+                guidance_scale=self.guidance_scale,
+                negative_prompt=self.negative_prompt,
+                generator=generator,
+                output_type="pt",
+            ).images  # (B, 3, H, W) in [0, 1]
+        finally:
+            self.pipeline.scheduler = scheduler
         return styled.to(image.device, image.dtype)

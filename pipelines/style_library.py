@@ -167,7 +167,8 @@ class StyleLibraryMixin:
 
         strength: how much of the first frame img2img re-noises, in (0, 1]; lora_scale: the LoRA's weight (0 =
         img2img without it); both default to the style's `style.json` (else 0.6 and 1). `kwargs` go to
-        `LoRAStyleStep` (num_inference_steps, guidance_scale, prompt, ...), over the style's recorded settings.
+        `LoRAStyleStep` (num_inference_steps, guidance_scale, prompt, timestep_spacing, ...), over the style's
+        recorded settings.
         """
         folder = resolve_style(self._style_folder(), style)
         record = read_style_record(folder)
@@ -196,7 +197,8 @@ class StyleLibraryMixin:
                 base.delete_adapters(adapter)
                 raise
             cache["adapters"][os.path.realpath(folder)] = adapter
-        settings = {key: record[key] for key in ("prompt", "num_inference_steps", "guidance_scale") if key in record}
+        recorded = ("prompt", "num_inference_steps", "guidance_scale", "timestep_spacing")
+        settings = {key: record[key] for key in recorded if key in record}
         return LoRAStyleStep(
             base, strength=float(strength), lora_scale=float(lora_scale), adapter_name=adapter,
             **{**settings, **kwargs},

@@ -42,6 +42,7 @@ from smoke_video.atomic import atomic_write_text
 from smoke_video.eval.style_fidelity import style_scores
 from smoke_video.image_range import from_signed
 from smoke_video.pipelines.latents import scale_latents
+from smoke_video.pipelines.style import ONE_STEP_SPACING, one_step_timestep
 from smoke_video.sim.procedural_style import get_style
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train.args import parse_with_config, script_parser
@@ -86,6 +87,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     group.add_argument(
         "--paired_max_timestep", type=int, default=None, help="Largest t of --paired [validation_strength x T]."
     )
+    group.add_argument(
+        "--paired_one_step",
+        action="store_true",
+        help="With --paired: train the one img2img step the style then runs - the source noised to the timestep "
+        "where img2img starts at --validation_strength on a trailing schedule of --validation_inference_steps "
+        "(whose product must lie in [1, 2): one step), the styled frame its target; style.json records "
+        '"timestep_spacing": "trailing".',
+    )
     group.add_argument("--lora_targets", type=str, nargs="+", default=LORA_TARGETS, help="Modules given a LoRA.")
     group.add_argument("--caption", type=str, default=CAPTION, help="Caption of images without .txt.")
     group.add_argument("--rank", type=int, default=4, help="LoRA rank (lora_alpha = rank).")
@@ -122,6 +131,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         raise ValueError(f"--validation_strength: expected 0 < strength <= 1, got {args.validation_strength}")
     if args.paired and args.procedural_style is None:
         raise ValueError("--paired: expected --procedural_style (its images' unstyled sources), got none")
+    if args.paired_one_step:
+        if not args.paired or args.paired_max_timestep is not None:
+            raise ValueError(
+                "--paired_one_step: expected --paired and no --paired_max_timestep (the step's timestep follows from "
+                f"the validation strength and steps), got --paired {args.paired}, --paired_max_timestep "
+                f"{args.paired_max_timestep}"
+            )
+        if int(args.validation_inference_steps * args.validation_strength) != 1:
+            raise ValueError(
+                "--paired_one_step: expected --validation_inference_steps x --validation_strength in [1, 2) (one "
+                f"img2img step), got {args.validation_inference_steps} x {args.validation_strength}"
+            )
     args.style_name = args.style_name or args.procedural_style or args.trigger
     return args
 
@@ -226,8 +247,11 @@ def write_style_record(folder: str, args: argparse.Namespace, prompt: str, descr
         "description": description,
         "rank": args.rank,
         "paired": args.paired,
+        "paired_one_step": args.paired_one_step,
         "lora_targets": list(args.lora_targets),
     }
+    if args.paired_one_step:
+        record["timestep_spacing"] = ONE_STEP_SPACING
     atomic_write_text(os.path.join(folder, STYLE_FILE), json.dumps(record, indent=1) + "\n")
 
 
@@ -268,6 +292,9 @@ def main(args: argparse.Namespace) -> None:
     image_paths = sorted(p for p in Path(args.images).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
     num_train = noise_scheduler.config.num_train_timesteps
     max_t = min(args.paired_max_timestep or int(args.validation_strength * num_train), num_train - 1)
+    if args.paired_one_step:  # validation samples as the style will, and the step's timestep is the one trained
+        pipe.scheduler = type(pipe.scheduler).from_config(pipe.scheduler.config, timestep_spacing=ONE_STEP_SPACING)
+        max_t = one_step_timestep(pipe.scheduler, args.validation_inference_steps, args.validation_strength)
     pixels = torch.stack([to_tensor(im, size) for im in images]).to(accelerator.device)  # (N, 3, S, S)
     with torch.no_grad():
         posterior = vae.encode(pixels).latent_dist
@@ -344,8 +371,12 @@ def main(args: argparse.Namespace) -> None:
                     src_mean = torch.where(flip, source_flipped.mean[i], src_mean)
                     src_std = torch.where(flip, source_flipped.std[i], src_std)
                 src = scale_latents(vae, src_mean + src_std * torch.randn_like(src_mean))
-                timesteps = sample_timesteps(latents.shape[0], noise_scheduler, high=max_t + 1).to(latents.device)
-                mix = torch.rand(latents.shape[0], device=latents.device)
+                if args.paired_one_step:  # x_t of the source itself at the step's t (mix 1)
+                    timesteps = torch.full((latents.shape[0],), max_t, dtype=torch.long, device=latents.device)
+                    mix = torch.ones(latents.shape[0], device=latents.device)
+                else:
+                    timesteps = sample_timesteps(latents.shape[0], noise_scheduler, high=max_t + 1).to(latents.device)
+                    mix = torch.rand(latents.shape[0], device=latents.device)
                 noisy, noise = paired_noisy_latents(latents, src, noise, timesteps, noise_scheduler, max_t, mix)
             prediction = unet(noisy, timesteps, encoder_hidden_states=embeds[i]).sample
             loss = denoising_loss(prediction, prediction_target(noise_scheduler, latents, noise, timesteps))

@@ -3,11 +3,11 @@ saved in diffusers' format."""
 
 import pytest
 import torch
-from diffusers import StableDiffusionImg2ImgPipeline
+from diffusers import DDIMScheduler, StableDiffusionImg2ImgPipeline
 from peft import LoraConfig
 from peft.utils import get_peft_model_state_dict
 
-from smoke_video.pipelines.style import LoRAStyleStep
+from smoke_video.pipelines.style import LoRAStyleStep, img2img_timesteps, one_step_timestep
 
 
 @pytest.fixture(scope="module")
@@ -73,3 +73,37 @@ def test_style_step_rejects_bad_inputs(tmp_path, tiny_img2img):
         LoRAStyleStep.from_lora(tiny_img2img(), tmp_path / "missing")
     with pytest.raises(ValueError, match=r"\(B, 3, H, W\)"):
         LoRAStyleStep(tiny_img2img())(torch.rand(3, 16, 16), "smoke")
+
+
+def test_the_img2img_timesteps_are_diffusers_own_and_trailing_starts_at_strength_times_t(tiny_img2img):
+    pipe = tiny_img2img()
+    scheduler = DDIMScheduler.from_config(pipe.scheduler.config, timestep_spacing="trailing")
+    assert img2img_timesteps(scheduler, 50, 0.02) == [19] and one_step_timestep(scheduler, 10, 0.1) == 99
+    leading = DDIMScheduler.from_config(pipe.scheduler.config, timestep_spacing="leading")
+    assert img2img_timesteps(leading, 3, 0.34) == [1]  # why a one-step style needs trailing
+    with pytest.raises(ValueError, match=r"expected one img2img step at strength 0.04 of 50, got \[39, 19\]"):
+        one_step_timestep(scheduler, 50, 0.04)
+    pipe.scheduler.set_timesteps(7)
+    img2img_timesteps(pipe.scheduler, 50, 0.5)
+    assert len(pipe.scheduler.timesteps) == 7  # the pipeline's own scheduler is left alone
+
+
+def test_a_one_step_style_runs_its_one_step_on_its_own_spacing_and_restores_the_pipelines(tiny_img2img):
+    pipe = tiny_img2img()
+    original = pipe.scheduler
+    seen = []
+    forward = pipe.unet.forward
+
+    def spy(sample, timestep, *args, **kwargs):
+        seen.append(int(timestep))
+        return forward(sample, timestep, *args, **kwargs)
+
+    pipe.unet.forward = spy
+    step = LoRAStyleStep(pipe, strength=0.02, num_inference_steps=50, timestep_spacing="trailing")
+    out = run(step)
+    assert seen == [19] and out.shape == (1, 3, 16, 16)
+    assert pipe.scheduler is original and original.config.timestep_spacing != "trailing"
+    with pytest.raises(ValueError, match=r"expected timestep_spacing in \(None, 'linspace', 'leading', 'trailing'\)"):
+        LoRAStyleStep(pipe, timestep_spacing="sideways")
+    with pytest.raises(ValueError, match=r"expected num_inference_steps x strength >= 1 .* got 20 x 0.02"):
+        LoRAStyleStep(pipe, strength=0.02, num_inference_steps=20)

@@ -163,3 +163,33 @@ def test_a_procedural_paired_style_on_the_image_unet_loads_into_the_shipped_layo
     from smoke_video.provenance import absolute_paths_in
 
     assert absolute_paths_in(model) == []
+
+
+def test_a_one_step_paired_style_trains_the_step_it_runs_and_records_its_spacing(
+    image_unet_final, micro_dataset, tmp_path, run_script, quick, monkeypatch
+):
+    """--paired_one_step: every training x_t is the source noised to the one img2img timestep (mix 1)."""
+    from smoke_video.pipelines.style_library import read_style_record
+    from smoke_video.train import paired_style_objective
+
+    seen = []
+    paired = paired_style_objective.paired_noisy_latents
+
+    def spy(styled, source, noise, timesteps, scheduler, max_timestep, mix):
+        seen.append((timesteps.tolist(), max_timestep, mix.tolist()))
+        return paired(styled, source, noise, timesteps, scheduler, max_timestep, mix)
+
+    monkeypatch.setattr(train_style_lora, "paired_noisy_latents", spy)
+    out = tmp_path / "one"
+    argv = ["--pipeline", image_unet_final, "--procedural_style", "inkwash", "--paired", "--data", micro_dataset]
+    argv += ["--output_dir", out, *quick, "--num_style_images", 2, "--num_validation_frames", 1, "--rank", 2]
+    argv += ["--train_batch_size", 2, "--lora_targets", "to_q", "conv1", "--paired_one_step"]
+    run_script(train_style_lora, argv + ["--validation_inference_steps", 10, "--validation_strength", 0.1])
+    assert seen and all(t == [99, 99] and m == 99 and mix == [1.0, 1.0] for t, m, mix in seen)
+    record = read_style_record(out / "final")
+    assert record["timestep_spacing"] == "trailing" and record["paired_one_step"] is True
+    assert (record["strength"], record["num_inference_steps"]) == (0.1, 10)
+    with pytest.raises(ValueError, match=r"--paired_one_step: expected --validation_inference_steps x "):
+        run_script(train_style_lora, argv + ["--validation_inference_steps", 10, "--validation_strength", 0.25])
+    with pytest.raises(ValueError, match="--paired_one_step: expected --paired and no --paired_max_timestep"):
+        run_script(train_style_lora, argv + ["--paired_max_timestep", 50])
