@@ -61,12 +61,14 @@ stages:
     script: train_first_frame_ldm
     cost: 30
     args: {vae: "{ae_first_frame_decoder}", cond_vae: "{ae_masked_sketch}", prediction_type: v_prediction, sampling_guidance_scale: 1.5, sampling_num_inference_steps: 100, recolour_copies: 4, prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 200, max_train_steps: 10000, validation_steps: 5000}
-  # The video stage's base: a text-conditioned image U-Net on the first frame's latent space (the fine-tuned decoder's
-  # folder, whose encoder is the first-frame autoencoder's), briefly: the video stage below trains all of it.
+  # The video stage's base and the style step's img2img base (`style_base/`): a text-conditioned image U-Net on the
+  # first frame's latent space (the fine-tuned decoder's folder, whose encoder is the first-frame autoencoder's).
+  # 8000 steps: at 500 it could not denoise a frame (img2img at strength 0.3 kept the smoke's mask on 31 % of 8 val
+  # first frames; 3000 steps: 57 %), and a style LoRA on it moved the smoke to where its train images had theirs.
   image_unet:
     script: train_image_unet
-    cost: 15
-    args: {vae: "{ae_first_frame_decoder}", prediction_type: v_prediction, prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 50, max_train_steps: 500, validation_steps: 500}
+    cost: 45
+    args: {vae: "{ae_first_frame_decoder}", prediction_type: v_prediction, prompt_dropout: 0.1, train_batch_size: 32, learning_rate: 1.0e-3, lr_warmup_steps: 50, max_train_steps: 8000, validation_steps: 4000, cache_latents: true}
   # The video U-Net, all of it trained, with the physics guide in its first-frame channels (the first frame's smoke
   # simulated under ψ guidance and buoyancy, its source still emitting and its smoke decaying, sim/video_guide.py;
   # each train clip's guide simulated once and cached in the stage folder), PYoCo's mixed noise prior (frames
@@ -94,18 +96,20 @@ stages:
     cost: 50
     args: {video_pipeline: "{video}", condition: sketch, first_frame_guide: static, noise_warp: "false", trainable: all, adapter_lr_multiplier: 10, motion_control_mid_block: true, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 100, max_train_steps: 1000, validation_steps: 1000, checkpointing_steps: 200, gain_windows: 48, gain_seeds: [0, 1, 2, 3]}
   # The optional style step (Dissertation Sec. 6.2): a LoRA per style on the image U-Net above (shipped as the model's
-  # img2img base, `style_base/`), each from a handful of our own train renders passed through a procedural style
+  # img2img base, `style_base/`), each from our own train renders passed through a procedural style
   # (sim/procedural_style.py: an exact answer for any frame, so benchmarks/bench_style.py measures the LoRA against
-  # it). The LoRA covers every linear and conv layer of the U-Net (attention alone, rank 8, moved the val first
-  # frames' PSNR vs the exact style by +0.2 dB in 300 steps: the 500-step image U-Net is no image model to steer),
-  # and learns img2img from each image's unstyled source (`paired`, train/paired_style_objective.py): trained on the
-  # styled images alone it painted blank paper at the strength its background change needs (val smoke-mask IoU 0.01
-  # at 0.6). Strength 0.3 (t <= 300): val PSNR vs the exact style 22.2 dB (inkwash; unstyled 11.8, img2img without
-  # the LoRA 12.1).
+  # it). The LoRA covers every linear and conv layer of the U-Net, learns img2img from each image's unstyled source
+  # (`paired`, train/paired_style_objective.py; on the styled images alone it painted blank paper), and learns the
+  # one step it runs (`paired_one_step`: the source noised to t = 19, the first and only step of img2img at strength
+  # 0.02 on a trailing schedule of 50 steps, which style.json records). Val first frames, inkwash: the multi-step
+  # LoRA at strength 0.3 moved the smoke (PSNR vs the exact style 19.7 dB, smoke-mask IoU 0.12); one step at t =
+  # 332 / 199 / 99 / 49 / 19: 24.5 / 25.7 / 26.2 / 26.4 / 26.6 dB, IoU 0.47 / 0.60 / 0.66 / 0.72 / 0.76 (400
+  # steps), 26.8 dB / IoU 0.81 at 1200 steps; the exact style through the autoencoder 27.3 dB. 128 train renders
+  # (the multi-step LoRA scored the same from 16 or 128: the objective, not the data, moved the smoke).
   style_inkwash:
     script: train_style_lora
     cost: 5
-    args: &style {pipeline: "{image_unet}", procedural_style: inkwash, num_style_images: 16, random_flip: true, rank: 16, lora_targets: [to_q, to_k, to_v, to_out.0, proj_in, proj_out, ff.net.0.proj, ff.net.2, conv1, conv2, time_emb_proj, conv_in, conv_out, conv_shortcut], paired: true, train_batch_size: 8, learning_rate: 5.0e-3, lr_warmup_steps: 20, max_train_steps: 400, validation_steps: 200, validation_strength: 0.3}
+    args: &style {pipeline: "{image_unet}", procedural_style: inkwash, num_style_images: 128, random_flip: true, rank: 16, lora_targets: [to_q, to_k, to_v, to_out.0, proj_in, proj_out, ff.net.0.proj, ff.net.2, conv1, conv2, time_emb_proj, conv_in, conv_out, conv_shortcut], paired: true, paired_one_step: true, train_batch_size: 8, learning_rate: 5.0e-3, lr_warmup_steps: 20, max_train_steps: 1200, validation_steps: 600, validation_strength: 0.02, validation_inference_steps: 50}
   style_pencil:
     script: train_style_lora
     cost: 5
