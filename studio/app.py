@@ -206,7 +206,7 @@ def build_app(
                         style_names, value=defaults.style or NO_STYLE, label="Style (first frame)", elem_id="style"
                     )
                     style_strength = gr.Slider(
-                        0.05, 1.0, defaults.style_strength, step=0.05, label="Style strength", elem_id="style-strength"
+                        0.02, 1.0, defaults.style_strength, step=0.01, label="Style strength", elem_id="style-strength"
                     )
                     style_scale = gr.Slider(
                         0.0, 2.0, defaults.style_scale, step=0.1, label="Style LoRA scale", elem_id="style-scale"

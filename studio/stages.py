@@ -36,7 +36,7 @@ class GenerationSettings:
     guidance_scale: float | None = None  # the video stage's guidance; None: the model's own (video_guidance_scale)
     motion_scale: float = 1.0  # OMCM feature scale (0 = no motion control)
     style: str | None = None  # a style the model ships (its `available_styles()`), or None: no style step
-    style_strength: float = 0.3  # the style's img2img strength, in (0, 1] (the shipped styles' own)
+    style_strength: float = 0.02  # the style's img2img strength, in (0, 1] (the shipped styles' own: one step)
     style_scale: float = 1.0  # the style LoRA's weight (0 = img2img without it)
 
     @classmethod
@@ -50,7 +50,7 @@ class GenerationSettings:
         guidance_scale: float | None,
         motion_scale: float | None,
         style: str | None = None,
-        style_strength: float | None = 0.3,
+        style_strength: float | None = 0.02,
         style_scale: float | None = 1.0,
     ) -> "GenerationSettings":
         """Settings from the page's raw control values, as its number fields send them (None for an emptied
