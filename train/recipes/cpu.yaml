@@ -77,17 +77,19 @@ stages:
   # layer zeroed at the start, so the untrained model returns the guide and training moves away from it only as the
   # loss asks; `timestep_spacing: trailing` so that one step from t = T is the model's mean residual.
   # As a v-predicting model of the whole latent it lost to its guide at every SDEdit strength (test PSNR 33.8 /
-  # 30.1 / 27.6 dB at 0.04 / 0.2 / 1 vs the guide's 34.08). As this residual model (the shipped pilot: 3900 steps in
-  # all) its one-step mean from t = T beats the guide, and half of that mean added to the guide beats it best at
-  # the least cost in flow and colour (test: 34.45 / 34.49 dB vs 34.08, SSIM and colour equal, flow direction 0.87
-  # vs 0.93; residual scales 0.4-1 measured on the validation split; BENCHMARKS.md "Video stage vs the truth"). So
-  # the stage records `sampling_strength` 1, `sampling_num_inference_steps` 1 and `sampling_residual_scale` 0.5,
-  # keeps `guide_residual` (the change is decoded onto the guide's own pixels), and samples without text guidance
-  # (`sampling_guidance_scale` 1).
+  # 30.1 / 27.6 dB at 0.04 / 0.2 / 1 vs the guide's 34.08). As this residual model its one-step mean from t = T
+  # beats the guide, and part of that mean added to the guide beats it best at the least cost in flow and colour.
+  # Half the clips are seen in a left-right mirror (`mirror_probability`, train/mirror.py: the same physics, twice
+  # the clips): the shipped pilot (6900 steps in all, the last 3000 mirrored) scores 34.70 / 34.86 dB on the test
+  # windows vs the guide's 34.08 with 0.6 of its mean (residual scales 0.5-0.8 measured on the validation split:
+  # 33.64-33.68 dB; the unmirrored pilot's best 33.46), SSIM the guide's, flow direction 0.88 vs 0.93
+  # (BENCHMARKS.md "Video stage vs the truth"). So the stage records `sampling_strength` 1,
+  # `sampling_num_inference_steps` 1 and `sampling_residual_scale` 0.6, keeps `guide_residual` (the change is
+  # decoded onto the guide's own pixels), and samples without text guidance (`sampling_guidance_scale` 1).
   video:
     script: train_video
     cost: 60
-    args: {image_unet: "{image_unet}", train_unet: all, prediction_type: sample, residual_to_guide: "true", zero_init_output: true, timestep_spacing: trailing, noise_correlation: 0.9, noise_warp: "true", first_frame_guide: physics, sampling_strength: 1.0, sampling_num_inference_steps: 1, sampling_residual_scale: 0.5, guide_residual: "true", sampling_guidance_scale: 1.0, prompt_dropout: 0.1, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 50, max_train_steps: 1000, validation_steps: 100000, validation_videos: 0, num_validation_windows: 8, checkpointing_steps: 200}
+    args: {image_unet: "{image_unet}", train_unet: all, prediction_type: sample, residual_to_guide: "true", zero_init_output: true, timestep_spacing: trailing, noise_correlation: 0.9, noise_warp: "true", first_frame_guide: physics, sampling_strength: 1.0, sampling_num_inference_steps: 1, sampling_residual_scale: 0.6, mirror_probability: 0.5, guide_residual: "true", sampling_guidance_scale: 1.0, prompt_dropout: 0.1, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 50, max_train_steps: 1000, validation_steps: 100000, validation_videos: 0, num_validation_windows: 8, checkpointing_steps: 200}
   # The VidSketch-style baseline of Table 7.1: the raw streamline sketch through an OMCM on the same video model, the
   # same budget (steps x batch) as `video`; not part of the shipped pipeline (`smoke-video reproduce` uses it).
   # VidSketch has no ψ, so its first-frame channels go back to the static first frame and its noise stays in place.
