@@ -35,9 +35,9 @@ def test_generate_defaults_to_the_shipped_trained_pipeline(tmp_path, capsys):
     # every sampling default is the shipped model's recorded one (model_index.json), none the CLI's own
     assert (settings["guidance_scale"], settings["psi_guidance_scale"]) == (1.0, 3.0)
     assert (settings["first_frame_guidance_scale"], settings["first_frame_steps"]) == (1.5, 100)
-    # the video U-Net's recorded defaults: one step from t = T (its mean residual), the residual halved
+    # the video U-Net's recorded defaults: one step from t = T (its mean residual), 0.6 of that residual
     assert (settings["strength"], settings["noise_warp"]) == (1.0, True)
-    assert (settings["steps"], settings["residual_scale"], settings["sketch_steps"]) == (1, 0.5, 25)
+    assert (settings["steps"], settings["residual_scale"], settings["sketch_steps"]) == (1, 0.6, 25)
     sheet = cv2.imread(str(out / "contact_sheet.png"))
     assert sheet is not None and sheet.shape[1] > 8 * 128  # sketch | psi | first frame | 6 frames
     assert main(["generate", "--example=nope", f"--out={tmp_path / 'x'}"]) == 2
