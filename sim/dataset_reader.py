@@ -110,6 +110,13 @@ def _image_tensor(image: np.ndarray) -> torch.Tensor:
     return x.permute(2, 0, 1).contiguous()  # (3, H, W)
 
 
+def condition_psi_images(psi: np.ndarray) -> torch.Tensor:
+    """ψ fields (..., H, W) -> their OMCM ψ images (..., 3, H, W), float32 in [-1, 1] (`psi_to_condition_rgb`, each
+    field by its own max |ψ|): what a sample's `psi_image` holds."""
+    rgb = torch.from_numpy(np.ascontiguousarray(psi_to_condition_rgb(psi))).float().div_(127.5).sub_(1.0)
+    return rgb.movedim(-1, -3).contiguous()
+
+
 def _sketch_tensor(sketch: np.ndarray) -> torch.Tensor:
     """uint8 (H, W), 255 = stroke -> float32 (1, H, W) in [0, 1], strokes 1."""
     return torch.from_numpy(np.ascontiguousarray(sketch)).float().div_(255.0).unsqueeze(0)  # (1, H, W)
@@ -282,7 +289,7 @@ class SmokeDataset(Dataset):
             scale = np.float32(scene["psi_scale"][f])
             out["sketch"] = _sketch_tensor(scene["sketch"].frame(f))
             out["psi"] = torch.from_numpy(unit * scale).unsqueeze(0)  # (1, H, W)
-            out["psi_image"] = _image_tensor(psi_to_condition_rgb(unit * scale))
+            out["psi_image"] = condition_psi_images(unit * scale)
             out["psi_scale"] = torch.tensor(float(scale))
         elif self.kind == "masked_sketch_to_frame":
             out["masked_sketch"] = _sketch_tensor(scene["masked_sketch"].frame(f))
@@ -297,7 +304,7 @@ class SmokeDataset(Dataset):
             out["video"] = video
             out["first_frame"] = video[0].clone()
             out["psi"] = torch.from_numpy(psi).unsqueeze(1)  # (F, 1, H, W)
-            out["psi_image"] = torch.stack([_image_tensor(im) for im in psi_to_condition_rgb(psi)])  # (F, 3, H, W)
+            out["psi_image"] = condition_psi_images(psi)  # (F, 3, H, W)
             out["psi_scale"] = torch.from_numpy(np.abs(psi).max(axis=(1, 2)).astype(np.float32))  # (F,)
             out["sketch"] = torch.stack([_sketch_tensor(scene["sketch"].frame(k)) for k in frames])  # (F, 1, H, W)
         return out

@@ -9,7 +9,7 @@ right is a valid clip once everything that carries a direction follows it:
   (docs/conventions.md), W + 1 node columns of which the last, on the wall, is 0 (`psi_image.psi_nodes`): mirrored,
   node column c is node column W - c, so the array's first column is the wall's 0 and the rest are the flipped
   array's first W - 1 columns, negated. (Our scenes hold ψ = 0 on every wall, so nothing is lost.)
-- the ψ image is made again from the mirrored ψ by the one rule (`psi_to_condition_rgb`);
+- the ψ image is made again from the mirrored ψ as the reader makes it (`dataset_reader.condition_psi_images`);
 - the prompt's directions swap left and right (`sim/prompt.py` names them: "up and left", "rightward", ...).
 """
 
@@ -17,10 +17,9 @@ from __future__ import annotations
 
 import re
 
-import numpy as np
 import torch
 
-from smoke_video.psi_image import psi_to_condition_rgb
+from smoke_video.sim.dataset_reader import condition_psi_images
 
 
 FLIPPED_KEYS = ("video", "first_frame", "guide", "sketch", "masked_sketch")  # image tensors (..., H, W)
@@ -36,13 +35,6 @@ def mirror_psi(psi: torch.Tensor) -> torch.Tensor:
     """The stream function (..., H, W) of the left-right mirrored flow (see the module docstring)."""
     flipped = -psi.flip(-1)
     return torch.cat([torch.zeros_like(flipped[..., :1]), flipped[..., :-1]], dim=-1)
-
-
-def _psi_image(psi: torch.Tensor) -> torch.Tensor:
-    """(..., 1, H, W) ψ -> (..., 3, H, W) ψ image in [-1, 1], as the dataset reader makes it."""
-    rgb = psi_to_condition_rgb(psi[..., 0, :, :].cpu().numpy())  # uint8 (..., H, W, 3)
-    image = torch.from_numpy(np.ascontiguousarray(rgb)).float().div_(127.5).sub_(1.0)
-    return image.movedim(-1, -3).to(psi.device)
 
 
 def mirror_clips(batch: dict, rows: torch.Tensor) -> dict:
@@ -66,14 +58,7 @@ def mirror_clips(batch: dict, rows: torch.Tensor) -> dict:
         out["psi"] = psi
         if "psi_image" in batch:
             image = batch["psi_image"].clone()
-            image[rows] = _psi_image(psi[rows])
+            image[rows] = condition_psi_images(psi[rows][:, :, 0].cpu().numpy()).to(image.device)
             out["psi_image"] = image
     out["prompt"] = [mirror_prompt(p) if r else p for p, r in zip(batch["prompt"], rows.tolist())]
     return out
-
-
-def mirror_rows(batch_size: int, probability: float) -> torch.Tensor | None:
-    """(B,) bool: clips mirrored this step (from the global RNG, restored on resume); None when never."""
-    if probability <= 0.0:
-        return None
-    return torch.rand(batch_size) < probability

@@ -41,7 +41,7 @@ from smoke_video.pipelines.pipeline_motion_control_video import MotionControlVid
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train.args import parse_with_config, script_parser
 from smoke_video.train.bookkeeping import Bookkeeping
-from smoke_video.train.mirror import mirror_clips, mirror_rows
+from smoke_video.train.mirror import mirror_clips
 from smoke_video.train.motion_control_gain import prepare_gain_windows
 from smoke_video.train.objectives import sample_timesteps, video_loss
 from smoke_video.train.runtime import (
@@ -60,6 +60,7 @@ from smoke_video.train.video_setup import (
     check_video_data_args,
     check_video_model_args,
     new_omcm,
+    random_rows,
     sampling_guidance,
     video_datasets,
     video_prediction_type,
@@ -289,7 +290,7 @@ def main(args: argparse.Namespace) -> None:
     # 5. Train
     for batch in run.batches(train_dataloader):
         with accelerator.accumulate(unet):
-            mirrored = mirror_rows(len(batch["prompt"]), args.mirror_probability)
+            mirrored = random_rows(len(batch["prompt"]), args.mirror_probability)
             if mirrored is not None:
                 batch = mirror_clips(batch, mirrored)
             inputs, noise = video_step_inputs(batch, args, vae, tokenizer, text_encoder, unet, guide)

@@ -265,8 +265,9 @@ def training_noise(
     return warped_video_noise(shape, correlation, flow, device=latents.device)
 
 
-def guide_dropout_rows(batch_size: int, probability: float) -> torch.Tensor | None:
-    """(B,) bool: clips whose guide is dropped this step (from the global RNG, restored on resume)."""
+def random_rows(batch_size: int, probability: float) -> torch.Tensor | None:
+    """(B,) bool, each True with `probability` (from the global RNG, restored on resume); None when never: the clips
+    whose guide is dropped (`--guide_dropout`) or that are mirrored (`--mirror_probability`) this step."""
     if probability <= 0.0:
         return None
     return torch.rand(batch_size) < probability
@@ -378,7 +379,7 @@ def video_step_inputs(
     batch encoded (with the OMCM's `condition` when given) and the noise of `training_noise` (all from the global
     RNG, in this order, so a resume draws the same)."""
     prompts = drop_prompts(batch["prompt"], args.prompt_dropout)
-    static_rows = guide_dropout_rows(len(prompts), args.guide_dropout)
+    static_rows = random_rows(len(prompts), args.guide_dropout)
     inputs = encode_video_batch(
         batch, vae, tokenizer, text_encoder, condition, prompts, static_rows=static_rows, **guide
     )

@@ -6,7 +6,8 @@ import torch
 
 from smoke_video.psi_image import image_velocity_from_psi, psi_to_condition_rgb
 from smoke_video.sim.video_guide import PhysicsGuideSettings, physics_guide_frames
-from smoke_video.train.mirror import mirror_clips, mirror_prompt, mirror_psi, mirror_rows
+from smoke_video.train.mirror import mirror_clips, mirror_prompt, mirror_psi
+from smoke_video.train.video_setup import random_rows
 
 
 H = W = 24
@@ -97,11 +98,11 @@ def test_only_the_chosen_clips_are_mirrored_and_twice_is_the_clip():
     assert torch.equal(batch["video"], _batch()["video"])  # the reader's batch itself is not changed
 
 
-def test_mirror_rows_draw_from_the_global_rng_and_are_refused_for_another_batch():
-    assert mirror_rows(4, 0.0) is None
+def test_mirrored_rows_draw_from_the_global_rng_and_are_refused_for_another_batch():
+    assert random_rows(4, 0.0) is None
     torch.manual_seed(3)
-    first = mirror_rows(64, 0.5)
+    first = random_rows(64, 0.5)
     torch.manual_seed(3)
-    assert torch.equal(first, mirror_rows(64, 0.5)) and 10 < int(first.sum()) < 54
+    assert torch.equal(first, random_rows(64, 0.5)) and 10 < int(first.sum()) < 54
     with pytest.raises(ValueError, match=r"mirror_clips: expected rows \(B,\) for a batch of 2, got \(3,\)"):
         mirror_clips(_batch(), torch.tensor([True, False, True]))
