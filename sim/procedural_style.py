@@ -9,9 +9,12 @@ and because `style(frame)` is known for every frame, how well the LoRA restyles 
 - `inkwash`: a posterised ink wash. The smoke's density (its RGB distance from the frame's own fitted background,
   `video_guide.estimate_background`, as the physics guide reads it) softened a little (the wash) and posterised to
   four ink levels, blue-black ink on white paper.
-- `pencil`: a coloured-pencil drawing, `cv2.pencilSketch`'s colour output (a domain-transform filter, then the
-  image dodged by its own blurred negative: white paper, the smoke in its colours with dark outlines), on a
-  reflected border so the frame's edges draw no strokes.
+- `pencil`: a coloured-pencil drawing of the smoke, `cv2.pencilSketch`'s colour output (a domain-transform
+  filter, then the image dodged by its own blurred negative: the smoke in its colours with dark outlines), on a
+  reflected border so the frame's edges draw no strokes, laid on white paper where there is smoke (its ink density,
+  as `inkwash` reads it, ramped from `PENCIL_MASK_LOW` over `PENCIL_MASK_RAMP`). The drawing is of the smoke, not of
+  the background: unmasked, the dodge drew the background's edge around every plume as a halo of its colour, and
+  the drawing's smoke mask agreed with the frame's on 0.68 of it (0.88 masked, 20 test first frames).
 
 Every style maps (H, W, 3) float32 RGB in [0, 1] (image layout) to the same, and is deterministic. The paper is a
 white the frame autoencoder reproduces (a warmer paper came back nearly white from its round trip: 19.9 dB).
@@ -36,6 +39,8 @@ DENSITY_GAIN = 2.0  # RGB distance from the background (in [0, sqrt 3]) / sqrt 3
 WASH_SIGMA = 0.6  # px: the wash's softening before posterising
 PENCIL_BORDER = 16  # px of reflected border around the frame while drawing
 PENCIL = {"sigma_s": 10.0, "sigma_r": 0.08, "shade_factor": 0.03}  # cv2.pencilSketch's settings at 64 x 64
+PENCIL_MASK_LOW = 0.05  # ink density below which the pencil leaves the paper bare
+PENCIL_MASK_RAMP = 0.2  # ink density over which the drawing fades in above that
 
 
 @dataclass(frozen=True)
@@ -84,12 +89,14 @@ def inkwash(rgb: np.ndarray) -> np.ndarray:
 
 
 def pencil(rgb: np.ndarray) -> np.ndarray:
-    """The coloured-pencil drawing of a frame (cv2.pencilSketch's colour output)."""
+    """The coloured-pencil drawing of a frame's smoke (cv2.pencilSketch's colour output) on white paper."""
     bgr = np.round(rgb[..., ::-1] * 255.0).astype(np.uint8)
     pad = PENCIL_BORDER
     padded = cv2.copyMakeBorder(bgr, pad, pad, pad, pad, cv2.BORDER_REFLECT)
     _, colour = cv2.pencilSketch(padded, **PENCIL)
-    return colour[pad:-pad, pad:-pad, ::-1].astype(np.float32) / 255.0
+    drawing = colour[pad:-pad, pad:-pad, ::-1].astype(np.float32) / 255.0
+    cover = np.clip((ink_density(rgb) - PENCIL_MASK_LOW) / PENCIL_MASK_RAMP, 0.0, 1.0)[..., None]
+    return PAPER * (1.0 - cover) + drawing * cover
 
 
 STYLES: dict[str, ProceduralStyle] = {
@@ -105,8 +112,8 @@ STYLES: dict[str, ProceduralStyle] = {
         ProceduralStyle(
             "pencil",
             "pencilart",
-            "coloured pencil drawing of smoke: cv2.pencilSketch's colour output (white paper, the smoke in its "
-            "colours with dark outlines)",
+            "coloured pencil drawing of smoke: cv2.pencilSketch's colour output laid on white paper where there "
+            "is smoke (the smoke in its colours with dark outlines)",
             pencil,
         ),
     )
