@@ -24,7 +24,7 @@ from typing import Any
 
 from smoke_video import __version__, provenance
 from smoke_video.atomic import atomic_write_text
-from smoke_video.train.assemble_styles import add_styles, style_card, style_entries
+from smoke_video.train.assemble_styles import STYLE_DECODER, add_styles, style_card, style_entries
 from smoke_video.train.recipe import _REF, Recipe
 
 
@@ -262,7 +262,11 @@ def assemble_pipeline(
         pretrained["video"] = str(out / video_stage / "final")
     base_ref, style_refs = style_entries(recipe.assemble) if video_stage is None else (None, {})
     base, styles = final(base_ref) if base_ref else None, {name: final(ref) for name, ref in style_refs.items()}
-    sources = [Path(folder) for folder in pretrained.values()] + ([base] if base else []) + list(styles.values())
+    decoder_ref = recipe.assemble.get(STYLE_DECODER) if video_stage is None else None
+    decoder = final(decoder_ref) if decoder_ref else None
+    sources = (
+        [Path(folder) for folder in pretrained.values()] + [p for p in (base, decoder) if p] + list(styles.values())
+    )
     if is_current(target / "model_index.json", [folder / "training.json" for folder in sources]):
         return target
     pipe = SmokeVideoPipeline.from_config({"preset": recipe.model_preset, "pretrained": pretrained})
@@ -270,7 +274,7 @@ def assemble_pipeline(
         pipe.unet.register_to_config(**STATIC_GUIDE)
     with staged_folder(target) as tmp:
         pipe.save_pretrained(tmp)
-        add_styles(tmp, base, styles, out)  # the img2img base and the style LoRAs, when the recipe has them
+        add_styles(tmp, base, styles, out, decoder)  # the img2img base and the style LoRAs, when the recipe has them
         data_config = json.loads((data / "config.json").read_text())
         facts = stage_facts(out, recipe)
         info = {

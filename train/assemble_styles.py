@@ -1,10 +1,13 @@
 """The style step's part of an assembled model folder: the img2img base and the style LoRAs, with their card section.
 
 A recipe's `assemble` may name, beside the three stages, `style_base: "{image_unet}"` (an SD-layout folder,
-train_image_unet.py's final/) and `style_NAME: "{stage}"` entries (train_style_lora.py's final/ folders). They are
-written into the pipeline folder as `style_base/` (re-saved as a diffusers `StableDiffusionImg2ImgPipeline`, no
-safety checker or feature extractor) and `styles/NAME/` (the LoRA file, its `style.json` and `training.json`), the
+train_image_unet.py's final/), `style_NAME: "{stage}"` entries (train_style_lora.py's final/ folders) and
+`style_decoder: "{stage}"` (train_autoencoder.py's final/: the base's autoencoder with its decoder fine-tuned on the
+styles, `--train_decoder_only --style_copies ...`). They are written into the pipeline folder as `style_base/`
+(re-saved as a diffusers `StableDiffusionImg2ImgPipeline`, no safety checker or feature extractor, its `vae` the
+style decoder's when there is one) and `styles/NAME/` (the LoRA file, its `style.json` and `training.json`), the
 layout `pipelines/style_library.py` reads. Their records name no folder of the machine (`strip_machine_paths`).
+A style decoder must keep the base's latent space: its encoder and `quant_conv` equal the base's, or it is refused.
 """
 
 from __future__ import annotations
@@ -21,11 +24,17 @@ from smoke_video.pipelines.style_library import LORA_FILE, STYLE_BASE, STYLE_FIL
 
 
 STYLE_PREFIX = "style_"  # assemble keys style_<name>: a style LoRA stage; style_base: the img2img base
+STYLE_DECODER = "style_decoder"  # assemble key: the base's autoencoder with a decoder fine-tuned on the styles
+LATENT_SPACE = ("encoder.", "quant_conv.")  # the weights a style decoder must share with the base's autoencoder
 
 
 def style_entries(assemble: dict[str, str]) -> tuple[str | None, dict[str, str]]:
     """(the base's value or None, {style name: value}) of a recipe's `assemble` mapping."""
-    styles = {k[len(STYLE_PREFIX) :]: v for k, v in assemble.items() if k.startswith(STYLE_PREFIX) and k != STYLE_BASE}
+    styles = {
+        k[len(STYLE_PREFIX) :]: v
+        for k, v in assemble.items()
+        if k.startswith(STYLE_PREFIX) and k not in (STYLE_BASE, STYLE_DECODER)
+    }
     return assemble.get(STYLE_BASE), styles
 
 
@@ -38,15 +47,38 @@ def strip_machine_paths(folder: Path, root: Path) -> None:
         atomic_write_text(path, json.dumps(provenance.relative_paths(data, root), indent=1, sort_keys=True) + "\n")
 
 
-def write_style_base(image_unet: Path, target: Path) -> None:
-    """The SD-layout folder re-saved as a `StableDiffusionImg2ImgPipeline` folder at `target`."""
-    from diffusers import StableDiffusionImg2ImgPipeline
+def check_same_latent_space(base_vae: Any, decoder_vae: Any, decoder: Path) -> None:
+    """A clear error unless the style decoder's encoder and quant_conv equal the base autoencoder's."""
+    import torch
+
+    ours, theirs = base_vae.state_dict(), decoder_vae.state_dict()
+    keys = sorted(k for k in ours if k.startswith(LATENT_SPACE))
+    differ = [k for k in keys if k not in theirs or not torch.equal(ours[k], theirs[k])]
+    if differ or base_vae.config.scaling_factor != decoder_vae.config.scaling_factor:
+        raise ValueError(
+            f"assemble: expected the style decoder {decoder} to keep the base's latent space (its encoder, "
+            f"quant_conv and scaling_factor; train_autoencoder.py --init_from <the base's vae> --train_decoder_only), "
+            f"got {len(differ)} of {len(keys)} encoder weights changed (first: {differ[:3]}), scaling_factor "
+            f"{decoder_vae.config.scaling_factor} vs {base_vae.config.scaling_factor}"
+        )
+
+
+def write_style_base(image_unet: Path, target: Path, decoder: Path | None = None) -> None:
+    """The SD-layout folder re-saved as a `StableDiffusionImg2ImgPipeline` folder at `target` (its `vae` the
+    style decoder's, `decoder`, when given)."""
+    from diffusers import AutoencoderKL, StableDiffusionImg2ImgPipeline
 
     base = StableDiffusionImg2ImgPipeline.from_pretrained(
         image_unet, safety_checker=None, requires_safety_checker=False, local_files_only=True
     )
+    if decoder is not None:
+        vae = AutoencoderKL.from_pretrained(decoder, local_files_only=True)
+        check_same_latent_space(base.vae, vae, decoder)
+        base.register_modules(vae=vae)
     base.save_pretrained(target, safe_serialization=True)
     shutil.copy2(image_unet / "training.json", target / "training.json")
+    if decoder is not None and (decoder / "training.json").is_file():
+        shutil.copy2(decoder / "training.json", target / "vae" / "training.json")
 
 
 def write_style(final: Path, target: Path) -> None:
@@ -61,18 +93,42 @@ def write_style(final: Path, target: Path) -> None:
             (target / name).chmod(0o644)  # save_lora_weights leaves its file 0600
 
 
-def add_styles(folder: Path, base: Path | None, styles: dict[str, Path], root: Path) -> None:
-    """Write the img2img base and the style LoRAs into the pipeline folder `folder` (replacing any there)."""
-    if styles and base is None:
-        raise ValueError(f"assemble: expected a {STYLE_BASE!r} entry for the styles {sorted(styles)}, got none")
+def add_styles(
+    folder: Path, base: Path | None, styles: dict[str, Path], root: Path, decoder: Path | None = None
+) -> None:
+    """Write the img2img base (with the style decoder, if any) and the style LoRAs into the pipeline folder `folder`
+    (replacing any there)."""
+    if (styles or decoder is not None) and base is None:
+        raise ValueError(
+            f"assemble: expected a {STYLE_BASE!r} entry for the styles {sorted(styles)} and the style decoder, "
+            "got none"
+        )
     if base is not None:
         shutil.rmtree(folder / STYLE_BASE, ignore_errors=True)
-        write_style_base(base, folder / STYLE_BASE)
+        write_style_base(base, folder / STYLE_BASE, decoder)
         strip_machine_paths(folder / STYLE_BASE, root)
     for name, final in styles.items():
         shutil.rmtree(folder / STYLES / name, ignore_errors=True)
         write_style(final, folder / STYLES / name)
         strip_machine_paths(folder / STYLES / name, root)
+
+
+def decoder_lines(folder: Path) -> list[str]:
+    """The card's sentence on the style base's own decoder, when `style_base/vae` records one ([] otherwise)."""
+    record = folder / STYLE_BASE / "vae" / "training.json"
+    if not record.is_file():
+        return []
+    training = json.loads(record.read_text(encoding="utf-8"))
+    styles = training.get("args", {}).get("style_copies") or []
+    if not styles:
+        return []
+    return [
+        "",
+        f"`{STYLE_BASE}/vae` is the first-frame autoencoder with its decoder fine-tuned for {training.get('steps', '?')}"
+        f" steps on the train frames and the same frames through {', '.join(styles)} (`train_autoencoder.py "
+        "--train_decoder_only --style_copies`): the encoder, and so the latent space the LoRAs and the video stage "
+        "read, is the first frame's own.",
+    ]
 
 
 def style_card(folder: Path) -> list[str]:
@@ -91,6 +147,7 @@ def style_card(folder: Path) -> list[str]:
         "trained by `train_style_lora.py --procedural_style NAME` on this project's own train renders (as many as the",
         "table says) passed through the style's image function (`sim/procedural_style.py`), so no outside art is in",
         "them.",
+        *decoder_lines(folder),
         "",
         "| style | trigger | made from | LoRA | steps | size | final validation (val first frames) |",
         "|---|---|---|---|---|---|---|",

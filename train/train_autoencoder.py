@@ -15,6 +15,9 @@
 `--recolour_copies K` (frame targets) adds K recoloured versions of every training frame (`sim.recolour`: the same
 smoke in other named colours over other named backgrounds, the renderer's exact compositing), so the autoencoder sees
 every colour over every background, not only the pairs the scenes happened to draw; validation stays on real frames.
+`--style_copies NAME ...` (frame targets) adds every frame (and every recoloured copy) once more per named procedural
+style (`sim/procedural_style.py`), validation too: with `--train_decoder_only`, a decoder for the style step's
+img2img base that draws the styles' paper and outlines back as they are (the latent space unchanged).
 Loss: MSE of the reconstruction from a posterior sample + `kl_weight` x KL. At the end the latent statistics
 of the train split are measured (posterior modes, as the pipelines encode) and written into the config:
 `scaling_factor` = 1 / std and `shift_factor` = mean, so the LDMs see zero-mean unit-variance latents (SD's
@@ -29,6 +32,7 @@ import argparse
 import math
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,10 +44,11 @@ from torch.utils.data import DataLoader, Dataset
 
 from smoke_video.eval.colour_match import classify_frame
 from smoke_video.eval.psi_agreement import pearson
-from smoke_video.image_range import from_signed, unit_rgb
+from smoke_video.image_range import from_signed, to_signed, unit_rgb
 from smoke_video.models.stream_autoencoder import StreamFunctionAutoencoderKL
 from smoke_video.pipelines import presets
 from smoke_video.sim.dataset_reader import SmokeDataset
+from smoke_video.sim.procedural_style import get_style
 from smoke_video.sim.recolour import RecolouredDataset
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train import metrics
@@ -112,6 +117,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "named smoke colours and backgrounds, composited exactly as the renderer does) [0: the frames as stored].",
     )
     group.add_argument(
+        "--style_copies",
+        nargs="*",
+        default=[],
+        metavar="STYLE",
+        help="frame targets: add every frame once more through each named procedural style (sim/procedural_style.py"
+        ", e.g. inkwash pencil), validation too [none].",
+    )
+    group.add_argument(
         "--init_from", type=str, default=None, help="Start from this trained autoencoder folder (its config)."
     )
     group.add_argument(
@@ -137,6 +150,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         raise ValueError(
             f"--recolour_copies: expected --target frame or video_frame (rendered smoke frames), got {args.target!r}"
         )
+    if args.style_copies and args.target not in FRAME_TARGETS:
+        raise ValueError(
+            f"--style_copies: expected --target frame or video_frame (rendered smoke frames), got {args.target!r}"
+        )
+    for name in args.style_copies:
+        get_style(name)  # a bad name is one clear error naming the known styles
     if args.train_decoder_only and args.init_from is None:
         raise ValueError("--train_decoder_only: expected --init_from FOLDER (a trained autoencoder), got none")
     if args.init_from is not None and not os.path.isfile(os.path.join(args.init_from, "config.json")):
@@ -148,7 +167,14 @@ class AutoencoderInputs(Dataset):
     """The encoder inputs of one target: (C, H, W) tensors, ψ / psi_scale, sketches 2 s - 1, frames in [-1, 1]."""
 
     def __init__(
-        self, root: str, target: str, split: str, psi_scale: float = 1.0, recolour_copies: int = 0, seed: int = 0
+        self,
+        root: str,
+        target: str,
+        split: str,
+        psi_scale: float = 1.0,
+        recolour_copies: int = 0,
+        seed: int = 0,
+        style_copies: Sequence[str] = (),
     ) -> None:
         spec = TARGETS[target]
         if spec.kind == "video":  # every stored frame: one-frame windows, one per frame
@@ -159,12 +185,21 @@ class AutoencoderInputs(Dataset):
             if target not in FRAME_TARGETS:
                 raise ValueError(f"AutoencoderInputs: recolouring needs a frame target, got {target!r}")
             self.samples = RecolouredDataset(self.samples, recolour_copies, seed)
+        if style_copies and target not in FRAME_TARGETS:
+            raise ValueError(f"AutoencoderInputs: style copies need a frame target, got {target!r}")
+        self.styles = [get_style(name) for name in style_copies]
         self.target, self.field, self.psi_scale = target, spec.field, psi_scale
 
     def __len__(self) -> int:
-        return len(self.samples)
+        return len(self.samples) * (1 + len(self.styles))
 
     def __getitem__(self, index: int) -> torch.Tensor:
+        if not 0 <= index < len(self):
+            raise IndexError(f"AutoencoderInputs: index {index} out of range for {len(self)} items")
+        copy, index = divmod(index, len(self.samples))
+        if copy:  # item k n + i: frame i through the k-th style, back in [-1, 1]
+            frame = unit_rgb(self.samples[index][self.field][0]).permute(1, 2, 0).numpy()
+            return to_signed(torch.from_numpy(self.styles[copy - 1](frame)).permute(2, 0, 1))
         x = self.samples[index][self.field]
         if self.target == "psi":
             return x / self.psi_scale  # (1, H, W), in [-1, 1]
@@ -282,9 +317,12 @@ def main(args: argparse.Namespace) -> None:
 
     # 1. Data: ψ is normalised by the train split's max |ψ|, the constant the autoencoder stores.
     psi_scale = SmokeDataset(args.data, "sketch_to_psi", "train").psi_abs_max if args.target == "psi" else 1.0
-    train_dataset = AutoencoderInputs(args.data, args.target, "train", psi_scale, args.recolour_copies, args.seed)
+    train_dataset = AutoencoderInputs(
+        args.data, args.target, "train", psi_scale, args.recolour_copies, args.seed, args.style_copies
+    )
     val_inputs = validation_batch(
-        AutoencoderInputs(args.data, args.target, "val", psi_scale), args.num_validation_samples
+        AutoencoderInputs(args.data, args.target, "val", psi_scale, style_copies=args.style_copies),
+        args.num_validation_samples,
     )
     train_dataloader = make_dataloader(train_dataset, args)
 

@@ -72,7 +72,15 @@ def test_shipped_recipes_parse_and_order():
     for name in cpu.stages:
         for dep in cpu.needs(name):
             assert order.index(dep) < order.index(name)
-    assert set(cpu.assemble) == {"stream", "first_frame", "video", "style_base", "style_inkwash", "style_pencil"}
+    assert set(cpu.assemble) == {
+        "stream",
+        "first_frame",
+        "video",
+        "style_base",
+        "style_decoder",
+        "style_inkwash",
+        "style_pencil",
+    }
     assert [cpu.stages[s].script for s in ("style_inkwash", "style_pencil")] == ["train_style_lora"] * 2
     paper = load_recipe("paper")
     assert set(paper.inputs) == {"sd15", "animatediff"}

@@ -37,7 +37,7 @@ def micro_run(micro_dataset, tmp_path_factory):
 @pytest.mark.slow
 def test_cpu_recipe_end_to_end_then_generate(micro_run, micro_dataset, tmp_path, capsys):
     stages = ("ae_psi", "ae_first_frame", "ae_first_frame_decoder", "ldm_stream", "ldm_first_frame", "image_unet")
-    stages += ("video", "style_inkwash", "style_pencil")
+    stages += ("video", "style_inkwash", "style_pencil", "style_decoder")
     for stage in stages:
         assert (micro_run / stage / "final").is_dir(), stage
     pipeline = micro_run / "pipeline"
@@ -71,6 +71,10 @@ def test_cpu_recipe_end_to_end_then_generate(micro_run, micro_dataset, tmp_path,
 
     base = StableDiffusionImg2ImgPipeline.from_pretrained(pipeline / "style_base")
     base.load_lora_weights(pipeline / "styles" / "inkwash", weight_name="pytorch_lora_weights.safetensors")
+    style_vae = base.vae.state_dict()  # the style decoder, on the first frame's own latent space
+    tuned = AutoencoderKL.from_pretrained(micro_run / "style_decoder" / "final").state_dict()
+    assert all(torch.equal(style_vae[k], tuned[k]) for k in style_vae)
+    assert all(torch.equal(style_vae[k], encoder[k]) for k in style_vae if k.startswith(("encoder.", "quant_conv.")))
     assert sorted(p.name for p in (pipeline / "styles").iterdir()) == ["inkwash", "pencil"]
     assert "## Styles" in card and "| inkwash | `inkwash` |" in card and "| pencil | `pencilart` |" in card
     style_args = json.loads((pipeline / "styles" / "pencil" / "training.json").read_text())["args"]

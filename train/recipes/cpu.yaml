@@ -106,14 +106,22 @@ stages:
   # 0.02 on a trailing schedule of 50 steps, which style.json records). Val first frames, inkwash: the multi-step
   # LoRA at strength 0.3 moved the smoke (PSNR vs the exact style 19.7 dB, smoke-mask IoU 0.12); one step at t =
   # 332 / 199 / 99 / 49 / 19: 24.5 / 25.7 / 26.2 / 26.4 / 26.6 dB, IoU 0.47 / 0.60 / 0.66 / 0.72 / 0.76 (400
-  # steps), 26.8 dB / IoU 0.81 at 1200 steps; the exact style through the autoencoder 27.3 dB. 128 train renders
-  # (the multi-step LoRA scored the same from 16 or 128: the objective, not the data, moved the smoke).
+  # steps), 26.8 dB / IoU 0.81 at 1200 steps; the exact style through the autoencoder 27.3 dB. 256 train renders
+  # and 2400 steps (128 and 1200 before: val IoU 0.800 -> 0.823 inkwash, 0.728 -> 0.747 pencil).
   style_inkwash:
     script: train_style_lora
-    cost: 5
-    args: &style {pipeline: "{image_unet}", procedural_style: inkwash, num_style_images: 128, random_flip: true, rank: 16, lora_targets: [to_q, to_k, to_v, to_out.0, proj_in, proj_out, ff.net.0.proj, ff.net.2, conv1, conv2, time_emb_proj, conv_in, conv_out, conv_shortcut], paired: true, paired_one_step: true, train_batch_size: 8, learning_rate: 5.0e-3, lr_warmup_steps: 20, max_train_steps: 1200, validation_steps: 600, validation_strength: 0.02, validation_inference_steps: 50}
+    cost: 8
+    args: &style {pipeline: "{image_unet}", procedural_style: inkwash, num_style_images: 256, random_flip: true, rank: 16, lora_targets: [to_q, to_k, to_v, to_out.0, proj_in, proj_out, ff.net.0.proj, ff.net.2, conv1, conv2, time_emb_proj, conv_in, conv_out, conv_shortcut], paired: true, paired_one_step: true, train_batch_size: 8, learning_rate: 5.0e-3, lr_warmup_steps: 20, max_train_steps: 2400, validation_steps: 1200, validation_strength: 0.02, validation_inference_steps: 50}
   style_pencil:
     script: train_style_lora
-    cost: 5
+    cost: 8
     args: {<<: *style, procedural_style: pencil}
-assemble: {stream: "{ldm_stream}", first_frame: "{ldm_first_frame}", video: "{video}", style_base: "{image_unet}", style_inkwash: "{style_inkwash}", style_pencil: "{style_pencil}"}
+  # The style base's own decoder (`style_base/vae`): the first frame's fine-tuned decoder trained on, beside the
+  # frames, every frame through each style (`style_copies`), the encoder and its latent space kept, so the LoRAs
+  # (trained on the encoder's latents) and the image U-Net are unchanged. The frame decoder alone drew paper bluish
+  # with a halo round every plume: the exact styles through it scored 27.3 / 25.3 dB (inkwash / pencil, val).
+  style_decoder:
+    script: train_autoencoder
+    cost: 23
+    args: {target: frame, init_from: "{ae_first_frame_decoder}", train_decoder_only: true, style_copies: [inkwash, pencil], smoke_weight: 20, smoke_weight_full_at: 0.1, seed: 1, train_batch_size: 16, learning_rate: 5.0e-4, lr_warmup_steps: 100, max_train_steps: 4000, validation_steps: 2000}
+assemble: {stream: "{ldm_stream}", first_frame: "{ldm_first_frame}", video: "{video}", style_base: "{image_unet}", style_decoder: "{style_decoder}", style_inkwash: "{style_inkwash}", style_pencil: "{style_pencil}"}
