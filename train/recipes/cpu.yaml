@@ -119,7 +119,9 @@ stages:
   # The style base's own decoder (`style_base/vae`): the first frame's fine-tuned decoder trained on, beside the
   # frames, every frame through each style (`style_copies`), the encoder and its latent space kept, so the LoRAs
   # (trained on the encoder's latents) and the image U-Net are unchanged. The frame decoder alone drew paper bluish
-  # with a halo round every plume: the exact styles through it scored 27.3 / 25.3 dB (inkwash / pencil, val).
+  # with a halo round every plume: the exact styles through it scored 27.3 / 25.3 dB (inkwash / pencil, val), through
+  # this decoder 35.5 / 30.4 at 1500 steps and 36.2 / 31.5 at 4000; the LoRAs through it 33.8 / 27.7 (inkwash 26.9
+  # through the frame decoder).
   style_decoder:
     script: train_autoencoder
     cost: 23
