@@ -23,8 +23,8 @@ demo: $(STAMP)
 	$(BIN)/smoke-video generate --example swirl --contact-sheet --out outputs/demo/swirl
 	$(BIN)/smoke-video generate --example plume --contact-sheet --out outputs/demo/plume
 
-# The CPU training recipe that made the shipped pipeline (about 1.9 h on the 2-core development VM, 3.2 h on a
-# 1.7x slower one: benchmarks/bench_recipe_schedule.py; resumable).
+# The CPU training recipe that made the shipped pipeline (about 2.5 h on a 2-core VM, replayed from its stages'
+# walls by benchmarks/bench_recipe_schedule.py; resumable).
 train: $(STAMP)
 	$(BIN)/smoke-video train --recipe cpu --data data/cpu --out runs/cpu
 
