@@ -36,6 +36,7 @@ from smoke_video.eval.style_fidelity import shape_kept, style_scores
 from smoke_video.eval.video_truth_quality import VideoTruthConfig, first_windows
 from smoke_video.image_range import to_signed, unit_rgb
 from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline
+from smoke_video.pipelines.style_decoding import decoding_with_style
 from smoke_video.pipelines.style_library import LORA_FILE, read_style_record, resolve_style
 from smoke_video.pretrained import default_pipeline_path
 from smoke_video.sim.procedural_style import get_style
@@ -51,22 +52,26 @@ def hwc(x: torch.Tensor) -> np.ndarray:
     return x.permute(0, 2, 3, 1).float().cpu().numpy()
 
 
-def video(pipe: SmokeVideoPipeline, window: dict, first: np.ndarray, frames: int, seed: int) -> np.ndarray:
-    """The video stage at its recorded defaults from `first` (H, W, 3) and the window's true ψ: (F, H, W, 3)."""
+def video(
+    pipe: SmokeVideoPipeline, window: dict, first: np.ndarray, frames: int, seed: int, style: object = None
+) -> np.ndarray:
+    """The video stage at its recorded defaults from `first` (H, W, 3) and the window's true ψ: (F, H, W, 3);
+    decoded as `SmokeVideoPipeline` decodes a video styled by `style` (a `LoRAStyleStep`, or None: unstyled)."""
     psi = window["psi"][0, 0]
     first_t = torch.from_numpy(first).permute(2, 0, 1)[None]
-    return pipe.video_pipeline(
-        window["prompt"],
-        first_frame=first_t,
-        psi_images=psi_image_tensor(psi.numpy())[None],
-        psi=psi[None],
-        num_frames=frames,
-        height=first.shape[0],
-        width=first.shape[1],
-        guidance_scale=1.0,
-        generator=torch.Generator().manual_seed(seed),
-        output_type="np",
-    ).frames[0]
+    with decoding_with_style(pipe.video_pipeline, style):
+        return pipe.video_pipeline(
+            window["prompt"],
+            first_frame=first_t,
+            psi_images=psi_image_tensor(psi.numpy())[None],
+            psi=psi[None],
+            num_frames=frames,
+            height=first.shape[0],
+            width=first.shape[1],
+            guidance_scale=1.0,
+            generator=torch.Generator().manual_seed(seed),
+            output_type="np",
+        ).frames[0]
 
 
 def measure_style(pipe: SmokeVideoPipeline, name: str, windows: list[dict], seed: int) -> dict:
@@ -101,7 +106,7 @@ def measure_style(pipe: SmokeVideoPipeline, name: str, windows: list[dict], seed
     videos = []
     for window, styled_first, first in zip(windows, on, frames):
         plain = video(pipe, window, first, LATE_FRAME + 1, seed)
-        styled = video(pipe, window, styled_first, LATE_FRAME + 1, seed)
+        styled = video(pipe, window, styled_first, LATE_FRAME + 1, seed, on_step)
         videos.append(styled)
         for f, suffix in ((LATE_FRAME, ""), (0, "_0")):
             target = style(plain[f])[None]

@@ -44,6 +44,7 @@ from smoke_video.pipelines.pipeline_sketch_to_stream import SketchToStreamPipeli
 from smoke_video.pipelines.sketch_input import SketchInput
 from smoke_video.pipelines.smoke_video_call import PreparedCall, check_call_inputs, prepare_call
 from smoke_video.pipelines.style import LoRAStyleStep
+from smoke_video.pipelines.style_decoding import decoding_with_style
 from smoke_video.pipelines.style_library import StyleLibraryMixin
 
 
@@ -482,17 +483,19 @@ class SmokeVideoPipeline(StyleLibraryMixin, CustomPipelineFolderMixin, Diffusion
         yield "first_frame", {"first_frame": first_frame, "styled_first_frame": styled}
 
         # 5. Prompt + first frame + ψ image -> video. An OMCM trained on the raw sketch (`condition="sketch"`,
-        # the VidSketch-style baseline of Table 7.1) is fed the sketch instead of the ψ image.
+        # the VidSketch-style baseline of Table 7.1) is fed the sketch instead of the ψ image. A styled video
+        # decodes with the style base's autoencoder when it shares the video's latent space (style_decoding.py).
         sketch_control = getattr(self.motion_control_adapter.config, "condition", "psi_image") == "sketch"
-        frames = self.video_pipeline(
-            call.prompts,
-            first_frame=styled if styled is not None else first_frame,
-            psi_images=call.sketches if sketch_control else psi_image,
-            psi=psi,  # for a U-Net whose first-frame guide is carried along ψ
-            height=call.height,
-            width=call.width,
-            generator=call.generator,
-            **call.video_options,
-        ).frames
+        with decoding_with_style(self.video_pipeline, call.style if styled is not None else None):
+            frames = self.video_pipeline(
+                call.prompts,
+                first_frame=styled if styled is not None else first_frame,
+                psi_images=call.sketches if sketch_control else psi_image,
+                psi=psi,  # for a U-Net whose first-frame guide is carried along ψ
+                height=call.height,
+                width=call.width,
+                generator=call.generator,
+                **call.video_options,
+            ).frames
         self.maybe_free_model_hooks()
         yield "video", {"frames": frames}

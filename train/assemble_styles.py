@@ -20,12 +20,12 @@ from typing import Any
 
 from smoke_video import provenance
 from smoke_video.atomic import atomic_write_text
+from smoke_video.pipelines.style_decoding import latent_space_differences
 from smoke_video.pipelines.style_library import LORA_FILE, STYLE_BASE, STYLE_FILE, STYLES
 
 
 STYLE_PREFIX = "style_"  # assemble keys style_<name>: a style LoRA stage; style_base: the img2img base
 STYLE_DECODER = "style_decoder"  # assemble key: the base's autoencoder with a decoder fine-tuned on the styles
-LATENT_SPACE = ("encoder.", "quant_conv.")  # the weights a style decoder must share with the base's autoencoder
 
 
 def style_entries(assemble: dict[str, str]) -> tuple[str | None, dict[str, str]]:
@@ -48,18 +48,13 @@ def strip_machine_paths(folder: Path, root: Path) -> None:
 
 
 def check_same_latent_space(base_vae: Any, decoder_vae: Any, decoder: Path) -> None:
-    """A clear error unless the style decoder's encoder and quant_conv equal the base autoencoder's."""
-    import torch
-
-    ours, theirs = base_vae.state_dict(), decoder_vae.state_dict()
-    keys = sorted(k for k in ours if k.startswith(LATENT_SPACE))
-    differ = [k for k in keys if k not in theirs or not torch.equal(ours[k], theirs[k])]
-    if differ or base_vae.config.scaling_factor != decoder_vae.config.scaling_factor:
+    """A clear error unless the style decoder's encoder, quant_conv and latent scale are the base autoencoder's."""
+    differ = latent_space_differences(base_vae, decoder_vae)
+    if differ:
         raise ValueError(
             f"assemble: expected the style decoder {decoder} to keep the base's latent space (its encoder, "
             f"quant_conv and scaling_factor; train_autoencoder.py --init_from <the base's vae> --train_decoder_only), "
-            f"got {len(differ)} of {len(keys)} encoder weights changed (first: {differ[:3]}), scaling_factor "
-            f"{decoder_vae.config.scaling_factor} vs {base_vae.config.scaling_factor}"
+            f"got {len(differ)} that differ (first: {differ[:3]})"
         )
 
 
@@ -127,7 +122,7 @@ def decoder_lines(folder: Path) -> list[str]:
         f"`{STYLE_BASE}/vae` is the first-frame autoencoder with its decoder fine-tuned for {training.get('steps', '?')}"
         f" steps on the train frames and the same frames through {', '.join(styles)} (`train_autoencoder.py "
         "--train_decoder_only --style_copies`): the encoder, and so the latent space the LoRAs and the video stage "
-        "read, is the first frame's own.",
+        "read, is the first frame's own, and a styled video decodes with it too (`pipelines/style_decoding.py`).",
     ]
 
 
