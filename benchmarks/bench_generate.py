@@ -90,6 +90,16 @@ def bench_imports(repeats: int = 3) -> dict[str, float]:
     for name, code in cases.items():
         walls = [run_process([sys.executable, "-c", code])[0] for _ in range(repeats)]
         out[name] = round(statistics.median(walls), 2)
+    # the interpreter's teardown after those imports: a normal exit vs `exit_now` (cli/fast_exit.py), alternated
+    imports = cases["generate's imports"]
+    normal, fast = [], []
+    for _ in range(repeats):
+        normal.append(run_process([sys.executable, "-c", imports])[0])
+        fast.append(run_process([sys.executable, "-c", f"{imports}; from smoke_video.cli.fast_exit import exit_now; "
+                                 "exit_now(0)"])[0])  # fmt: skip
+    out["teardown (generate's imports, normal exit - exit_now)"] = round(
+        statistics.median(a - b for a, b in zip(normal, fast)), 2
+    )
     return out
 
 

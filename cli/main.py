@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from smoke_video import __version__
 from smoke_video.atomic import describe_os_error
 from smoke_video.cli.errors import CLIError
+from smoke_video.cli.fast_exit import exit_now
 
 
 # Module names under smoke_video.cli, in the order `--help` lists them.
@@ -99,5 +100,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 130
 
 
+def entry() -> None:
+    """The `smoke-video` console script: `main()`, then the process ends without the interpreter's teardown
+    (`fast_exit.py`: 1.7–1.9 s of a `generate` on 2 cores)."""
+    exit_now(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
