@@ -18,15 +18,19 @@ architecture would otherwise load as "no LoRA" and the style would silently do n
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import re
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import torch
 from diffusers import StableDiffusionImg2ImgPipeline
+from diffusers.utils import logging as diffusers_logging
 
 from smoke_video.pipelines.style import LoRAStyleStep
 
@@ -145,6 +149,20 @@ def check_lora_loaded(base: StableDiffusionImg2ImgPipeline, folder: str | os.Pat
         )
 
 
+@contextlib.contextmanager
+def _quiet_lora_loading() -> Iterator[None]:
+    """diffusers' "no LoRA keys for the text encoder" and peft's "multiple adapters" notices off while a checked LoRA
+    loads: `check_lora_fits` before and `check_lora_loaded` after say what matters, as errors."""
+    verbosity = diffusers_logging.get_verbosity()
+    diffusers_logging.set_verbosity_error()
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Already found a `peft_config` attribute", category=UserWarning)
+            yield
+    finally:
+        diffusers_logging.set_verbosity(verbosity)
+
+
 class StyleLibraryMixin:
     """`available_styles()` and `load_style()` for a pipeline loaded from a model folder (its `name_or_path`)."""
 
@@ -190,7 +208,8 @@ class StyleLibraryMixin:
         if adapter is None:
             check_lora_fits(base, folder)
             adapter = f"style_{len(cache['adapters'])}"
-            base.load_lora_weights(os.fspath(folder), weight_name=LORA_FILE, adapter_name=adapter)
+            with _quiet_lora_loading():
+                base.load_lora_weights(os.fspath(folder), weight_name=LORA_FILE, adapter_name=adapter)
             try:
                 check_lora_loaded(base, folder, adapter)
             except ValueError:

@@ -96,3 +96,26 @@ def test_a_file_that_diffusers_would_load_only_in_part_is_refused(pipe, tiny_sty
     Img2Img.save_lora_weights(tmp_path, unet_lora_layers=mixed, safe_serialization=True)
     with pytest.raises(ValueError, match="LoRA layers to load, got .* that diffusers did not apply"):
         pipe.load_style(tmp_path)
+
+
+def test_a_checked_lora_loads_without_the_libraries_notices(tiny_styled_model, capfd):
+    """The tiny LoRA has no text-encoder keys and the second folder is a second adapter: diffusers and peft would
+    each print a notice; our own checks say what matters, so a user sees none of them."""
+    import shutil
+    import warnings
+
+    from diffusers.utils import logging as diffusers_logging
+
+    pipe = SmokeVideoPipeline.from_pretrained(tiny_styled_model)  # its own style cache
+    verbosity = diffusers_logging.get_verbosity()
+    second = tiny_styled_model.parent / "second_style"
+    shutil.copytree(tiny_styled_model / "styles" / "tiny", second, dirs_exist_ok=True)
+    capfd.readouterr()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        pipe.load_style("tiny")
+        pipe.load_style(second)
+    err = capfd.readouterr().err
+    assert "No LoRA keys" not in err and "peft_config" not in err
+    assert not [w for w in caught if "peft_config" in str(w.message)]
+    assert diffusers_logging.get_verbosity() == verbosity
