@@ -1,7 +1,7 @@
 """Ending the CLI's process without the interpreter's teardown, once the command has returned.
 
 With torch, diffusers and transformers imported, CPython's finalisation (clearing every module, then the native
-libraries' own exit work) takes 1.7–1.9 s on the 2-core VM (`benchmarks/bench_generate.py`, "teardown") — more
+libraries' own exit work) takes 1.3–2.0 s on the 2-core VM (`benchmarks/bench_generate.py`, "teardown") — more
 than the video stage of a `generate`. By then the command is done: every output is written atomically and closed,
 and no command leaves a thread running once it returns. `exit_now` flushes the standard streams, runs the atexit
 handlers as a normal exit would (logging's shutdown, the finalizers of temporary folders, the libraries' own), and

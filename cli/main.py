@@ -102,7 +102,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def entry() -> None:
     """The `smoke-video` console script: `main()`, then the process ends without the interpreter's teardown
-    (`fast_exit.py`: 1.7–1.9 s of a `generate` on 2 cores)."""
+    (`fast_exit.py`: 1.3–2.0 s of a `generate` on 2 cores)."""
     exit_now(main())
 
 
