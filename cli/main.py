@@ -17,6 +17,7 @@ from collections.abc import Sequence
 
 from smoke_video import __version__
 from smoke_video.atomic import describe_os_error
+from smoke_video.cli.deferred_inits import defer_package_inits
 from smoke_video.cli.errors import CLIError
 from smoke_video.cli.fast_exit import exit_now
 
@@ -102,7 +103,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def entry() -> None:
     """The `smoke-video` console script: `main()`, then the process ends without the interpreter's teardown
-    (`fast_exit.py`: 1.3–2.0 s of a `generate` on 2 cores)."""
+    (`fast_exit.py`: 1.3–2.0 s of a `generate` on 2 cores); the few package `__init__`s of diffusers and
+    transformers that import everything run only if something asks for them (`deferred_inits.py`)."""
+    defer_package_inits()
     exit_now(main())
 
 
