@@ -160,10 +160,15 @@ class SketchConditionedLDMPipeline(CallStateMixin, CustomPipelineFolderMixin, Di
         """(C, h, w) of one target latent at an image size of height x width."""
         return self.vae.config.latent_channels, height // self.vae_scale_factor, width // self.vae_scale_factor
 
+    @property
+    def unet_dtype(self) -> torch.dtype:
+        """The U-Net's dtype, read once per call (`__call__` sets it) rather than at every step."""
+        return getattr(self, "_unet_dtype", None) or self.unet.dtype
+
     def conditional_noise(self, latents: torch.Tensor, t: torch.Tensor, cond_latents: torch.Tensor) -> torch.Tensor:
         """The U-Net's output for one denoising step: z_t and the condition latent concatenated."""
         model_input = concat_condition(self.scheduler.scale_model_input(latents, t), cond_latents)
-        return self.unet(model_input.to(self.unet.dtype), t).sample
+        return self.unet(model_input.to(self.unet_dtype), t).sample
 
     def blank_condition(self, like: torch.Tensor) -> torch.Tensor:
         """E_s of the blank sketch (no strokes), broadcast like `like` (B, Cc, h, w): the unconditional input."""
@@ -265,6 +270,7 @@ class SketchConditionedLDMPipeline(CallStateMixin, CustomPipelineFolderMixin, Di
         self._guidance_scale = float(guidance_scale)  # the blank condition is encoded at the first guided step
         try:
             self.prepare_call(batch_size)
+            self._unet_dtype = self.unet.dtype  # once per call: diffusers' `dtype` walks every submodule (~1 ms)
             self.scheduler.set_timesteps(num_inference_steps, device=device)
             timesteps = self.scheduler.timesteps
             self._num_timesteps = len(timesteps)
@@ -301,6 +307,7 @@ class SketchConditionedLDMPipeline(CallStateMixin, CustomPipelineFolderMixin, Di
             self.maybe_free_model_hooks()
             return output if return_dict else output.to_tuple()
         finally:
+            self._unet_dtype = None
             self.end_call()
 
 

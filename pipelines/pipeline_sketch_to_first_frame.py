@@ -163,7 +163,7 @@ class SketchToFirstFramePipeline(SketchConditionedLDMPipeline):
 
     def predict_noise(self, latents: torch.Tensor, t: torch.Tensor, cond_latents: torch.Tensor) -> torch.Tensor:
         """The U-Net's output with the prompt embedding; guided (Ho & Salimans 2022) when guidance_scale > 1."""
-        model_input = concat_condition(self.scheduler.scale_model_input(latents, t), cond_latents).to(self.unet.dtype)
+        model_input = concat_condition(self.scheduler.scale_model_input(latents, t), cond_latents).to(self.unet_dtype)
         if not self.do_classifier_free_guidance:
             return self.unet(model_input, t, class_labels=self._prompt_embeds).sample
         negative, positive = self.unet(torch.cat([model_input] * 2), t, class_labels=self._prompt_embeds).sample.chunk(
