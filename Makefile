@@ -13,6 +13,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.13.0
 	$(BIN)/pip install -q -e ".[test]"
+	# an editable install leaves our own modules uncompiled; compiled once here, a command's start-up skips it
+	$(BIN)/python -m compileall -q cli eval pipelines sim studio train smoke_video
+	# the simulator's numba kernels, compiled once into their disk cache (a first generate would take 30 s more)
+	$(BIN)/python -m smoke_video.sim.compile_kernels
 	touch $(STAMP)
 
 install: $(STAMP)
