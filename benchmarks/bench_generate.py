@@ -1,13 +1,15 @@
 """`smoke-video generate` end to end: the whole process (import + load + call + write), and where its time goes.
 
-Run: python benchmarks/bench_generate.py [--runs 5] [--example swirl] [--style NAME] [--skip-process] [--skip-stages]
+Run: python benchmarks/bench_generate.py [--runs 5] [--example swirl] [--threads 2,1] [--style NAME]
+         [--skip-process] [--skip-stages]
 
-1. Whole process: `smoke-video generate --example NAME --out TMP` run `--runs` times as a fresh process; the
-   median wall and the median CPU seconds (user + sys of the child, which contention by other processes inflates
+1. Whole process: `smoke-video generate --example NAME --out TMP` run `--runs` times as a fresh process (with
+   `--threads A,B`, the two alternated run by run); the median wall and the median CPU seconds (user + sys of the child, which contention by other processes inflates
    far less than the wall), and the machine's load average before the runs.
 2. Start-up: `python -c "import smoke_video.cli.main"` (what `--help` pays) and the imports `generate` needs
-   (torch, the pipeline classes), each in a fresh process.
-3. In this process: the pipeline's load (`from_pretrained` of the shipped folder, its checks included) and one
+   (torch, the pipeline classes, the text encoder's), each in a fresh process, with and without the console
+   script's deferred package inits; the teardown a normal exit would add.
+3. In this process, at the first `--threads` (or generate's default): the pipeline's load (`from_pretrained` of the shipped folder, its checks included) and one
    call, broken down by stage (sketch read + letterbox, sketch -> psi, first frame, video, the rest), each stage
    timed by a thin wrapper around its stage pipeline, then the files written as `generate` writes them.
 4. With `--style NAME`: what `generate --style NAME` adds, runs without and with it alternated, the median of the
@@ -45,19 +47,27 @@ def run_process(argv: list[str]) -> tuple[float, float]:
     return wall, cpu
 
 
-def bench_process(example: str, runs: int, extra: list[str]) -> dict[str, Any]:
+def bench_process(example: str, runs: int, variants: dict[str, list[str]]) -> dict[str, dict[str, Any]]:
+    """Each variant's extra `generate` arguments, `runs` whole processes each, the variants alternated (the VM's
+    drift hits them alike)."""
     exe = str(Path(sys.executable).with_name("smoke-video"))
-    walls, cpus = [], []
+    walls: dict[str, list[float]] = {name: [] for name in variants}
+    cpus: dict[str, list[float]] = {name: [] for name in variants}
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(runs):
-            wall, cpu = run_process([exe, "generate", "--example", example, "--out", f"{tmp}/run{i}", *extra])
-            walls.append(wall)
-            cpus.append(cpu)
+            for j, (name, extra) in enumerate(variants.items()):
+                out = f"{tmp}/run{i}_{j}"
+                wall, cpu = run_process([exe, "generate", "--example", example, "--out", out, *extra])
+                walls[name].append(wall)
+                cpus[name].append(cpu)
     return {
-        "runs": runs,
-        "wall_median_s": round(statistics.median(walls), 2),
-        "wall_s": [round(w, 2) for w in walls],
-        "cpu_median_s": round(statistics.median(cpus), 2),
+        name: {
+            "runs": runs,
+            "wall_median_s": round(statistics.median(walls[name]), 2),
+            "wall_s": [round(w, 2) for w in walls[name]],
+            "cpu_median_s": round(statistics.median(cpus[name]), 2),
+        }
+        for name in variants
     }
 
 
@@ -79,24 +89,34 @@ def bench_style_cost(example: str, runs: int, style: str) -> dict[str, Any]:
     }
 
 
+GENERATES_IMPORTS = (
+    "import smoke_video.cli.generate, torch; from transformers import CLIPTextModel, CLIPTokenizer; "
+    "from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline"
+)
+DEFER = "from smoke_video.cli.deferred_inits import defer_package_inits; defer_package_inits(); "
+EXIT_NOW = "; from smoke_video.cli.fast_exit import exit_now; exit_now(0)"
+
+
 def bench_imports(repeats: int = 3) -> dict[str, float]:
-    cases = {
+    """Fresh processes, the median wall of `repeats`; every case but the teardown's ends with `exit_now`. The cases
+    with and without the console script's deferred package inits (`cli/deferred_inits.py`) are alternated."""
+    out = {}
+    for name, code in {
         "import smoke_video.cli.main": "import smoke_video.cli.main",
         "import torch": "import torch",
-        "generate's imports": "import smoke_video.cli.generate, torch; "
-        "from smoke_video.pipelines.pipeline_smoke_video import SmokeVideoPipeline",
-    }
-    out = {}
-    for name, code in cases.items():
-        walls = [run_process([sys.executable, "-c", code])[0] for _ in range(repeats)]
-        out[name] = round(statistics.median(walls), 2)
+    }.items():
+        out[name] = round(statistics.median(run_process([sys.executable, "-c", code])[0] for _ in range(repeats)), 2)
+    plain, deferred = [], []
+    for _ in range(repeats):
+        plain.append(run_process([sys.executable, "-c", GENERATES_IMPORTS + EXIT_NOW])[0])
+        deferred.append(run_process([sys.executable, "-c", DEFER + GENERATES_IMPORTS + EXIT_NOW])[0])
+    out["generate's imports, every package init run"] = round(statistics.median(plain), 2)
+    out["generate's imports, as the console script (inits deferred)"] = round(statistics.median(deferred), 2)
     # the interpreter's teardown after those imports: a normal exit vs `exit_now` (cli/fast_exit.py), alternated
-    imports = cases["generate's imports"]
     normal, fast = [], []
     for _ in range(repeats):
-        normal.append(run_process([sys.executable, "-c", imports])[0])
-        fast.append(run_process([sys.executable, "-c", f"{imports}; from smoke_video.cli.fast_exit import exit_now; "
-                                 "exit_now(0)"])[0])  # fmt: skip
+        normal.append(run_process([sys.executable, "-c", DEFER + GENERATES_IMPORTS])[0])
+        fast.append(run_process([sys.executable, "-c", DEFER + GENERATES_IMPORTS + EXIT_NOW])[0])
     out["teardown (generate's imports, normal exit - exit_now)"] = round(
         statistics.median(a - b for a, b in zip(normal, fast)), 2
     )
@@ -180,7 +200,10 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--example", default="swirl")
     parser.add_argument(
-        "--threads", default="", help="comma-separated --threads values to time the process with (default: its own)"
+        "--threads",
+        default="",
+        help="comma-separated --threads values to time the process with, alternated run by run (default: generate's "
+        "own); the first is the stages' thread count",
     )
     parser.add_argument("--style", default=None, help="also time what `--style NAME` adds (alternated pairs)")
     parser.add_argument("--skip-process", action="store_true")
@@ -192,10 +215,11 @@ def main() -> None:
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }
     if not args.skip_process:
+        variants = {}
         for threads in [t for t in args.threads.split(",") if t] or [None]:
             extra = [] if threads is None else ["--threads", threads]
-            name = " ".join(["generate --example", args.example, *extra])
-            report[name] = bench_process(args.example, args.runs, extra)
+            variants[" ".join(["generate --example", args.example, *extra])] = extra
+        report.update(bench_process(args.example, args.runs, variants))
         report["imports (fresh process, median of 3, wall s)"] = bench_imports()
     if args.style:
         report[f"generate --example {args.example} --style {args.style} - without"] = bench_style_cost(
@@ -204,8 +228,9 @@ def main() -> None:
     if not args.skip_stages:
         from smoke_video.threads import set_torch_threads
 
-        set_torch_threads(1)  # as `generate` (its --threads default)
-        report["stages (this process, 1 torch thread, s)"] = bench_stages(args.example)
+        threads = int(next((t for t in args.threads.split(",") if t), 1))  # as `generate` runs (its default: 1)
+        set_torch_threads(threads)
+        report[f"stages (this process, {threads} torch thread(s), s)"] = bench_stages(args.example)
     report["load_average_after"] = [round(x, 2) for x in os.getloadavg()]
     print(json.dumps(report, indent=1))
 
