@@ -18,13 +18,17 @@ trigger and caption. Validation: the denoising loss of the style images at t = 5
 style also the PSNR of `--num_validation_frames` val first frames restyled with and without the LoRA vs the
 style's exact answer (eval/style_fidelity.py). final/ = the LoRA saved with `save_lora_weights`
 (pytorch_lora_weights.safetensors), for `LoRAStyleStep.from_lora(pipe, final)`, and `style.json` (name, trigger,
-prompt and the img2img settings it was validated with: what `--style` uses by default).
+prompt and the img2img settings it was validated with: what `--style` uses by default). `--pixel_decoder FOLDER`
+(an autoencoder on the base's latent space, e.g. the style base's own decoder) decodes validation as the shipped
+style base will; `--pixel_loss_weight W` adds W x the MSE between the styled image and the decoded x0 of the
+prediction (BENCHMARKS.md "The LoRA trained through the style decoder").
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -32,22 +36,23 @@ from pathlib import Path
 import numpy as np
 import PIL.Image
 import torch
-from diffusers import DDPMScheduler, StableDiffusionImg2ImgPipeline
+from diffusers import AutoencoderKL, DDPMScheduler, StableDiffusionImg2ImgPipeline
 from diffusers.training_utils import EMAModel
 from diffusers.utils import convert_unet_state_dict_to_peft
 from peft import LoraConfig, get_peft_model_state_dict, set_peft_model_state_dict
 from torch.utils.data import TensorDataset
 
 from smoke_video.atomic import atomic_write_text
-from smoke_video.eval.style_fidelity import style_scores
+from smoke_video.eval.style_fidelity import shape_kept, style_scores
 from smoke_video.image_range import from_signed
-from smoke_video.pipelines.latents import scale_latents
+from smoke_video.pipelines.latents import scale_latents, unscale_latents
 from smoke_video.pipelines.style import ONE_STEP_SPACING, one_step_timestep
+from smoke_video.pipelines.style_decoding import latent_space_differences
 from smoke_video.sim.procedural_style import get_style
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train.args import parse_with_config, script_parser
 from smoke_video.train.bookkeeping import Bookkeeping
-from smoke_video.train.objectives import denoising_loss, prediction_target, sample_timesteps
+from smoke_video.train.objectives import denoising_loss, predicted_sample, prediction_target, sample_timesteps
 from smoke_video.train.paired_style_objective import paired_noisy_latents
 from smoke_video.train.runtime import (
     make_accelerator,
@@ -94,6 +99,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "where img2img starts at --validation_strength on a trailing schedule of --validation_inference_steps "
         "(whose product must lie in [1, 2): one step), the styled frame its target; style.json records "
         '"timestep_spacing": "trailing".',
+    )
+    group.add_argument(
+        "--pixel_decoder",
+        type=str,
+        default=None,
+        help="An autoencoder folder on the base's latent space (its encoder, quant_conv and scaling factor: the "
+        "style base's own decoder, the recipe's `style_decoder`): validation decodes with it, and with "
+        "--pixel_loss_weight the LoRA is trained through it [the base's vae].",
+    )
+    group.add_argument(
+        "--pixel_loss_weight",
+        type=float,
+        default=0.0,
+        help="Weight of the MSE between the styled image and the decoded x0 the LoRA predicts (pixels in [-1, 1]), "
+        "added to the denoising loss: the LoRA learns what the decoder draws, not only the encoded target [0].",
     )
     group.add_argument("--lora_targets", type=str, nargs="+", default=LORA_TARGETS, help="Modules given a LoRA.")
     group.add_argument("--caption", type=str, default=CAPTION, help="Caption of images without .txt.")
@@ -143,6 +163,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                 "--paired_one_step: expected --validation_inference_steps x --validation_strength in [1, 2) (one "
                 f"img2img step), got {args.validation_inference_steps} x {args.validation_strength}"
             )
+    if not math.isfinite(args.pixel_loss_weight) or args.pixel_loss_weight < 0:
+        raise ValueError(f"--pixel_loss_weight: expected a finite number >= 0, got {args.pixel_loss_weight}")
     args.style_name = args.style_name or args.procedural_style or args.trigger
     return args
 
@@ -230,6 +252,7 @@ def log_validation(pipe, val: dict, args: argparse.Namespace) -> tuple[dict, dic
         for key, out in (("style_psnr", styled[1]), ("style_psnr_lora_off", plain[1])):
             values[key] = float(np.mean(style_scores(hwc(out), val["targets"])["psnr"]))
         values["style_psnr_unstyled"] = float(np.mean(style_scores(hwc(val["frames"].cpu()), val["targets"])["psnr"]))
+        values["style_mask_iou"] = float(np.mean(shape_kept(hwc(styled[1]), hwc(val["frames"].cpu()))))
     return values, shown
 
 
@@ -277,6 +300,16 @@ def main(args: argparse.Namespace) -> None:
     )
     unet.train()
     noise_scheduler = DDPMScheduler.from_config(pipe.scheduler.config)
+    if args.pixel_decoder is not None:  # validation (and the pixel loss) decode as the shipped style base will
+        decoder = AutoencoderKL.from_pretrained(args.pixel_decoder, local_files_only=True)
+        differ = latent_space_differences(vae, decoder)
+        if differ:
+            raise ValueError(
+                f"--pixel_decoder {args.pixel_decoder}: expected an autoencoder on the base's latent space, got one "
+                f"whose {', '.join(differ[:5])}{' ...' if len(differ) > 5 else ''} differ"
+            )
+        decoder.requires_grad_(False)
+        pipe.vae = vae = decoder.to(accelerator.device).eval()  # same encoder: the latents below are unchanged
 
     # 2. Style images: latents (posterior moments) and caption embeddings, computed once
     factor = 2 ** (len(vae.config.block_out_channels) - 1)
@@ -380,6 +413,11 @@ def main(args: argparse.Namespace) -> None:
                 noisy, noise = paired_noisy_latents(latents, src, noise, timesteps, noise_scheduler, max_t, mix)
             prediction = unet(noisy, timesteps, encoder_hidden_states=embeds[i]).sample
             loss = denoising_loss(prediction, prediction_target(noise_scheduler, latents, noise, timesteps))
+            if args.pixel_loss_weight > 0:  # what the decoder draws from the x0 this prediction implies
+                x0 = predicted_sample(noise_scheduler, noisy, prediction, timesteps)
+                target = pixels[i] if not args.random_flip else torch.where(flip, pixels[i].flip(-1), pixels[i])
+                drawn = vae.decode(unscale_latents(vae, x0.to(vae.dtype))).sample
+                loss = loss + args.pixel_loss_weight * torch.nn.functional.mse_loss(drawn.float(), target.float())
             optimizer_step(accelerator, loss, lora_parameters, optimizer, lr_scheduler, args.max_grad_norm)
         if run.end_batch(loss):
             run.end_step(lr_scheduler.get_last_lr()[0], validate, [(ema, lora_params())])

@@ -10,7 +10,7 @@ from diffusers import StableDiffusionImg2ImgPipeline
 
 from smoke_video.pipelines.style import LoRAStyleStep
 from smoke_video.train import train_style_lora
-from smoke_video.train.validation import read_jsonl
+from smoke_video.train.validation import TRAIN_LOG, read_jsonl
 
 
 @pytest.fixture(scope="module")
@@ -193,3 +193,43 @@ def test_a_one_step_paired_style_trains_the_step_it_runs_and_records_its_spacing
         run_script(train_style_lora, argv + ["--validation_inference_steps", 10, "--validation_strength", 0.25])
     with pytest.raises(ValueError, match="--paired_one_step: expected --paired and no --paired_max_timestep"):
         run_script(train_style_lora, argv + ["--paired_max_timestep", 50])
+
+
+def _autoencoder_with(folder, out, prefix):
+    """The base's autoencoder with the weights under `prefix` moved a little, saved to `out`."""
+    from diffusers import AutoencoderKL
+
+    vae = AutoencoderKL.from_pretrained(folder / "vae")
+    with torch.no_grad():
+        for name, tensor in vae.state_dict().items():
+            if name.startswith(prefix) and tensor.is_floating_point():
+                tensor.add_(0.05)
+    vae.save_pretrained(out)
+    return out
+
+
+def test_the_pixel_loss_trains_through_the_style_decoder_and_a_decoder_of_another_latent_space_is_refused(
+    image_unet_final, micro_dataset, tmp_path, run_script, quick
+):
+    """--pixel_decoder decodes validation (and, weighted, the loss) with the style base's decoder; its first step's
+    loss is the denoising loss plus the weighted pixel MSE, so it is larger than the same step without it."""
+    decoder = _autoencoder_with(image_unet_final, tmp_path / "style_decoder", "decoder.")
+    argv = ["--pipeline", image_unet_final, "--procedural_style", "inkwash", "--paired", "--data", micro_dataset]
+    argv += [*quick, "--num_style_images", 2, "--num_validation_frames", 1, "--rank", 2, "--train_batch_size", 2]
+    argv += ["--lora_targets", "to_q", "conv1", "--paired_one_step", "--validation_inference_steps", 10]
+    argv += ["--validation_strength", 0.1, "--pixel_decoder", decoder]
+    first = {}
+    for weight in (0.0, 10.0):
+        out = tmp_path / f"w{weight}"
+        run_script(train_style_lora, argv + ["--output_dir", out, "--pixel_loss_weight", weight])
+        first[weight] = read_jsonl(out / TRAIN_LOG)[0]["loss"]
+        metrics = json.loads((out / "final" / "training.json").read_text())["final_metrics"]
+        assert 0.0 <= metrics["style_mask_iou"] <= 1.0
+    assert first[10.0] > first[0.0] + 1e-3
+    other = _autoencoder_with(image_unet_final, tmp_path / "other", "encoder.")
+    with pytest.raises(ValueError, match=r"--pixel_decoder .*: expected an autoencoder on the base's latent space"):
+        run_script(train_style_lora, argv[:-1] + [other, "--output_dir", tmp_path / "bad", "--pixel_loss_weight", 1])
+    with pytest.raises(ValueError, match=r"--pixel_loss_weight: expected a finite number >= 0, got -1.0"):
+        train_style_lora.parse_args(
+            [str(a) for a in argv + ["--output_dir", tmp_path / "x", "--pixel_loss_weight", -1]]
+        )
