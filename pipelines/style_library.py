@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import os
 import re
@@ -29,10 +30,27 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from diffusers import StableDiffusionImg2ImgPipeline
 from diffusers.utils import logging as diffusers_logging
 
 from smoke_video.pipelines.style import LoRAStyleStep
+
+
+class _NoImageProcessorNotice(logging.Filter):
+    """Drops transformers' notice that an image processor falls back to its PIL backend without torchvision."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "requires torchvision (not installed); falling back to" not in record.getMessage()
+
+
+# diffusers' img2img module imports transformers' CLIP and SigLIP image processors, whose import tells the user to
+# install torchvision; the style base has no feature extractor and uses neither, so that one notice is dropped.
+_IMPORT_NOTICES = logging.getLogger("transformers.utils.import_utils")
+_QUIET = _NoImageProcessorNotice()
+_IMPORT_NOTICES.addFilter(_QUIET)
+try:
+    from diffusers import StableDiffusionImg2ImgPipeline  # noqa: E402 (under the filter above)
+finally:
+    _IMPORT_NOTICES.removeFilter(_QUIET)
 
 
 STYLE_BASE = "style_base"  # the img2img base's folder inside a model folder

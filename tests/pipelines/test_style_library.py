@@ -119,3 +119,30 @@ def test_a_checked_lora_loads_without_the_libraries_notices(tiny_styled_model, c
     assert "No LoRA keys" not in err and "peft_config" not in err
     assert not [w for w in caught if "peft_config" in str(w.message)]
     assert diffusers_logging.get_verbosity() == verbosity
+
+
+def test_importing_the_pipelines_drops_only_the_torchvision_notice_of_image_processors_nobody_uses():
+    """diffusers' img2img module imports transformers' image processors, which tell the user to install
+    torchvision; the style base has none, so that notice is dropped (and only that one)."""
+    import os
+    import subprocess
+    import sys
+
+    code = """
+import logging
+import smoke_video.pipelines.pipeline_smoke_video
+from smoke_video.pipelines.style_library import _NoImageProcessorNotice, StableDiffusionImg2ImgPipeline
+notice = "`CLIPImageProcessor` requires torchvision (not installed); falling back to `CLIPImageProcessorPil`"
+keep = [_NoImageProcessorNotice().filter(logging.LogRecord("t", 30, "", 0, m, None, None)) for m in (notice, "other")]
+print(StableDiffusionImg2ImgPipeline.__name__, keep)
+"""
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "HF_HUB_OFFLINE": "1"},
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "StableDiffusionImg2ImgPipeline [False, True]"
+    assert "requires torchvision" not in done.stderr
