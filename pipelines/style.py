@@ -7,6 +7,9 @@ that keeps the smoke's shape; its prompt starts with the LoRA's trigger token. H
 `image=` + `strength=` - `StableDiffusionImg2ImgPipeline`, or `StableDiffusionXLImg2ImgPipeline` where a user
 has SDXL. Two knobs: `strength` (how much of the frame is re-noised, 0..1) and `lora_scale` (the LoRA's weight).
 
+`smoke_matte` (optional, (low, high)): the styled frame is held to the unstyled frame's smoke, its own background
+elsewhere (`style_matte.py`); the shipped styles record theirs in `style.json`.
+
 `timestep_spacing` (optional): the step samples with the pipeline's scheduler re-made with this spacing (swapped in
 for the call only). With "trailing", img2img at `strength` s and `num_inference_steps` N starts at t = s T for any
 N, so a style LoRA trained for one step (`train_style_lora.py --paired_one_step`: int(N s) = 1) runs exactly the
@@ -16,10 +19,13 @@ step it learned; with the other spacings the last steps of a schedule sit near t
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 
 import torch
 from diffusers import DiffusionPipeline
 from diffusers.schedulers.scheduling_utils import SchedulerMixin
+
+from smoke_video.pipelines.style_matte import check_smoke_matte, hold_to_smoke
 
 
 TIMESTEP_SPACINGS = (None, "linspace", "leading", "trailing")
@@ -59,6 +65,7 @@ class LoRAStyleStep:
         guidance_scale: float = 7.5,
         negative_prompt: str | None = None,
         timestep_spacing: str | None = None,
+        smoke_matte: Sequence[float] | None = None,
     ):
         for attr in ("load_lora_weights", "set_adapters"):
             if not hasattr(pipeline, attr):
@@ -79,6 +86,7 @@ class LoRAStyleStep:
                 f"LoRAStyleStep: expected num_inference_steps x strength >= 1 (at least one img2img step), got "
                 f"{num_inference_steps} x {strength}"
             )
+        self.smoke_matte = check_smoke_matte(smoke_matte, "LoRAStyleStep: smoke_matte")
         self.pipeline = pipeline
         self.prompt = prompt  # None: use the video prompt; a LoRA's trigger token belongs at its start
         self.strength = strength
@@ -143,4 +151,5 @@ class LoRAStyleStep:
             ).images  # (B, 3, H, W) in [0, 1]
         finally:
             self.pipeline.scheduler = scheduler
-        return styled.to(image.device, image.dtype)
+        styled = styled.to(image.device, image.dtype)
+        return styled if self.smoke_matte is None else hold_to_smoke(styled, image, self.smoke_matte)

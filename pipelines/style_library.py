@@ -33,6 +33,7 @@ import torch
 from diffusers.utils import logging as diffusers_logging
 
 from smoke_video.pipelines.style import LoRAStyleStep
+from smoke_video.pipelines.style_matte import check_smoke_matte
 
 
 class _NoImageProcessorNotice(logging.Filter):
@@ -203,8 +204,8 @@ class StyleLibraryMixin:
 
         strength: how much of the first frame img2img re-noises, in (0, 1]; lora_scale: the LoRA's weight (0 =
         img2img without it); both default to the style's `style.json` (else 0.6 and 1). `kwargs` go to
-        `LoRAStyleStep` (num_inference_steps, guidance_scale, prompt, timestep_spacing, ...), over the style's
-        recorded settings.
+        `LoRAStyleStep` (num_inference_steps, guidance_scale, prompt, timestep_spacing, smoke_matte, ...), over the
+        style's recorded settings.
         """
         folder = resolve_style(self._style_folder(), style)
         record = read_style_record(folder)
@@ -234,8 +235,10 @@ class StyleLibraryMixin:
                 base.delete_adapters(adapter)
                 raise
             cache["adapters"][os.path.realpath(folder)] = adapter
-        recorded = ("prompt", "num_inference_steps", "guidance_scale", "timestep_spacing")
+        recorded = ("prompt", "num_inference_steps", "guidance_scale", "timestep_spacing", "smoke_matte")
         settings = {key: record[key] for key in recorded if key in record}
+        if "smoke_matte" in record:  # the folder's own value, named as such
+            check_smoke_matte(record["smoke_matte"], f"{Path(folder) / STYLE_FILE}: smoke_matte")
         return LoRAStyleStep(
             base, strength=float(strength), lora_scale=float(lora_scale), adapter_name=adapter,
             **{**settings, **kwargs},
