@@ -153,10 +153,11 @@ def test_missing_sketch_and_pipeline_folder_without_index(tmp_path, capsys, run_
 def test_generate_passes_the_style_through_and_writes_both_first_frames(sketch_files, tiny_styled_model, tmp_path):
     out = tmp_path / "styled"
     argv = ["generate", f"--sketch={sketch_files / 'sketch.png'}", *FAST, f"--pipeline={tiny_styled_model}"]
-    style = ["--style=tiny", "--style-strength=0.5", "--style-scale=0.8"]
+    style = ["--style=tiny", "--style-strength=0.5", "--style-scale=0.8", "--style-matte=0.02,0.1"]
     assert main([*argv, *style, "--contact-sheet", f"--out={out}"]) == 0
     settings = json.loads((out / "generate.json").read_text())
     assert settings["style"] == "tiny" and settings["style_step"]["strength"] == 0.5
+    assert settings["style_step"]["smoke_matte"] == [0.02, 0.1]
     assert settings["style_step"]["lora_scale"] == 0.8 and settings["style_step"]["prompt"] == "sks style smoke"
     styled, plain = cv2.imread(str(out / "styled_first_frame.png")), cv2.imread(str(out / "first_frame.png"))
     assert styled.shape == plain.shape and np.abs(styled.astype(int) - plain).max() > 0
@@ -171,7 +172,11 @@ def test_generate_passes_the_style_through_and_writes_both_first_frames(sketch_f
         (["--style=tiny", "--style-strength=0"], "--style-strength: expected a number in (0, 1], got 0.0"),
         (["--style=tiny", "--style-strength=1.5"], "--style-strength: expected a number in (0, 1], got 1.5"),
         (["--style=tiny", "--style-scale=-1"], "--style-scale: expected a number in [0, 10], got -1.0"),
-        (["--style-strength=0.5"], "--style-strength/--style-scale: expected --style NAME|FOLDER with them"),
+        (["--style-strength=0.5"], "--style-strength/--style-scale/--style-matte: expected --style NAME|FOLDER"),
+        (["--style-matte=off"], "--style-strength/--style-scale/--style-matte: expected --style NAME|FOLDER"),
+        (["--style=tiny", "--style-matte=0.1"], "--style-matte: expected LOW,HIGH with 0 <= LOW < HIGH <= 1, or off"),
+        (["--style=tiny", "--style-matte=0.3,0.1"], "--style-matte: expected LOW,HIGH with 0 <= LOW < HIGH <= 1"),
+        (["--style=tiny", "--style-matte=a,b"], "--style-matte: expected LOW,HIGH with 0 <= LOW < HIGH <= 1"),
         (["--style={other}"], "(another architecture?)"),
     ],
 )
