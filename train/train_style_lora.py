@@ -21,7 +21,8 @@ style's exact answer (eval/style_fidelity.py). final/ = the LoRA saved with `sav
 prompt and the img2img settings it was validated with: what `--style` uses by default). `--pixel_decoder FOLDER`
 (an autoencoder on the base's latent space, e.g. the style base's own decoder) decodes validation as the shipped
 style base will; `--pixel_loss_weight W` adds W x the MSE between the styled image and the decoded x0 of the
-prediction (BENCHMARKS.md "The LoRA trained through the style decoder").
+prediction (BENCHMARKS.md "The LoRA trained through the style decoder"). `--smoke_matte LOW HIGH` records the
+matte the style is held to (pipelines/style_matte.py) in style.json, and validation holds its frames to it.
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ from smoke_video.image_range import from_signed
 from smoke_video.pipelines.latents import scale_latents, unscale_latents
 from smoke_video.pipelines.style import ONE_STEP_SPACING, one_step_timestep
 from smoke_video.pipelines.style_decoding import latent_space_differences
+from smoke_video.pipelines.style_matte import check_smoke_matte, hold_to_smoke
 from smoke_video.sim.procedural_style import get_style
 from smoke_video.train import checkpointing as ckpt
 from smoke_video.train.args import parse_with_config, script_parser
@@ -115,6 +117,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="Weight of the MSE between the styled image and the decoded x0 the LoRA predicts (pixels in [-1, 1]), "
         "added to the denoising loss: the LoRA learns what the decoder draws, not only the encoded target [0].",
     )
+    group.add_argument(
+        "--smoke_matte",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("LOW", "HIGH"),
+        help="style.json's `smoke_matte`: the styled frame held to the unstyled frame's smoke (pipelines/"
+        "style_matte.py), also at validation (the val IoU and PSNR of the held frames) [none].",
+    )
     group.add_argument("--lora_targets", type=str, nargs="+", default=LORA_TARGETS, help="Modules given a LoRA.")
     group.add_argument("--caption", type=str, default=CAPTION, help="Caption of images without .txt.")
     group.add_argument("--rank", type=int, default=4, help="LoRA rank (lora_alpha = rank).")
@@ -165,6 +176,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
             )
     if not math.isfinite(args.pixel_loss_weight) or args.pixel_loss_weight < 0:
         raise ValueError(f"--pixel_loss_weight: expected a finite number >= 0, got {args.pixel_loss_weight}")
+    args.smoke_matte = check_smoke_matte(args.smoke_matte, "--smoke_matte")
     args.style_name = args.style_name or args.procedural_style or args.trigger
     return args
 
@@ -226,7 +238,7 @@ def log_validation(pipe, val: dict, args: argparse.Namespace) -> tuple[dict, dic
     values = {f"val_loss_t{VALIDATION_TIMESTEP}": float(denoising_loss(prediction, target))}
 
     def restyle(image: torch.Tensor) -> torch.Tensor:
-        return pipe(
+        styled = pipe(
             prompt=[val["prompt"]] * image.shape[0],
             image=image,
             strength=args.validation_strength,
@@ -235,6 +247,7 @@ def log_validation(pipe, val: dict, args: argparse.Namespace) -> tuple[dict, dic
             generator=torch.Generator().manual_seed(args.seed),
             output_type="pt",
         ).images.cpu()
+        return styled if args.smoke_matte is None else hold_to_smoke(styled, image.cpu(), args.smoke_matte)
 
     images = [val["image"]] + ([val["frames"]] if "frames" in val else [])
     styled = [restyle(x) for x in images]
@@ -275,6 +288,8 @@ def write_style_record(folder: str, args: argparse.Namespace, prompt: str, descr
     }
     if args.paired_one_step:
         record["timestep_spacing"] = ONE_STEP_SPACING
+    if args.smoke_matte is not None:
+        record["smoke_matte"] = list(args.smoke_matte)
     atomic_write_text(os.path.join(folder, STYLE_FILE), json.dumps(record, indent=1) + "\n")
 
 

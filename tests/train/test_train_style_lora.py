@@ -184,10 +184,14 @@ def test_a_one_step_paired_style_trains_the_step_it_runs_and_records_its_spacing
     argv = ["--pipeline", image_unet_final, "--procedural_style", "inkwash", "--paired", "--data", micro_dataset]
     argv += ["--output_dir", out, *quick, "--num_style_images", 2, "--num_validation_frames", 1, "--rank", 2]
     argv += ["--train_batch_size", 2, "--lora_targets", "to_q", "conv1", "--paired_one_step"]
-    run_script(train_style_lora, argv + ["--validation_inference_steps", 10, "--validation_strength", 0.1])
+    one_step = ["--validation_inference_steps", 10, "--validation_strength", 0.1]
+    run_script(train_style_lora, argv + one_step + ["--smoke_matte", 0.02, 0.1])
     assert seen and all(t == [99, 99] and m == 99 and mix == [1.0, 1.0] for t, m, mix in seen)
     record = read_style_record(out / "final")
     assert record["timestep_spacing"] == "trailing" and record["paired_one_step"] is True
+    assert record["smoke_matte"] == [0.02, 0.1]
+    with pytest.raises(ValueError, match=r"--smoke_matte: expected None or two numbers 0 <= low < high <= 1"):
+        run_script(train_style_lora, argv + one_step + ["--smoke_matte", 0.2, 0.1])
     assert (record["strength"], record["num_inference_steps"]) == (0.1, 10)
     with pytest.raises(ValueError, match=r"--paired_one_step: expected --validation_inference_steps x "):
         run_script(train_style_lora, argv + ["--validation_inference_steps", 10, "--validation_strength", 0.25])

@@ -107,11 +107,15 @@ stages:
   # LoRA at strength 0.3 moved the smoke (PSNR vs the exact style 19.7 dB, smoke-mask IoU 0.12); one step at t =
   # 332 / 199 / 99 / 49 / 19: 24.5 / 25.7 / 26.2 / 26.4 / 26.6 dB, IoU 0.47 / 0.60 / 0.66 / 0.72 / 0.76 (400
   # steps), 26.8 dB / IoU 0.81 at 1200 steps; the exact style through the autoencoder 27.3 dB. 256 train renders
-  # and 2400 steps (128 and 1200 before: val IoU 0.800 -> 0.823 inkwash, 0.728 -> 0.747 pencil).
+  # and 2400 steps (128 and 1200 before: val IoU 0.800 -> 0.823 inkwash, 0.728 -> 0.747 pencil). Each style is
+  # held to the unstyled frame's smoke (`smoke_matte`, pipelines/style_matte.py: the styled frame's own paper where
+  # the frame's smoke contrast is under 2 %, ramped to the step's own drawing at 10 %), which takes off the one-pixel
+  # ring the one step leaves round every plume: val, the fourteenth sitting's LoRAs, 33.82 -> 35.55 dB / IoU 0.809 ->
+  # 0.881 inkwash, 27.68 -> 30.41 dB / 0.762 -> 0.861 pencil; the exact styles held to it lose nothing (62 / 72 dB).
   style_inkwash:
     script: train_style_lora
     cost: 8
-    args: &style {pipeline: "{image_unet}", procedural_style: inkwash, num_style_images: 256, random_flip: true, rank: 16, lora_targets: [to_q, to_k, to_v, to_out.0, proj_in, proj_out, ff.net.0.proj, ff.net.2, conv1, conv2, time_emb_proj, conv_in, conv_out, conv_shortcut], paired: true, paired_one_step: true, train_batch_size: 8, learning_rate: 5.0e-3, lr_warmup_steps: 20, max_train_steps: 2400, validation_steps: 1200, validation_strength: 0.02, validation_inference_steps: 50}
+    args: &style {pipeline: "{image_unet}", procedural_style: inkwash, num_style_images: 256, random_flip: true, rank: 16, lora_targets: [to_q, to_k, to_v, to_out.0, proj_in, proj_out, ff.net.0.proj, ff.net.2, conv1, conv2, time_emb_proj, conv_in, conv_out, conv_shortcut], paired: true, paired_one_step: true, train_batch_size: 8, learning_rate: 5.0e-3, lr_warmup_steps: 20, max_train_steps: 2400, validation_steps: 1200, validation_strength: 0.02, validation_inference_steps: 50, smoke_matte: [0.02, 0.1]}
   style_pencil:
     script: train_style_lora
     cost: 8
