@@ -5,8 +5,10 @@ Run: python benchmarks/bench_style.py [--pipeline FOLDER] --data DATASET_DIR [--
 
 A procedural style (sim/procedural_style.py) has an exact answer for any frame, `style(frame)`. On the first frame
 of each of the split's first `--n-scenes` scenes (the dataset's true render, the frame the first-frame stage learns
-to make), per style: PSNR / SSIM vs `style(frame)` of the LoRA step (the style's recorded img2img settings), of the
-same img2img without the LoRA (`lora_scale` 0: same prompt, strength, steps and seed), and of the unstyled frame;
+to make), per style: PSNR / SSIM vs `style(frame)` of the LoRA step (the style's recorded img2img settings, its
+smoke matte included), of the same step without the smoke matte (pipelines/style_matte.py; where the style has
+one), of the same img2img without the LoRA (`lora_scale` 0: same prompt, strength, steps, matte and seed), and of
+the unstyled frame;
 the smoke's shape kept (IoU of the smoke masks of the styled and the unstyled frame, eval/style_fidelity.py; the
 exact styled frame's own IoU beside it, what the style itself allows; and the IoU with the exact styled frame's
 mask, which a style's own outlines or washes do not lower); the ceiling: `style(frame)` through the base's
@@ -45,6 +47,7 @@ from smoke_video.threads import set_torch_threads
 
 LATE_FRAME = 15
 ROUND_TRIP = "style(frame) through the autoencoder"
+NO_MATTE = "LoRA step without the smoke matte"
 
 
 def hwc(x: torch.Tensor) -> np.ndarray:
@@ -83,6 +86,7 @@ def measure_style(pipe: SmokeVideoPipeline, name: str, windows: list[dict], seed
     on_step = pipe.load_style(name)
     load_seconds = time.perf_counter() - start
     off_step = pipe.load_style(name, lora_scale=0.0)
+    free_step = None if on_step.smoke_matte is None else pipe.load_style(name, smoke_matte=None)
     frames = np.stack([unit_rgb(w["first_frame"]).permute(1, 2, 0).numpy() for w in windows])  # (N, H, W, 3)
     targets = np.stack([style(f) for f in frames])
     batch = torch.from_numpy(frames).permute(0, 3, 1, 2)
@@ -97,6 +101,8 @@ def measure_style(pipe: SmokeVideoPipeline, name: str, windows: list[dict], seed
             unit_rgb(reconstruct(on_step.pipeline.vae, to_signed(torch.from_numpy(targets).permute(0, 3, 1, 2))))
         )
     rows = {"LoRA step": on, "img2img without LoRA": off, "unstyled frame": frames, ROUND_TRIP: ceiling}
+    if free_step is not None:
+        rows[NO_MATTE] = hwc(free_step(batch, prompts, generator=torch.Generator().manual_seed(seed)))
     scores = {row: style_scores(images, targets) for row, images in rows.items()}
     iou = {row: shape_kept(images, frames) for row, images in rows.items()}
     iou["exact style(frame)"] = shape_kept(targets, frames)
@@ -116,7 +122,10 @@ def measure_style(pipe: SmokeVideoPipeline, name: str, windows: list[dict], seed
     return {
         "style": name,
         "trigger": record.get("trigger"),
-        "settings": {k: record.get(k) for k in ("prompt", "strength", "lora_scale", "num_inference_steps")},
+        "settings": {
+            **{k: record.get(k) for k in ("prompt", "strength", "lora_scale", "num_inference_steps")},
+            "smoke_matte": on_step.smoke_matte,
+        },
         "lora_bytes": os.path.getsize(folder / LORA_FILE),
         "mean": mean,
         "iou": {row: float(np.mean(v)) for row, v in iou.items()},
@@ -154,13 +163,16 @@ def markdown(result: dict) -> str:
     s = result["settings"]
     lines = [
         f"### `{result['style']}` (trigger `{result['trigger']}`; strength {s['strength']}, LoRA scale "
-        f"{s['lora_scale']}, {s['num_inference_steps']} steps; LoRA {result['lora_bytes'] / 1024:.0f} KiB)",
+        f"{s['lora_scale']}, {s['num_inference_steps']} steps; smoke matte {s['smoke_matte']}; LoRA "
+        f"{result['lora_bytes'] / 1024:.0f} KiB)",
         "",
         "| vs style(first frame) | PSNR (dB) | SSIM | smoke-mask IoU with the unstyled frame | smoke-mask IoU with "
         "style(frame) |",
         "|---|---|---|---|---|",
     ]
-    for row in ("LoRA step", "img2img without LoRA", "unstyled frame", ROUND_TRIP):
+    for row in ("LoRA step", NO_MATTE, "img2img without LoRA", "unstyled frame", ROUND_TRIP):
+        if row not in m:
+            continue
         lines.append(
             f"| {row} | {m[row]['psnr']:.2f} | {m[row]['ssim']:.3f} | {iou[row]:.3f} | {iou_style[row]:.3f} |"
         )
