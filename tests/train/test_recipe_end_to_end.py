@@ -79,6 +79,7 @@ def test_cpu_recipe_end_to_end_then_generate(micro_run, micro_dataset, tmp_path,
     assert "## Styles" in card and "| inkwash | `inkwash` |" in card and "| pencil | `pencilart` |" in card
     style_args = json.loads((pipeline / "styles" / "pencil" / "training.json").read_text())["args"]
     assert style_args["procedural_style"] == "pencil" and style_args["pipeline"] == "image_unet/final"
+    assert json.loads((pipeline / "styles" / "pencil" / "style.json").read_text())["smoke_matte"] == [0.02, 0.1]
     record = json.loads((pipeline / "smoke_video_provenance.json").read_text())
     assert record["source"] == "training-run" and record["details"]["recipe"] == "cpu"
     for name in ("report.md", "loss_curves.png", "samples.png", "samples.mp4"):
