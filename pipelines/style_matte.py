@@ -9,7 +9,7 @@ paper) is kept, since a style may change the background too.
 
 The matte of an unstyled frame (B, 3, H, W) in [0, 1]: its per pixel RGB distance from its fitted background
 (`sim.video_guide.estimate_background`: the renderer's vertical gradient), relative to the frame's largest distance
-(floored at `MIN_CONTRAST`, so a frame without smoke is all background), ramped from 0 at `low` to 1 at `high`.
+(floored at `MIN_CONTRAST`, so a frame without smoke stays background), ramped from 0 at `low` to 1 at `high`.
 The held frame is `matte x styled + (1 - matte) x background(styled)`. The shipped styles record their range in
 their `style.json` (`smoke_matte`: [0.02, 0.1], chosen on the val split, BENCHMARKS.md "Style step"); the exact
 style answers held to that matte lose nothing visible (PSNR 62-72 dB vs themselves), so the matte removes only what
@@ -27,7 +27,9 @@ import torch
 from smoke_video.sim.video_guide import estimate_background
 
 
-MIN_CONTRAST = 0.05  # RGB distance: a frame whose smoke differs less from its background than this counts as empty
+# RGB distance: the floor of the largest distance the matte is relative to, so in a frame without smoke its noise
+# (distances of a few thousandths) stays background rather than being stretched to the frame's full range
+MIN_CONTRAST = 0.05
 
 
 def check_smoke_matte(value: object, name: str = "smoke_matte") -> tuple[float, float] | None:
