@@ -86,10 +86,12 @@ stages:
   # (BENCHMARKS.md "Video stage vs the truth"). So the stage records `sampling_strength` 1,
   # `sampling_num_inference_steps` 1 and `sampling_residual_scale` 0.6, keeps `guide_residual` (the change is
   # decoded onto the guide's own pixels), and samples without text guidance (`sampling_guidance_scale` 1).
+  # 4000 steps: in one run of this recipe the stage at 1000 steps scored 34.34 / 34.33 dB on the test windows (the
+  # guide 34.14), at 4000 steps 34.83 / 34.90, past the pilot's (BENCHMARKS.md "The cpu recipe in one run").
   video:
     script: train_video
     cost: 60
-    args: {image_unet: "{image_unet}", train_unet: all, prediction_type: sample, residual_to_guide: "true", zero_init_output: true, timestep_spacing: trailing, noise_correlation: 0.9, noise_warp: "true", first_frame_guide: physics, sampling_strength: 1.0, sampling_num_inference_steps: 1, sampling_residual_scale: 0.6, mirror_probability: 0.5, guide_residual: "true", sampling_guidance_scale: 1.0, prompt_dropout: 0.1, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 50, max_train_steps: 1000, validation_steps: 100000, validation_videos: 0, num_validation_windows: 8, checkpointing_steps: 200}
+    args: {image_unet: "{image_unet}", train_unet: all, prediction_type: sample, residual_to_guide: "true", zero_init_output: true, timestep_spacing: trailing, noise_correlation: 0.9, noise_warp: "true", first_frame_guide: physics, sampling_strength: 1.0, sampling_num_inference_steps: 1, sampling_residual_scale: 0.6, mirror_probability: 0.5, guide_residual: "true", sampling_guidance_scale: 1.0, prompt_dropout: 0.1, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 50, max_train_steps: 4000, validation_steps: 1000, validation_videos: 0, num_validation_windows: 8, checkpointing_steps: 200}
   # The VidSketch-style baseline of Table 7.1: the raw streamline sketch through an OMCM on the same video model, the
   # same budget (steps x batch) as `video`; not part of the shipped pipeline (`smoke-video reproduce` uses it).
   # VidSketch has no ψ, so its first-frame channels go back to the static first frame and its noise stays in place.
