@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from smoke_video.eval.psnr_ssim import psnr_per_frame, ssim_per_frame
-from smoke_video.sim.video_guide import estimate_background
+from smoke_video.sim.video_guide import background_distance
 
 
 MASK_FRACTION = 0.25  # of the frame's largest distance from its background
@@ -25,7 +25,7 @@ def smoke_mask(rgb: np.ndarray, fraction: float = MASK_FRACTION) -> np.ndarray:
     rgb = np.asarray(rgb, dtype=np.float32)
     if rgb.ndim != 3 or rgb.shape[-1] != 3:
         raise ValueError(f"smoke_mask: expected an (H, W, 3) frame, got shape {rgb.shape}")
-    distance = np.linalg.norm(rgb - estimate_background(rgb), axis=-1)
+    distance = background_distance(rgb)
     return distance > fraction * max(float(distance.max()), 1e-6)
 
 

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from smoke_video.sim.video_guide import estimate_background
+from smoke_video.sim.video_guide import background_distance, estimate_background
 
 
 # RGB distance: the floor of the largest distance the matte is relative to, so in a frame without smoke its noise
@@ -58,7 +58,7 @@ def smoke_matte(frames: torch.Tensor, low: float, high: float) -> torch.Tensor:
     low, high = check_smoke_matte((low, high))
     mattes = []
     for rgb in _hwc(frames):
-        distance = np.linalg.norm(rgb - estimate_background(rgb), axis=-1)
+        distance = background_distance(rgb)
         relative = distance / max(float(distance.max()), MIN_CONTRAST)
         mattes.append(np.clip((relative - low) / (high - low), 0.0, 1.0))
     return torch.from_numpy(np.stack(mattes)[:, None]).to(frames.device, frames.dtype)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from smoke_video.sim.video_guide import estimate_background
+from smoke_video.sim.video_guide import background_distance
 
 
 PAPER = np.array([0.95, 0.95, 0.94], np.float32)  # the white of the paper
@@ -77,8 +77,7 @@ def apply_style(function: Callable[[np.ndarray], np.ndarray], rgb: np.ndarray) -
 
 def ink_density(rgb: np.ndarray) -> np.ndarray:
     """(H, W) in [0, 1]: the smoke's RGB distance from the frame's fitted background, scaled and clipped."""
-    background = estimate_background(rgb)
-    return np.clip(np.linalg.norm(rgb - background, axis=-1) / np.sqrt(3.0) * DENSITY_GAIN, 0.0, 1.0)
+    return np.clip(background_distance(rgb) / np.sqrt(3.0) * DENSITY_GAIN, 0.0, 1.0)
 
 
 def inkwash(rgb: np.ndarray) -> np.ndarray:

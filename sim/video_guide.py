@@ -133,6 +133,12 @@ def estimate_background(rgb: np.ndarray) -> np.ndarray:
     return np.broadcast_to(np.clip(background, 0.0, 1.0)[:, None, :], rgb.shape).copy()
 
 
+def background_distance(rgb: np.ndarray) -> np.ndarray:
+    """(H, W): each pixel's RGB distance from the frame's fitted background (`estimate_background`): its smoke."""
+    rgb = np.asarray(rgb, dtype=np.float32)
+    return np.linalg.norm(rgb - estimate_background(rgb), axis=-1)
+
+
 def guide_sim_params(height: int, width: int, settings: PhysicsGuideSettings) -> SimParams:
     """The simulator's parameters for the guide: buoyancy and vorticity confinement only (no jet, noise, sources)."""
     return SimParams(
