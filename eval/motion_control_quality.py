@@ -53,7 +53,7 @@ def run_video_stage(
 ) -> np.ndarray:
     """One video (F, H, W, 3) in [0, 1] from a (3, H, W) first frame and a (3, H, W) ψ image, both in [0, 1].
 
-    `psi` (H, W), the physical field of the ψ image, feeds a U-Net with the advected first-frame guide;
+    `psi` (H, W), the physical field of the ψ image, feeds a U-Net whose first-frame guide ψ drives (advected or physics);
     `guide_scale` its displacement (default `motion_scale`).
     """
     height, width = first_frame.shape[-2:]
@@ -94,8 +94,8 @@ def video_stage_quality(
         "floor": (floor, 1.0, None, own),
     }
     unet = getattr(pipe, "unet", None)
-    advected = unet is not None and getattr(unet.config, "first_frame_guide", "static") == "advected"
-    if advected:  # ablations: which of the two ψ paths carries the motion
+    guided = unet is not None and getattr(unet.config, "first_frame_guide", "static") in ("advected", "physics")
+    if guided:  # ablations: which of the two ψ paths (the OMCM, the guide) carries the motion
         runs["guide_only"] = (pipe, 0.0, 1.0, own)
         runs["omcm_only"] = (pipe, 1.0, 0.0, own)
     raw: dict[str, Any] = {}
@@ -148,15 +148,16 @@ def video_stage_quality(
         *(
             [
                 QualityRow(
-                    "motion control ablation: advected guide alone (OMCM off)",
+                    "motion control ablation: the ψ guide alone (OMCM off)",
                     mean(raw["guide_only"]["flow_cosine"]),
                     n=n,
+                    note="motion_scale scales both ψ paths; these two rows say which of them carries the motion",
                 ),
                 QualityRow(
                     "motion control ablation: OMCM alone (static guide)", mean(raw["omcm_only"]["flow_cosine"]), n=n
                 ),
             ]
-            if advected
+            if guided
             else []
         ),
         QualityRow(

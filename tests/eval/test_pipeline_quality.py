@@ -360,3 +360,31 @@ def test_first_frame_colour_benchmark_scores_truth_round_trip_and_each_sampler(d
     assert len(rows) == 4 and all(0.0 <= r["accuracy"] <= 1.0 for r in rows) and len(rows[2]["per_seed"]) == 2
     with pytest.raises(SystemExit):
         bench.main(["--stage", str(tmp_path), "--data", str(data), "--sampler", "NoScheduler:2:1"])
+
+
+def test_a_guided_stage_reports_which_psi_path_carries_its_motion(data, tiny):
+    """With a physics (or advected) guide, motion_scale moves both ψ paths: the ablation rows split them, so the
+    guide's motion is never read as the OMCM's."""
+    windows = load_samples(data, "video", "test", 4, sample_frames=CONFIG.num_frames, window_step=1)
+    partners = partner_indices([w["scene"] for w in windows])
+    truth = {id(w): unit_rgb(w["video"]).permute(0, 2, 3, 1).numpy() for w in windows}
+    by_frame = {unit_rgb(w["first_frame"]).numpy().tobytes(): truth[id(w)] for w in windows}
+
+    def guide_mover(prompt, first_frame, psi_images, motion_scale, guide_scale=None, **kwargs):
+        """Moves as the truth only through its guide (guide_scale, default motion_scale): an OMCM that does nothing."""
+        video = by_frame[first_frame[0].numpy().tobytes()]
+        moves = motion_scale if guide_scale is None else guide_scale
+        return SimpleNamespace(frames=(video if moves else np.repeat(video[:1], len(video), axis=0))[None])
+
+    pipe = SimpleNamespace(
+        video_pipeline=guide_mover,
+        vae=tiny.vae,
+        unet=SimpleNamespace(config=SimpleNamespace(first_frame_guide="physics")),
+        config=SimpleNamespace(video_guidance_scale=1.0),
+    )
+    rows, raw = video_stage_quality(pipe, tiny, windows, partners, CONFIG)
+    named = {row.metric: row.model for row in rows}
+    assert named[rows[0].metric] > 0.1  # the truth's motion, carried by the guide
+    assert named["motion control ablation: the ψ guide alone (OMCM off)"] == pytest.approx(named[rows[0].metric])
+    assert named["motion control ablation: OMCM alone (static guide)"] == 0.0  # all of the motion is the guide's
+    assert raw["omcm_only"]["flow_cosine"] == [0.0] * len(windows)
