@@ -8,7 +8,9 @@ Stages, each skipped when its output exists (so the command resumes):
    first-frame conditioning, its OMCM zero-initialised so it adds exactly nothing, and its first-frame channels
    given the first frame repeated instead of the ψ-advected guide — the paper's AnimateDiff baseline is the video
    model without motion control); VidSketch = the same stages with the sketch-trained
-   OMCM (`motion_control_sketch/final`: the raw streamline sketch through the same T2I-style adapter);
+   OMCM (`motion_control_sketch/final`: the raw streamline sketch through the same T2I-style adapter); ours as
+   written (where the recipe has `motion_control_psi`, as the cpu recipe does) = the same stages with the OMCM on
+   ψ images and the first frame repeated, the dissertation's method without the physics guide;
 3. generate — every test-split scene for each method and seed (`smoke-video generate --dataset`);
 4. eval — one `smoke-video eval` per seed against the ground-truth clips (FVD/LPIPS with real weight files when
    given, else random backbones labelled as such);
@@ -27,7 +29,9 @@ from smoke_video.cli.errors import CLIError
 from smoke_video.image_range import from_signed
 
 
-TRAINED_STAGE = {"animatediff": "video", "vidsketch": "motion_control_sketch"}  # video stage of each baseline
+# The video stage of each method but ours, in a recipe run: "ours as written" (the dissertation's OMCM on ψ images
+# with the first frame repeated) only where the recipe trains it.
+TRAINED_STAGE = {"ours_paper": "motion_control_psi", "animatediff": "video", "vidsketch": "motion_control_sketch"}
 
 
 COMMAND = "reproduce"
@@ -51,7 +55,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=[],
         metavar="NAME=FOLDER",
         help="a method's saved pipeline instead of --runs: NAME one of ours, ours_paper (the dissertation's method as "
-        "written: an OMCM with the first frame repeated; only when given), animatediff, vidsketch; FOLDER a "
+        "written: an OMCM with the first frame repeated; from --runs where the recipe trains it), animatediff, "
+        "vidsketch; FOLDER a "
         "SmokeVideoPipeline, or a MotionControlVideoPipeline (a video stage: combined with ours' sketch stages)",
     )
     parser.add_argument(
@@ -140,7 +145,9 @@ def method_pipelines(args: argparse.Namespace, out: Path) -> dict[str, Path]:
         recipe = load_recipe(args.recipe)
     except RecipeError as err:
         raise CLIError(str(err)) from None
-    needed = {"ours": list(recipe.assemble_refs()), "animatediff": ["video"], "vidsketch": ["motion_control_sketch"]}
+    if "ours_paper" not in pipes and TRAINED_STAGE["ours_paper"] in recipe.stages:
+        missing.append("ours_paper")  # the paper's method as written, beside ours, when the recipe trains it
+    needed = {"ours": list(recipe.assemble_refs())} | {m: [stage] for m, stage in TRAINED_STAGE.items()}
     for method in missing:
         absent = [s for s in needed[method] if s not in recipe.stages]
         if absent:

@@ -17,7 +17,7 @@ import numpy as np
 
 
 METHODS = ("ours", "ours_paper", "animatediff", "vidsketch")
-REQUIRED_METHODS = ("ours", "animatediff", "vidsketch")  # ours_paper: when a folder for it is given
+REQUIRED_METHODS = ("ours", "animatediff", "vidsketch")  # ours_paper: when given, or when the recipe trains it
 METHOD_NAMES = {
     "ours": "Ours (shipped defaults)",
     "ours_paper": "Ours as written (OMCM, first frame repeated)",

@@ -21,6 +21,8 @@ MICRO = [
     "stages.video.args.num_validation_windows=2",
     "stages.motion_control_sketch.args.gain_windows=2",
     "stages.motion_control_sketch.args.gain_seeds=[0]",
+    "stages.motion_control_psi.args.gain_windows=2",
+    "stages.motion_control_psi.args.gain_seeds=[0]",
     "stages.ldm_first_frame.args.sampling_num_inference_steps=3",  # the shipped 100, shrunk like the rest
 ]
 
@@ -133,20 +135,26 @@ def test_reproduce_quick_writes_both_tables_the_figure_and_the_summary(micro_run
     assert cli_main(argv + ["--num-frames", "4", "--no-train", "--noise-correlation", "0.5"]) == 0
     tables = (out / "tables.md").read_text()
     assert "Table 7.1 layout" in tables and "Table 7.2 layout" in tables and "ground truth" in tables
-    for method in ("Ours (shipped defaults)", "AnimateDiff", "VidSketch"):
+    for method in ("Ours (shipped defaults)", "Ours as written (OMCM, first frame repeated)", "AnimateDiff"):
         assert f"| {method} |" in tables
+    assert "| VidSketch |" in tables
     assert "18.76" in tables  # the paper's PSNR of ours, beside our figure (--quick has no FVD column)
     summary = json.loads((out / "summary.json").read_text())
-    assert set(summary["pipelines"]) == {"ours", "animatediff", "vidsketch"} and summary["seeds"] == [0]
+    # the recipe trains the paper's method as written (motion_control_psi): reproduce puts it beside ours
+    assert set(summary["pipelines"]) == {"ours", "ours_paper", "animatediff", "vidsketch"} and summary["seeds"] == [0]
+    paper = json.loads((out / "pipelines" / "ours_paper" / "motion_control_adapter" / "config.json").read_text())
+    assert paper["condition"] == "psi_image"
+    paper_unet = json.loads((out / "pipelines" / "ours_paper" / "unet" / "config.json").read_text())
+    assert paper_unet["first_frame_guide"] == "static"  # the first frame repeated, as the dissertation has it
     assert summary["settings"]["noise_correlation"] == 0.5
-    for method in ("ours", "animatediff", "vidsketch"):  # every method sampled alike
+    for method in ("ours", "ours_paper", "animatediff", "vidsketch"):  # every method sampled alike
         scene = next((out / "generated" / method / "seed-0").glob("*/generate.json"))
         assert json.loads(scene.read_text())["noise_correlation"] == 0.5
     default = tmp_path / "repro_default"  # without the flag: ours' own (the recipe trains at 0.9), for all three
     argv = ["reproduce", "--data", str(micro_dataset), "--runs", str(micro_run), "--out", str(default), "--quick"]
     assert cli_main(argv + ["--num-frames", "2", "--no-train"]) == 0
     assert json.loads((default / "summary.json").read_text())["settings"]["noise_correlation"] == 0.9
-    for method in ("ours", "animatediff", "vidsketch"):
+    for method in ("ours", "ours_paper", "animatediff", "vidsketch"):
         scene = next((default / "generated" / method / "seed-0").glob("*/generate.json"))
         assert json.loads(scene.read_text())["noise_correlation"] == 0.9
     assert (out / "figure.png").stat().st_size > 0
