@@ -80,14 +80,15 @@ stages:
   # 30.1 / 27.6 dB at 0.04 / 0.2 / 1 vs the guide's 34.08). As this residual model its one-step mean from t = T
   # beats the guide, and part of that mean added to the guide beats it best at the least cost in flow and colour.
   # Half the clips are seen in a left-right mirror (`mirror_probability`, train/mirror.py: the same physics, twice
-  # the clips): the shipped pilot (6900 steps in all, the last 3000 mirrored) scores 34.70 / 34.86 dB on the test
+  # the clips): the earlier pilot (6900 steps in all, the last 3000 mirrored) scored 34.70 / 34.86 dB on the test
   # windows vs the guide's 34.08 with 0.6 of its mean (residual scales 0.5-0.8 measured on the validation split:
   # 33.64-33.68 dB; the unmirrored pilot's best 33.46), SSIM the guide's, flow direction 0.88 vs 0.93
   # (BENCHMARKS.md "Video stage vs the truth"). So the stage records `sampling_strength` 1,
   # `sampling_num_inference_steps` 1 and `sampling_residual_scale` 0.6, keeps `guide_residual` (the change is
   # decoded onto the guide's own pixels), and samples without text guidance (`sampling_guidance_scale` 1).
   # 4000 steps: in one run of this recipe the stage at 1000 steps scored 34.34 / 34.33 dB on the test windows (the
-  # guide 34.14), at 4000 steps 34.83 / 34.90, past the pilot's (BENCHMARKS.md "The cpu recipe in one run").
+  # guide 34.14), at 4000 steps 34.83 / 34.90, past the pilot's: the shipped model (BENCHMARKS.md "The shipped model
+  # from one recipe run").
   video:
     script: train_video
     cost: 60
