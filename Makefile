@@ -27,8 +27,8 @@ demo: $(STAMP)
 	$(BIN)/smoke-video generate --example swirl --contact-sheet --out outputs/demo/swirl
 	$(BIN)/smoke-video generate --example plume --contact-sheet --out outputs/demo/plume
 
-# The CPU training recipe (resumable): 1.5 h in one run on a fast 2-core VM, about 4 h on a slower one
-# (BENCHMARKS.md "The cpu recipe in one run"); the shipped pipeline's stages are its warm-started pilots.
+# The CPU training recipe (resumable): 1.5 h in one run on a fast 2-core VM, about 4 h on a slower one; the shipped
+# pipeline is one run of it (BENCHMARKS.md "The shipped model from one recipe run").
 train: $(STAMP)
 	$(BIN)/smoke-video train --recipe cpu --data data/cpu --out runs/cpu
 
