@@ -10,7 +10,13 @@ is converted to ε̂ = √ᾱ v̂ + √(1−ᾱ) x_t first, so models of either 
 
 "Another clip" is a window of a different scene (`other_clip_index`; of another time when a split has only one
 scene). Also reported: G per timestep and per seed (the spread says how far to trust one figure), and
-`output_change` = ||ε̂_own − ε̂_other|| / ||ε̂_own|| (how much the condition moves the prediction at all).
+`output_change` = ||ε̂_own − ε̂_other|| / ||ε̂_own|| (how much the condition moves the prediction at all), and
+
+    gain_vs_off = L(own condition) / L(the OMCM off, motion_scale 0),
+
+whether the right condition helps at all: G < 1 can also mean that a wrong condition *hurts* (the OMCM drawing
+smoke where another clip's ψ image has it) while the right one adds nothing over no OMCM; gain_vs_off then stays
+near 1. Only gain_vs_off < 1 says that the OMCM makes the model denoise its own clip better than it would without.
 
 A U-Net with the ψ-advected first-frame guide (`first_frame_guide="advected"`) gets ψ two ways; "another clip's
 ψ" then swaps both: the OMCM's image and the guide (the window's own first frame carried along the other ψ).
@@ -228,6 +234,7 @@ def motion_control_gain(
     own_sum = {(s, t): 0.0 for s in seeds for t in timesteps}
     other_sum = dict(own_sum)
     omcm_sum = dict(own_sum)  # another clip's ψ image to the OMCM only, the guide kept (with an advected guide)
+    off_sum = dict(own_sum)  # the OMCM off (motion_scale 0), everything else the window's own
     guided = windows.other_first_frame_latents is not None
     change_sq, own_sq = 0.0, 0.0
     try:
@@ -257,18 +264,24 @@ def motion_control_gain(
                         variants.append(
                             ("omcm", windows.conditions[windows.other[rows]], windows.first_frame_latents[rows])
                         )
+                    variants.append(("off", None, windows.first_frame_latents[rows]))
                     for name, cond, first in variants:
-                        features = adapter(cond.to(adapter.dtype))
+                        features = None if cond is None else adapter(cond.to(adapter.dtype))
                         prediction = unet(
                             noisy[rows],
                             timestep,
                             motion_control_features=features,
-                            **{**kwargs, "first_frame_latents": first},
+                            **{
+                                **kwargs,
+                                "first_frame_latents": first,
+                                **({"motion_scale": 0.0} if cond is None else {}),
+                            },
                         ).sample
                         eps[name] = epsilon_from_prediction(scheduler, prediction, noisy[rows], int(t))
                     target = noise[rows].float()
                     own_sum[seed, t] += float((eps["own"] - target).square().flatten(1).mean(1).sum())
                     other_sum[seed, t] += float((eps["other"] - target).square().flatten(1).mean(1).sum())
+                    off_sum[seed, t] += float((eps["off"] - target).square().flatten(1).mean(1).sum())
                     if guided:
                         omcm_sum[seed, t] += float((eps["omcm"] - target).square().flatten(1).mean(1).sum())
                     change_sq += float((eps["own"] - eps["other"]).square().sum())
@@ -296,6 +309,8 @@ def motion_control_gain(
         "gain_seed_std": spread,
         "loss_own": sum(own_sum.values()) / (n * len(keys)),
         "loss_other": sum(other_sum.values()) / (n * len(keys)),
+        "gain_vs_off": sum(own_sum.values()) / sum(off_sum.values()),
+        "loss_off": sum(off_sum.values()) / (n * len(keys)),
         "output_change": math.sqrt(change_sq / own_sq) if own_sq > 0 else 0.0,
         "gain_windows": n,
         "gain_scenes": len(set(windows.scenes)),

@@ -68,6 +68,7 @@ def test_a_zero_initialised_omcm_has_gain_exactly_one(parts, windows):
     assert result["motion_control_gain"] == 1.0 and result["output_change"] == 0.0
     assert result["gain_windows"] == 8 and result["gain_scenes"] == 4 and result["gain_seeds"] == 2
     assert result["loss_own"] == result["loss_other"] > 0
+    assert result["gain_vs_off"] == 1.0 and result["loss_off"] == result["loss_own"]  # zero OMCM = no OMCM
 
 
 def test_gain_drops_below_one_when_the_omcm_overfits_its_clips(parts, windows):
@@ -123,6 +124,7 @@ def test_gain_drops_below_one_when_the_omcm_overfits_its_clips(parts, windows):
     result = motion_control_gain(unet, adapter, scheduler, clips, seeds=(0, 1))
     assert result["motion_control_gain"] < 0.9, result
     assert all(value < 0.9 for value in result["gain_per_timestep"].values())
+    assert result["gain_vs_off"] < 0.95, result  # its own ψ helps, not only another clip's hurts
     torch.manual_seed(2)
     untrained = motion_control_gain(unet, MotionControlAdapter(**tiny_config()), scheduler, clips, seeds=(0, 1))
     assert abs(untrained["motion_control_gain"] - 1.0) < 0.01  # a random condition path is no gain
