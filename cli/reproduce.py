@@ -15,7 +15,7 @@ Stages, each skipped when its output exists (so the command resumes):
 4. eval — one `smoke-video eval` per seed against the ground-truth clips (FVD/LPIPS with real weight files when
    given, else random backbones labelled as such);
 5. report — `tables.md` (Table 7.1/7.2 layouts with the paper's figures beside ours, physics table with the
-   ground truth), `figure.png` (sketch | ψ | ours | AnimateDiff | VidSketch | ground truth), `summary.json`.
+   ground truth), `figure.png` (sketch | ψ | ours | ours as written | AnimateDiff | VidSketch | truth), `summary.json`.
 """
 
 from __future__ import annotations
