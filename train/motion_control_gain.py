@@ -231,10 +231,10 @@ def motion_control_gain(
     device = windows.latents.device
     frames = windows.latents.shape[2]
     n = len(windows)
-    own_sum = {(s, t): 0.0 for s in seeds for t in timesteps}
-    other_sum = dict(own_sum)
-    omcm_sum = dict(own_sum)  # another clip's ψ image to the OMCM only, the guide kept (with an advected guide)
-    off_sum = dict(own_sum)  # the OMCM off (motion_scale 0), everything else the window's own
+    # Summed errors per variant and (seed, t): own / other condition; "omcm": another clip's ψ image to the OMCM
+    # only, the guide kept (with an advected guide); "off": no OMCM features, everything else the window's own.
+    sums = {name: {(s, t): 0.0 for s in seeds for t in timesteps} for name in ("own", "other", "omcm", "off")}
+    own_sum, other_sum = sums["own"], sums["other"]
     guided = windows.other_first_frame_latents is not None
     change_sq, own_sq = 0.0, 0.0
     try:
@@ -265,25 +265,17 @@ def motion_control_gain(
                             ("omcm", windows.conditions[windows.other[rows]], windows.first_frame_latents[rows])
                         )
                     variants.append(("off", None, windows.first_frame_latents[rows]))
+                    target = noise[rows].float()
                     for name, cond, first in variants:
-                        features = None if cond is None else adapter(cond.to(adapter.dtype))
+                        features = None if cond is None else adapter(cond.to(adapter.dtype))  # None: the OMCM off
                         prediction = unet(
                             noisy[rows],
                             timestep,
                             motion_control_features=features,
-                            **{
-                                **kwargs,
-                                "first_frame_latents": first,
-                                **({"motion_scale": 0.0} if cond is None else {}),
-                            },
+                            **{**kwargs, "first_frame_latents": first},
                         ).sample
                         eps[name] = epsilon_from_prediction(scheduler, prediction, noisy[rows], int(t))
-                    target = noise[rows].float()
-                    own_sum[seed, t] += float((eps["own"] - target).square().flatten(1).mean(1).sum())
-                    other_sum[seed, t] += float((eps["other"] - target).square().flatten(1).mean(1).sum())
-                    off_sum[seed, t] += float((eps["off"] - target).square().flatten(1).mean(1).sum())
-                    if guided:
-                        omcm_sum[seed, t] += float((eps["omcm"] - target).square().flatten(1).mean(1).sum())
+                        sums[name][seed, t] += float((eps[name] - target).square().flatten(1).mean(1).sum())
                     change_sq += float((eps["own"] - eps["other"]).square().sum())
                     own_sq += float(eps["own"].square().sum())
     finally:
@@ -300,7 +292,7 @@ def motion_control_gain(
     spread = math.sqrt(sum((g - mean) ** 2 for g in seed_values) / max(1, len(seed_values) - 1))
     extra = {}
     if guided:  # what the OMCM alone adds beyond the advected guide
-        extra["omcm_gain"] = sum(own_sum[k] for k in keys) / sum(omcm_sum[k] for k in keys)
+        extra["omcm_gain"] = sum(own_sum[k] for k in keys) / sum(sums["omcm"][k] for k in keys)
     return {
         **extra,
         "motion_control_gain": ratio(keys),
@@ -309,8 +301,8 @@ def motion_control_gain(
         "gain_seed_std": spread,
         "loss_own": sum(own_sum.values()) / (n * len(keys)),
         "loss_other": sum(other_sum.values()) / (n * len(keys)),
-        "gain_vs_off": sum(own_sum.values()) / sum(off_sum.values()),
-        "loss_off": sum(off_sum.values()) / (n * len(keys)),
+        "gain_vs_off": sum(own_sum.values()) / sum(sums["off"].values()),
+        "loss_off": sum(sums["off"].values()) / (n * len(keys)),
         "output_change": math.sqrt(change_sq / own_sq) if own_sq > 0 else 0.0,
         "gain_windows": n,
         "gain_scenes": len(set(windows.scenes)),
