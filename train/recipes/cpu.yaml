@@ -99,14 +99,14 @@ stages:
   motion_control_sketch:
     script: train_motion_control
     cost: 50
-    args: {video_pipeline: "{video}", condition: sketch, first_frame_guide: static, noise_warp: "false", trainable: all, adapter_lr_multiplier: 10, motion_control_mid_block: true, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 100, max_train_steps: 1000, validation_steps: 1000, checkpointing_steps: 200, gain_windows: 48, gain_seeds: [0, 1, 2, 3]}
+    args: &omcm {video_pipeline: "{video}", condition: sketch, first_frame_guide: static, noise_warp: "false", trainable: all, adapter_lr_multiplier: 10, motion_control_mid_block: true, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 100, max_train_steps: 1000, validation_steps: 1000, checkpointing_steps: 200, gain_windows: 48, gain_seeds: [0, 1, 2, 3]}
   # The dissertation's method as written (Table 7.1's "ours as written"): the same OMCM on the ψ image instead of
   # the sketch, the first frame repeated and the noise in place, the same budget; not part of the shipped pipeline
   # (`smoke-video reproduce` uses it, so a reader sees what the paper's method does without the physics guide).
   motion_control_psi:
     script: train_motion_control
     cost: 50
-    args: {video_pipeline: "{video}", condition: psi_image, first_frame_guide: static, noise_warp: "false", trainable: all, adapter_lr_multiplier: 10, motion_control_mid_block: true, train_batch_size: 4, learning_rate: 3.0e-4, lr_warmup_steps: 100, max_train_steps: 1000, validation_steps: 1000, checkpointing_steps: 200, gain_windows: 48, gain_seeds: [0, 1, 2, 3]}
+    args: {<<: *omcm, condition: psi_image}
   # The optional style step (Dissertation Sec. 6.2): a LoRA per style on the image U-Net above (shipped as the model's
   # img2img base, `style_base/`), each from our own train renders passed through a procedural style
   # (sim/procedural_style.py: an exact answer for any frame, so benchmarks/bench_style.py measures the LoRA against
